@@ -1,0 +1,1 @@
+"""Offboard companion computer: EKF + NLQT/LQT over MAVLink."""

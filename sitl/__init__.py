@@ -1,0 +1,1 @@
+"""Simulated PX4-compatible quadrotor (the vehicle side)."""

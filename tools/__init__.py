@@ -1,0 +1,1 @@
+"""User-facing tools around the vehicle and the offboard controller."""
