@@ -1,0 +1,127 @@
+"""Clocks: the only place where simulated time meets wall time.
+
+The simulation loop asks ``await clock.wait_until(t_sim_s)`` before it advances to ``t_sim_s``:
+
+* :class:`RealTimeClock` paces simulated time against the wall clock, optionally ``speedup`` times faster
+  (``speedup = inf`` runs as fast as the CPU allows).
+* :class:`LockstepClock` lets simulated time advance only as far as a peer has granted
+  (:meth:`LockstepClock.grant`); while no peer grants for ``fallback_after_s`` of wall time it falls back to
+  real-time pacing, so ordinary clients still work against a lockstep vehicle.
+
+``wall`` (a ``() -> float`` in seconds, default :func:`time.monotonic`) is injectable for tests.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import time
+from collections.abc import Callable
+from typing import Protocol
+
+
+class Clock(Protocol):
+    """What the simulation loop needs from a clock."""
+
+    async def wait_until(self, t_sim_s: float) -> None:
+        """Return once the simulation may advance to ``t_sim_s``."""
+        ...
+
+    def behind_s(self, t_sim_s: float) -> float:
+        """How far (simulated s) the simulation at ``t_sim_s`` lags where it should be (<= 0: on time)."""
+        ...
+
+
+class RealTimeClock:
+    """Real time (``speedup = 1``), faster than real time, or free-running (``speedup = inf``).
+
+    Args:
+        speedup: simulated seconds per wall second, > 0.
+        wall: wall-clock source (s).
+    """
+
+    def __init__(self, speedup: float = 1.0, wall: Callable[[], float] = time.monotonic) -> None:
+        if not speedup > 0:
+            raise ValueError(f"speedup must be > 0, got {speedup!r}")
+        self.speedup = speedup
+        self.wall = wall
+        self._wall0: float | None = None
+        self._sim0 = 0.0
+
+    def _anchor(self, t_sim_s: float) -> None:
+        self._wall0 = self.wall()
+        self._sim0 = t_sim_s
+
+    def reanchor(self, t_sim_s: float) -> None:
+        """Start pacing afresh from ``t_sim_s`` now (after a pause, or a switch from lockstep)."""
+        self._anchor(t_sim_s)
+
+    def target_sim_s(self) -> float:
+        """The simulated time that corresponds to now."""
+        if self._wall0 is None:
+            return self._sim0
+        return self._sim0 + (self.wall() - self._wall0) * self.speedup
+
+    async def wait_until(self, t_sim_s: float) -> None:
+        if self._wall0 is None:
+            self._anchor(t_sim_s)
+        if math.isinf(self.speedup):
+            await asyncio.sleep(0)
+            return
+        delay = (t_sim_s - self._sim0) / self.speedup - (self.wall() - self._wall0)
+        await asyncio.sleep(max(0.0, delay))
+
+    def behind_s(self, t_sim_s: float) -> float:
+        if math.isinf(self.speedup) or self._wall0 is None:
+            return 0.0
+        return self.target_sim_s() - t_sim_s
+
+
+class LockstepClock:
+    """Simulated time advances only as far as a peer has granted, with a real-time fallback.
+
+    Args:
+        fallback_after_s: wall seconds without a grant after which the clock paces in real time.
+        wall: wall-clock source (s).
+    """
+
+    def __init__(self, fallback_after_s: float = 1.0, wall: Callable[[], float] = time.monotonic) -> None:
+        self.fallback_after_s = fallback_after_s
+        self.wall = wall
+        self.granted_until_s = 0.0
+        self._last_grant_wall = -math.inf
+        self._event = asyncio.Event()
+        self._rt = RealTimeClock(1.0, wall)
+        self._in_fallback = True
+
+    @property
+    def peer_active(self) -> bool:
+        """True while a lockstep peer has granted time recently."""
+        return self.wall() - self._last_grant_wall < self.fallback_after_s
+
+    def grant(self, t_sim_s: float) -> None:
+        """A peer allows the simulation to run up to ``t_sim_s`` (monotonic; older grants are ignored)."""
+        self._last_grant_wall = self.wall()
+        if t_sim_s > self.granted_until_s:
+            self.granted_until_s = t_sim_s
+        self._event.set()
+
+    async def wait_until(self, t_sim_s: float) -> None:
+        while t_sim_s > self.granted_until_s + 1e-9:
+            if self.peer_active:
+                self._in_fallback = False
+                self._event.clear()
+                remaining = self.fallback_after_s - (self.wall() - self._last_grant_wall)
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(self._event.wait(), timeout=max(1e-3, remaining))
+            else:
+                if not self._in_fallback:
+                    self._in_fallback = True
+                    self._rt.reanchor(t_sim_s)
+                await self._rt.wait_until(t_sim_s)
+                if not self.peer_active:
+                    return
+
+    def behind_s(self, t_sim_s: float) -> float:
+        return 0.0 if not self._in_fallback else self._rt.behind_s(t_sim_s)

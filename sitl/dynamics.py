@@ -1,0 +1,333 @@
+"""The quadrotor plant: Bresciani's rigid-body model (PAPER.md), full rotation, fixed-step RK4.
+
+State (world NED, body FRD, SI):
+
+=========  ======  ==========================================
+index      name    meaning
+=========  ======  ==========================================
+0..2       pos     position NED (m)
+3..5       vel     velocity NED (m/s)
+6..9       quat    attitude quaternion [w, x, y, z], body -> world
+10..12     rate    body rates p, q, r FRD (rad/s)
+=========  ======  ==========================================
+
+plus the four rotor speeds (rad/s), which follow their commands through a first-order lag solved exactly
+over each step (``time_constant_s = 0`` makes them follow instantly).
+
+Equations (PAPER.md, paper eqs 1-6 converted to NED/FRD, no small-angle shortcut):
+
+* ``m a = [0, 0, m g] + R(q) [0, 0, -U1] + R(q) F_drag_body``
+* ``I w' = tau - w x (I w) - w x (0, 0, h_z)``, ``tau = (U2, U3, U4)``, ``h_z = Jr sum(s_i Om_i)``
+  (the gyroscopic term, signs from the spin table in :mod:`sitl.mixer`)
+* ``q' = 1/2 q (x) [0, p, q, r]``
+
+Ground: the ground is the plane ``down = 0``. A vehicle on the ground rests there (no falling through it)
+until its thrust's vertical component exceeds its weight. Everything here is pure: no clocks, no I/O,
+no globals; the hot path uses plain floats and :mod:`math`, which beat numpy for a 13-element state.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from sitl.airframe import Airframe
+from sitl.mixer import ROTORS, Mixer
+
+N_RIGID = 13
+
+
+@dataclass(frozen=True)
+class PlantState:
+    """A snapshot of the true state (never noised)."""
+
+    t_s: float
+    pos_ned_m: tuple[float, float, float]
+    vel_ned_m_s: tuple[float, float, float]
+    quat_wxyz: tuple[float, float, float, float]
+    rate_frd_rad_s: tuple[float, float, float]
+    rotor_speed_rad_s: tuple[float, float, float, float]
+    accel_ned_m_s2: tuple[float, float, float]
+    on_ground: bool
+
+
+def quat_from_euler(phi: float, theta: float, psi: float) -> tuple[float, float, float, float]:
+    """ZYX Euler angles (rad) -> quaternion [w, x, y, z] (body -> world)."""
+    cr, sr = math.cos(phi / 2), math.sin(phi / 2)
+    cp, sp = math.cos(theta / 2), math.sin(theta / 2)
+    cy, sy = math.cos(psi / 2), math.sin(psi / 2)
+    return (
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    )
+
+
+def euler_from_quat(q: Sequence[float]) -> tuple[float, float, float]:
+    """Quaternion [w, x, y, z] -> ZYX Euler angles (phi, theta, psi) in rad."""
+    w, x, y, z = q
+    phi = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    s = 2.0 * (w * y - z * x)
+    theta = math.asin(max(-1.0, min(1.0, s)))
+    psi = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return phi, theta, psi
+
+
+class Quadrotor:
+    """The plant: integrates the rigid body with fixed-step RK4 (default 1 kHz).
+
+    Args:
+        airframe: the airframe to simulate.
+        dt_s: integration step (s), default 0.001.
+        pos_ned_m, vel_ned_m_s, quat_wxyz, rate_frd_rad_s: initial state (default: at rest at the origin).
+        rotor_speed_rad_s: initial rotor speeds (default 0).
+        ground: simulate ground contact at down = 0 (default True).
+    """
+
+    def __init__(
+        self,
+        airframe: Airframe,
+        dt_s: float = 0.001,
+        pos_ned_m: Sequence[float] = (0.0, 0.0, 0.0),
+        vel_ned_m_s: Sequence[float] = (0.0, 0.0, 0.0),
+        quat_wxyz: Sequence[float] = (1.0, 0.0, 0.0, 0.0),
+        rate_frd_rad_s: Sequence[float] = (0.0, 0.0, 0.0),
+        rotor_speed_rad_s: Sequence[float] = (0.0, 0.0, 0.0, 0.0),
+        ground: bool = True,
+    ) -> None:
+        if not (0.0 < dt_s <= 0.02) or not math.isfinite(dt_s):
+            raise ValueError(f"dt_s = {dt_s!r} must be in (0, 0.02] s")
+        self.airframe = airframe
+        self.mixer = Mixer(airframe)
+        self.ground = ground
+        self.t_s = 0.0
+        self.x: list[float] = [*map(float, pos_ned_m), *map(float, vel_ned_m_s), *map(float, quat_wxyz),
+                               *map(float, rate_frd_rad_s)]
+        if len(self.x) != N_RIGID or not all(math.isfinite(v) for v in self.x):
+            raise ValueError("initial state must be 3 + 3 + 4 + 3 finite numbers")
+        self._normalise()
+        self.rotor_speed_rad_s: list[float] = [float(w) for w in rotor_speed_rad_s]
+        self.rotor_cmd_rad_s: list[float] = list(self.rotor_speed_rad_s)
+        self.accel_ned_m_s2: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        body, rotor = airframe.body, airframe.rotor
+        self._m = body.mass_kg
+        self._g = body.gravity_m_s2
+        self._ixx, self._iyy, self._izz = body.ixx_kg_m2, body.iyy_kg_m2, body.izz_kg_m2
+        self._jr_spin = tuple(rotor.inertia_kg_m2 * r.spin for r in ROTORS)
+        self._mix = self.mixer._m
+        self._drag = tuple(airframe.drag.linear_n_s_m)
+        self._has_drag = any(c != 0.0 for c in self._drag)
+        self._tau = rotor.time_constant_s
+        self._w_lo, self._w_hi = rotor.speed_min_rad_s, rotor.speed_max_rad_s
+        self.on_ground = ground and self.x[2] >= 0.0
+        self.set_dt(dt_s)
+
+    # ------------------------------------------------------------------ configuration
+    def set_dt(self, dt_s: float) -> None:
+        """Change the integration step (s)."""
+        self.dt_s = dt_s
+        if self._tau > 0.0:
+            self._lag_half = math.exp(-0.5 * dt_s / self._tau)
+            self._lag_full = math.exp(-dt_s / self._tau)
+        else:
+            self._lag_half = self._lag_full = 0.0
+
+    # ------------------------------------------------------------------ physics (pure)
+    def wrench(self, speeds: Sequence[float]) -> tuple[float, float, float, float, float]:
+        """Rotor speeds (rad/s) -> (U1 N, U2 N m, U3 N m, U4 N m, h_z kg m^2/s)."""
+        w1, w2, w3, w4 = speeds
+        s1, s2, s3, s4 = w1 * w1, w2 * w2, w3 * w3, w4 * w4
+        m = self._mix
+        j = self._jr_spin
+        return (
+            m[0][0] * s1 + m[0][1] * s2 + m[0][2] * s3 + m[0][3] * s4,
+            m[1][0] * s1 + m[1][1] * s2 + m[1][2] * s3 + m[1][3] * s4,
+            m[2][0] * s1 + m[2][1] * s2 + m[2][2] * s3 + m[2][3] * s4,
+            m[3][0] * s1 + m[3][1] * s2 + m[3][2] * s3 + m[3][3] * s4,
+            j[0] * w1 + j[1] * w2 + j[2] * w3 + j[3] * w4,
+        )
+
+    def derivative(self, x: Sequence[float], wrench: Sequence[float]) -> list[float]:
+        """The rigid-body derivative ``xdot = f(x, u)``.
+
+        Args:
+            x: rigid state, shape (13,) (see module docstring).
+            wrench: (U1 N, U2 N m, U3 N m, U4 N m, h_z kg m^2/s), e.g. from :meth:`wrench`.
+        Returns:
+            xdot, shape (13,).
+        """
+        _, _, _, vn, ve, vd, qw, qx, qy, qz, p, q, r = x
+        u1, u2, u3, u4, hz = wrench
+        m = self._m
+        # Third column of R(q) (body z axis in NED), and thrust acceleration along -z body.
+        r13 = 2.0 * (qx * qz + qw * qy)
+        r23 = 2.0 * (qy * qz - qw * qx)
+        r33 = 1.0 - 2.0 * (qx * qx + qy * qy)
+        a = -u1 / m
+        an = a * r13
+        ae = a * r23
+        ad = a * r33 + self._g
+        if self._has_drag:
+            an, ae, ad = self._add_drag(an, ae, ad, vn, ve, vd, qw, qx, qy, qz)
+        ixx, iyy, izz = self._ixx, self._iyy, self._izz
+        return [
+            vn, ve, vd, an, ae, ad,
+            0.5 * (-qx * p - qy * q - qz * r),
+            0.5 * (qw * p + qy * r - qz * q),
+            0.5 * (qw * q - qx * r + qz * p),
+            0.5 * (qw * r + qx * q - qy * p),
+            ((iyy - izz) * q * r - q * hz + u2) / ixx,
+            ((izz - ixx) * p * r + p * hz + u3) / iyy,
+            ((ixx - iyy) * p * q + u4) / izz,
+        ]
+
+    def _add_drag(self, an: float, ae: float, ad: float, vn: float, ve: float, vd: float,
+                  qw: float, qx: float, qy: float, qz: float) -> tuple[float, float, float]:
+        """Add linear body-frame drag ``R diag(-c) R^T v / m`` to a world acceleration."""
+        r11 = 1.0 - 2.0 * (qy * qy + qz * qz)
+        r12 = 2.0 * (qx * qy - qw * qz)
+        r13 = 2.0 * (qx * qz + qw * qy)
+        r21 = 2.0 * (qx * qy + qw * qz)
+        r22 = 1.0 - 2.0 * (qx * qx + qz * qz)
+        r23 = 2.0 * (qy * qz - qw * qx)
+        r31 = 2.0 * (qx * qz - qw * qy)
+        r32 = 2.0 * (qy * qz + qw * qx)
+        r33 = 1.0 - 2.0 * (qx * qx + qy * qy)
+        cx, cy, cz = self._drag
+        im = -1.0 / self._m
+        fx = cx * (r11 * vn + r21 * ve + r31 * vd) * im
+        fy = cy * (r12 * vn + r22 * ve + r32 * vd) * im
+        fz = cz * (r13 * vn + r23 * ve + r33 * vd) * im
+        return (an + r11 * fx + r12 * fy + r13 * fz,
+                ae + r21 * fx + r22 * fy + r23 * fz,
+                ad + r31 * fx + r32 * fy + r33 * fz)
+
+    # ------------------------------------------------------------------ stepping
+    def command_speeds(self, speeds_rad_s: Sequence[float]) -> None:
+        """Set the four rotor speed commands (rad/s); clamped to the airframe's limits, NaN -> minimum."""
+        lo, hi = self._w_lo, self._w_hi
+        self.rotor_cmd_rad_s = [
+            (min(hi, max(lo, w)) if math.isfinite(w) else lo) for w in speeds_rad_s
+        ]
+
+    def step(self, dt_s: float | None = None) -> None:
+        """Advance the plant by one RK4 step (``dt_s``, default the configured step)."""
+        if dt_s is not None and dt_s != self.dt_s:
+            self.set_dt(dt_s)
+        h = self.dt_s
+        x = self.x
+        w0 = self.rotor_speed_rad_s
+        cmd = self.rotor_cmd_rad_s
+        if self._tau > 0.0:
+            lh, lf = self._lag_half, self._lag_full
+            w_half = [c + (w - c) * lh for w, c in zip(w0, cmd, strict=True)]
+            w_end = [c + (w - c) * lf for w, c in zip(w0, cmd, strict=True)]
+            u0 = self.wrench(w0)
+            uh = self.wrench(w_half)
+            ue = self.wrench(w_end)
+        else:
+            w_end = list(cmd)
+            u0 = uh = ue = self.wrench(w_end)
+
+        if self.on_ground and not self._lifts_off(ue):
+            self._rest_on_ground()
+            self.rotor_speed_rad_s = w_end
+            self.t_s += h
+            return
+        self.on_ground = False
+
+        f = self.derivative
+        k1 = f(x, u0)
+        h2 = 0.5 * h
+        k2 = f([xi + h2 * ki for xi, ki in zip(x, k1, strict=True)], uh)
+        k3 = f([xi + h2 * ki for xi, ki in zip(x, k2, strict=True)], uh)
+        k4 = f([xi + h * ki for xi, ki in zip(x, k3, strict=True)], ue)
+        h6 = h / 6.0
+        self.x = [xi + h6 * (a + 2.0 * (b + c) + d)
+                  for xi, a, b, c, d in zip(x, k1, k2, k3, k4, strict=True)]
+        self.accel_ned_m_s2 = (
+            (k1[3] + 2.0 * (k2[3] + k3[3]) + k4[3]) / 6.0,
+            (k1[4] + 2.0 * (k2[4] + k3[4]) + k4[4]) / 6.0,
+            (k1[5] + 2.0 * (k2[5] + k3[5]) + k4[5]) / 6.0,
+        )
+        self._normalise()
+        self.rotor_speed_rad_s = w_end
+        self.t_s += h
+        if self.ground and self.x[2] >= 0.0 and self.x[5] >= 0.0:
+            self._touch_down()
+
+    def run(self, duration_s: float) -> None:
+        """Step for ``duration_s`` seconds with the current rotor commands."""
+        for _ in range(round(duration_s / self.dt_s)):
+            self.step()
+
+    # ------------------------------------------------------------------ ground contact
+    def _lifts_off(self, wrench: Sequence[float]) -> bool:
+        """True when the thrust's vertical component exceeds the weight."""
+        qw, qx, qy, qz = self.x[6:10]
+        r33 = 1.0 - 2.0 * (qx * qx + qy * qy)
+        return wrench[0] * r33 > self._m * self._g
+
+    def _rest_on_ground(self) -> None:
+        """Hold the vehicle at rest on the ground: level, no motion (friction), yaw kept."""
+        x = self.x
+        x[2] = 0.0
+        x[3] = x[4] = x[5] = 0.0
+        x[10] = x[11] = x[12] = 0.0
+        self.accel_ned_m_s2 = (0.0, 0.0, 0.0)
+
+    def _touch_down(self) -> None:
+        """Contact with the ground: stop on it, level the frame, keep the heading."""
+        _, _, psi = euler_from_quat(self.x[6:10])
+        self.x[6:10] = [math.cos(psi / 2), 0.0, 0.0, math.sin(psi / 2)]
+        self._rest_on_ground()
+        self.on_ground = True
+
+    def _normalise(self) -> None:
+        x = self.x
+        n = math.sqrt(x[6] * x[6] + x[7] * x[7] + x[8] * x[8] + x[9] * x[9])
+        if n > 0.0:
+            x[6] /= n
+            x[7] /= n
+            x[8] /= n
+            x[9] /= n
+
+    # ------------------------------------------------------------------ views
+    def snapshot(self) -> PlantState:
+        """The true state as an immutable :class:`PlantState`."""
+        x = self.x
+        w = self.rotor_speed_rad_s
+        return PlantState(
+            t_s=self.t_s,
+            pos_ned_m=(x[0], x[1], x[2]),
+            vel_ned_m_s=(x[3], x[4], x[5]),
+            quat_wxyz=(x[6], x[7], x[8], x[9]),
+            rate_frd_rad_s=(x[10], x[11], x[12]),
+            rotor_speed_rad_s=(w[0], w[1], w[2], w[3]),
+            accel_ned_m_s2=self.accel_ned_m_s2,
+            on_ground=self.on_ground,
+        )
+
+    def euler_rad(self) -> tuple[float, float, float]:
+        """Current (phi, theta, psi) in rad."""
+        return euler_from_quat(self.x[6:10])
+
+    def specific_force_frd_m_s2(self) -> tuple[float, float, float]:
+        """What an ideal accelerometer reads: ``R^T (a - g)`` in body FRD (m/s^2)."""
+        qw, qx, qy, qz = self.x[6:10]
+        an, ae, ad = self.accel_ned_m_s2
+        ad -= self._g
+        r11 = 1.0 - 2.0 * (qy * qy + qz * qz)
+        r12 = 2.0 * (qx * qy - qw * qz)
+        r13 = 2.0 * (qx * qz + qw * qy)
+        r21 = 2.0 * (qx * qy + qw * qz)
+        r22 = 1.0 - 2.0 * (qx * qx + qz * qz)
+        r23 = 2.0 * (qy * qz - qw * qx)
+        r31 = 2.0 * (qx * qz - qw * qy)
+        r32 = 2.0 * (qy * qz + qw * qx)
+        r33 = 1.0 - 2.0 * (qx * qx + qy * qy)
+        return (r11 * an + r21 * ae + r31 * ad,
+                r12 * an + r22 * ae + r32 * ad,
+                r13 * an + r23 * ae + r33 * ad)
