@@ -1,0 +1,332 @@
+"""Reference trajectories in NED with analytic derivatives (the S1..S5 references of PAPER.md).
+
+Every trajectory is defined on ``[0, duration_s]``; outside it the reference holds the nearest end point with
+zero derivatives (so a controller previewing past the end sees a stop). Each starts ON the trajectory at
+``t = 0``: the t = 0 sample is a point of the path with the path's own velocity, so a vehicle initialised at
+``sample(0)`` has no position jump. Circles are centred on the NED origin (``center_ne_m``) with phase 0 at
+``t = 0``: start at ``(center_n + r, center_e, -altitude)``, moving east (counter-clockwise seen from above in
+a north-east plot, i.e. psi of the velocity increasing). Altitude is positive up: NED ``z = -altitude_m``.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.interpolate import CubicSpline
+
+FloatArray = NDArray[np.float64]
+
+
+class TrajectoryError(ValueError):
+    """A trajectory cannot be built (bad name, bad parameter, bad CSV file)."""
+
+
+@dataclass(frozen=True)
+class Reference:
+    """One reference sample. Vectors are NED, shape (3,)."""
+
+    t_s: float
+    pos_ned_m: FloatArray
+    vel_ned_m_s: FloatArray
+    acc_ned_m_s2: FloatArray
+    yaw_rad: float = 0.0
+    yaw_rate_rad_s: float = 0.0
+    jerk_ned_m_s3: FloatArray | None = None
+
+
+@runtime_checkable
+class Trajectory(Protocol):
+    """A reference known in advance (the LQT feedforward previews it)."""
+
+    @property
+    def duration_s(self) -> float:
+        """Nominal length of the trajectory, s."""
+        ...
+
+    def sample(self, t_s: float) -> Reference:
+        """Reference at time ``t_s`` (s)."""
+        ...
+
+    def sample_derivatives(self, t_s: ArrayLike) -> FloatArray:
+        """Vectorised [pos, vel, acc, jerk] at times ``t_s`` (N,): array (4, N, 3), NED, SI units."""
+        ...
+
+
+class _Base:
+    """Shared clamping logic: subclasses implement ``_derivs`` on times inside [0, duration]."""
+
+    duration_s: float
+    yaw_rad: float = 0.0
+
+    def _derivs(self, t: FloatArray) -> FloatArray:  # (4, N, 3)
+        raise NotImplementedError
+
+    def sample_derivatives(self, t_s: ArrayLike) -> FloatArray:
+        t = np.atleast_1d(np.asarray(t_s, dtype=float))
+        tc = np.clip(t, 0.0, self.duration_s)
+        out = self._derivs(tc)
+        outside = (t < 0.0) | (t > self.duration_s)
+        if outside.any():
+            out[1:, outside, :] = 0.0
+        return out
+
+    def sample(self, t_s: float) -> Reference:
+        d = self.sample_derivatives(np.array([t_s]))[:, 0, :]
+        return Reference(
+            t_s=float(t_s),
+            pos_ned_m=d[0].copy(),
+            vel_ned_m_s=d[1].copy(),
+            acc_ned_m_s2=d[2].copy(),
+            yaw_rad=self.yaw_rad,
+            yaw_rate_rad_s=0.0,
+            jerk_ned_m_s3=d[3].copy(),
+        )
+
+
+@dataclass(frozen=True)
+class HoverTrajectory(_Base):
+    """Hold ``pos_ned_m`` at yaw ``yaw_rad``."""
+
+    pos_ned_m: tuple[float, float, float] = (0.0, 0.0, -1.0)
+    duration_s: float = 15.0
+    yaw_rad: float = 0.0
+
+    def _derivs(self, t: FloatArray) -> FloatArray:
+        out = np.zeros((4, t.size, 3))
+        out[0] = np.asarray(self.pos_ned_m, dtype=float)
+        return out
+
+
+@dataclass(frozen=True)
+class StepTrajectory(_Base):
+    """S1: position step from ``start_ned_m`` to ``end_ned_m`` at ``t_step_s`` (derivatives zero)."""
+
+    start_ned_m: tuple[float, float, float] = (0.0, 0.0, -1.0)
+    end_ned_m: tuple[float, float, float] = (1.0, 1.0, -2.0)
+    t_step_s: float = 1.0
+    duration_s: float = 10.0
+    yaw_rad: float = 0.0
+
+    def _derivs(self, t: FloatArray) -> FloatArray:
+        out = np.zeros((4, t.size, 3))
+        after = t >= self.t_step_s
+        out[0] = np.where(after[:, None], np.asarray(self.end_ned_m), np.asarray(self.start_ned_m))
+        return out
+
+
+@dataclass(frozen=True)
+class CircleTrajectory(_Base):
+    """S2 (circle), S3 (helix, ``climb_rate_m_s`` > 0 climbs), S5 (fast circle).
+
+    pos = (c_n + r cos(w t), c_e + r sin(w t), -(altitude + climb t)), w = 2 pi / period.
+    """
+
+    radius_m: float = 1.0
+    period_s: float = 5.0
+    altitude_m: float = 1.0
+    climb_rate_m_s: float = 0.0
+    duration_s: float = 15.0
+    center_ne_m: tuple[float, float] = (0.0, 0.0)
+    yaw_rad: float = 0.0
+
+    def __post_init__(self) -> None:
+        _require_positive("radius_m", self.radius_m)
+        _require_positive("period_s", self.period_s)
+        _require_positive("duration_s", self.duration_s)
+
+    def _derivs(self, t: FloatArray) -> FloatArray:
+        w = 2.0 * math.pi / self.period_s
+        r = self.radius_m
+        c, s = np.cos(w * t), np.sin(w * t)
+        out = np.zeros((4, t.size, 3))
+        out[0, :, 0] = self.center_ne_m[0] + r * c
+        out[0, :, 1] = self.center_ne_m[1] + r * s
+        out[0, :, 2] = -(self.altitude_m + self.climb_rate_m_s * t)
+        out[1, :, 0], out[1, :, 1], out[1, :, 2] = -r * w * s, r * w * c, -self.climb_rate_m_s
+        out[2, :, 0], out[2, :, 1] = -r * w * w * c, -r * w * w * s
+        out[3, :, 0], out[3, :, 1] = r * w**3 * s, -r * w**3 * c
+        return out
+
+
+@dataclass(frozen=True)
+class FigureEightTrajectory(_Base):
+    """S4: x = A sin(w t), y = (A/2) sin(2 w t), z = -altitude; w = 2 pi / period. Starts at the crossing."""
+
+    amplitude_m: float = 1.0
+    period_s: float = 8.0
+    altitude_m: float = 1.0
+    duration_s: float = 16.0
+    yaw_rad: float = 0.0
+
+    def __post_init__(self) -> None:
+        _require_positive("amplitude_m", self.amplitude_m)
+        _require_positive("period_s", self.period_s)
+
+    def _derivs(self, t: FloatArray) -> FloatArray:
+        w = 2.0 * math.pi / self.period_s
+        a, b = self.amplitude_m, 0.5 * self.amplitude_m
+        s1, c1, s2, c2 = np.sin(w * t), np.cos(w * t), np.sin(2 * w * t), np.cos(2 * w * t)
+        out = np.zeros((4, t.size, 3))
+        out[0, :, 0], out[0, :, 1], out[0, :, 2] = a * s1, b * s2, -self.altitude_m
+        out[1, :, 0], out[1, :, 1] = a * w * c1, 2 * b * w * c2
+        out[2, :, 0], out[2, :, 1] = -a * w * w * s1, -4 * b * w * w * s2
+        out[3, :, 0], out[3, :, 1] = -a * w**3 * c1, -8 * b * w**3 * c2
+        return out
+
+
+@dataclass(frozen=True)
+class CsvTrajectory:
+    """Waypoints from a CSV file with header ``t,x,y,z,yaw`` (s, NED m, rad), any column order.
+
+    Interpolated by a clamped cubic spline (zero velocity at both ends, consistent with the hold outside
+    [t_first, t_last]); velocity, acceleration, jerk and yaw rate are the spline's derivatives. Yaw is unwrapped
+    before interpolation. ``duration_s`` is the last time stamp.
+    """
+
+    path: Path
+    _t: FloatArray = field(repr=False)
+    _pos: CubicSpline = field(repr=False)
+    _yaw: CubicSpline = field(repr=False)
+
+    @classmethod
+    def from_file(cls, path: str | Path) -> CsvTrajectory:
+        """Parse and validate ``path``. Raises TrajectoryError naming the file, line and problem."""
+        p = Path(path)
+        t, xyz, yaw = _read_csv(p)
+        pos_spline = CubicSpline(t, xyz, bc_type="clamped")
+        yaw_spline = CubicSpline(t, yaw, bc_type="clamped")
+        return cls(path=p, _t=t, _pos=pos_spline, _yaw=yaw_spline)
+
+    @property
+    def duration_s(self) -> float:
+        return float(self._t[-1])
+
+    def sample_derivatives(self, t_s: ArrayLike) -> FloatArray:
+        t = np.atleast_1d(np.asarray(t_s, dtype=float))
+        tc = np.clip(t, self._t[0], self._t[-1])
+        out = np.stack([self._pos(tc, nu) for nu in range(4)])
+        outside = (t < self._t[0]) | (t > self._t[-1])
+        if outside.any():
+            out[1:, outside, :] = 0.0
+        return out
+
+    def sample(self, t_s: float) -> Reference:
+        d = self.sample_derivatives(np.array([t_s]))[:, 0, :]
+        inside = self._t[0] <= t_s <= self._t[-1]
+        tc = min(max(t_s, self._t[0]), self._t[-1])
+        return Reference(
+            t_s=float(t_s),
+            pos_ned_m=d[0].copy(),
+            vel_ned_m_s=d[1].copy(),
+            acc_ned_m_s2=d[2].copy(),
+            yaw_rad=float((self._yaw(tc) + math.pi) % (2 * math.pi) - math.pi),
+            yaw_rate_rad_s=float(self._yaw(tc, 1)) if inside else 0.0,
+            jerk_ned_m_s3=d[3].copy(),
+        )
+
+
+_CSV_COLUMNS = ("t", "x", "y", "z", "yaw")
+
+
+def _read_csv(path: Path) -> tuple[FloatArray, FloatArray, FloatArray]:
+    try:
+        with path.open(newline="") as fh:
+            rows = list(csv.reader(fh))
+    except OSError as exc:
+        raise TrajectoryError(f"{path}: cannot read trajectory file ({exc.strerror or exc})") from exc
+    if not rows:
+        raise TrajectoryError(f"{path}:1: empty file, expected header {','.join(_CSV_COLUMNS)}")
+    header = [h.strip().lower() for h in rows[0]]
+    if sorted(header) != sorted(_CSV_COLUMNS):
+        raise TrajectoryError(
+            f"{path}:1: header {','.join(header)!r} must name exactly the columns {','.join(_CSV_COLUMNS)}"
+        )
+    idx = [header.index(c) for c in _CSV_COLUMNS]
+    data: list[list[float]] = []
+    for lineno, row in enumerate(rows[1:], start=2):
+        if not row or all(not c.strip() for c in row):
+            continue
+        if len(row) != len(header):
+            raise TrajectoryError(f"{path}:{lineno}: expected {len(header)} values, found {len(row)}")
+        values = []
+        for col in idx:
+            try:
+                v = float(row[col])
+            except ValueError:
+                raise TrajectoryError(f"{path}:{lineno}: {header[col]} = {row[col]!r} is not a number") from None
+            if not math.isfinite(v):
+                raise TrajectoryError(f"{path}:{lineno}: {header[col]} = {row[col]!r} is not finite")
+            values.append(v)
+        if values[0] < 0.0:
+            raise TrajectoryError(f"{path}:{lineno}: t = {values[0]} must be >= 0")
+        if data and values[0] <= data[-1][0]:
+            raise TrajectoryError(
+                f"{path}:{lineno}: t = {values[0]} is not strictly greater than the previous t = {data[-1][0]}"
+            )
+        data.append(values)
+    if len(data) < 2:
+        raise TrajectoryError(f"{path}: need at least 2 data rows, found {len(data)}")
+    arr = np.asarray(data)
+    return arr[:, 0], arr[:, 1:4], np.unwrap(arr[:, 4])
+
+
+def _require_positive(name: str, value: float) -> None:
+    if not (math.isfinite(value) and value > 0.0):
+        raise TrajectoryError(f"{name} = {value!r}: must be a finite number > 0")
+
+
+def _or(value: float | None, default: float) -> float:
+    return default if value is None else float(value)
+
+
+def make_trajectory(
+    name: str,
+    radius_m: float | None = None,
+    period_s: float | None = None,
+    altitude_m: float | None = None,
+) -> Trajectory:
+    """Build a standard reference by name.
+
+    Args:
+        name: ``S1``/``step``, ``S2``/``circle``, ``S3``/``helix``, ``S4``/``figure8``, ``S5``/``fast_circle``,
+            ``hover``, or a path ending in ``.csv``. Case-insensitive.
+        radius_m: circle radius (S2, S3, S5) or figure-eight x amplitude (S4), m.
+        period_s: period of the circle / figure eight, s.
+        altitude_m: altitude above the NED origin (positive up, z = -altitude), m.
+
+    Raises:
+        TrajectoryError: unknown name or invalid parameter.
+    """
+    key = name.strip().lower()
+    if key.endswith(".csv"):
+        return CsvTrajectory.from_file(name)
+    for label, val in (("radius_m", radius_m), ("period_s", period_s), ("altitude_m", altitude_m)):
+        if val is not None and not math.isfinite(val):
+            raise TrajectoryError(f"{label} = {val!r}: must be finite")
+    alt = 1.0 if altitude_m is None else altitude_m
+    if key in ("s1", "step"):
+        if radius_m is not None or period_s is not None:
+            raise TrajectoryError("step (S1) takes only altitude_m (the start altitude)")
+        return StepTrajectory(start_ned_m=(0.0, 0.0, -alt), end_ned_m=(1.0, 1.0, -alt - 1.0))
+    if key == "hover":
+        return HoverTrajectory(pos_ned_m=(0.0, 0.0, -alt))
+    if key in ("s2", "circle"):
+        return CircleTrajectory(radius_m=_or(radius_m, 1.0), period_s=_or(period_s, 5.0), altitude_m=alt)
+    if key in ("s3", "helix"):
+        return CircleTrajectory(
+            radius_m=_or(radius_m, 1.0), period_s=_or(period_s, 5.0), altitude_m=alt, climb_rate_m_s=0.1
+        )
+    if key in ("s4", "figure8", "figure_eight"):
+        return FigureEightTrajectory(amplitude_m=_or(radius_m, 1.0), period_s=_or(period_s, 8.0), altitude_m=alt)
+    if key in ("s5", "fast_circle"):
+        return CircleTrajectory(radius_m=_or(radius_m, 2.0), period_s=_or(period_s, 4.0), altitude_m=alt)
+    raise TrajectoryError(
+        f"unknown trajectory {name!r}: choose S1/step, S2/circle, S3/helix, S4/figure8, S5/fast_circle, "
+        "hover or a .csv file"
+    )
