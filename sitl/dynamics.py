@@ -119,6 +119,7 @@ class Quadrotor:
         self._mix = self.mixer._m
         self._drag = tuple(airframe.drag.linear_n_s_m)
         self._has_drag = any(c != 0.0 for c in self._drag)
+        self._drag_per_mass = tuple(-c / body.mass_kg for c in self._drag)
         self._tau = rotor.time_constant_s
         self._w_lo, self._w_hi = rotor.speed_min_rad_s, rotor.speed_max_rad_s
         self.on_ground = ground and self.x[2] >= 0.0
@@ -158,22 +159,39 @@ class Quadrotor:
         Returns:
             xdot, shape (13,).
         """
-        _, _, _, vn, ve, vd, qw, qx, qy, qz, p, q, r = x
+        d = self._f(*x[3:13], wrench)
+        return [x[3], x[4], x[5], *d]
+
+    def _f(self, vn: float, ve: float, vd: float, qw: float, qx: float, qy: float, qz: float,
+           p: float, q: float, r: float, wrench: Sequence[float]) -> tuple[float, ...]:
+        """Derivative of (vel, quat, rates), shape (10,): the hot path of :meth:`derivative`."""
         u1, u2, u3, u4, hz = wrench
-        m = self._m
         # Third column of R(q) (body z axis in NED), and thrust acceleration along -z body.
-        r13 = 2.0 * (qx * qz + qw * qy)
-        r23 = 2.0 * (qy * qz - qw * qx)
-        r33 = 1.0 - 2.0 * (qx * qx + qy * qy)
-        a = -u1 / m
-        an = a * r13
-        ae = a * r23
-        ad = a * r33 + self._g
+        a = -u1 / self._m
+        an = a * 2.0 * (qx * qz + qw * qy)
+        ae = a * 2.0 * (qy * qz - qw * qx)
+        ad = a * (1.0 - 2.0 * (qx * qx + qy * qy)) + self._g
         if self._has_drag:
-            an, ae, ad = self._add_drag(an, ae, ad, vn, ve, vd, qw, qx, qy, qz)
+            # Linear body-frame drag: a += R diag(-c/m) R^T v.
+            r11 = 1.0 - 2.0 * (qy * qy + qz * qz)
+            r12 = 2.0 * (qx * qy - qw * qz)
+            r13 = 2.0 * (qx * qz + qw * qy)
+            r21 = 2.0 * (qx * qy + qw * qz)
+            r22 = 1.0 - 2.0 * (qx * qx + qz * qz)
+            r23 = 2.0 * (qy * qz - qw * qx)
+            r31 = 2.0 * (qx * qz - qw * qy)
+            r32 = 2.0 * (qy * qz + qw * qx)
+            r33 = 1.0 - 2.0 * (qx * qx + qy * qy)
+            kx, ky, kz = self._drag_per_mass
+            fx = kx * (r11 * vn + r21 * ve + r31 * vd)
+            fy = ky * (r12 * vn + r22 * ve + r32 * vd)
+            fz = kz * (r13 * vn + r23 * ve + r33 * vd)
+            an += r11 * fx + r12 * fy + r13 * fz
+            ae += r21 * fx + r22 * fy + r23 * fz
+            ad += r31 * fx + r32 * fy + r33 * fz
         ixx, iyy, izz = self._ixx, self._iyy, self._izz
-        return [
-            vn, ve, vd, an, ae, ad,
+        return (
+            an, ae, ad,
             0.5 * (-qx * p - qy * q - qz * r),
             0.5 * (qw * p + qy * r - qz * q),
             0.5 * (qw * q - qx * r + qz * p),
@@ -181,28 +199,7 @@ class Quadrotor:
             ((iyy - izz) * q * r - q * hz + u2) / ixx,
             ((izz - ixx) * p * r + p * hz + u3) / iyy,
             ((ixx - iyy) * p * q + u4) / izz,
-        ]
-
-    def _add_drag(self, an: float, ae: float, ad: float, vn: float, ve: float, vd: float,
-                  qw: float, qx: float, qy: float, qz: float) -> tuple[float, float, float]:
-        """Add linear body-frame drag ``R diag(-c) R^T v / m`` to a world acceleration."""
-        r11 = 1.0 - 2.0 * (qy * qy + qz * qz)
-        r12 = 2.0 * (qx * qy - qw * qz)
-        r13 = 2.0 * (qx * qz + qw * qy)
-        r21 = 2.0 * (qx * qy + qw * qz)
-        r22 = 1.0 - 2.0 * (qx * qx + qz * qz)
-        r23 = 2.0 * (qy * qz - qw * qx)
-        r31 = 2.0 * (qx * qz - qw * qy)
-        r32 = 2.0 * (qy * qz + qw * qx)
-        r33 = 1.0 - 2.0 * (qx * qx + qy * qy)
-        cx, cy, cz = self._drag
-        im = -1.0 / self._m
-        fx = cx * (r11 * vn + r21 * ve + r31 * vd) * im
-        fy = cy * (r12 * vn + r22 * ve + r32 * vd) * im
-        fz = cz * (r13 * vn + r23 * ve + r33 * vd) * im
-        return (an + r11 * fx + r12 * fy + r13 * fz,
-                ae + r21 * fx + r22 * fy + r23 * fz,
-                ad + r31 * fx + r32 * fy + r33 * fz)
+        )
 
     # ------------------------------------------------------------------ stepping
     def command_speeds(self, speeds_rad_s: Sequence[float]) -> None:
@@ -222,11 +219,12 @@ class Quadrotor:
         cmd = self.rotor_cmd_rad_s
         if self._tau > 0.0:
             lh, lf = self._lag_half, self._lag_full
-            w_half = [c + (w - c) * lh for w, c in zip(w0, cmd, strict=True)]
-            w_end = [c + (w - c) * lf for w, c in zip(w0, cmd, strict=True)]
-            u0 = self.wrench(w0)
-            uh = self.wrench(w_half)
-            ue = self.wrench(w_end)
+            c1, c2, c3, c4 = cmd
+            o1, o2, o3, o4 = w0
+            w_half = (c1 + (o1 - c1) * lh, c2 + (o2 - c2) * lh, c3 + (o3 - c3) * lh, c4 + (o4 - c4) * lh)
+            w_end = [c1 + (o1 - c1) * lf, c2 + (o2 - c2) * lf, c3 + (o3 - c3) * lf, c4 + (o4 - c4) * lf]
+            wr = self.wrench
+            u0, uh, ue = wr(w0), wr(w_half), wr(w_end)
         else:
             w_end = list(cmd)
             u0 = uh = ue = self.wrench(w_end)
@@ -238,20 +236,39 @@ class Quadrotor:
             return
         self.on_ground = False
 
-        f = self.derivative
-        k1 = f(x, u0)
+        # RK4 on the 10 states that feed the derivative (vel, quat, rates); position integrates the stage
+        # velocities. Unrolled over plain floats: this is the simulator's hot path.
+        f = self._f
+        pn, pe, pd, vn, ve, vd, qw, qx, qy, qz, p, q, r = x
         h2 = 0.5 * h
-        k2 = f([xi + h2 * ki for xi, ki in zip(x, k1, strict=True)], uh)
-        k3 = f([xi + h2 * ki for xi, ki in zip(x, k2, strict=True)], uh)
-        k4 = f([xi + h * ki for xi, ki in zip(x, k3, strict=True)], ue)
+        a1 = f(vn, ve, vd, qw, qx, qy, qz, p, q, r, u0)
+        s2 = (vn + h2 * a1[0], ve + h2 * a1[1], vd + h2 * a1[2], qw + h2 * a1[3], qx + h2 * a1[4],
+              qy + h2 * a1[5], qz + h2 * a1[6], p + h2 * a1[7], q + h2 * a1[8], r + h2 * a1[9])
+        a2 = f(*s2, uh)
+        s3 = (vn + h2 * a2[0], ve + h2 * a2[1], vd + h2 * a2[2], qw + h2 * a2[3], qx + h2 * a2[4],
+              qy + h2 * a2[5], qz + h2 * a2[6], p + h2 * a2[7], q + h2 * a2[8], r + h2 * a2[9])
+        a3 = f(*s3, uh)
+        s4 = (vn + h * a3[0], ve + h * a3[1], vd + h * a3[2], qw + h * a3[3], qx + h * a3[4],
+              qy + h * a3[5], qz + h * a3[6], p + h * a3[7], q + h * a3[8], r + h * a3[9])
+        a4 = f(*s4, ue)
         h6 = h / 6.0
-        self.x = [xi + h6 * (a + 2.0 * (b + c) + d)
-                  for xi, a, b, c, d in zip(x, k1, k2, k3, k4, strict=True)]
-        self.accel_ned_m_s2 = (
-            (k1[3] + 2.0 * (k2[3] + k3[3]) + k4[3]) / 6.0,
-            (k1[4] + 2.0 * (k2[4] + k3[4]) + k4[4]) / 6.0,
-            (k1[5] + 2.0 * (k2[5] + k3[5]) + k4[5]) / 6.0,
-        )
+        an = (a1[0] + 2.0 * (a2[0] + a3[0]) + a4[0]) / 6.0
+        ae = (a1[1] + 2.0 * (a2[1] + a3[1]) + a4[1]) / 6.0
+        ad = (a1[2] + 2.0 * (a2[2] + a3[2]) + a4[2]) / 6.0
+        self.x = [
+            pn + h6 * (vn + 2.0 * (s2[0] + s3[0]) + s4[0]),
+            pe + h6 * (ve + 2.0 * (s2[1] + s3[1]) + s4[1]),
+            pd + h6 * (vd + 2.0 * (s2[2] + s3[2]) + s4[2]),
+            vn + h * an, ve + h * ae, vd + h * ad,
+            qw + h6 * (a1[3] + 2.0 * (a2[3] + a3[3]) + a4[3]),
+            qx + h6 * (a1[4] + 2.0 * (a2[4] + a3[4]) + a4[4]),
+            qy + h6 * (a1[5] + 2.0 * (a2[5] + a3[5]) + a4[5]),
+            qz + h6 * (a1[6] + 2.0 * (a2[6] + a3[6]) + a4[6]),
+            p + h6 * (a1[7] + 2.0 * (a2[7] + a3[7]) + a4[7]),
+            q + h6 * (a1[8] + 2.0 * (a2[8] + a3[8]) + a4[8]),
+            r + h6 * (a1[9] + 2.0 * (a2[9] + a3[9]) + a4[9]),
+        ]
+        self.accel_ned_m_s2 = (an, ae, ad)
         self._normalise()
         self.rotor_speed_rad_s = w_end
         self.t_s += h
