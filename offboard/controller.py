@@ -1,0 +1,174 @@
+"""Controller contract and the NLQT (translation) + LQT (attitude) controller wrapper.
+
+The wrapper validates its inputs, clamps dt and fails safe: it never raises inside the loop. A non-finite
+estimate or reference gives a level hover-thrust command with ``fallback=True``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from offboard.config import OffboardConfig, load_config
+from offboard.frames import euler_to_quat
+from offboard.lqt import AttitudeLqt, mixing_matrix, rotor_momentum_z, rotor_speeds_from_wrench
+from offboard.nlqt import NlqtTranslation
+from offboard.trajectories import Trajectory
+
+FloatArray = NDArray[np.float64]
+logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """Vehicle state as the controller sees it. All (3,): NED m, NED m/s, ZYX [phi, theta, psi] rad, FRD rad/s."""
+
+    pos_ned_m: FloatArray
+    vel_ned_m_s: FloatArray
+    euler_rad: FloatArray
+    rate_frd_rad_s: FloatArray
+
+    def is_finite(self) -> bool:
+        """True if every component is a finite number and every vector has shape (3,)."""
+        vecs = (self.pos_ned_m, self.vel_ned_m_s, self.euler_rad, self.rate_frd_rad_s)
+        try:
+            return all(np.shape(v) == (3,) and bool(np.all(np.isfinite(v))) for v in vecs)
+        except TypeError:
+            return False
+
+
+@dataclass(frozen=True)
+class Command:
+    """Controller output.
+
+    For the torque path: ``thrust_n`` (U1, N, after rotor-limit clamping) and ``torque_frd_n_m`` (U2, U3, U4 N m).
+    For the attitude-output path (SET_ATTITUDE_TARGET): ``attitude_d_wxyz`` (4,), ``euler_d_rad`` (3,),
+    ``rate_d_frd_rad_s`` (3,) and ``thrust_n``.
+    """
+
+    t_s: float
+    thrust_n: float
+    torque_frd_n_m: FloatArray
+    attitude_d_wxyz: FloatArray
+    euler_d_rad: FloatArray
+    rate_d_frd_rad_s: FloatArray
+    saturated: bool = False  # rotor speeds (hence U1..U4) clamped to the design model's limits
+    tilt_clamped: bool = False  # desired acceleration exceeded the tilt / vertical-thrust limits
+    fallback: bool = False  # invalid input: safe hover-ish command
+    dt_s: float = 0.0  # step used (clamped), s
+
+    @property
+    def u(self) -> FloatArray:
+        """[U1, U2, U3, U4] (4,) as fed to the EKF process model."""
+        return np.array([self.thrust_n, *self.torque_frd_n_m])
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """Every controller maps (time, estimate, reference) to a command."""
+
+    def update(self, t_s: float, estimate: Estimate, reference_trajectory: Trajectory) -> Command:
+        """One control step at time t_s (s)."""
+        ...
+
+
+class NlqtController:
+    """Translational NLQT (offboard.nlqt) + attitude LQT (offboard.lqt), with input validation.
+
+    Args:
+        config: offboard configuration; the packaged defaults if None.
+    """
+
+    def __init__(self, config: OffboardConfig | None = None) -> None:
+        self.config = config if config is not None else load_config()
+        dm = self.config.design_model
+        self._nlqt = NlqtTranslation(self.config)
+        self._att = AttitudeLqt(self.config)
+        self._inv_mix = np.linalg.inv(mixing_matrix(dm.arm_length_m, dm.thrust_coeff_n_s2, dm.drag_coeff_n_m_s2))
+        self._mix = mixing_matrix(dm.arm_length_m, dm.thrust_coeff_n_s2, dm.drag_coeff_n_m_s2)
+        self._t_prev: float | None = None
+        self._h_z = 0.0
+        self._yaw_hold = 0.0
+
+    def reset(self) -> None:
+        """Forget the previous step (time, rotor momentum)."""
+        self._t_prev = None
+        self._h_z = 0.0
+
+    def _fallback(self, t_s: float, dt: float) -> Command:
+        dm = self.config.design_model
+        eul = np.array([0.0, 0.0, self._yaw_hold])
+        return Command(
+            t_s=t_s,
+            thrust_n=dm.mass_kg * dm.gravity_m_s2,
+            torque_frd_n_m=np.zeros(3),
+            attitude_d_wxyz=euler_to_quat(eul),
+            euler_d_rad=eul,
+            rate_d_frd_rad_s=np.zeros(3),
+            fallback=True,
+            dt_s=dt,
+        )
+
+    def update(self, t_s: float, estimate: Estimate, reference_trajectory: Trajectory) -> Command:
+        """One step. Never raises for bad numbers: returns a fallback command instead (logged)."""
+        t_s = float(t_s) if isinstance(t_s, int | float) else math.nan
+        if not math.isfinite(t_s):
+            logger.warning("controller: non-finite time %r, fallback command", t_s)
+            return self._fallback(0.0 if self._t_prev is None else self._t_prev, 0.0)
+        if self._t_prev is None or t_s < self._t_prev:
+            dt = 0.0
+        else:
+            dt = min(t_s - self._t_prev, self.config.controller.dt_max_s)
+        self._t_prev = t_s
+        if not (isinstance(estimate, Estimate) and estimate.is_finite()):
+            logger.warning("controller: invalid estimate at t=%.3f s, fallback command", t_s)
+            return self._fallback(t_s, dt)
+        try:
+            ref = reference_trajectory.sample(t_s)
+            out = self._nlqt.update(
+                t_s,
+                estimate.pos_ned_m,
+                estimate.vel_ned_m_s,
+                estimate.euler_rad,
+                reference_trajectory,
+                ref.yaw_rad,
+                ref.yaw_rate_rad_s,
+            )
+        except (ValueError, ArithmeticError) as exc:
+            logger.warning("controller: reference/NLQT failed at t=%.3f s (%s), fallback command", t_s, exc)
+            return self._fallback(t_s, dt)
+        if not (math.isfinite(out.thrust_n) and np.all(np.isfinite(out.euler_acc_d_rad_s2))):
+            logger.warning("controller: non-finite NLQT output at t=%.3f s, fallback command", t_s)
+            return self._fallback(t_s, dt)
+        self._yaw_hold = float(out.euler_d_rad[2])
+        torque, w_d = self._att.torque(
+            estimate.euler_rad,
+            estimate.rate_frd_rad_s,
+            out.euler_d_rad,
+            out.euler_rate_d_rad_s,
+            out.euler_acc_d_rad_s2,
+            self._h_z,
+        )
+        om, saturated = rotor_speeds_from_wrench(out.thrust_n, torque, self.config.design_model, self._inv_mix)
+        if saturated:
+            wrench = self._mix @ (om * om)
+            thrust, torque = float(wrench[0]), wrench[1:]
+        else:
+            thrust = out.thrust_n
+        self._h_z = rotor_momentum_z(om, self.config.design_model.rotor_inertia_kg_m2)
+        return Command(
+            t_s=t_s,
+            thrust_n=thrust,
+            torque_frd_n_m=np.asarray(torque, dtype=float),
+            attitude_d_wxyz=euler_to_quat(out.euler_d_rad),
+            euler_d_rad=out.euler_d_rad,
+            rate_d_frd_rad_s=w_d,
+            saturated=saturated,
+            tilt_clamped=out.clamped,
+            dt_s=dt,
+        )

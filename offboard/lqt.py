@@ -1,0 +1,165 @@
+"""Rotational LQT (attitude) and the rotor mixing of the design model.
+
+The paper's rotational LQT (eqs 28-30: A = 0, B = diag(1/I), C = I on p, q, r) is only a rate P-controller.
+Here each axis is closed on [angle, rate] as a double integrator with b = 1/I (same closed-form ARE as the
+translational NLQT, :func:`offboard.nlqt.lqt_gain_2x2`): ``K = [sqrt(q/r), sqrt(2 I sqrt(q/r))]``,
+``wn = sqrt(sqrt(q/r)/I)``, zeta = 0.707. Output: body torques U2, U3, U4 (N m, FRD).
+
+Rotor spin table (one place; PAPER.md Fig. 1 reading): rotors 1 front (+x), 2 right (+y), 3 rear, 4 left;
+1 and 3 spin clockwise seen from above, i.e. their angular velocity points down = +z FRD; 2 and 4 anticlockwise
+(-z). Rotor angular momentum ``h_z = Jr sum_i s_i Om_i = Jr (Om1 + Om3 - Om2 - Om4)``. Euler's equation with
+the rotors: ``I w' = tau - w x (I w) - w x (0, 0, h_z)``::
+
+    p' = ((Iyy - Izz) q r - q h_z + U2)/Ixx
+    q' = ((Izz - Ixx) p r + p h_z + U3)/Iyy
+    r' = ((Ixx - Iyy) p q + U4)/Izz
+
+With the paper's residual ``Om = Om2 + Om4 - Om1 - Om3 = -h_z/Jr`` this is ``p' = ... + (Jr/Ixx) q Om``: the
+opposite sign to the paper's eq 29 and to PAPER.md's transcription (which follow Bresciani's z-up frame). With
+the paper's Jr = 1.125e-7 kg m^2 the term is ~1e-6 of the control torque either way.
+Reaction (drag) torque on the body is opposite to each rotor's spin: ``U4 = d sum_i (-s_i) Om_i^2``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from offboard.config import DesignModel, OffboardConfig
+from offboard.frames import euler_rates_to_body_rates, wrap_pi
+from offboard.nlqt import lqt_gain_2x2
+
+FloatArray = NDArray[np.float64]
+
+#: +1: spins clockwise seen from above (angular velocity +z FRD); rotors 1 front, 2 right, 3 rear, 4 left.
+SPIN_DIRECTION: tuple[int, int, int, int] = (+1, -1, +1, -1)
+#: rotor positions in the body frame (FRD), unit arm length: front, right, rear, left.
+ROTOR_POSITION_FRD: tuple[tuple[float, float], ...] = ((1.0, 0.0), (0.0, 1.0), (-1.0, 0.0), (0.0, -1.0))
+
+
+def mixing_matrix(arm_length_m: float, thrust_coeff: float, drag_coeff: float) -> FloatArray:
+    """M (4, 4) with [U1, U2, U3, U4] = M @ Om^2, built from the spin table and the rotor positions.
+
+    Thrust T_i = b Om_i^2 along -z_body at r_i = l (x_i, y_i, 0): tau = r_i x (0, 0, -T_i) = l (-y_i T_i, x_i T_i, 0). Drag: -s_i d Om_i^2 about z. This gives PAPER.md's
+    U2 = l b (Om4^2 - Om2^2), U3 = l b (Om1^2 - Om3^2), U4 = d (Om2^2 + Om4^2 - Om1^2 - Om3^2).
+    """
+    M = np.zeros((4, 4))
+    for i, ((x, y), s) in enumerate(zip(ROTOR_POSITION_FRD, SPIN_DIRECTION, strict=True)):
+        M[0, i] = thrust_coeff
+        M[1, i] = -y * arm_length_m * thrust_coeff
+        M[2, i] = x * arm_length_m * thrust_coeff
+        M[3, i] = -s * drag_coeff
+    return M
+
+
+def rotor_speeds_from_wrench(
+    thrust_n: float, torque_frd_n_m: FloatArray, dm: DesignModel, inv_mix: FloatArray | None = None
+) -> tuple[FloatArray, bool]:
+    """Inverse mixing: rotor speeds (4,) rad/s and a saturation flag (any Om_i^2 clamped to its limits).
+
+    ``inv_mix`` (4, 4): optional precomputed inverse of :func:`mixing_matrix` (saves ~5 us).
+    """
+    if inv_mix is None:
+        inv_mix = np.linalg.inv(mixing_matrix(dm.arm_length_m, dm.thrust_coeff_n_s2, dm.drag_coeff_n_m_s2))
+    w2 = inv_mix @ np.array([thrust_n, *torque_frd_n_m])
+    lo, hi = dm.rotor_speed_min_rad_s**2, dm.rotor_speed_max_rad_s**2
+    saturated = bool(np.any(w2 < lo) or np.any(w2 > hi))
+    return np.sqrt(np.clip(w2, lo, hi)), saturated
+
+
+def rotor_momentum_z(rotor_speed_rad_s: FloatArray, rotor_inertia_kg_m2: float) -> float:
+    """h_z = Jr sum_i s_i Om_i (kg m^2/s, FRD z) from the spin table."""
+    return rotor_inertia_kg_m2 * float(np.dot(SPIN_DIRECTION, rotor_speed_rad_s))
+
+
+def body_angular_acceleration(
+    rate_frd_rad_s: FloatArray, torque_frd_n_m: FloatArray, h_z: float, inertia_kg_m2: tuple[float, float, float]
+) -> FloatArray:
+    """Euler's equation with rotor momentum (module docstring): [p', q', r'] in rad/s^2."""
+    p, q, r = (float(v) for v in rate_frd_rad_s)
+    ixx, iyy, izz = inertia_kg_m2
+    return np.array(
+        [
+            ((iyy - izz) * q * r - q * h_z + torque_frd_n_m[0]) / ixx,
+            ((izz - ixx) * p * r + p * h_z + torque_frd_n_m[1]) / iyy,
+            ((ixx - iyy) * p * q + torque_frd_n_m[2]) / izz,
+        ]
+    )
+
+
+class AttitudeLqt:
+    """Per-axis attitude LQT on [angle, rate] (pure core).
+
+    ``tau = K1 (W e_eta) + K2 (w_d - w) + I w'_d + w x (I w + h)``, with e_eta the wrapped Euler-angle error,
+    W the Euler-rate -> body-rate map at the current attitude, w_d / w'_d the desired body rate / angular
+    acceleration from the desired Euler angles and their derivatives. The last two terms are the optional
+    feedforwards ([attitude_lqt] feedforward_accel, feedforward_gyro). With both on, the closed-loop error obeys
+    ``I e'' + K2 e' + K1 e = 0`` per axis.
+    """
+
+    def __init__(self, config: OffboardConfig) -> None:
+        dm, a = config.design_model, config.attitude_lqt
+        self._inertia = np.array(dm.inertia_kg_m2)
+        gains = [
+            lqt_gain_2x2(q, r, 1.0 / i)
+            for q, r, i in ((a.q_roll, a.r_roll, dm.ixx_kg_m2), (a.q_pitch, a.r_pitch, dm.iyy_kg_m2),
+                            (a.q_yaw, a.r_yaw, dm.izz_kg_m2))
+        ]
+        self.k_angle_n_m_rad = np.array([g[0] for g in gains])
+        self.k_rate_n_m_s_rad = np.array([g[1] for g in gains])
+        self._ff_gyro = a.feedforward_gyro
+        self._ff_accel = a.feedforward_accel
+
+    def torque(
+        self,
+        euler_rad: FloatArray,
+        rate_frd_rad_s: FloatArray,
+        euler_d_rad: FloatArray,
+        euler_rate_d_rad_s: FloatArray,
+        euler_acc_d_rad_s2: FloatArray,
+        h_z: float = 0.0,
+    ) -> tuple[FloatArray, FloatArray]:
+        """Body torques [U2, U3, U4] (N m) and the desired body rate (rad/s), both (3,).
+
+        Args:
+            euler_rad, rate_frd_rad_s: estimated attitude [phi, theta, psi] and body rates [p, q, r].
+            euler_d_rad, euler_rate_d_rad_s, euler_acc_d_rad_s2: desired Euler angles and derivatives.
+            h_z: rotor angular momentum along body z (kg m^2/s), for the gyroscopic feedforward.
+        """
+        e = np.asarray(euler_d_rad, dtype=float) - euler_rad
+        e[2] = wrap_pi(float(e[2]))
+        e_body = euler_rates_to_body_rates(euler_rad, e)
+        w = np.asarray(rate_frd_rad_s, dtype=float)
+        if self._ff_accel:
+            w_d = euler_rates_to_body_rates(euler_d_rad, euler_rate_d_rad_s)
+            # w'_d = W(eta_d) eta''_d + W'(eta_d, eta'_d) eta'_d, via a central difference along the path
+            h = 1e-4
+            eta_p = np.asarray(euler_d_rad) + h * np.asarray(euler_rate_d_rad_s)
+            eta_m = np.asarray(euler_d_rad) - h * np.asarray(euler_rate_d_rad_s)
+            r_p = np.asarray(euler_rate_d_rad_s) + h * np.asarray(euler_acc_d_rad_s2)
+            r_m = np.asarray(euler_rate_d_rad_s) - h * np.asarray(euler_acc_d_rad_s2)
+            wdot_d = (euler_rates_to_body_rates(eta_p, r_p) - euler_rates_to_body_rates(eta_m, r_m)) / (2 * h)
+        else:
+            w_d = np.zeros(3)
+            wdot_d = np.zeros(3)
+        tau = self.k_angle_n_m_rad * e_body + self.k_rate_n_m_s_rad * (w_d - w) + self._inertia * wdot_d
+        if self._ff_gyro:
+            Iw = self._inertia * w
+            tau += np.cross(w, Iw + np.array([0.0, 0.0, h_z]))
+        return tau, w_d
+
+
+def yaw_error_rad(psi_d_rad: float, psi_rad: float) -> float:
+    """Yaw error wrapped to [-pi, pi), rad."""
+    return float(wrap_pi(psi_d_rad - psi_rad))
+
+
+__all__ = [
+    "SPIN_DIRECTION",
+    "AttitudeLqt",
+    "body_angular_acceleration",
+    "mixing_matrix",
+    "rotor_momentum_z",
+    "rotor_speeds_from_wrench",
+    "yaw_error_rad",
+]

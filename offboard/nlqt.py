@@ -1,0 +1,287 @@
+"""Translational NLQT (Nur et al. 2017, eqs 7-27, corrected reading in docs/PAPER.md) and thrust inversion.
+
+Per axis the paper uses a linear-quadratic tracker on x_i = [position, velocity] (eqs 23-24):
+``A = [[0, 1], [0, 0]]``, ``B = [0, b_i]``, ``C = [1, 0]``, cost eq 9 with weights q (output error) and r (input).
+
+* Gain (eqs 19-20, steady-state Riccati, solved in closed form because it is 2x2):
+  ``s12 = sqrt(q r)/|b|``, ``s22 = sqrt(2 r s12)/|b|``, ``s11 = (b^2/r) s12 s22``, ``K = R^-1 B^T S``.
+  "Nonlinear" (eq 25): b_i depends on the state, so K is re-evaluated every step at the current estimate
+  (state-dependent-Riccati reading).
+* Feedforward (eq 21, ``-v' = (A - B K)^T v + C^T Q r``) integrated backward over a receding horizon T over the
+  known future reference, and the control law eq 22, ``u = -K x + R^-1 B^T v``. With ``A_cl = A - B K`` frozen over
+  the horizon the solution is ``v(t) = int_0^T e^{A_cl^T tau} C^T Q r(t + tau) dtau + e^{A_cl^T T} v_T``; the
+  terminal value v_T is the steady-state v of a reference frozen at r(t+T), ``v_T = -A_cl^{-T} C^T Q r(t+T)``
+  (exact for a reference that is constant beyond the horizon, eq 17's role). The reference is represented on the
+  horizon by cubic Hermite pieces (positions and velocities at N+1 nodes), so
+  ``R^-1 B^T v = sum_j alpha_j r_j + beta_j rdot_j``: a FIR filter whose weights are precomputed once.
+
+Consistent realisation of the paper's eqs 25-27 (the paper double-counts U1/m: eq 25 puts U1/m in b_x, b_y and
+eqs 26-27 divide by U1/m again). Chosen here (PAPER.md's recommendation):
+* x, y: the LQT input is the desired NED acceleration (b = 1): K constant, weights precomputed once.
+* z: the LQT input is the thrust U1 with the state-dependent ``b_z = -cos(phi) cos(theta)/m`` (NED: thrust
+  accelerates up, i.e. -z), gravity as feedforward ``U1_g = m g/(cos(phi) cos(theta))``. K_z changes with b_z; the
+  z feedforward weights depend only on |b_z| and are precomputed on a grid of |b_z| and interpolated linearly
+  (b_z moves slowly; the DC gain of every grid filter is exactly k1, so a constant reference is exact). The
+  resulting desired vertical acceleration is ``a_z = b_z dU1``.
+* Desired roll/pitch and the final U1 come from the exact inversion of the plant translational equations
+  (replacing eqs 26-27), valid for any yaw; see :func:`invert_thrust_attitude`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from offboard.config import OffboardConfig
+from offboard.trajectories import Trajectory
+
+FloatArray = NDArray[np.float64]
+
+_GAUSS_POINTS = 8
+
+
+def riccati_2x2(q: float, r: float, b: float) -> FloatArray:
+    """Closed-form stabilising solution S (2, 2) of the ARE for A = [[0,1],[0,0]], B = [0,b], C = [1,0].
+
+    Args:
+        q: output-error weight (> 0). r: input weight (> 0). b: input gain (!= 0).
+    """
+    ab = abs(b)
+    s12 = math.sqrt(q * r) / ab
+    s22 = math.sqrt(2.0 * r * s12) / ab
+    s11 = (b * b / r) * s12 * s22
+    return np.array([[s11, s12], [s12, s22]])
+
+
+def lqt_gain_2x2(q: float, r: float, b: float) -> tuple[float, float]:
+    """K = R^-1 B^T S = sgn(b) [sqrt(q/r), sqrt(2 sqrt(q/r)/|b|)] (eq 20). Closed loop wn^4 = b^2 q/r, zeta 0.707."""
+    k1 = math.sqrt(q / r)
+    return math.copysign(k1, b), math.copysign(math.sqrt(2.0 * k1 / abs(b)), b)
+
+
+def _closed_loop(q: float, r: float, b: float) -> FloatArray:
+    k1, k2 = lqt_gain_2x2(q, r, b)
+    return np.array([[0.0, 1.0], [-b * k1, -b * k2]])
+
+
+def _expm_t_batch(M: FloatArray, taus: FloatArray) -> FloatArray:
+    """e^{M tau} for a diagonalisable 2x2 M and many tau: (len(taus), 2, 2)."""
+    lam, V = np.linalg.eig(M)
+    Vi = np.linalg.inv(V)
+    E = np.exp(np.outer(taus, lam))  # (n, 2)
+    return np.real(np.einsum("ij,nj,jk->nik", V, E, Vi))
+
+
+def feedforward_weights(
+    q: float, r: float, b: float, horizon_s: float, nodes: int
+) -> tuple[FloatArray, FloatArray]:
+    """FIR weights of the eq-21 feedforward ``R^-1 B^T v(t) = sum_j alpha_j r(t+tau_j) + beta_j rdot(t+tau_j)``.
+
+    ``tau_j = j horizon_s/nodes``, j = 0..nodes. The terminal term (steady-state v at r(t+T)) is folded into
+    alpha_nodes. Returns alpha (nodes+1,) in input units per metre and beta (nodes+1,) per (m/s).
+    """
+    Acl = _closed_loop(q, r, b)
+    h = horizon_s / nodes
+    xg, wg = np.polynomial.legendre.leggauss(_GAUSS_POINTS)
+    s = 0.5 * (xg + 1.0)  # on [0, 1]
+    ws = 0.5 * wg * h
+    taus = (np.arange(nodes)[:, None] * h + s[None, :] * h).ravel()
+    Phi = _expm_t_batch(Acl.T, taus)
+    g = (b / r) * q * Phi[:, 1, 0]  # e2^T e^{Acl^T tau} [q, 0]^T (b/r)
+    g = g.reshape(nodes, _GAUSS_POINTS) * ws[None, :]
+    h00, h10 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s
+    h01, h11 = -2 * s**3 + 3 * s**2, s**3 - s**2
+    alpha = np.zeros(nodes + 1)
+    beta = np.zeros(nodes + 1)
+    alpha[:-1] += g @ h00
+    alpha[1:] += g @ h01
+    beta[:-1] += h * (g @ h10)
+    beta[1:] += h * (g @ h11)
+    PhiT = _expm_t_batch(Acl.T, np.array([horizon_s]))[0]
+    vT_per_r = -np.linalg.solve(Acl.T, np.array([q, 0.0]))
+    alpha[-1] += (b / r) * (PhiT @ vT_per_r)[1]
+    return alpha, beta
+
+
+@dataclass(frozen=True)
+class Inversion:
+    """Result of :func:`invert_thrust_attitude`."""
+
+    thrust_n: float
+    phi_rad: float
+    theta_rad: float
+    clamped: bool
+
+
+def invert_thrust_attitude(
+    acc_ned_m_s2: FloatArray | tuple[float, float, float],
+    yaw_rad: float,
+    mass_kg: float,
+    gravity_m_s2: float,
+    tilt_max_rad: float,
+    min_vertical_accel_m_s2: float,
+) -> Inversion:
+    """Exact thrust/attitude for a desired NED acceleration (replaces the paper's eqs 26-27).
+
+    Plant (NED): ``m a = [0, 0, m g] + R [0, 0, -U1]``, i.e. ``a = g e3 - (U1/m) R e3``. With
+    ``t = [-a_x, -a_y, g - a_z]`` this requires ``R e3 = t/|t|`` and ``U1 = m |t|``. Undoing the yaw,
+    ``Rz(-psi) t/|t| = [s_theta c_phi, -s_phi, c_theta c_phi]``, hence (PAPER.md's formula, checked here and in
+    the round-trip test)::
+
+        phi   = asin((c_psi a_y - s_psi a_x)/|t|)
+        theta = atan2(-(c_psi a_x + s_psi a_y), g - a_z)
+
+    ``g - a_z`` is floored at ``min_vertical_accel_m_s2`` and the tilt of t limited to ``tilt_max_rad`` by shrinking
+    its horizontal part (``clamped`` reports either).
+    """
+    ax, ay, az = float(acc_ned_m_s2[0]), float(acc_ned_m_s2[1]), float(acc_ned_m_s2[2])
+    tx, ty, tz = -ax, -ay, gravity_m_s2 - az
+    clamped = False
+    if not tz >= min_vertical_accel_m_s2:
+        tz = min_vertical_accel_m_s2
+        clamped = True
+    th = math.hypot(tx, ty)
+    th_max = tz * math.tan(tilt_max_rad)
+    if th > th_max:
+        tx, ty = tx * th_max / th, ty * th_max / th
+        clamped = True
+    norm = math.sqrt(tx * tx + ty * ty + tz * tz)
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    phi = math.asin(max(-1.0, min(1.0, (s * tx - c * ty) / norm)))
+    theta = math.atan2(c * tx + s * ty, tz)
+    return Inversion(mass_kg * norm, phi, theta, clamped)
+
+
+@dataclass(frozen=True)
+class NlqtOutput:
+    """One NLQT step. Euler angles ZYX [phi, theta, psi]."""
+
+    acc_cmd_ned_m_s2: FloatArray  # (3,) desired acceleration (after the LQT, before clamping)
+    thrust_n: float  # U1 from the inversion, N (not yet saturated to the rotor limits)
+    euler_d_rad: FloatArray  # (3,) desired attitude
+    euler_rate_d_rad_s: FloatArray  # (3,) its time derivative (feedforward for the attitude LQT)
+    euler_acc_d_rad_s2: FloatArray  # (3,) its second derivative
+    b_z: float  # state-dependent z input gain used this step, 1/kg
+    clamped: bool  # tilt or vertical-thrust clamp active
+
+
+class NlqtTranslation:
+    """Translational NLQT with receding-horizon feedforward and exact attitude inversion (pure core).
+
+    Args:
+        config: offboard configuration (design model + [nlqt] weights).
+    """
+
+    def __init__(self, config: OffboardConfig) -> None:
+        dm, nl = config.design_model, config.nlqt
+        self._m, self._g = dm.mass_kg, dm.gravity_m_s2
+        self._tilt_max = math.radians(nl.tilt_max_deg)
+        self._min_vert = nl.min_vertical_accel_m_s2
+        self._qz, self._rz = nl.q_z, nl.r_z
+        self._kx = lqt_gain_2x2(nl.q_x, nl.r_x, 1.0)
+        self._ky = lqt_gain_2x2(nl.q_y, nl.r_y, 1.0)
+        self._taus = np.linspace(0.0, nl.horizon_s, nl.horizon_nodes + 1)
+        ax, bx = feedforward_weights(nl.q_x, nl.r_x, 1.0, nl.horizon_s, nl.horizon_nodes)
+        ay, by = feedforward_weights(nl.q_y, nl.r_y, 1.0, nl.horizon_s, nl.horizon_nodes)
+        self._w_xy = np.stack([ax, bx, ay, by])
+        # z: weights for |b_z| on a grid (sign applied at run time), from cos(2 tilt_max)/m to 1/m.
+        cos_lo = math.cos(min(2.0 * self._tilt_max, math.radians(85.0)))
+        self._bz_grid = np.linspace(cos_lo / self._m, 1.0 / self._m, nl.z_gain_grid_points)
+        wz = [feedforward_weights(nl.q_z, nl.r_z, bz, nl.horizon_s, nl.horizon_nodes) for bz in self._bz_grid]
+        self._wz_alpha = np.stack([w[0] for w in wz])
+        self._wz_beta = np.stack([w[1] for w in wz])
+
+    @property
+    def horizon_times_s(self) -> FloatArray:
+        """Horizon node offsets tau_j (N+1,), s."""
+        return self._taus.copy()
+
+    def _z_weights(self, abs_b: float) -> tuple[FloatArray, FloatArray]:
+        grid = self._bz_grid
+        x = min(max(abs_b, grid[0]), grid[-1])
+        f = (x - grid[0]) / (grid[-1] - grid[0]) * (grid.size - 1)
+        i = min(int(f), grid.size - 2)
+        w = f - i
+        return (
+            (1.0 - w) * self._wz_alpha[i] + w * self._wz_alpha[i + 1],
+            (1.0 - w) * self._wz_beta[i] + w * self._wz_beta[i + 1],
+        )
+
+    def feedforward(self, t_s: float, trajectory: Trajectory, abs_bz: float) -> FloatArray:
+        """``R^-1 B^T v`` and its first two time derivatives per axis: array (3 derivative orders, 3 axes).
+
+        Axis z is for |b_z| = ``abs_bz`` (multiply by sgn(b_z)). Units: x, y in m/s^2 (/s, /s^2); z in N.
+        """
+        D = trajectory.sample_derivatives(t_s + self._taus)  # (4, N+1, 3)
+        az, bz = self._z_weights(abs_bz)
+        W = np.vstack([self._w_xy, az, bz])  # (6, N+1)
+        out = (W @ D.transpose(1, 0, 2).reshape(D.shape[1], 12)).reshape(6, 4, 3)
+        ff = np.empty((3, 3))
+        for axis, row in ((0, 0), (1, 2), (2, 4)):
+            ff[:, axis] = out[row, 0:3, axis] + out[row + 1, 1:4, axis]
+        return ff
+
+    def update(
+        self,
+        t_s: float,
+        pos_ned_m: FloatArray,
+        vel_ned_m_s: FloatArray,
+        euler_rad: FloatArray,
+        trajectory: Trajectory,
+        yaw_d_rad: float,
+        yaw_rate_d_rad_s: float = 0.0,
+    ) -> NlqtOutput:
+        """One control step (eq 22 per axis, then inversion).
+
+        Args:
+            t_s: time, s. pos_ned_m, vel_ned_m_s: estimate (3,). euler_rad: estimated [phi, theta, psi] (3,).
+            trajectory: the known reference. yaw_d_rad, yaw_rate_d_rad_s: desired yaw (rad) and rate (rad/s).
+        """
+        phi, theta = float(euler_rad[0]), float(euler_rad[1])
+        # eq 25 (z only, NED sign): state-dependent input gain at the current estimate.
+        b_z = -math.cos(phi) * math.cos(theta) / self._m
+        if abs(b_z) < 1e-3 / self._m:
+            b_z = -1e-3 / self._m
+        ff = self.feedforward(t_s, trajectory, abs(b_z))
+        acc = np.empty(3)
+        dacc = np.empty(3)
+        ddacc = np.empty(3)
+        for axis, (k1, k2) in ((0, self._kx), (1, self._ky)):
+            p, v = float(pos_ned_m[axis]), float(vel_ned_m_s[axis])
+            u = -k1 * p - k2 * v + ff[0, axis]  # eq 22 with b = 1: u is the desired acceleration
+            # derivatives assuming the inner loop delivers u (acc = u): feedforward through the attitude loop
+            du = -k1 * v - k2 * u + ff[1, axis]
+            acc[axis], dacc[axis], ddacc[axis] = u, du, -k1 * u - k2 * du + ff[2, axis]
+        k1z, k2z = lqt_gain_2x2(self._qz, self._rz, b_z)  # eq 20, recomputed every step
+        sgn = -1.0  # sgn(b_z)
+        pz, vz = float(pos_ned_m[2]), float(vel_ned_m_s[2])
+        du1 = -k1z * pz - k2z * vz + sgn * ff[0, 2]  # eq 22, input = thrust deviation from U1_g, N
+        az = b_z * du1
+        du1_dot = -k1z * vz - k2z * az + sgn * ff[1, 2]
+        du1_ddot = -k1z * az - k2z * b_z * du1_dot + sgn * ff[2, 2]
+        acc[2], dacc[2], ddacc[2] = az, b_z * du1_dot, b_z * du1_ddot
+        inv0 = self._invert(acc, yaw_d_rad)
+        # attitude-reference derivatives: evaluate the inversion along a(t+s) = a + s a' + s^2/2 a'' (s = +-h)
+        h = 1e-3
+        ap = acc + h * dacc + 0.5 * h * h * ddacc
+        am = acc - h * dacc + 0.5 * h * h * ddacc
+        ip = self._invert(ap, yaw_d_rad + h * yaw_rate_d_rad_s)
+        im = self._invert(am, yaw_d_rad - h * yaw_rate_d_rad_s)
+        eul = np.array([inv0.phi_rad, inv0.theta_rad, yaw_d_rad])
+        deul = np.array(
+            [(ip.phi_rad - im.phi_rad) / (2 * h), (ip.theta_rad - im.theta_rad) / (2 * h), yaw_rate_d_rad_s]
+        )
+        ddeul = np.array(
+            [
+                (ip.phi_rad - 2 * inv0.phi_rad + im.phi_rad) / (h * h),
+                (ip.theta_rad - 2 * inv0.theta_rad + im.theta_rad) / (h * h),
+                0.0,
+            ]
+        )
+        return NlqtOutput(acc, inv0.thrust_n, eul, deul, ddeul, b_z, inv0.clamped)
+
+    def _invert(self, acc: FloatArray, yaw: float) -> Inversion:
+        return invert_thrust_attitude(acc, yaw, self._m, self._g, self._tilt_max, self._min_vert)
