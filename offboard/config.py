@@ -259,6 +259,8 @@ def load_config(path: str | Path | None = None) -> OffboardConfig:
         allowed = {f.name for f in fields(_SECTIONS[section])}
         for name, value in table.items():
             if name not in allowed:
-                raise ConfigError(f"{user_path}: [{section}] {name}: unknown field, allowed {sorted(allowed)}")
+                raise ConfigError(
+                    f"{user_path}: [{section}] {name}: unknown field, allowed {sorted(allowed)}"
+                )
             merged.setdefault(section, {})[name] = value
     return _build(user_path, merged)

@@ -35,11 +35,12 @@ class Estimate:
 
     def is_finite(self) -> bool:
         """True if every component is a finite number and every vector has shape (3,)."""
-        vecs = (self.pos_ned_m, self.vel_ned_m_s, self.euler_rad, self.rate_frd_rad_s)
         try:
-            return all(np.shape(v) == (3,) and bool(np.all(np.isfinite(v))) for v in vecs)
-        except TypeError:
+            vals = [np.asarray(v, dtype=float).reshape(3).tolist() for v in
+                    (self.pos_ned_m, self.vel_ned_m_s, self.euler_rad, self.rate_frd_rad_s)]
+        except (TypeError, ValueError):
             return False
+        return all(math.isfinite(x) for v in vals for x in v)
 
 
 @dataclass(frozen=True)
@@ -89,7 +90,9 @@ class NlqtController:
         dm = self.config.design_model
         self._nlqt = NlqtTranslation(self.config)
         self._att = AttitudeLqt(self.config)
-        self._inv_mix = np.linalg.inv(mixing_matrix(dm.arm_length_m, dm.thrust_coeff_n_s2, dm.drag_coeff_n_m_s2))
+        self._inv_mix = np.linalg.inv(
+            mixing_matrix(dm.arm_length_m, dm.thrust_coeff_n_s2, dm.drag_coeff_n_m_s2)
+        )
         self._mix = mixing_matrix(dm.arm_length_m, dm.thrust_coeff_n_s2, dm.drag_coeff_n_m_s2)
         self._t_prev: float | None = None
         self._h_z = 0.0
@@ -129,20 +132,13 @@ class NlqtController:
             logger.warning("controller: invalid estimate at t=%.3f s, fallback command", t_s)
             return self._fallback(t_s, dt)
         try:
-            ref = reference_trajectory.sample(t_s)
             out = self._nlqt.update(
-                t_s,
-                estimate.pos_ned_m,
-                estimate.vel_ned_m_s,
-                estimate.euler_rad,
-                reference_trajectory,
-                ref.yaw_rad,
-                ref.yaw_rate_rad_s,
+                t_s, estimate.pos_ned_m, estimate.vel_ned_m_s, estimate.euler_rad, reference_trajectory
             )
         except (ValueError, ArithmeticError) as exc:
             logger.warning("controller: reference/NLQT failed at t=%.3f s (%s), fallback command", t_s, exc)
             return self._fallback(t_s, dt)
-        if not (math.isfinite(out.thrust_n) and np.all(np.isfinite(out.euler_acc_d_rad_s2))):
+        if not all(map(math.isfinite, [out.thrust_n, *out.euler_acc_d_rad_s2.tolist()])):
             logger.warning("controller: non-finite NLQT output at t=%.3f s, fallback command", t_s)
             return self._fallback(t_s, dt)
         self._yaw_hold = float(out.euler_d_rad[2])
@@ -154,7 +150,9 @@ class NlqtController:
             out.euler_acc_d_rad_s2,
             self._h_z,
         )
-        om, saturated = rotor_speeds_from_wrench(out.thrust_n, torque, self.config.design_model, self._inv_mix)
+        om, saturated = rotor_speeds_from_wrench(
+            out.thrust_n, torque, self.config.design_model, self._inv_mix
+        )
         if saturated:
             wrench = self._mix @ (om * om)
             thrust, torque = float(wrench[0]), wrench[1:]

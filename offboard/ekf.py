@@ -38,6 +38,7 @@ FloatArray = NDArray[np.float64]
 logger = logging.getLogger(__name__)
 
 N_STATES = 12
+_DIAG = np.diag_indices(N_STATES)
 #: consecutive gated measurements of one kind after which the filter re-opens the covariance of those states
 MAX_CONSECUTIVE_GATED = 50
 
@@ -47,7 +48,14 @@ def process_derivative(x: FloatArray, u: FloatArray, model: DesignModel, h_z: fl
     phi, th, psi, p, q, r = (float(v) for v in x[6:12])
     u1, u2, u3, u4 = (float(v) for v in u)
     ixx, iyy, izz = model.ixx_kg_m2, model.iyy_kg_m2, model.izz_kg_m2
-    cf, sf, ct, st, cp, sp = math.cos(phi), math.sin(phi), math.cos(th), math.sin(th), math.cos(psi), math.sin(psi)
+    cf, sf, ct, st, cp, sp = (
+        math.cos(phi),
+        math.sin(phi),
+        math.cos(th),
+        math.sin(th),
+        math.cos(psi),
+        math.sin(psi),
+    )
     ct = math.copysign(max(abs(ct), 1e-6), ct)
     k = u1 / model.mass_kg
     w = q * sf + r * cf
@@ -69,7 +77,14 @@ def process_jacobian(x: FloatArray, u: FloatArray, model: DesignModel, h_z: floa
     """Analytic d(xdot)/dx (12, 12) of :func:`process_derivative` at (x, u)."""
     phi, th, psi, p, q, r = (float(v) for v in x[6:12])
     ixx, iyy, izz = model.ixx_kg_m2, model.iyy_kg_m2, model.izz_kg_m2
-    cf, sf, ct, st, cp, sp = math.cos(phi), math.sin(phi), math.cos(th), math.sin(th), math.cos(psi), math.sin(psi)
+    cf, sf, ct, st, cp, sp = (
+        math.cos(phi),
+        math.sin(phi),
+        math.cos(th),
+        math.sin(th),
+        math.cos(psi),
+        math.sin(psi),
+    )
     ct = math.copysign(max(abs(ct), 1e-6), ct)
     k = float(u[0]) / model.mass_kg
     A = np.zeros((N_STATES, N_STATES))
@@ -109,14 +124,32 @@ def discrete_step(
     """Propagate x (12,) by dt_s with Euler sub-steps; returns (x_next (12,), F (12, 12) = d x_next / d x)."""
     n = max(1, math.ceil(dt_s / max_step_s - 1e-9))
     h = dt_s / n
-    F = np.eye(N_STATES)
-    x = np.array(x, dtype=float)
-    eye = np.eye(N_STATES)
+    x = np.asarray(x, dtype=float)
+    F = None
     for _ in range(n):
-        Fk = eye + h * process_jacobian(x, u, model, h_z)
+        Fk = process_jacobian(x, u, model, h_z)
+        Fk *= h
+        Fk[_DIAG] += 1.0
         x = x + h * process_derivative(x, u, model, h_z)
-        F = Fk @ F
+        F = Fk if F is None else Fk @ F
     return x, F
+
+
+def _inv3(S: FloatArray) -> FloatArray:
+    """Inverse of a 3x3 matrix by cofactors (faster than numpy.linalg.inv at this size); nan if singular."""
+    (a, b, c), (d, e, f), (g, h, i) = S.tolist()
+    A, B, C = e * i - f * h, f * g - d * i, d * h - e * g
+    det = a * A + b * B + c * C
+    if det == 0.0:
+        return np.full((3, 3), math.nan)
+    r = 1.0 / det
+    return np.array(
+        [
+            [A * r, (c * h - b * i) * r, (b * f - c * e) * r],
+            [B * r, (a * i - c * g) * r, (c * d - a * f) * r],
+            [C * r, (b * g - a * h) * r, (a * e - b * d) * r],
+        ]
+    )
 
 
 @dataclass
@@ -155,15 +188,26 @@ class QuadEkf:
         config: offboard configuration ([design_model], [ekf]).
         x0: initial state (12,); default hover at the origin.
         t0_s: filter time of x0, s.
+        use_filterpy_update: fuse through ``ExtendedKalmanFilter.update`` (Joseph form, slower) instead of the
+            equivalent selection-matrix fast path (same gain; covariance in the simple form, then symmetrised).
+            Prediction always goes through filterpy's ``predict`` with the nonlinear ``predict_x``.
     """
 
-    def __init__(self, config: OffboardConfig, x0: ArrayLike | None = None, t0_s: float = 0.0) -> None:
+    def __init__(
+        self,
+        config: OffboardConfig,
+        x0: ArrayLike | None = None,
+        t0_s: float = 0.0,
+        use_filterpy_update: bool = False,
+    ) -> None:
         self._dm = config.design_model
         e = config.ekf
         self._cfg = e
         self._kf = _Filter(dim_x=N_STATES, dim_z=3)
         self._kf.step_fn = self._step
-        self._kf.x = np.zeros((N_STATES, 1)) if x0 is None else np.asarray(x0, dtype=float).reshape(N_STATES, 1)
+        self._kf.x = (
+            np.zeros((N_STATES, 1)) if x0 is None else np.asarray(x0, dtype=float).reshape(N_STATES, 1)
+        )
         std = [e.init_pos_std_m] * 3 + [e.init_vel_std_m_s] * 3 + [e.init_angle_std_rad] * 3
         self._P0 = np.diag(np.square(std + [e.init_rate_std_rad_s] * 3))
         self._kf.P = self._P0.copy()
@@ -178,6 +222,9 @@ class QuadEkf:
         self._consecutive_gated = {"position": 0, "attitude": 0}
         self._gate = {m: float(chi2.ppf(e.gate_probability, m)) for m in (3, 6)}
         self._Qcache: tuple[float, FloatArray] = (-1.0, np.zeros((N_STATES, N_STATES)))
+        self._R_pos = np.diag([e.pos_meas_var_m2] * 3)
+        self._R_att = np.diag([e.angle_meas_var_rad2] * 3)
+        self._use_filterpy_update = use_filterpy_update
         self.stats = EkfStats()
 
     # ----------------------------------------------------------------------------------------------- state
@@ -223,7 +270,7 @@ class QuadEkf:
         """
         if u is not None:
             ua = np.asarray(u, dtype=float)
-            if ua.shape == (4,) and np.all(np.isfinite(ua)):
+            if ua.shape == (4,) and all(map(math.isfinite, ua.tolist())):
                 self._u = ua.copy()
                 om, _ = rotor_speeds_from_wrench(ua[0], ua[1:], self._dm, self._inv_mix)
                 self._h_z = rotor_momentum_z(om, self._dm.rotor_inertia_kg_m2)
@@ -234,7 +281,7 @@ class QuadEkf:
         dt = t_s - self._t
         if dt == 0.0:
             return True
-        x_prev, P_prev = self._kf.x.copy(), self._kf.P.copy()
+        x_prev, P_prev = self._kf.x, self._kf.P  # predict rebinds both, no copy needed
         self._dt_step = dt
         self._kf.Q = self._Qd(dt)
         self._kf.predict(self._u)
@@ -245,30 +292,35 @@ class QuadEkf:
 
     # -------------------------------------------------------------------------------------------- update
     def update_position(self, t_s: float, pos_ned_m: ArrayLike, vel_ned_m_s: ArrayLike | None = None) -> bool:
-        """Fuse LOCAL_POSITION_NED: position (3,) m [+ velocity (3,) m/s] stamped t_s (s). True if accepted."""
+        """Fuse LOCAL_POSITION_NED: position (3,) m [+ velocity (3,) m/s] stamped t_s (s).
+
+        Returns True if accepted; False if dropped (stale, duplicate, non-finite or gated; see :attr:`stats`).
+        """
+        e = self._cfg
         if vel_ned_m_s is None:
-            z = np.asarray(pos_ned_m, dtype=float).reshape(-1)
-            idx, var = (0, 1, 2), [self._cfg.pos_meas_var_m2] * 3
-        else:
-            z = np.concatenate([np.asarray(pos_ned_m, float).reshape(-1), np.asarray(vel_ned_m_s, float).reshape(-1)])
-            idx, var = (0, 1, 2, 3, 4, 5), [self._cfg.pos_meas_var_m2] * 3 + [self._cfg.vel_meas_var_m2_s2] * 3
-        return self._update("position", t_s, z, idx, var, yaw_row=None)
+            return self._update("position", t_s, pos_ned_m, 0, self._R_pos, None)
+        z = np.concatenate([np.ravel(pos_ned_m), np.ravel(vel_ned_m_s)]).astype(float)
+        return self._update("position", t_s, z, 0, np.diag([e.pos_meas_var_m2] * 3 + [e.vel_meas_var_m2_s2] * 3), None)
 
     def update_attitude(self, t_s: float, euler_rad: ArrayLike, rate_frd_rad_s: ArrayLike | None = None) -> bool:
-        """Fuse ATTITUDE: [phi, theta, psi] (3,) rad [+ body rates (3,) rad/s] stamped t_s (s). True if accepted."""
+        """Fuse ATTITUDE: [phi, theta, psi] (3,) rad [+ body rates (3,) rad/s] stamped t_s (s).
+
+        Returns True if accepted; False if dropped (stale, duplicate, non-finite or gated; see :attr:`stats`).
+        """
+        e = self._cfg
         if rate_frd_rad_s is None:
-            z = np.asarray(euler_rad, dtype=float).reshape(-1)
-            idx, var = (6, 7, 8), [self._cfg.angle_meas_var_rad2] * 3
-        else:
-            z = np.concatenate([np.asarray(euler_rad, float).reshape(-1), np.asarray(rate_frd_rad_s, float).reshape(-1)])
-            idx = (6, 7, 8, 9, 10, 11)
-            var = [self._cfg.angle_meas_var_rad2] * 3 + [self._cfg.rate_meas_var_rad2_s2] * 3
-        return self._update("attitude", t_s, z, idx, var, yaw_row=2)
+            return self._update("attitude", t_s, euler_rad, 6, self._R_att, 2)
+        z = np.concatenate([np.ravel(euler_rad), np.ravel(rate_frd_rad_s)]).astype(float)
+        R = np.diag([e.angle_meas_var_rad2] * 3 + [e.rate_meas_var_rad2_s2] * 3)
+        return self._update("attitude", t_s, z, 6, R, 2)
 
     def _update(
-        self, kind: str, t_s: float, z: FloatArray, idx: tuple[int, ...], var: list[float], yaw_row: int | None
+        self, kind: str, t_s: float, z_in: ArrayLike, i0: int, R: FloatArray, yaw_row: int | None
     ) -> bool:
-        if z.shape != (len(idx),) or not (math.isfinite(t_s) and np.all(np.isfinite(z))):
+        """Sequential update of the contiguous states i0 .. i0+m-1 (H is a selection matrix)."""
+        z = np.asarray(z_in, dtype=float).reshape(-1)
+        m = R.shape[0]
+        if z.shape != (m,) or not (math.isfinite(t_s) and all(map(math.isfinite, z.tolist()))):
             self.stats.non_finite += 1
             return False
         if t_s < self._t:
@@ -279,45 +331,53 @@ class QuadEkf:
             return False
         self._last_stamp[kind] = t_s
         self.predict_to(t_s)
-        m = len(idx)
-        H = np.zeros((m, N_STATES))
-        H[np.arange(m), idx] = 1.0
-        R = np.diag(var)
-        x = self._kf.x[:, 0]
-        y = z - x[list(idx)]
+        sl = slice(i0, i0 + m)
+        kf = self._kf
+        y = z - kf.x[sl, 0]
         if yaw_row is not None:
-            y[yaw_row] = wrap_pi(float(y[yaw_row]))
-        S = self._kf.P[np.ix_(idx, idx)] + R
-        nis = float(y @ np.linalg.solve(S, y))
-        if nis > self._gate[m]:
+            y[yaw_row] = (y[yaw_row] + math.pi) % (2.0 * math.pi) - math.pi
+        S = kf.P[sl, sl] + R
+        Si = _inv3(S) if m == 3 else np.linalg.inv(S)
+        nis = float(y @ Si @ y)
+        if not nis <= self._gate[m]:
             self.stats.gated += 1
             self._consecutive_gated[kind] += 1
             if self._consecutive_gated[kind] >= MAX_CONSECUTIVE_GATED:
                 logger.warning("EKF: %d consecutive %s measurements gated; re-opening covariance", m, kind)
-                self._kf.P[np.ix_(idx, idx)] += self._P0[np.ix_(idx, idx)]
+                kf.P[sl, sl] += self._P0[sl, sl]
                 self._consecutive_gated[kind] = 0
             return False
         self._consecutive_gated[kind] = 0
         self.stats.accepted[kind] += 1
         self.stats.nis_sum[kind] += nis
-        x_prev, P_prev = self._kf.x.copy(), self._kf.P.copy()
-
-        def residual(_z: FloatArray, _hx: FloatArray) -> FloatArray:
-            return y[:, None]
-
-        self._kf.update(z[:, None], HJacobian=lambda _x: H, Hx=lambda xx: xx[list(idx)], R=R, residual=residual)
-        self._kf.x[8, 0] = wrap_pi(float(self._kf.x[8, 0]))
+        x_prev, P_prev = kf.x.copy(), kf.P.copy()
+        if self._use_filterpy_update:
+            H = np.zeros((m, N_STATES))
+            H[np.arange(m), np.arange(i0, i0 + m)] = 1.0
+            kf.update(
+                z[:, None],  # (m, 1) column: a flat z would broadcast silently
+                HJacobian=lambda _x: H,
+                Hx=lambda xx: xx[sl],
+                R=R,
+                residual=lambda _z, _hx: y[:, None],
+            )
+        else:
+            PHt = kf.P[:, sl]
+            K = PHt @ Si
+            kf.x += (K @ y)[:, None]
+            kf.P = kf.P - K @ PHt.T
+        kf.x[8, 0] = (kf.x[8, 0] + math.pi) % (2.0 * math.pi) - math.pi
         self._guard(x_prev, P_prev)
         return True
 
     def _guard(self, x_prev: FloatArray, P_prev: FloatArray) -> None:
         """Keep x finite and P symmetric positive-definite; repair (and count) otherwise."""
-        P = self._kf.P
+        kf = self._kf
+        P = kf.P
         P = 0.5 * (P + P.T)
-        bad = not (np.all(np.isfinite(P)) and np.all(np.isfinite(self._kf.x)) and np.all(np.diag(P) > 0.0))
-        if bad:
+        if not (math.isfinite(float(P.sum()) + float(kf.x.sum())) and min(P.diagonal().tolist()) > 0.0):
             self.stats.covariance_repairs += 1
-            logger.warning("EKF: non-finite or non-PSD update repaired (state restored, covariance re-opened)")
-            self._kf.x = x_prev
+            logger.warning("EKF: non-finite or non-PSD result repaired (state restored, covariance re-opened)")
+            kf.x = x_prev
             P = 0.5 * (P_prev + P_prev.T) + self._P0
-        self._kf.P = P
+        kf.P = P

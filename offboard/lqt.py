@@ -22,11 +22,13 @@ Reaction (drag) torque on the body is opposite to each rotor's spin: ``U4 = d su
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import NDArray
 
 from offboard.config import DesignModel, OffboardConfig
-from offboard.frames import euler_rates_to_body_rates, wrap_pi
+from offboard.frames import wrap_pi
 from offboard.nlqt import lqt_gain_2x2
 
 FloatArray = NDArray[np.float64]
@@ -61,10 +63,10 @@ def rotor_speeds_from_wrench(
     """
     if inv_mix is None:
         inv_mix = np.linalg.inv(mixing_matrix(dm.arm_length_m, dm.thrust_coeff_n_s2, dm.drag_coeff_n_m_s2))
-    w2 = inv_mix @ np.array([thrust_n, *torque_frd_n_m])
+    w2 = (inv_mix @ np.array([thrust_n, *torque_frd_n_m])).tolist()
     lo, hi = dm.rotor_speed_min_rad_s**2, dm.rotor_speed_max_rad_s**2
-    saturated = bool(np.any(w2 < lo) or np.any(w2 > hi))
-    return np.sqrt(np.clip(w2, lo, hi)), saturated
+    saturated = not (lo <= min(w2) and max(w2) <= hi)  # also True for nan
+    return np.array([math.sqrt(min(max(v, lo), hi)) if v == v else lo for v in w2]), saturated
 
 
 def rotor_momentum_z(rotor_speed_rad_s: FloatArray, rotor_inertia_kg_m2: float) -> float:
@@ -73,7 +75,10 @@ def rotor_momentum_z(rotor_speed_rad_s: FloatArray, rotor_inertia_kg_m2: float) 
 
 
 def body_angular_acceleration(
-    rate_frd_rad_s: FloatArray, torque_frd_n_m: FloatArray, h_z: float, inertia_kg_m2: tuple[float, float, float]
+    rate_frd_rad_s: FloatArray,
+    torque_frd_n_m: FloatArray,
+    h_z: float,
+    inertia_kg_m2: tuple[float, float, float],
 ) -> FloatArray:
     """Euler's equation with rotor momentum (module docstring): [p', q', r'] in rad/s^2."""
     p, q, r = (float(v) for v in rate_frd_rad_s)
@@ -102,11 +107,17 @@ class AttitudeLqt:
         self._inertia = np.array(dm.inertia_kg_m2)
         gains = [
             lqt_gain_2x2(q, r, 1.0 / i)
-            for q, r, i in ((a.q_roll, a.r_roll, dm.ixx_kg_m2), (a.q_pitch, a.r_pitch, dm.iyy_kg_m2),
-                            (a.q_yaw, a.r_yaw, dm.izz_kg_m2))
+            for q, r, i in (
+                (a.q_roll, a.r_roll, dm.ixx_kg_m2),
+                (a.q_pitch, a.r_pitch, dm.iyy_kg_m2),
+                (a.q_yaw, a.r_yaw, dm.izz_kg_m2),
+            )
         ]
         self.k_angle_n_m_rad = np.array([g[0] for g in gains])
         self.k_rate_n_m_s_rad = np.array([g[1] for g in gains])
+        self._ka = tuple(float(v) for v in self.k_angle_n_m_rad)
+        self._kr = tuple(float(v) for v in self.k_rate_n_m_s_rad)
+        self._ii = dm.inertia_kg_m2
         self._ff_gyro = a.feedforward_gyro
         self._ff_accel = a.feedforward_accel
 
@@ -119,34 +130,41 @@ class AttitudeLqt:
         euler_acc_d_rad_s2: FloatArray,
         h_z: float = 0.0,
     ) -> tuple[FloatArray, FloatArray]:
-        """Body torques [U2, U3, U4] (N m) and the desired body rate (rad/s), both (3,).
+        """Body torques [U2, U3, U4] (N m) and the desired body rate w_d (rad/s), both (3,).
 
         Args:
             euler_rad, rate_frd_rad_s: estimated attitude [phi, theta, psi] and body rates [p, q, r].
             euler_d_rad, euler_rate_d_rad_s, euler_acc_d_rad_s2: desired Euler angles and derivatives.
             h_z: rotor angular momentum along body z (kg m^2/s), for the gyroscopic feedforward.
         """
-        e = np.asarray(euler_d_rad, dtype=float) - euler_rad
-        e[2] = wrap_pi(float(e[2]))
-        e_body = euler_rates_to_body_rates(euler_rad, e)
-        w = np.asarray(rate_frd_rad_s, dtype=float)
+        phi, th, psi = (float(v) for v in euler_rad)
+        p, q, r = (float(v) for v in rate_frd_rad_s)
+        fd, tdd, psd = (float(v) for v in euler_d_rad)
+        # wrapped Euler error, mapped to body axes by W(eta) (Euler rates -> body rates)
+        e1, e2, e3 = fd - phi, tdd - th, (psd - psi + math.pi) % (2.0 * math.pi) - math.pi
+        cf, sf, ct, st = math.cos(phi), math.sin(phi), math.cos(th), math.sin(th)
+        eb = (e1 - st * e3, cf * e2 + sf * ct * e3, -sf * e2 + cf * ct * e3)
         if self._ff_accel:
-            w_d = euler_rates_to_body_rates(euler_d_rad, euler_rate_d_rad_s)
-            # w'_d = W(eta_d) eta''_d + W'(eta_d, eta'_d) eta'_d, via a central difference along the path
-            h = 1e-4
-            eta_p = np.asarray(euler_d_rad) + h * np.asarray(euler_rate_d_rad_s)
-            eta_m = np.asarray(euler_d_rad) - h * np.asarray(euler_rate_d_rad_s)
-            r_p = np.asarray(euler_rate_d_rad_s) + h * np.asarray(euler_acc_d_rad_s2)
-            r_m = np.asarray(euler_rate_d_rad_s) - h * np.asarray(euler_acc_d_rad_s2)
-            wdot_d = (euler_rates_to_body_rates(eta_p, r_p) - euler_rates_to_body_rates(eta_m, r_m)) / (2 * h)
+            d1, d2, d3 = (float(v) for v in euler_rate_d_rad_s)
+            a1, a2, a3 = (float(v) for v in euler_acc_d_rad_s2)
+            cf, sf, ct, st = math.cos(fd), math.sin(fd), math.cos(tdd), math.sin(tdd)
+            wd = (d1 - st * d3, cf * d2 + sf * ct * d3, -sf * d2 + cf * ct * d3)
+            # d/dt of W(eta_d) eta'_d, exact
+            wdd = (
+                a1 - ct * d2 * d3 - st * a3,
+                -sf * d1 * d2 + cf * a2 + cf * ct * d1 * d3 - sf * st * d2 * d3 + sf * ct * a3,
+                -cf * d1 * d2 - sf * a2 - sf * ct * d1 * d3 - cf * st * d2 * d3 + cf * ct * a3,
+            )
         else:
-            w_d = np.zeros(3)
-            wdot_d = np.zeros(3)
-        tau = self.k_angle_n_m_rad * e_body + self.k_rate_n_m_s_rad * (w_d - w) + self._inertia * wdot_d
+            wd = wdd = (0.0, 0.0, 0.0)
+        ka, kr, ii = self._ka, self._kr, self._ii
+        tau = [ka[i] * eb[i] + kr[i] * (wd[i] - (p, q, r)[i]) + ii[i] * wdd[i] for i in range(3)]
         if self._ff_gyro:
-            Iw = self._inertia * w
-            tau += np.cross(w, Iw + np.array([0.0, 0.0, h_z]))
-        return tau, w_d
+            hx, hy, hz = ii[0] * p, ii[1] * q, ii[2] * r + h_z  # I w + h
+            tau[0] += q * hz - r * hy
+            tau[1] += r * hx - p * hz
+            tau[2] += p * hy - q * hx
+        return np.array(tau), np.array(wd)
 
 
 def yaw_error_rad(psi_d_rad: float, psi_rad: float) -> float:

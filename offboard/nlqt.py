@@ -41,6 +41,9 @@ from offboard.trajectories import Trajectory
 FloatArray = NDArray[np.float64]
 
 _GAUSS_POINTS = 8
+_ROW_ALPHA = np.array([0, 2, 4])
+_ROW_BETA = np.array([1, 3, 5])
+_COLS = np.array([0, 1, 2])
 
 
 def riccati_2x2(q: float, r: float, b: float) -> FloatArray:
@@ -137,22 +140,37 @@ def invert_thrust_attitude(
     ``g - a_z`` is floored at ``min_vertical_accel_m_s2`` and the tilt of t limited to ``tilt_max_rad`` by shrinking
     its horizontal part (``clamped`` reports either).
     """
-    ax, ay, az = float(acc_ned_m_s2[0]), float(acc_ned_m_s2[1]), float(acc_ned_m_s2[2])
-    tx, ty, tz = -ax, -ay, gravity_m_s2 - az
+    thrust, phi, theta, clamped = _invert(
+        float(acc_ned_m_s2[0]),
+        float(acc_ned_m_s2[1]),
+        float(acc_ned_m_s2[2]),
+        yaw_rad,
+        mass_kg,
+        gravity_m_s2,
+        math.tan(tilt_max_rad),
+        min_vertical_accel_m_s2,
+    )
+    return Inversion(thrust, phi, theta, clamped)
+
+
+def _invert(
+    ax: float, ay: float, az: float, yaw: float, m: float, g: float, tan_tilt: float, min_vert: float
+) -> tuple[float, float, float, bool]:
+    """Scalar core of :func:`invert_thrust_attitude`: (U1 N, phi rad, theta rad, clamped)."""
+    tx, ty, tz = -ax, -ay, g - az
     clamped = False
-    if not tz >= min_vertical_accel_m_s2:
-        tz = min_vertical_accel_m_s2
+    if not tz >= min_vert:
+        tz = min_vert
         clamped = True
     th = math.hypot(tx, ty)
-    th_max = tz * math.tan(tilt_max_rad)
+    th_max = tz * tan_tilt
     if th > th_max:
         tx, ty = tx * th_max / th, ty * th_max / th
         clamped = True
     norm = math.sqrt(tx * tx + ty * ty + tz * tz)
-    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    c, s = math.cos(yaw), math.sin(yaw)
     phi = math.asin(max(-1.0, min(1.0, (s * tx - c * ty) / norm)))
-    theta = math.atan2(c * tx + s * ty, tz)
-    return Inversion(mass_kg * norm, phi, theta, clamped)
+    return m * norm, phi, math.atan2(c * tx + s * ty, tz), clamped
 
 
 @dataclass(frozen=True)
@@ -161,7 +179,7 @@ class NlqtOutput:
 
     acc_cmd_ned_m_s2: FloatArray  # (3,) desired acceleration (after the LQT, before clamping)
     thrust_n: float  # U1 from the inversion, N (not yet saturated to the rotor limits)
-    euler_d_rad: FloatArray  # (3,) desired attitude
+    euler_d_rad: FloatArray  # (3,) desired attitude (psi from the reference)
     euler_rate_d_rad_s: FloatArray  # (3,) its time derivative (feedforward for the attitude LQT)
     euler_acc_d_rad_s2: FloatArray  # (3,) its second derivative
     b_z: float  # state-dependent z input gain used this step, 1/kg
@@ -179,6 +197,7 @@ class NlqtTranslation:
         dm, nl = config.design_model, config.nlqt
         self._m, self._g = dm.mass_kg, dm.gravity_m_s2
         self._tilt_max = math.radians(nl.tilt_max_deg)
+        self._tan_tilt = math.tan(self._tilt_max)
         self._min_vert = nl.min_vertical_accel_m_s2
         self._qz, self._rz = nl.q_z, nl.r_z
         self._kx = lqt_gain_2x2(nl.q_x, nl.r_x, 1.0)
@@ -186,43 +205,41 @@ class NlqtTranslation:
         self._taus = np.linspace(0.0, nl.horizon_s, nl.horizon_nodes + 1)
         ax, bx = feedforward_weights(nl.q_x, nl.r_x, 1.0, nl.horizon_s, nl.horizon_nodes)
         ay, by = feedforward_weights(nl.q_y, nl.r_y, 1.0, nl.horizon_s, nl.horizon_nodes)
-        self._w_xy = np.stack([ax, bx, ay, by])
+        self._W = np.zeros(
+            (6, nl.horizon_nodes + 1)
+        )  # rows: alpha_x, beta_x, alpha_y, beta_y, alpha_z, beta_z
+        self._W[0:4] = np.stack([ax, bx, ay, by])
         # z: weights for |b_z| on a grid (sign applied at run time), from cos(2 tilt_max)/m to 1/m.
         cos_lo = math.cos(min(2.0 * self._tilt_max, math.radians(85.0)))
         self._bz_grid = np.linspace(cos_lo / self._m, 1.0 / self._m, nl.z_gain_grid_points)
         wz = [feedforward_weights(nl.q_z, nl.r_z, bz, nl.horizon_s, nl.horizon_nodes) for bz in self._bz_grid]
-        self._wz_alpha = np.stack([w[0] for w in wz])
-        self._wz_beta = np.stack([w[1] for w in wz])
+        self._wz = np.stack([np.stack(w) for w in wz])  # (grid, 2, N+1)
 
     @property
     def horizon_times_s(self) -> FloatArray:
         """Horizon node offsets tau_j (N+1,), s."""
         return self._taus.copy()
 
-    def _z_weights(self, abs_b: float) -> tuple[FloatArray, FloatArray]:
+    def _set_z_weights(self, abs_b: float) -> None:
+        """Blend the z rows of the FIR weight matrix for |b_z| = abs_b (in place)."""
         grid = self._bz_grid
         x = min(max(abs_b, grid[0]), grid[-1])
         f = (x - grid[0]) / (grid[-1] - grid[0]) * (grid.size - 1)
         i = min(int(f), grid.size - 2)
         w = f - i
-        return (
-            (1.0 - w) * self._wz_alpha[i] + w * self._wz_alpha[i + 1],
-            (1.0 - w) * self._wz_beta[i] + w * self._wz_beta[i + 1],
-        )
+        np.multiply(self._wz[i], 1.0 - w, out=self._W[4:6])
+        self._W[4:6] += w * self._wz[i + 1]
 
-    def feedforward(self, t_s: float, trajectory: Trajectory, abs_bz: float) -> FloatArray:
-        """``R^-1 B^T v`` and its first two time derivatives per axis: array (3 derivative orders, 3 axes).
+    def feedforward(self, flat: FloatArray, abs_bz: float) -> FloatArray:
+        """``R^-1 B^T v`` (eqs 21-22) and its first two time derivatives: array (3 orders, 3 axes).
 
-        Axis z is for |b_z| = ``abs_bz`` (multiply by sgn(b_z)). Units: x, y in m/s^2 (/s, /s^2); z in N.
+        Args:
+            flat: reference flat outputs at t + tau_j, (4, N+1, 4) (:meth:`Trajectory.sample_flat_outputs`).
+            abs_bz: |b_z| for the z filter. Units: x, y in m/s^2 (/s, /s^2); z in N for sgn(b_z) = +1.
         """
-        D = trajectory.sample_derivatives(t_s + self._taus)  # (4, N+1, 3)
-        az, bz = self._z_weights(abs_bz)
-        W = np.vstack([self._w_xy, az, bz])  # (6, N+1)
-        out = (W @ D.transpose(1, 0, 2).reshape(D.shape[1], 12)).reshape(6, 4, 3)
-        ff = np.empty((3, 3))
-        for axis, row in ((0, 0), (1, 2), (2, 4)):
-            ff[:, axis] = out[row, 0:3, axis] + out[row + 1, 1:4, axis]
-        return ff
+        self._set_z_weights(abs_bz)
+        out = self._W @ flat  # (4 orders, 6 rows, 4 outputs)
+        return out[:3, _ROW_ALPHA, _COLS] + out[1:, _ROW_BETA, _COLS]
 
     def update(
         self,
@@ -231,57 +248,54 @@ class NlqtTranslation:
         vel_ned_m_s: FloatArray,
         euler_rad: FloatArray,
         trajectory: Trajectory,
-        yaw_d_rad: float,
-        yaw_rate_d_rad_s: float = 0.0,
     ) -> NlqtOutput:
-        """One control step (eq 22 per axis, then inversion).
+        """One control step (eq 22 per axis, then the inversion).
 
         Args:
             t_s: time, s. pos_ned_m, vel_ned_m_s: estimate (3,). euler_rad: estimated [phi, theta, psi] (3,).
-            trajectory: the known reference. yaw_d_rad, yaw_rate_d_rad_s: desired yaw (rad) and rate (rad/s).
+            trajectory: the known reference (previewed over the horizon; its yaw is the desired yaw).
         """
         phi, theta = float(euler_rad[0]), float(euler_rad[1])
         # eq 25 (z only, NED sign): state-dependent input gain at the current estimate.
         b_z = -math.cos(phi) * math.cos(theta) / self._m
-        if abs(b_z) < 1e-3 / self._m:
+        if b_z > -1e-3 / self._m:
             b_z = -1e-3 / self._m
-        ff = self.feedforward(t_s, trajectory, abs(b_z))
-        acc = np.empty(3)
-        dacc = np.empty(3)
-        ddacc = np.empty(3)
-        for axis, (k1, k2) in ((0, self._kx), (1, self._ky)):
-            p, v = float(pos_ned_m[axis]), float(vel_ned_m_s[axis])
-            u = -k1 * p - k2 * v + ff[0, axis]  # eq 22 with b = 1: u is the desired acceleration
+        flat = trajectory.sample_flat_outputs(t_s + self._taus)
+        ff = self.feedforward(flat, -b_z).tolist()
+        yaw, dyaw, ddyaw = float(flat[0, 0, 3]), float(flat[1, 0, 3]), float(flat[2, 0, 3])
+        px, py, pz = (float(v) for v in pos_ned_m)
+        vx, vy, vz = (float(v) for v in vel_ned_m_s)
+        a_, da_, dda_ = [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]
+        for axis, (k1, k2), p, v in ((0, self._kx, px, vx), (1, self._ky, py, vy)):
+            u = -k1 * p - k2 * v + ff[0][axis]  # eq 22 with b = 1: u is the desired acceleration
             # derivatives assuming the inner loop delivers u (acc = u): feedforward through the attitude loop
-            du = -k1 * v - k2 * u + ff[1, axis]
-            acc[axis], dacc[axis], ddacc[axis] = u, du, -k1 * u - k2 * du + ff[2, axis]
-        k1z, k2z = lqt_gain_2x2(self._qz, self._rz, b_z)  # eq 20, recomputed every step
-        sgn = -1.0  # sgn(b_z)
-        pz, vz = float(pos_ned_m[2]), float(vel_ned_m_s[2])
-        du1 = -k1z * pz - k2z * vz + sgn * ff[0, 2]  # eq 22, input = thrust deviation from U1_g, N
-        az = b_z * du1
-        du1_dot = -k1z * vz - k2z * az + sgn * ff[1, 2]
-        du1_ddot = -k1z * az - k2z * b_z * du1_dot + sgn * ff[2, 2]
-        acc[2], dacc[2], ddacc[2] = az, b_z * du1_dot, b_z * du1_ddot
-        inv0 = self._invert(acc, yaw_d_rad)
-        # attitude-reference derivatives: evaluate the inversion along a(t+s) = a + s a' + s^2/2 a'' (s = +-h)
+            du = -k1 * v - k2 * u + ff[1][axis]
+            a_[axis], da_[axis], dda_[axis] = u, du, -k1 * u - k2 * du + ff[2][axis]
+        k1z, k2z = lqt_gain_2x2(self._qz, self._rz, b_z)  # eq 20, recomputed every step (sgn(b_z) = -1)
+        du1 = -k1z * pz - k2z * vz - ff[0][2]  # eq 22, input = thrust deviation from U1_g = -g/b_z, N
+        az = b_z * du1  # resulting vertical acceleration (gravity cancelled by U1_g)
+        du1_dot = -k1z * vz - k2z * az - ff[1][2]
+        du1_ddot = -k1z * az - k2z * b_z * du1_dot - ff[2][2]
+        a_[2], da_[2], dda_[2] = az, b_z * du1_dot, b_z * du1_ddot
+        m, g, tt, mv = self._m, self._g, self._tan_tilt, self._min_vert
+        u1, phi0, th0, clamped = _invert(a_[0], a_[1], a_[2], yaw, m, g, tt, mv)
+        # attitude-reference derivatives: the inversion along a(t+s) = a + s a' + s^2/2 a'' at s = +-h
         h = 1e-3
-        ap = acc + h * dacc + 0.5 * h * h * ddacc
-        am = acc - h * dacc + 0.5 * h * h * ddacc
-        ip = self._invert(ap, yaw_d_rad + h * yaw_rate_d_rad_s)
-        im = self._invert(am, yaw_d_rad - h * yaw_rate_d_rad_s)
-        eul = np.array([inv0.phi_rad, inv0.theta_rad, yaw_d_rad])
-        deul = np.array(
-            [(ip.phi_rad - im.phi_rad) / (2 * h), (ip.theta_rad - im.theta_rad) / (2 * h), yaw_rate_d_rad_s]
+        hh = 0.5 * h * h
+        _, phip, thp, _ = _invert(
+            *(a_[i] + h * da_[i] + hh * dda_[i] for i in range(3)), yaw + h * dyaw + hh * ddyaw, m, g, tt, mv
         )
-        ddeul = np.array(
-            [
-                (ip.phi_rad - 2 * inv0.phi_rad + im.phi_rad) / (h * h),
-                (ip.theta_rad - 2 * inv0.theta_rad + im.theta_rad) / (h * h),
-                0.0,
-            ]
+        _, phim, thm, _ = _invert(
+            *(a_[i] - h * da_[i] + hh * dda_[i] for i in range(3)), yaw - h * dyaw + hh * ddyaw, m, g, tt, mv
         )
-        return NlqtOutput(acc, inv0.thrust_n, eul, deul, ddeul, b_z, inv0.clamped)
-
-    def _invert(self, acc: FloatArray, yaw: float) -> Inversion:
-        return invert_thrust_attitude(acc, yaw, self._m, self._g, self._tilt_max, self._min_vert)
+        return NlqtOutput(
+            acc_cmd_ned_m_s2=np.array(a_),
+            thrust_n=u1,
+            euler_d_rad=np.array([phi0, th0, yaw]),
+            euler_rate_d_rad_s=np.array([(phip - phim) / (2 * h), (thp - thm) / (2 * h), dyaw]),
+            euler_acc_d_rad_s2=np.array(
+                [(phip - 2 * phi0 + phim) / (h * h), (thp - 2 * th0 + thm) / (h * h), ddyaw]
+            ),
+            b_z=b_z,
+            clamped=clamped,
+        )

@@ -53,40 +53,47 @@ class Trajectory(Protocol):
         """Reference at time ``t_s`` (s)."""
         ...
 
-    def sample_derivatives(self, t_s: ArrayLike) -> FloatArray:
-        """Vectorised [pos, vel, acc, jerk] at times ``t_s`` (N,): array (4, N, 3), NED, SI units."""
+    def sample_flat_outputs(self, t_s: ArrayLike) -> FloatArray:
+        """Vectorised flat outputs [x, y, z (NED m), psi (rad)] and their derivatives at times ``t_s`` (N,).
+
+        Returns array (4, N, 4): [derivative order 0..3, sample, output]. Orders above 1 of psi may be zero.
+        """
         ...
 
 
+def _reference_from_flat(t_s: float, d: FloatArray) -> Reference:
+    """Build a Reference from one (4, 4) flat-output sample."""
+    return Reference(
+        t_s=float(t_s),
+        pos_ned_m=d[0, :3].copy(),
+        vel_ned_m_s=d[1, :3].copy(),
+        acc_ned_m_s2=d[2, :3].copy(),
+        yaw_rad=float(d[0, 3]),
+        yaw_rate_rad_s=float(d[1, 3]),
+        jerk_ned_m_s3=d[3, :3].copy(),
+    )
+
+
 class _Base:
-    """Shared clamping logic: subclasses implement ``_derivs`` on times inside [0, duration]."""
+    """Shared clamping logic: subclasses implement ``_flat`` on times inside [0, duration]."""
 
     duration_s: float
     yaw_rad: float = 0.0
 
-    def _derivs(self, t: FloatArray) -> FloatArray:  # (4, N, 3)
+    def _flat(self, t: FloatArray) -> FloatArray:  # (4, N, 4)
         raise NotImplementedError
 
-    def sample_derivatives(self, t_s: ArrayLike) -> FloatArray:
+    def sample_flat_outputs(self, t_s: ArrayLike) -> FloatArray:
         t = np.atleast_1d(np.asarray(t_s, dtype=float))
-        tc = np.clip(t, 0.0, self.duration_s)
-        out = self._derivs(tc)
+        if t.min() >= 0.0 and t.max() <= self.duration_s:
+            return self._flat(t)
+        out = self._flat(np.clip(t, 0.0, self.duration_s))
         outside = (t < 0.0) | (t > self.duration_s)
-        if outside.any():
-            out[1:, outside, :] = 0.0
+        out[1:, outside, :] = 0.0
         return out
 
     def sample(self, t_s: float) -> Reference:
-        d = self.sample_derivatives(np.array([t_s]))[:, 0, :]
-        return Reference(
-            t_s=float(t_s),
-            pos_ned_m=d[0].copy(),
-            vel_ned_m_s=d[1].copy(),
-            acc_ned_m_s2=d[2].copy(),
-            yaw_rad=self.yaw_rad,
-            yaw_rate_rad_s=0.0,
-            jerk_ned_m_s3=d[3].copy(),
-        )
+        return _reference_from_flat(t_s, self.sample_flat_outputs(np.array([t_s]))[:, 0, :])
 
 
 @dataclass(frozen=True)
@@ -97,9 +104,10 @@ class HoverTrajectory(_Base):
     duration_s: float = 15.0
     yaw_rad: float = 0.0
 
-    def _derivs(self, t: FloatArray) -> FloatArray:
-        out = np.zeros((4, t.size, 3))
-        out[0] = np.asarray(self.pos_ned_m, dtype=float)
+    def _flat(self, t: FloatArray) -> FloatArray:
+        out = np.zeros((4, t.size, 4))
+        out[0, :, :3] = self.pos_ned_m
+        out[0, :, 3] = self.yaw_rad
         return out
 
 
@@ -113,10 +121,11 @@ class StepTrajectory(_Base):
     duration_s: float = 10.0
     yaw_rad: float = 0.0
 
-    def _derivs(self, t: FloatArray) -> FloatArray:
-        out = np.zeros((4, t.size, 3))
+    def _flat(self, t: FloatArray) -> FloatArray:
+        out = np.zeros((4, t.size, 4))
         after = t >= self.t_step_s
-        out[0] = np.where(after[:, None], np.asarray(self.end_ned_m), np.asarray(self.start_ned_m))
+        out[0, :, :3] = np.where(after[:, None], np.asarray(self.end_ned_m), np.asarray(self.start_ned_m))
+        out[0, :, 3] = self.yaw_rad
         return out
 
 
@@ -139,18 +148,24 @@ class CircleTrajectory(_Base):
         _require_positive("radius_m", self.radius_m)
         _require_positive("period_s", self.period_s)
         _require_positive("duration_s", self.duration_s)
+        w, r = 2.0 * math.pi / self.period_s, self.radius_m
+        # [x; y] derivative rows = M @ [cos(wt); sin(wt)], rows ordered (order, axis)
+        M = r * np.array(
+            [[1, 0], [0, 1], [0, -w], [w, 0], [-w * w, 0], [0, -w * w], [0, w**3], [-(w**3), 0]], dtype=float
+        )
+        object.__setattr__(self, "_M", M)
 
-    def _derivs(self, t: FloatArray) -> FloatArray:
-        w = 2.0 * math.pi / self.period_s
-        r = self.radius_m
-        c, s = np.cos(w * t), np.sin(w * t)
-        out = np.zeros((4, t.size, 3))
-        out[0, :, 0] = self.center_ne_m[0] + r * c
-        out[0, :, 1] = self.center_ne_m[1] + r * s
+    def _flat(self, t: FloatArray) -> FloatArray:
+        wt = (2.0 * math.pi / self.period_s) * t
+        out = np.zeros((4, t.size, 4))
+        out[:, :, 0:2] = (
+            (self._M @ np.stack((np.cos(wt), np.sin(wt)))).reshape(4, 2, t.size).transpose(0, 2, 1)
+        )
+        out[0, :, 0] += self.center_ne_m[0]
+        out[0, :, 1] += self.center_ne_m[1]
         out[0, :, 2] = -(self.altitude_m + self.climb_rate_m_s * t)
-        out[1, :, 0], out[1, :, 1], out[1, :, 2] = -r * w * s, r * w * c, -self.climb_rate_m_s
-        out[2, :, 0], out[2, :, 1] = -r * w * w * c, -r * w * w * s
-        out[3, :, 0], out[3, :, 1] = r * w**3 * s, -r * w**3 * c
+        out[1, :, 2] = -self.climb_rate_m_s
+        out[0, :, 3] = self.yaw_rad
         return out
 
 
@@ -167,16 +182,18 @@ class FigureEightTrajectory(_Base):
     def __post_init__(self) -> None:
         _require_positive("amplitude_m", self.amplitude_m)
         _require_positive("period_s", self.period_s)
+        _require_positive("duration_s", self.duration_s)
 
-    def _derivs(self, t: FloatArray) -> FloatArray:
+    def _flat(self, t: FloatArray) -> FloatArray:
         w = 2.0 * math.pi / self.period_s
         a, b = self.amplitude_m, 0.5 * self.amplitude_m
         s1, c1, s2, c2 = np.sin(w * t), np.cos(w * t), np.sin(2 * w * t), np.cos(2 * w * t)
-        out = np.zeros((4, t.size, 3))
+        out = np.zeros((4, t.size, 4))
         out[0, :, 0], out[0, :, 1], out[0, :, 2] = a * s1, b * s2, -self.altitude_m
         out[1, :, 0], out[1, :, 1] = a * w * c1, 2 * b * w * c2
         out[2, :, 0], out[2, :, 1] = -a * w * w * s1, -4 * b * w * w * s2
         out[3, :, 0], out[3, :, 1] = -a * w**3 * c1, -8 * b * w**3 * c2
+        out[0, :, 3] = self.yaw_rad
         return out
 
 
@@ -186,49 +203,37 @@ class CsvTrajectory:
 
     Interpolated by a clamped cubic spline (zero velocity at both ends, consistent with the hold outside
     [t_first, t_last]); velocity, acceleration, jerk and yaw rate are the spline's derivatives. Yaw is unwrapped
-    before interpolation. ``duration_s`` is the last time stamp.
+    before interpolation (and wrapped to [-pi, pi) in :meth:`sample`). ``duration_s`` is the last time stamp.
     """
 
     path: Path
     _t: FloatArray = field(repr=False)
-    _pos: CubicSpline = field(repr=False)
-    _yaw: CubicSpline = field(repr=False)
+    _spline: CubicSpline = field(repr=False)
 
     @classmethod
     def from_file(cls, path: str | Path) -> CsvTrajectory:
         """Parse and validate ``path``. Raises TrajectoryError naming the file, line and problem."""
         p = Path(path)
         t, xyz, yaw = _read_csv(p)
-        pos_spline = CubicSpline(t, xyz, bc_type="clamped")
-        yaw_spline = CubicSpline(t, yaw, bc_type="clamped")
-        return cls(path=p, _t=t, _pos=pos_spline, _yaw=yaw_spline)
+        return cls(path=p, _t=t, _spline=CubicSpline(t, np.column_stack([xyz, yaw]), bc_type="clamped"))
 
     @property
     def duration_s(self) -> float:
         return float(self._t[-1])
 
-    def sample_derivatives(self, t_s: ArrayLike) -> FloatArray:
+    def sample_flat_outputs(self, t_s: ArrayLike) -> FloatArray:
         t = np.atleast_1d(np.asarray(t_s, dtype=float))
         tc = np.clip(t, self._t[0], self._t[-1])
-        out = np.stack([self._pos(tc, nu) for nu in range(4)])
+        out = np.stack([self._spline(tc, nu) for nu in range(4)])
         outside = (t < self._t[0]) | (t > self._t[-1])
         if outside.any():
             out[1:, outside, :] = 0.0
         return out
 
     def sample(self, t_s: float) -> Reference:
-        d = self.sample_derivatives(np.array([t_s]))[:, 0, :]
-        inside = self._t[0] <= t_s <= self._t[-1]
-        tc = min(max(t_s, self._t[0]), self._t[-1])
-        return Reference(
-            t_s=float(t_s),
-            pos_ned_m=d[0].copy(),
-            vel_ned_m_s=d[1].copy(),
-            acc_ned_m_s2=d[2].copy(),
-            yaw_rad=float((self._yaw(tc) + math.pi) % (2 * math.pi) - math.pi),
-            yaw_rate_rad_s=float(self._yaw(tc, 1)) if inside else 0.0,
-            jerk_ned_m_s3=d[3].copy(),
-        )
+        d = self.sample_flat_outputs(np.array([t_s]))[:, 0, :]
+        d[0, 3] = (d[0, 3] + math.pi) % (2 * math.pi) - math.pi
+        return _reference_from_flat(t_s, d)
 
 
 _CSV_COLUMNS = ("t", "x", "y", "z", "yaw")
@@ -259,7 +264,9 @@ def _read_csv(path: Path) -> tuple[FloatArray, FloatArray, FloatArray]:
             try:
                 v = float(row[col])
             except ValueError:
-                raise TrajectoryError(f"{path}:{lineno}: {header[col]} = {row[col]!r} is not a number") from None
+                raise TrajectoryError(
+                    f"{path}:{lineno}: {header[col]} = {row[col]!r} is not a number"
+                ) from None
             if not math.isfinite(v):
                 raise TrajectoryError(f"{path}:{lineno}: {header[col]} = {row[col]!r} is not finite")
             values.append(v)
@@ -323,7 +330,9 @@ def make_trajectory(
             radius_m=_or(radius_m, 1.0), period_s=_or(period_s, 5.0), altitude_m=alt, climb_rate_m_s=0.1
         )
     if key in ("s4", "figure8", "figure_eight"):
-        return FigureEightTrajectory(amplitude_m=_or(radius_m, 1.0), period_s=_or(period_s, 8.0), altitude_m=alt)
+        return FigureEightTrajectory(
+            amplitude_m=_or(radius_m, 1.0), period_s=_or(period_s, 8.0), altitude_m=alt
+        )
     if key in ("s5", "fast_circle"):
         return CircleTrajectory(radius_m=_or(radius_m, 2.0), period_s=_or(period_s, 4.0), altitude_m=alt)
     raise TrajectoryError(
