@@ -1,0 +1,159 @@
+"""EKF: analytic Jacobian, consistency (NEES/NIS), robustness to bad measurements."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.stats import chi2
+
+from offboard.config import load_config
+from offboard.ekf import QuadEkf, discrete_step, process_derivative, process_jacobian
+
+CFG = load_config()
+DM = CFG.design_model
+HOVER_U = np.array([DM.mass_kg * DM.gravity_m_s2, 0.0, 0.0, 0.0])
+
+
+def _random_state(rng: np.random.Generator) -> np.ndarray:
+    x = rng.normal(size=12)
+    x[6:8] = rng.uniform(-0.8, 0.8, size=2)
+    x[8] = rng.uniform(-math.pi, math.pi)
+    return x
+
+
+def test_analytic_jacobian_matches_finite_differences() -> None:
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        x = _random_state(rng)
+        u = np.array([rng.uniform(1, 12), *rng.normal(scale=0.1, size=3)])
+        h_z = rng.normal(scale=1e-3)
+        A = process_jacobian(x, u, DM, h_z)
+        A_fd = np.zeros((12, 12))
+        eps = 1e-6
+        for j in range(12):
+            dx = np.zeros(12)
+            dx[j] = eps
+            A_fd[:, j] = (process_derivative(x + dx, u, DM, h_z) - process_derivative(x - dx, u, DM, h_z)) / (2 * eps)
+        np.testing.assert_allclose(A, A_fd, rtol=1e-6, atol=1e-6)
+
+
+def test_discrete_transition_is_the_jacobian_of_the_discrete_step() -> None:
+    rng = np.random.default_rng(1)
+    x = _random_state(rng)
+    u = np.array([6.0, 0.01, -0.02, 0.005])
+    for dt in (0.004, 0.013):  # one and several Euler sub-steps
+        _, F = discrete_step(x, u, dt, DM, 0.0, CFG.ekf.max_step_s)
+        F_fd = np.zeros((12, 12))
+        eps = 1e-6
+        for j in range(12):
+            dx = np.zeros(12)
+            dx[j] = eps
+            xp, _ = discrete_step(x + dx, u, dt, DM, 0.0, CFG.ekf.max_step_s)
+            xm, _ = discrete_step(x - dx, u, dt, DM, 0.0, CFG.ekf.max_step_s)
+            F_fd[:, j] = (xp - xm) / (2 * eps)
+        np.testing.assert_allclose(F, F_fd, rtol=1e-6, atol=1e-8)
+
+
+def _simulate_consistency(seed: int, steps: int = 400, dt: float = 0.004):
+    """Truth = the filter's own discrete model + process noise drawn from its Q; measurements + R noise."""
+    rng = np.random.default_rng(seed)
+    x_true = np.zeros(12)
+    x_true[2] = -1.0
+    P0 = np.diag(
+        [CFG.ekf.init_pos_std_m**2] * 3
+        + [CFG.ekf.init_vel_std_m_s**2] * 3
+        + [CFG.ekf.init_angle_std_rad**2] * 3
+        + [CFG.ekf.init_rate_std_rad_s**2] * 3
+    )
+    x0 = x_true + rng.multivariate_normal(np.zeros(12), P0 * 0.01)  # initial error well inside P0
+    ekf = QuadEkf(CFG, x0=x0)
+    ekf._kf.P = P0 * 0.01
+    Qd = ekf._Qd(dt)
+    Lq = np.linalg.cholesky(Qd + 1e-18 * np.eye(12))
+    sp, sa = math.sqrt(CFG.ekf.pos_meas_var_m2), math.sqrt(CFG.ekf.angle_meas_var_rad2)
+    nees = []
+    for k in range(1, steps + 1):
+        t = k * dt
+        # gentle attitude-holding input so the trajectory stays near hover
+        u = HOVER_U + np.array([0.0, *(-0.05 * x_true[6:9] - 0.01 * x_true[9:12])])
+        ekf.predict_to(t, u)
+        x_true, _ = discrete_step(x_true, u, dt, DM, 0.0, CFG.ekf.max_step_s)
+        x_true = x_true + Lq @ rng.standard_normal(12)
+        ekf.update_position(t, x_true[0:3] + sp * rng.standard_normal(3))
+        ekf.update_attitude(t, x_true[6:9] + sa * rng.standard_normal(3))
+        e = ekf.x - x_true
+        e[8] = (e[8] + math.pi) % (2 * math.pi) - math.pi
+        nees.append(float(e @ np.linalg.solve(ekf.P, e)))
+    return ekf, np.asarray(nees)
+
+
+def test_nees_and_nis_are_chi_square_consistent() -> None:
+    ekf, nees = _simulate_consistency(seed=3)
+    n = nees.size - 50  # skip the first 50 steps (initial transient)
+    mean_nees = nees[50:].mean()
+    lo, hi = chi2.ppf([0.0005, 0.9995], 12 * n) / n
+    # consecutive NEES samples are correlated; widen the interval by a factor accordingly
+    assert 0.5 * lo < mean_nees < 1.5 * hi, (mean_nees, lo, hi)
+    for kind in ("position", "attitude"):
+        k = ekf.stats.accepted[kind]
+        lo, hi = chi2.ppf([0.0005, 0.9995], 3 * k) / k
+        assert lo < ekf.stats.nis_mean(kind) < hi, (kind, ekf.stats.nis_mean(kind), lo, hi)
+    assert ekf.stats.gated <= 3  # 99.9 % gate on 800 good measurements
+
+
+def test_filterpy_update_path_matches_fast_path() -> None:
+    rng = np.random.default_rng(5)
+    a, b = QuadEkf(CFG), QuadEkf(CFG, use_filterpy_update=True)
+    for k in range(1, 50):
+        t = k * 0.004
+        pos, eul = rng.normal(scale=0.05, size=3), rng.normal(scale=0.05, size=3)
+        for f in (a, b):
+            f.predict_to(t, HOVER_U)
+            f.update_position(t, pos)
+            f.update_attitude(t, eul)
+    np.testing.assert_allclose(a.x, b.x, atol=1e-10)
+    np.testing.assert_allclose(a.P, b.P, rtol=1e-6, atol=1e-12)
+
+
+def test_survives_nan_duplicate_out_of_order_and_outliers() -> None:
+    ekf = QuadEkf(CFG, x0=np.r_[0, 0, -1, np.zeros(9)])
+    rng = np.random.default_rng(7)
+    t = 0.0
+    for k in range(1, 300):
+        t = k * 0.004
+        ekf.predict_to(t, HOVER_U)
+        assert ekf.update_position(t, np.array([0, 0, -1.0]) + 0.01 * rng.standard_normal(3))
+        ekf.update_attitude(t, 0.01 * rng.standard_normal(3))
+    s = ekf.stats
+    assert not ekf.update_position(t + 0.004, [math.nan, 0, -1])
+    assert not ekf.update_attitude(t + 0.004, [0, math.inf, 0])
+    assert not ekf.predict_to(math.nan, HOVER_U)
+    assert s.non_finite == 2
+    assert ekf.update_position(t + 0.004, [0, 0, -1])
+    assert not ekf.update_position(t + 0.004, [0, 0, -1])  # duplicate stamp
+    assert s.duplicate == 1
+    assert not ekf.update_attitude(t - 0.1, [0, 0, 0])  # older than the filter time
+    assert s.out_of_order == 1
+    assert not ekf.update_position(t + 0.008, [50.0, 0, -1])  # 50 m jump: gated
+    assert s.gated == 1
+    assert not ekf.update_attitude(t + 0.008, [0, 0, 0, 0])  # wrong shape counted as bad input
+    # yaw wraps: a measurement near +pi with the state near -pi is a small residual, accepted
+    ekf2 = QuadEkf(CFG, x0=np.r_[np.zeros(8), -math.pi + 0.01, np.zeros(3)])
+    assert ekf2.update_attitude(0.004, [0.0, 0.0, math.pi - 0.01])
+    assert abs(abs(ekf2.x[8]) - math.pi) < 0.05
+    for f in (ekf, ekf2):
+        assert np.all(np.isfinite(f.x)) and np.all(np.isfinite(f.P))
+        assert np.all(np.linalg.eigvalsh(f.P) > 0)
+        np.testing.assert_allclose(f.P, f.P.T)
+    np.testing.assert_allclose(ekf.x[0:3], [0, 0, -1], atol=0.05)
+
+
+def test_persistent_jump_is_eventually_accepted() -> None:
+    ekf = QuadEkf(CFG, x0=np.r_[0, 0, -1, np.zeros(9)])
+    for k in range(1, 200):
+        ekf.predict_to(k * 0.004, HOVER_U)
+        ekf.update_position(k * 0.004, [0, 0, -1])
+    accepted = [ekf.update_position(0.8 + k * 0.004, [5.0, 0, -1]) for k in range(1, 120)]
+    assert not accepted[0] and any(accepted)
+    assert abs(ekf.x[0] - 5.0) < 0.5
