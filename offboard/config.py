@@ -229,7 +229,8 @@ def _build(path: Path, merged: dict[str, dict[str, Any]]) -> OffboardConfig:
     nl: NlqtConfig = sections["nlqt"]
     if nl.min_vertical_accel_m_s2 >= dm.gravity_m_s2:
         raise ConfigError(
-            f"{path}: [nlqt] min_vertical_accel_m_s2 = {nl.min_vertical_accel_m_s2}: allowed (0, gravity_m_s2)"
+            f"{path}: [nlqt] min_vertical_accel_m_s2 = {nl.min_vertical_accel_m_s2}: "
+            "allowed (0, gravity_m_s2)"
         )
     return OffboardConfig(**sections, source=str(path))
 

@@ -26,7 +26,8 @@ logger = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class Estimate:
-    """Vehicle state as the controller sees it. All (3,): NED m, NED m/s, ZYX [phi, theta, psi] rad, FRD rad/s."""
+    """Vehicle state as the controller sees it. All (3,): NED m, NED m/s, ZYX [phi, theta, psi] rad, FRD
+    rad/s."""
 
     pos_ned_m: FloatArray
     vel_ned_m_s: FloatArray
@@ -36,8 +37,10 @@ class Estimate:
     def is_finite(self) -> bool:
         """True if every component is a finite number and every vector has shape (3,)."""
         try:
-            vals = [np.asarray(v, dtype=float).reshape(3).tolist() for v in
-                    (self.pos_ned_m, self.vel_ned_m_s, self.euler_rad, self.rate_frd_rad_s)]
+            vals = [
+                np.asarray(v, dtype=float).reshape(3).tolist()
+                for v in (self.pos_ned_m, self.vel_ned_m_s, self.euler_rad, self.rate_frd_rad_s)
+            ]
         except (TypeError, ValueError):
             return False
         return all(math.isfinite(x) for v in vals for x in v)
@@ -47,7 +50,8 @@ class Estimate:
 class Command:
     """Controller output.
 
-    For the torque path: ``thrust_n`` (U1, N, after rotor-limit clamping) and ``torque_frd_n_m`` (U2, U3, U4 N m).
+    For the torque path: ``thrust_n`` (U1, N, after rotor-limit clamping) and ``torque_frd_n_m`` (U2, U3,
+    U4 N m).
     For the attitude-output path (SET_ATTITUDE_TARGET): ``attitude_d_wxyz`` (4,), ``euler_d_rad`` (3,),
     ``rate_d_frd_rad_s`` (3,) and ``thrust_n``.
     """

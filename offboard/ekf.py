@@ -13,7 +13,8 @@ current estimate (not "around the equilibrium" as the paper says). Process noise
 angular acceleration (per-axis [pos, vel] and [angle, rate] blocks ``q [[h^3/3, h^2/2], [h^2/2, h]]``).
 
 Measurements are fused one after the other as they arrive, each stamped (s, from time_boot_ms):
-position (+ velocity) from LOCAL_POSITION_NED, Euler angles (+ body rates) from ATTITUDE. Stamps older than the
+position (+ velocity) from LOCAL_POSITION_NED, Euler angles (+ body rates) from ATTITUDE. Stamps older than
+the
 filter time, duplicated stamps, non-finite values and chi-square-gated outliers are dropped and counted in
 :attr:`QuadEkf.stats`. The yaw residual is wrapped. z is always passed to filterpy as an (m, 1) column.
 """
@@ -189,7 +190,8 @@ class QuadEkf:
         x0: initial state (12,); default hover at the origin.
         t0_s: filter time of x0, s.
         use_filterpy_update: fuse through ``ExtendedKalmanFilter.update`` (Joseph form, slower) instead of the
-            equivalent selection-matrix fast path (same gain; covariance in the simple form, then symmetrised).
+            equivalent selection-matrix fast path (same gain; covariance in the simple form, then
+            symmetrised).
             Prediction always goes through filterpy's ``predict`` with the nonlinear ``predict_x``.
     """
 
@@ -239,7 +241,7 @@ class QuadEkf:
         return self._kf.x[:, 0].copy()
 
     @property
-    def P(self) -> FloatArray:
+    def covariance(self) -> FloatArray:
         """State covariance (12, 12) (copy)."""
         return self._kf.P.copy()
 
@@ -252,7 +254,7 @@ class QuadEkf:
     def _step(self, x: FloatArray, u: FloatArray) -> tuple[FloatArray, FloatArray]:
         return discrete_step(x, u, self._dt_step, self._dm, self._h_z, self._cfg.max_step_s)
 
-    def _Qd(self, dt: float) -> FloatArray:
+    def _process_noise(self, dt: float) -> FloatArray:
         if self._Qcache[0] == dt:
             return self._Qcache[1]
         Q = np.zeros((N_STATES, N_STATES))
@@ -266,7 +268,8 @@ class QuadEkf:
     def predict_to(self, t_s: float, u: ArrayLike | None = None) -> bool:
         """Propagate to time t_s (s) with the commanded input u = [U1 N, U2, U3, U4 N m] (held from now on).
 
-        A non-finite u is ignored (the previous u is kept). Returns False if t_s is older than the filter time.
+        A non-finite u is ignored (the previous u is kept). Returns False if t_s is older than the filter
+        time.
         """
         if u is not None:
             ua = np.asarray(u, dtype=float)
@@ -283,7 +286,7 @@ class QuadEkf:
             return True
         x_prev, P_prev = self._kf.x, self._kf.P  # predict rebinds both, no copy needed
         self._dt_step = dt
-        self._kf.Q = self._Qd(dt)
+        self._kf.Q = self._process_noise(dt)
         self._kf.predict(self._u)
         self._t = float(t_s)
         self._kf.x[8, 0] = wrap_pi(float(self._kf.x[8, 0]))
@@ -300,9 +303,13 @@ class QuadEkf:
         if vel_ned_m_s is None:
             return self._update("position", t_s, pos_ned_m, 0, self._R_pos, None)
         z = np.concatenate([np.ravel(pos_ned_m), np.ravel(vel_ned_m_s)]).astype(float)
-        return self._update("position", t_s, z, 0, np.diag([e.pos_meas_var_m2] * 3 + [e.vel_meas_var_m2_s2] * 3), None)
+        return self._update(
+            "position", t_s, z, 0, np.diag([e.pos_meas_var_m2] * 3 + [e.vel_meas_var_m2_s2] * 3), None
+        )
 
-    def update_attitude(self, t_s: float, euler_rad: ArrayLike, rate_frd_rad_s: ArrayLike | None = None) -> bool:
+    def update_attitude(
+        self, t_s: float, euler_rad: ArrayLike, rate_frd_rad_s: ArrayLike | None = None
+    ) -> bool:
         """Fuse ATTITUDE: [phi, theta, psi] (3,) rad [+ body rates (3,) rad/s] stamped t_s (s).
 
         Returns True if accepted; False if dropped (stale, duplicate, non-finite or gated; see :attr:`stats`).
@@ -377,7 +384,9 @@ class QuadEkf:
         P = 0.5 * (P + P.T)
         if not (math.isfinite(float(P.sum()) + float(kf.x.sum())) and min(P.diagonal().tolist()) > 0.0):
             self.stats.covariance_repairs += 1
-            logger.warning("EKF: non-finite or non-PSD result repaired (state restored, covariance re-opened)")
+            logger.warning(
+                "EKF: non-finite or non-PSD result repaired (state restored, covariance re-opened)"
+            )
             kf.x = x_prev
             P = 0.5 * (P_prev + P_prev.T) + self._P0
         kf.P = P

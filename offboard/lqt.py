@@ -6,7 +6,8 @@ translational NLQT, :func:`offboard.nlqt.lqt_gain_2x2`): ``K = [sqrt(q/r), sqrt(
 ``wn = sqrt(sqrt(q/r)/I)``, zeta = 0.707. Output: body torques U2, U3, U4 (N m, FRD).
 
 Rotor spin table (one place; PAPER.md Fig. 1 reading): rotors 1 front (+x), 2 right (+y), 3 rear, 4 left;
-1 and 3 spin clockwise seen from above, i.e. their angular velocity points down = +z FRD; 2 and 4 anticlockwise
+1 and 3 spin clockwise seen from above, i.e. their angular velocity points down = +z FRD; 2 and 4
+anticlockwise
 (-z). Rotor angular momentum ``h_z = Jr sum_i s_i Om_i = Jr (Om1 + Om3 - Om2 - Om4)``. Euler's equation with
 the rotors: ``I w' = tau - w x (I w) - w x (0, 0, h_z)``::
 
@@ -42,7 +43,8 @@ ROTOR_POSITION_FRD: tuple[tuple[float, float], ...] = ((1.0, 0.0), (0.0, 1.0), (
 def mixing_matrix(arm_length_m: float, thrust_coeff: float, drag_coeff: float) -> FloatArray:
     """M (4, 4) with [U1, U2, U3, U4] = M @ Om^2, built from the spin table and the rotor positions.
 
-    Thrust T_i = b Om_i^2 along -z_body at r_i = l (x_i, y_i, 0): tau = r_i x (0, 0, -T_i) = l (-y_i T_i, x_i T_i, 0). Drag: -s_i d Om_i^2 about z. This gives PAPER.md's
+    Thrust T_i = b Om_i^2 along -z_body at r_i = l (x_i, y_i, 0): tau = r_i x (0, 0, -T_i) = l (-y_i T_i,
+    x_i T_i, 0). Drag: -s_i d Om_i^2 about z. This gives PAPER.md's
     U2 = l b (Om4^2 - Om2^2), U3 = l b (Om1^2 - Om3^2), U4 = d (Om2^2 + Om4^2 - Om1^2 - Om3^2).
     """
     M = np.zeros((4, 4))
@@ -98,7 +100,8 @@ class AttitudeLqt:
     ``tau = K1 (W e_eta) + K2 (w_d - w) + I w'_d + w x (I w + h)``, with e_eta the wrapped Euler-angle error,
     W the Euler-rate -> body-rate map at the current attitude, w_d / w'_d the desired body rate / angular
     acceleration from the desired Euler angles and their derivatives. The last two terms are the optional
-    feedforwards ([attitude_lqt] feedforward_accel, feedforward_gyro). With both on, the closed-loop error obeys
+    feedforwards ([attitude_lqt] feedforward_accel, feedforward_gyro). With both on, the closed-loop error
+    obeys
     ``I e'' + K2 e' + K1 e = 0`` per axis.
     """
 

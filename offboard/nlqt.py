@@ -1,17 +1,21 @@
 """Translational NLQT (Nur et al. 2017, eqs 7-27, corrected reading in docs/PAPER.md) and thrust inversion.
 
 Per axis the paper uses a linear-quadratic tracker on x_i = [position, velocity] (eqs 23-24):
-``A = [[0, 1], [0, 0]]``, ``B = [0, b_i]``, ``C = [1, 0]``, cost eq 9 with weights q (output error) and r (input).
+``A = [[0, 1], [0, 0]]``, ``B = [0, b_i]``, ``C = [1, 0]``, cost eq 9 with weights q (output error) and r
+(input).
 
 * Gain (eqs 19-20, steady-state Riccati, solved in closed form because it is 2x2):
   ``s12 = sqrt(q r)/|b|``, ``s22 = sqrt(2 r s12)/|b|``, ``s11 = (b^2/r) s12 s22``, ``K = R^-1 B^T S``.
   "Nonlinear" (eq 25): b_i depends on the state, so K is re-evaluated every step at the current estimate
   (state-dependent-Riccati reading).
-* Feedforward (eq 21, ``-v' = (A - B K)^T v + C^T Q r``) integrated backward over a receding horizon T over the
-  known future reference, and the control law eq 22, ``u = -K x + R^-1 B^T v``. With ``A_cl = A - B K`` frozen over
+* Feedforward (eq 21, ``-v' = (A - B K)^T v + C^T Q r``) integrated backward over a receding horizon T over
+  the
+  known future reference, and the control law eq 22, ``u = -K x + R^-1 B^T v``. With ``A_cl = A - B K``
+  frozen over
   the horizon the solution is ``v(t) = int_0^T e^{A_cl^T tau} C^T Q r(t + tau) dtau + e^{A_cl^T T} v_T``; the
   terminal value v_T is the steady-state v of a reference frozen at r(t+T), ``v_T = -A_cl^{-T} C^T Q r(t+T)``
-  (exact for a reference that is constant beyond the horizon, eq 17's role). The reference is represented on the
+  (exact for a reference that is constant beyond the horizon, eq 17's role). The reference is represented
+  on the
   horizon by cubic Hermite pieces (positions and velocities at N+1 nodes), so
   ``R^-1 B^T v = sum_j alpha_j r_j + beta_j rdot_j``: a FIR filter whose weights are precomputed once.
 
@@ -19,7 +23,8 @@ Consistent realisation of the paper's eqs 25-27 (the paper double-counts U1/m: e
 eqs 26-27 divide by U1/m again). Chosen here (PAPER.md's recommendation):
 * x, y: the LQT input is the desired NED acceleration (b = 1): K constant, weights precomputed once.
 * z: the LQT input is the thrust U1 with the state-dependent ``b_z = -cos(phi) cos(theta)/m`` (NED: thrust
-  accelerates up, i.e. -z), gravity as feedforward ``U1_g = m g/(cos(phi) cos(theta))``. K_z changes with b_z; the
+  accelerates up, i.e. -z), gravity as feedforward ``U1_g = m g/(cos(phi) cos(theta))``. K_z changes with
+  b_z; the
   z feedforward weights depend only on |b_z| and are precomputed on a grid of |b_z| and interpolated linearly
   (b_z moves slowly; the DC gain of every grid filter is exactly k1, so a constant reference is exact). The
   resulting desired vertical acceleration is ``a_z = b_z dU1``.
@@ -60,7 +65,8 @@ def riccati_2x2(q: float, r: float, b: float) -> FloatArray:
 
 
 def lqt_gain_2x2(q: float, r: float, b: float) -> tuple[float, float]:
-    """K = R^-1 B^T S = sgn(b) [sqrt(q/r), sqrt(2 sqrt(q/r)/|b|)] (eq 20). Closed loop wn^4 = b^2 q/r, zeta 0.707."""
+    """K = R^-1 B^T S = sgn(b) [sqrt(q/r), sqrt(2 sqrt(q/r)/|b|)] (eq 20). Closed loop wn^4 = b^2 q/r, zeta
+    0.707."""
     k1 = math.sqrt(q / r)
     return math.copysign(k1, b), math.copysign(math.sqrt(2.0 * k1 / abs(b)), b)
 
@@ -81,7 +87,8 @@ def _expm_t_batch(M: FloatArray, taus: FloatArray) -> FloatArray:
 def feedforward_weights(
     q: float, r: float, b: float, horizon_s: float, nodes: int
 ) -> tuple[FloatArray, FloatArray]:
-    """FIR weights of the eq-21 feedforward ``R^-1 B^T v(t) = sum_j alpha_j r(t+tau_j) + beta_j rdot(t+tau_j)``.
+    """FIR weights of the eq-21 feedforward
+    ``R^-1 B^T v(t) = sum_j alpha_j r(t+tau_j) + beta_j rdot(t+tau_j)``.
 
     ``tau_j = j horizon_s/nodes``, j = 0..nodes. The terminal term (steady-state v at r(t+T)) is folded into
     alpha_nodes. Returns alpha (nodes+1,) in input units per metre and beta (nodes+1,) per (m/s).
@@ -131,13 +138,15 @@ def invert_thrust_attitude(
 
     Plant (NED): ``m a = [0, 0, m g] + R [0, 0, -U1]``, i.e. ``a = g e3 - (U1/m) R e3``. With
     ``t = [-a_x, -a_y, g - a_z]`` this requires ``R e3 = t/|t|`` and ``U1 = m |t|``. Undoing the yaw,
-    ``Rz(-psi) t/|t| = [s_theta c_phi, -s_phi, c_theta c_phi]``, hence (PAPER.md's formula, checked here and in
+    ``Rz(-psi) t/|t| = [s_theta c_phi, -s_phi, c_theta c_phi]``, hence (PAPER.md's formula, checked here
+    and in
     the round-trip test)::
 
         phi   = asin((c_psi a_y - s_psi a_x)/|t|)
         theta = atan2(-(c_psi a_x + s_psi a_y), g - a_z)
 
-    ``g - a_z`` is floored at ``min_vertical_accel_m_s2`` and the tilt of t limited to ``tilt_max_rad`` by shrinking
+    ``g - a_z`` is floored at ``min_vertical_accel_m_s2`` and the tilt of t limited to ``tilt_max_rad`` by
+    shrinking
     its horizontal part (``clamped`` reports either).
     """
     thrust, phi, theta, clamped = _invert(

@@ -202,7 +202,8 @@ class CsvTrajectory:
     """Waypoints from a CSV file with header ``t,x,y,z,yaw`` (s, NED m, rad), any column order.
 
     Interpolated by a clamped cubic spline (zero velocity at both ends, consistent with the hold outside
-    [t_first, t_last]); velocity, acceleration, jerk and yaw rate are the spline's derivatives. Yaw is unwrapped
+    [t_first, t_last]); velocity, acceleration, jerk and yaw rate are the spline's derivatives. Yaw is
+    unwrapped
     before interpolation (and wrapped to [-pi, pi) in :meth:`sample`). ``duration_s`` is the last time stamp.
     """
 
@@ -274,7 +275,8 @@ def _read_csv(path: Path) -> tuple[FloatArray, FloatArray, FloatArray]:
             raise TrajectoryError(f"{path}:{lineno}: t = {values[0]} must be >= 0")
         if data and values[0] <= data[-1][0]:
             raise TrajectoryError(
-                f"{path}:{lineno}: t = {values[0]} is not strictly greater than the previous t = {data[-1][0]}"
+                f"{path}:{lineno}: t = {values[0]} is not strictly greater than the previous "
+                f"t = {data[-1][0]}"
             )
         data.append(values)
     if len(data) < 2:
@@ -301,7 +303,8 @@ def make_trajectory(
     """Build a standard reference by name.
 
     Args:
-        name: ``S1``/``step``, ``S2``/``circle``, ``S3``/``helix``, ``S4``/``figure8``, ``S5``/``fast_circle``,
+        name: ``S1``/``step``, ``S2``/``circle``, ``S3``/``helix``, ``S4``/``figure8``,
+        ``S5``/``fast_circle``,
             ``hover``, or a path ending in ``.csv``. Case-insensitive.
         radius_m: circle radius (S2, S3, S5) or figure-eight x amplitude (S4), m.
         period_s: period of the circle / figure eight, s.

@@ -1,6 +1,7 @@
 """Closed-loop simulation of NlqtController on the S2 circle (own RK4 plant; no sitl import).
 
-Plant (PAPER.md, NED/FRD): m a = [0, 0, m g] + R [0, 0, -U1]; exact Euler kinematics; Euler's equations with the
+Plant (PAPER.md, NED/FRD): m a = [0, 0, m g] + R [0, 0, -U1]; exact Euler kinematics; Euler's equations
+with the
 rotor momentum h_z = Jr (Om1 + Om3 - Om2 - Om4) (rotor speeds from the plus-configuration mixing written out
 here independently). Controller at 250 Hz, zero-order hold, plant RK4 with 1 ms steps.
 """
@@ -107,7 +108,8 @@ def simulate(duration_s: float, noise_var: float = 0.0, use_ekf: bool = False, s
 
 
 def test_s2_perfect_state_tracks_to_a_millimetre():
-    """Given perfect state at 250 Hz, when flying S2 (r 1 m, 5 s, 1 m altitude), x/y RMSE after 1 s <= 1 mm."""
+    """Given perfect state at 250 Hz, when flying S2 (r 1 m, 5 s, 1 m altitude), x/y RMSE after 1 s <= 1
+    mm."""
     out = simulate(8.0)
     logger.info("S2 perfect state RMSE [x y z] = %s m", out["rmse_m"])
     assert out["fallback"] == 0
@@ -116,7 +118,8 @@ def test_s2_perfect_state_tracks_to_a_millimetre():
 
 
 def test_s2_noisy_measurements_ekf_beats_raw():
-    """Given variance 0.009 noise on position and angles at 250 Hz, the EKF loop has lower x/y RMSE than raw."""
+    """Given variance 0.009 noise on position and angles at 250 Hz, the EKF loop has lower x/y RMSE than
+    raw."""
     raw = simulate(6.0, noise_var=0.009, use_ekf=False)
     filt = simulate(6.0, noise_var=0.009, use_ekf=True)
     logger.info("S2 noisy: raw RMSE %s m, EKF RMSE %s m", raw["rmse_m"], filt["rmse_m"])

@@ -14,10 +14,16 @@ from offboard.config import DEFAULT_CONFIG_PATH, ConfigError, load_config
 def test_defaults_are_the_paper_airframe() -> None:
     dm = load_config().design_model
     assert (dm.mass_kg, dm.arm_length_m, dm.drag_coeff_n_m_s2, dm.thrust_coeff_n_s2) == (
-        0.530, 0.232, 1.516e-7, 2.247e-6,
+        0.530,
+        0.232,
+        1.516e-7,
+        2.247e-6,
     )
     assert (dm.rotor_inertia_kg_m2, dm.ixx_kg_m2, dm.iyy_kg_m2, dm.izz_kg_m2) == (
-        1.125e-7, 6.228e-3, 6.228e-3, 1.125e-2,
+        1.125e-7,
+        6.228e-3,
+        6.228e-3,
+        1.125e-2,
     )
     assert dm.gravity_m_s2 == 9.81
     assert (dm.rotor_speed_min_rad_s, dm.rotor_speed_max_rad_s) == (0.0, 1200.0)
@@ -41,10 +47,13 @@ def test_partial_override(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("text", "pattern"),
     [
-        ("[design_model]\nmass_kg = -1.0\n", r"\[design_model\] mass_kg = -1.0: out of range, allowed \(0, 100\]"),
+        (
+            "[design_model]\nmass_kg = -1.0\n",
+            r"\[design_model\] mass_kg = -1.0: out of range, allowed \(0, 100\]",
+        ),
         ("[nlqt]\nhorizon_s = 0.5\n", r"\[nlqt\] horizon_s = 0.5: out of range, allowed \[1, 30\]"),
         ("[nlqt]\nhorizon_nodes = 2.5\n", r"horizon_nodes = 2.5: must be an integer"),
-        ("[nlqt]\nq_x = \"big\"\n", r"q_x = 'big': must be a number"),
+        ('[nlqt]\nq_x = "big"\n', r"q_x = 'big': must be a number"),
         ("[attitude_lqt]\nfeedforward_gyro = 1\n", r"feedforward_gyro = 1: must be true or false"),
         ("[ekf]\nnoise = 1.0\n", r"\[ekf\] noise: unknown field"),
         ("[wind]\nspeed = 1.0\n", r"\[wind\]: unknown section"),
@@ -69,7 +78,8 @@ def test_missing_file(tmp_path: Path) -> None:
 def test_offboard_does_not_import_sitl() -> None:
     code = (
         "import sys, offboard.config, offboard.frames, offboard.trajectories, offboard.nlqt, offboard.lqt, "
-        "offboard.ekf, offboard.controller; print(any(m == 'sitl' or m.startswith('sitl.') for m in sys.modules))"
+        "offboard.ekf, offboard.controller; "
+        "print(any(m == 'sitl' or m.startswith('sitl.') for m in sys.modules))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"

@@ -34,7 +34,9 @@ def test_analytic_jacobian_matches_finite_differences() -> None:
         for j in range(12):
             dx = np.zeros(12)
             dx[j] = eps
-            A_fd[:, j] = (process_derivative(x + dx, u, DM, h_z) - process_derivative(x - dx, u, DM, h_z)) / (2 * eps)
+            A_fd[:, j] = (process_derivative(x + dx, u, DM, h_z) - process_derivative(x - dx, u, DM, h_z)) / (
+                2 * eps
+            )
         np.testing.assert_allclose(A, A_fd, rtol=1e-6, atol=1e-6)
 
 
@@ -68,8 +70,8 @@ def _simulate_consistency(seed: int, steps: int = 400, dt: float = 0.004):
     )
     x0 = x_true + rng.multivariate_normal(np.zeros(12), P0 * 0.01)  # initial error well inside P0
     ekf = QuadEkf(CFG, x0=x0)
-    ekf._kf.P = P0 * 0.01
-    Qd = ekf._Qd(dt)
+    ekf._kf.covariance = P0 * 0.01
+    Qd = ekf._process_noise(dt)
     Lq = np.linalg.cholesky(Qd + 1e-18 * np.eye(12))
     sp, sa = math.sqrt(CFG.ekf.pos_meas_var_m2), math.sqrt(CFG.ekf.angle_meas_var_rad2)
     nees = []
@@ -84,7 +86,7 @@ def _simulate_consistency(seed: int, steps: int = 400, dt: float = 0.004):
         ekf.update_attitude(t, x_true[6:9] + sa * rng.standard_normal(3))
         e = ekf.x - x_true
         e[8] = (e[8] + math.pi) % (2 * math.pi) - math.pi
-        nees.append(float(e @ np.linalg.solve(ekf.P, e)))
+        nees.append(float(e @ np.linalg.solve(ekf.covariance, e)))
     return ekf, np.asarray(nees)
 
 
@@ -113,7 +115,7 @@ def test_filterpy_update_path_matches_fast_path() -> None:
             f.update_position(t, pos)
             f.update_attitude(t, eul)
     np.testing.assert_allclose(a.x, b.x, atol=1e-10)
-    np.testing.assert_allclose(a.P, b.P, rtol=1e-6, atol=1e-12)
+    np.testing.assert_allclose(a.covariance, b.covariance, rtol=1e-6, atol=1e-12)
 
 
 def test_survives_nan_duplicate_out_of_order_and_outliers() -> None:
@@ -143,9 +145,9 @@ def test_survives_nan_duplicate_out_of_order_and_outliers() -> None:
     assert ekf2.update_attitude(0.004, [0.0, 0.0, math.pi - 0.01])
     assert abs(abs(ekf2.x[8]) - math.pi) < 0.05
     for f in (ekf, ekf2):
-        assert np.all(np.isfinite(f.x)) and np.all(np.isfinite(f.P))
-        assert np.all(np.linalg.eigvalsh(f.P) > 0)
-        np.testing.assert_allclose(f.P, f.P.T)
+        assert np.all(np.isfinite(f.x)) and np.all(np.isfinite(f.covariance))
+        assert np.all(np.linalg.eigvalsh(f.covariance) > 0)
+        np.testing.assert_allclose(f.covariance, f.covariance.T)
     np.testing.assert_allclose(ekf.x[0:3], [0, 0, -1], atol=0.05)
 
 

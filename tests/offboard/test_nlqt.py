@@ -10,7 +10,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from offboard.config import load_config
-from offboard.nlqt import NlqtTranslation, feedforward_weights, invert_thrust_attitude, lqt_gain_2x2, riccati_2x2
+from offboard.nlqt import (
+    NlqtTranslation,
+    feedforward_weights,
+    invert_thrust_attitude,
+    lqt_gain_2x2,
+    riccati_2x2,
+)
 
 CFG = load_config()
 A = np.array([[0.0, 1.0], [0.0, 0.0]])
@@ -55,7 +61,8 @@ class _SineX:
 
 
 def _exact_ff_sine(q: float, r: float, b: float, w: float, t: float) -> float:
-    """Infinite-horizon eq 21 for r = sin(w t): v = Im(-(A_cl^T + j w I)^-1 C^T Q e^{j w t}); returns (b/r) v_2."""
+    """Infinite-horizon eq 21 for r = sin(w t): v = Im(-(A_cl^T + j w I)^-1 C^T Q e^{j w t}); returns (b/r)
+    v_2."""
     k1, k2 = lqt_gain_2x2(q, r, b)
     Acl = np.array([[0.0, 1.0], [-b * k1, -b * k2]])
     v = -np.linalg.solve(Acl.T + 1j * w * np.eye(2), np.array([q, 0.0])) * np.exp(1j * w * t)
@@ -76,7 +83,9 @@ def test_feedforward_matches_exact_steady_state_sinusoid() -> None:
     for w in (0.5, 2 * math.pi / 5, 3.0):
         traj = _SineX(1.0, w)
         for t in (0.3, 2.0, 7.1):
-            ff = nl.feedforward(traj.sample_flat_outputs(t + nl.horizon_times_s), 1.0 / CFG.design_model.mass_kg)
+            ff = nl.feedforward(
+                traj.sample_flat_outputs(t + nl.horizon_times_s), 1.0 / CFG.design_model.mass_kg
+            )
             exact = _exact_ff_sine(q, r, 1.0, w, t)
             assert abs(ff[0, 0] - exact) < 1e-4 * 100.0, (w, t, ff[0, 0], exact)
             # derivative rows: same filter on the derivative of the reference
@@ -85,7 +94,8 @@ def test_feedforward_matches_exact_steady_state_sinusoid() -> None:
 
 def test_lqt_closed_loop_sinusoid_response_is_the_transfer_function() -> None:
     """Double integrator under eq 22 with the FIR feedforward: steady-state y = H(jw) r with
-    H(s) = (q/r) T(s) T(-s), T = C (sI - A_cl)^-1 B, which for this plant is real: H(jw) = wn^4/(wn^4 + w^4)."""
+    H(s) = (q/r) T(s) T(-s), T = C (sI - A_cl)^-1 B, which for this plant is real: H(jw) = wn^4/(wn^4 +
+    w^4)."""
     q, r = 1.0, 1.0  # wn = 1 rad/s, so the attenuation is visible; horizon 10 s >> 1/(zeta wn)
     nl_cfg = CFG.nlqt.__class__(
         **{**CFG.nlqt.__dict__, "q_x": q, "r_x": r, "horizon_s": 10.0, "horizon_nodes": 100}
@@ -121,9 +131,7 @@ def test_lqt_closed_loop_sinusoid_response_is_the_transfer_function() -> None:
 
 
 @settings(max_examples=300, deadline=None)
-@given(
-    ax=st.floats(-4, 4), ay=st.floats(-4, 4), az=st.floats(-5, 5), yaw=st.floats(-math.pi, math.pi)
-)
+@given(ax=st.floats(-4, 4), ay=st.floats(-4, 4), az=st.floats(-5, 5), yaw=st.floats(-math.pi, math.pi))
 def test_inversion_round_trip(ax: float, ay: float, az: float, yaw: float) -> None:
     """a_cmd -> (U1, phi, theta) -> plant translational equations gives back a_cmd (when not clamped)."""
     m, g = CFG.design_model.mass_kg, CFG.design_model.gravity_m_s2

@@ -41,7 +41,9 @@ def test_derivatives_match_finite_differences(name: str) -> None:
     h = 1e-5
     d, dp, dm = tr.sample_flat_outputs(t), tr.sample_flat_outputs(t + h), tr.sample_flat_outputs(t - h)
     for k in range(3):
-        np.testing.assert_allclose((dp[k] - dm[k]) / (2 * h), d[k + 1], atol=1e-5 * (1 + np.abs(d[k + 1]).max()))
+        np.testing.assert_allclose(
+            (dp[k] - dm[k]) / (2 * h), d[k + 1], atol=1e-5 * (1 + np.abs(d[k + 1]).max())
+        )
 
 
 def test_references_are_the_documented_shapes() -> None:
@@ -104,7 +106,9 @@ def test_csv_trajectory(tmp_path: Path) -> None:
     ref = tr.sample(3.1)
     np.testing.assert_allclose(ref.pos_ned_m, [math.cos(3.1), math.sin(3.1), -1.0], atol=2e-3)
     np.testing.assert_allclose(ref.vel_ned_m_s, [-math.sin(3.1), math.cos(3.1), 0.0], atol=2e-2)
-    assert math.isclose(ref.yaw_rad, 0.31, abs_tol=1e-3) and math.isclose(ref.yaw_rate_rad_s, 0.1, abs_tol=1e-3)
+    assert math.isclose(ref.yaw_rad, 0.31, abs_tol=1e-3) and math.isclose(
+        ref.yaw_rate_rad_s, 0.1, abs_tol=1e-3
+    )
     t = np.linspace(0.1, 5.9, 23)
     h = 1e-5
     d, dp, dm = tr.sample_flat_outputs(t), tr.sample_flat_outputs(t + h), tr.sample_flat_outputs(t - h)
