@@ -1,0 +1,106 @@
+"""Per-link stream table: which messages each link streams, at what rate, in simulated time."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+# Message ids (common dialect).
+HEARTBEAT = 0
+SYS_STATUS = 1
+GPS_RAW_INT = 24
+ATTITUDE = 30
+ATTITUDE_QUATERNION = 31
+LOCAL_POSITION_NED = 32
+GLOBAL_POSITION_INT = 33
+SERVO_OUTPUT_RAW = 36
+VFR_HUD = 74
+ATTITUDE_TARGET = 83
+POSITION_TARGET_LOCAL_NED = 85
+HIGHRES_IMU = 105
+TIMESYNC = 111
+SIM_STATE = 108
+ALTITUDE = 141
+BATTERY_STATUS = 147
+HOME_POSITION = 242
+EXTENDED_SYS_STATE = 245
+ODOMETRY = 331
+ACTUATOR_OUTPUT_STATUS = 375
+
+#: Default rates (Hz) per link, MAVLINK.md's telemetry table. ODOMETRY on the offboard link carries the
+#: ground truth with float32 local position (SIM_STATE's lat/lon cannot resolve millimetres).
+DEFAULT_RATES_HZ: dict[str, dict[int, float]] = {
+    "gcs": {
+        HEARTBEAT: 1, SYS_STATUS: 1, ATTITUDE: 50, ATTITUDE_QUATERNION: 50, LOCAL_POSITION_NED: 50,
+        GLOBAL_POSITION_INT: 50, GPS_RAW_INT: 5, VFR_HUD: 4, ALTITUDE: 1, EXTENDED_SYS_STATE: 1,
+        BATTERY_STATUS: 0.5, HOME_POSITION: 0.5, ATTITUDE_TARGET: 2, POSITION_TARGET_LOCAL_NED: 2,
+        SERVO_OUTPUT_RAW: 1,
+    },
+    "offboard": {
+        HEARTBEAT: 1, SYS_STATUS: 5, ATTITUDE: 250, ATTITUDE_QUATERNION: 50, LOCAL_POSITION_NED: 250,
+        GLOBAL_POSITION_INT: 50, GPS_RAW_INT: 5, VFR_HUD: 10, ALTITUDE: 10, EXTENDED_SYS_STATE: 5,
+        BATTERY_STATUS: 0.5, HOME_POSITION: 0.5, HIGHRES_IMU: 50, SIM_STATE: 50, ODOMETRY: 50,
+        ATTITUDE_TARGET: 10, POSITION_TARGET_LOCAL_NED: 10, SERVO_OUTPUT_RAW: 10, ACTUATOR_OUTPUT_STATUS: 10,
+    },
+}
+
+#: Highest rate a client may ask for (Hz); the physics runs at 1 kHz.
+MAX_RATE_HZ = 1000.0
+
+
+@dataclass
+class _Stream:
+    interval_s: float
+    next_t_s: float = 0.0
+
+
+class StreamTable:
+    """The streams of one link.
+
+    Args:
+        defaults_hz: message id -> default rate (Hz).
+        supported: every message id this vehicle can stream (a client may enable any of them).
+    """
+
+    def __init__(self, defaults_hz: dict[int, float], supported: set[int]) -> None:
+        self.defaults_hz = dict(defaults_hz)
+        self.supported = set(supported) | set(defaults_hz)
+        self.streams: dict[int, _Stream] = {}
+        for msg_id, hz in self.defaults_hz.items():
+            self.streams[msg_id] = _Stream(1.0 / hz)
+
+    def set_interval(self, msg_id: int, interval_us: float, now_s: float) -> bool:
+        """SET_MESSAGE_INTERVAL semantics: >0 interval (us), 0 default rate, -1 stop. False if unsupported."""
+        if msg_id not in self.supported or not math.isfinite(interval_us):
+            return False
+        if interval_us == -1:
+            self.streams.pop(msg_id, None)
+        elif interval_us == 0:
+            if msg_id in self.defaults_hz:
+                self.streams[msg_id] = _Stream(1.0 / self.defaults_hz[msg_id], now_s)
+            else:
+                self.streams.pop(msg_id, None)
+        elif interval_us > 0:
+            interval_s = max(interval_us * 1e-6, 1.0 / MAX_RATE_HZ)
+            self.streams[msg_id] = _Stream(interval_s, now_s)
+        else:
+            return False
+        return True
+
+    def interval_us(self, msg_id: int) -> int:
+        """GET_MESSAGE_INTERVAL: the interval (us), -1 if not streamed, 0 if unsupported."""
+        if msg_id not in self.supported:
+            return 0
+        s = self.streams.get(msg_id)
+        return -1 if s is None else round(s.interval_s * 1e6)
+
+    def due(self, now_s: float) -> list[int]:
+        """Message ids due at ``now_s`` (each stream keeps a fixed grid; missed slots are skipped)."""
+        out = []
+        for msg_id, s in self.streams.items():
+            if now_s + 1e-9 >= s.next_t_s:
+                out.append(msg_id)
+                s.next_t_s += s.interval_s
+                if s.next_t_s <= now_s:
+                    s.next_t_s = now_s + s.interval_s
+        return out

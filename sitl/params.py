@@ -1,0 +1,184 @@
+"""The vehicle's parameter table: PX4-style names, INT32/REAL32 types, bytewise MAVLink encoding.
+
+A :class:`ParamTable` is built from specs (anything with ``name``, ``default``, ``min``, ``max``,
+``kind`` ('INT32' or 'REAL32'), ``unit``, ``description`` and optionally ``read_only``). Index order is the
+sorted name order, as PX4 lists its parameters. Values persist for the life of the process and can be
+loaded from / saved to a QGroundControl-format ``.params`` file (``sysid compid NAME VALUE TYPE``).
+
+Bytewise encoding (PX4, MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE): the bits of an INT32 travel in the
+float field of PARAM_VALUE / PARAM_SET, so ``1`` is sent as the float whose bit pattern is 0x00000001.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import struct
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+log = logging.getLogger(__name__)
+
+MAV_PARAM_TYPE_INT32 = 6
+MAV_PARAM_TYPE_REAL32 = 9
+_TYPE_OF_KIND = {"INT32": MAV_PARAM_TYPE_INT32, "REAL32": MAV_PARAM_TYPE_REAL32}
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One parameter's declaration: name (<= 16 chars), default, range, unit, type and meaning."""
+
+    name: str
+    default: float
+    min: float
+    max: float
+    unit: str
+    kind: str
+    description: str
+    read_only: bool = False
+
+
+class ParamError(ValueError):
+    """A parameter set was refused (unknown name, wrong type, out of range, read-only)."""
+
+
+def encode_bytewise(value: float, kind: str) -> float:
+    """Value -> the float that goes into PARAM_VALUE.param_value."""
+    if kind == "INT32":
+        return struct.unpack("<f", struct.pack("<i", int(value)))[0]
+    return float(value)
+
+
+def decode_bytewise(param_value: float, mav_type: int) -> float:
+    """PARAM_SET.param_value -> the value, given the type the sender declared."""
+    if mav_type == MAV_PARAM_TYPE_INT32:
+        return float(struct.unpack("<i", struct.pack("<f", param_value))[0])
+    return float(param_value)
+
+
+class ParamTable:
+    """Parameter values with checked sets.
+
+    Args:
+        specs: parameter declarations; names must be unique and at most 16 characters.
+        on_change: called as ``on_change(name, value)`` after every accepted change.
+    """
+
+    def __init__(self, specs: Iterable[Any], on_change: Callable[[str, float], None] | None = None) -> None:
+        self.specs: dict[str, Any] = {}
+        for spec in specs:
+            if len(spec.name) > 16:
+                raise ValueError(f"parameter name {spec.name!r} is longer than 16 characters")
+            if spec.name in self.specs:
+                raise ValueError(f"parameter {spec.name!r} declared twice")
+            if spec.kind not in _TYPE_OF_KIND:
+                raise ValueError(f"parameter {spec.name!r}: kind must be INT32 or REAL32")
+            self.specs[spec.name] = spec
+        self.names: list[str] = sorted(self.specs)
+        self.index_of: dict[str, int] = {n: i for i, n in enumerate(self.names)}
+        self.values: dict[str, float] = {n: float(self.specs[n].default) for n in self.names}
+        self.on_change = on_change
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+    def __getitem__(self, name: str) -> float:
+        return self.values[name]
+
+    def get(self, name: str, default: float | None = None) -> float | None:
+        """Value of ``name`` or ``default`` when unknown."""
+        return self.values.get(name, default)
+
+    def mav_type(self, name: str) -> int:
+        """MAV_PARAM_TYPE of ``name``."""
+        return _TYPE_OF_KIND[self.specs[name].kind]
+
+    def set(self, name: str, value: float, mav_type: int | None = None) -> float:
+        """Set ``name`` to ``value`` after checking type and range; returns the stored value.
+
+        Raises:
+            ParamError: unknown name, wrong declared type, non-finite, out of range, or read-only.
+        """
+        spec = self.specs.get(name)
+        if spec is None:
+            raise ParamError(f"unknown parameter {name!r}")
+        if mav_type is not None and mav_type != _TYPE_OF_KIND[spec.kind]:
+            want = spec.kind
+            raise ParamError(f"{name} is {want}: PARAM_SET with type {mav_type} refused")
+        if getattr(spec, "read_only", False):
+            raise ParamError(f"{name} is read-only")
+        if not math.isfinite(value):
+            raise ParamError(f"{name}: value {value!r} is not finite")
+        if spec.kind == "INT32" and value != int(value):
+            raise ParamError(f"{name} is an integer: {value!r} refused")
+        if not spec.min <= value <= spec.max:
+            raise ParamError(f"{name}: {value:g} is outside [{spec.min:g}, {spec.max:g}] {spec.unit}".rstrip())
+        value = float(int(value)) if spec.kind == "INT32" else float(struct.unpack("<f", struct.pack("<f", value))[0])
+        old = self.values[name]
+        self.values[name] = value
+        if value != old and self.on_change is not None:
+            self.on_change(name, value)
+        return value
+
+    def force(self, name: str, value: float) -> None:
+        """Set a (possibly read-only) value from inside the vehicle, without range checks."""
+        self.values[name] = float(value)
+
+    def encoded(self, name: str) -> tuple[float, int, int, int]:
+        """(param_value bytewise, param_type, param_count, param_index) for PARAM_VALUE."""
+        spec = self.specs[name]
+        return (encode_bytewise(self.values[name], spec.kind), _TYPE_OF_KIND[spec.kind], len(self.names),
+                self.index_of[name])
+
+    # ------------------------------------------------------------------ files
+    def save(self, path: Path, sysid: int = 1, compid: int = 1) -> None:
+        """Write all values in QGroundControl's .params format."""
+        lines = ["# Onboard parameters", "#", "# Vehicle-Id Component-Id Name Value Type"]
+        for n in self.names:
+            spec = self.specs[n]
+            v = self.values[n]
+            text = str(int(v)) if spec.kind == "INT32" else repr(float(v))
+            lines.append(f"{sysid}\t{compid}\t{n}\t{text}\t{_TYPE_OF_KIND[spec.kind]}")
+        Path(path).write_text("\n".join(lines) + "\n", encoding="utf-8")
+
+    def load(self, path: Path) -> list[str]:
+        """Load values from a .params file (QGC format, or ``NAME VALUE`` / ``NAME,VALUE`` lines).
+
+        Every line is checked before anything is applied: a bad file changes nothing.
+        Returns the names that were set.
+        Raises:
+            ParamError: naming the file, line and problem.
+        """
+        try:
+            text = Path(path).read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ParamError(f"{path}: cannot read parameter file: {exc}") from exc
+        pending: list[tuple[str, float]] = []
+        for lineno, raw in enumerate(text.splitlines(), 1):
+            line = raw.split("#", 1)[0].strip()
+            if not line:
+                continue
+            parts = line.replace(",", " ").split()
+            if len(parts) >= 4:
+                name, value_text = parts[2], parts[3]
+            elif len(parts) == 2:
+                name, value_text = parts
+            else:
+                raise ParamError(f"{path}:{lineno}: expected 'SYSID COMPID NAME VALUE TYPE' or 'NAME VALUE'")
+            try:
+                value = float(value_text)
+            except ValueError as exc:
+                raise ParamError(f"{path}:{lineno}: {name}: {value_text!r} is not a number") from exc
+            if name not in self.specs:
+                raise ParamError(f"{path}:{lineno}: unknown parameter {name!r}")
+            spec = self.specs[name]
+            if not (math.isfinite(value) and spec.min <= value <= spec.max):
+                raise ParamError(f"{path}:{lineno}: {name} = {value_text} is outside [{spec.min:g}, {spec.max:g}]")
+            if not getattr(spec, "read_only", False):
+                pending.append((name, value))
+        for name, value in pending:
+            self.set(name, value)
+        log.info("loaded %d parameters from %s", len(pending), path)
+        return [n for n, _ in pending]

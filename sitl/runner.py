@@ -1,0 +1,309 @@
+"""The vehicle process: UDP links, the simulation loop, real time / speedup / lockstep, logs.
+
+This is the I/O edge around :class:`sitl.vehicle.Vehicle` and :class:`sitl.mav.server.MavServer`.
+
+Lockstep handshake (``--lockstep``), built from standard MAVLink only:
+
+1. The vehicle holds simulated time at 0 (HEARTBEAT still goes out at 1 Hz wall time) until a lockstep
+   peer registers, or for at most ``LOCKSTEP_WAIT_S`` of wall time; then it runs in real time until one does.
+2. A peer registers by sending, on the offboard link, COMMAND_LONG SET_MESSAGE_INTERVAL (511) with
+   param1 = 111 (TIMESYNC) and param2 = the tick in microseconds (e.g. 4000 for 250 Hz). Ordinary clients
+   (MAVSDK, MAVProxy, QGC) never ask for a TIMESYNC stream, so they never drive the clock.
+3. Every tick the vehicle advances the physics by one tick, sends the telemetry that is due, then a TIMESYNC
+   request (tc1 = 0, ts1 = simulated time in ns) to the peer, and waits for the peer's TIMESYNC reply
+   (tc1 != 0, ts1 echoed). Setpoints the peer sends before its reply act from the next tick on.
+4. If replies stop for ``LOCKSTEP_TIMEOUT_S`` of wall time the vehicle falls back to real time (the
+   offboard-loss failsafe then acts in simulated time as usual); the peer may register again.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import csv
+import logging
+import math
+import struct
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from sitl.clock import RealTimeClock
+from sitl.mav.server import Addr, MavServer
+from sitl.vehicle import Vehicle
+
+log = logging.getLogger(__name__)
+
+LOCKSTEP_WAIT_S = 3.0
+LOCKSTEP_TIMEOUT_S = 1.0
+TIMESYNC_ID = 111
+BATCH_S = 0.004  # real-time mode: physics steps per wake-up (sim seconds)
+
+
+@dataclass(frozen=True)
+class LinkPorts:
+    """Ports of one vehicle instance (PX4 SITL convention: instance N adds N)."""
+
+    gcs_bind: int
+    gcs_dest: int
+    offboard_bind: int
+    offboard_dest: int
+
+    @classmethod
+    def for_instance(cls, instance: int) -> LinkPorts:
+        """PX4's ports: GCS link binds 18570 and streams to 14550; offboard binds 14580 -> 14540."""
+        return cls(18570 + instance, 14550 + instance, 14580 + instance, 14540 + instance)
+
+
+class _LinkProtocol(asyncio.DatagramProtocol):
+    def __init__(self, runner: VehicleRunner, name: str) -> None:
+        self.runner = runner
+        self.name = name
+        self.transport: asyncio.DatagramTransport | None = None
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        self.transport = transport  # type: ignore[assignment]
+
+    def datagram_received(self, data: bytes, addr: tuple) -> None:
+        try:
+            self.runner.server.receive(self.name, (addr[0], addr[1]), data)
+        except Exception:  # never let a datagram kill the loop
+            log.exception("receive on %s failed", self.name)
+
+    def error_received(self, exc: Exception) -> None:
+        # ICMP port unreachable on loopback when nobody listens yet: normal for a vehicle that streams first.
+        log.debug("%s link: %s", self.name, exc)
+
+
+class TlogWriter:
+    """MAVLink telemetry log: each packet preceded by its 64-bit big-endian timestamp (us since epoch)."""
+
+    def __init__(self, path: Path, t0_unix_s: float, sim_time: callable) -> None:  # type: ignore[valid-type]
+        self.path = path
+        self._f = path.open("wb")
+        self.t0_us = int(t0_unix_s * 1e6)
+        self.sim_time = sim_time
+
+    def write(self, packet: bytes) -> None:
+        self._f.write(struct.pack(">Q", self.t0_us + int(self.sim_time() * 1e6)) + packet)
+
+    def close(self) -> None:
+        with contextlib.suppress(Exception):
+            self._f.flush()
+            self._f.close()
+
+
+class TruthWriter:
+    """Ground truth CSV at a fixed rate (simulated time)."""
+
+    FIELDS = ("t_s", "n_m", "e_m", "d_m", "vn_m_s", "ve_m_s", "vd_m_s", "qw", "qx", "qy", "qz",
+              "p_rad_s", "q_rad_s", "r_rad_s", "w1_rad_s", "w2_rad_s", "w3_rad_s", "w4_rad_s",
+              "armed", "mode", "landed_state")
+
+    def __init__(self, path: Path, every_steps: int = 10) -> None:
+        self._f = path.open("w", newline="")
+        self._w = csv.writer(self._f)
+        self._w.writerow(self.FIELDS)
+        self.every = every_steps
+        self._n = 0
+
+    def maybe_write(self, v: Vehicle) -> None:
+        self._n += 1
+        if self._n % self.every:
+            return
+        x = v.plant.x
+        self._w.writerow([f"{v.t_s:.6f}", *(f"{a:.9g}" for a in x), *(f"{w:.6g}" for w in v.plant.rotor_speed_rad_s),
+                          int(v.armed), v.mode.label, v.landed_state])
+
+    def close(self) -> None:
+        with contextlib.suppress(Exception):
+            self._f.flush()
+            self._f.close()
+
+
+class VehicleRunner:
+    """Runs one vehicle: binds its links, steps the simulation, streams, logs.
+
+    Args:
+        vehicle: the vehicle.
+        sysid: MAVLink system id.
+        ports: the instance's ports.
+        host: the address to bind and to stream to (loopback by default).
+        speedup: simulated seconds per wall second (real time: 1).
+        lockstep: run the lockstep handshake (module docstring).
+        log_dir: where to write the .tlog and truth CSV (None: no logs).
+    """
+
+    def __init__(self, vehicle: Vehicle, sysid: int, ports: LinkPorts, host: str = "127.0.0.1",
+                 speedup: float = 1.0, lockstep: bool = False, log_dir: Path | None = None) -> None:
+        self.vehicle = vehicle
+        self.ports = ports
+        self.host = host
+        self.speedup = speedup
+        self.lockstep = lockstep
+        self.log_dir = log_dir
+        self._transports: dict[str, asyncio.DatagramTransport] = {}
+        self.server = MavServer(vehicle, sysid,
+                                {"gcs": (host, ports.gcs_dest), "offboard": (host, ports.offboard_dest)},
+                                self._transmit, time.monotonic)
+        self.server.on_lockstep = self._on_lockstep_msg
+        self.server.on_timesync_interval = lambda link, addr, us: link == "offboard" and self.register_peer(addr, us)
+        self._stop = asyncio.Event()
+        self._tlog: TlogWriter | None = None
+        self._truth: TruthWriter | None = None
+        # Lockstep peer state.
+        self.peer_addr: Addr | None = None
+        self.tick_s = 0.004
+        self._reply = asyncio.Event()
+        self._awaited_ns: int | None = None
+        self._last_reply_wall = -math.inf
+        self.lockstep_ticks = 0
+        self.wall_start = time.monotonic()
+
+    # ------------------------------------------------------------------ I/O
+    def _transmit(self, link: str, data: bytes, addr: Addr | None) -> None:
+        tr = self._transports.get(link)
+        if tr is None:
+            return
+        try:
+            if addr is not None:
+                tr.sendto(data, addr)
+            else:
+                for dest in self.server.destinations(link):
+                    tr.sendto(data, dest)
+        except OSError as exc:
+            log.debug("send on %s failed: %s", link, exc)
+
+    async def _open(self) -> None:
+        loop = asyncio.get_running_loop()
+        for name, port in (("gcs", self.ports.gcs_bind), ("offboard", self.ports.offboard_bind)):
+            try:
+                tr, _ = await loop.create_datagram_endpoint(lambda n=name: _LinkProtocol(self, n),
+                                                            local_addr=(self.host, port))
+            except OSError as exc:
+                raise OSError(f"cannot bind the {name} link to {self.host}:{port}: {exc.strerror or exc} "
+                              f"(is another vehicle running? use --instance N)") from exc
+            self._transports[name] = tr  # type: ignore[assignment]
+        log.info("GCS link: bound %s:%d, streaming to %s:%d", self.host, self.ports.gcs_bind, self.host,
+                 self.ports.gcs_dest)
+        log.info("offboard link: bound %s:%d, streaming to %s:%d", self.host, self.ports.offboard_bind,
+                 self.host, self.ports.offboard_dest)
+        if self.log_dir is not None:
+            self.log_dir.mkdir(parents=True, exist_ok=True)
+            stamp = time.strftime("%Y%m%d-%H%M%S")
+            self._tlog = TlogWriter(self.log_dir / f"vehicle-{stamp}.tlog", time.time(), lambda: self.vehicle.t_s)
+            self._truth = TruthWriter(self.log_dir / f"truth-{stamp}.csv")
+            self.server.tap = self._tlog.write
+            log.info("logging to %s", self.log_dir)
+
+    def stop(self) -> None:
+        """Ask the loop to finish (signal handlers call this)."""
+        self._stop.set()
+
+    def close(self) -> None:
+        """Close sockets and flush logs."""
+        for tr in self._transports.values():
+            tr.close()
+        self._transports.clear()
+        if self._tlog:
+            self._tlog.close()
+        if self._truth:
+            self._truth.close()
+
+    # ------------------------------------------------------------------ lockstep
+    @property
+    def peer_active(self) -> bool:
+        """A lockstep peer is registered and replied recently."""
+        return self.peer_addr is not None and time.monotonic() - self._last_reply_wall < LOCKSTEP_TIMEOUT_S
+
+    def _on_lockstep_msg(self, link: str, addr: Addr, msg: object) -> None:
+        if not self.lockstep or link != "offboard":
+            return
+        mtype = msg.get_type()  # type: ignore[attr-defined]
+        if mtype == "TIMESYNC" and addr == self.peer_addr and msg.tc1 != 0:  # type: ignore[attr-defined]
+            if self._awaited_ns is not None and msg.ts1 == self._awaited_ns:  # type: ignore[attr-defined]
+                self._last_reply_wall = time.monotonic()
+                self._reply.set()
+
+    def register_peer(self, addr: Addr, interval_us: float) -> bool:
+        """A SET_MESSAGE_INTERVAL(TIMESYNC) arrived: make ``addr`` the lockstep peer."""
+        if not self.lockstep or not (1000 <= interval_us <= 100000):
+            return False
+        self.peer_addr = addr
+        self.tick_s = round(interval_us) * 1e-6
+        self._last_reply_wall = time.monotonic()
+        log.info("lockstep peer %s:%d registered, tick %.1f ms", addr[0], addr[1], self.tick_s * 1e3)
+        return True
+
+    # ------------------------------------------------------------------ simulation loop
+    def _advance_to(self, t_target_s: float) -> None:
+        v = self.vehicle
+        server = self.server
+        truth = self._truth
+        while v.t_s < t_target_s - 1e-9:
+            v.step()
+            server.tick()
+            if truth is not None:
+                truth.maybe_write(v)
+
+    async def run(self, duration_s: float | None = None) -> None:
+        """Run until :meth:`stop` (or ``duration_s`` of simulated time)."""
+        await self._open()
+        try:
+            await self._loop(duration_s)
+        finally:
+            self.close()
+
+    async def _loop(self, duration_s: float | None) -> None:
+        v = self.vehicle
+        clock = RealTimeClock(self.speedup)
+        self.server.tick()  # t = 0 telemetry
+        hold_until = time.monotonic() + LOCKSTEP_WAIT_S if self.lockstep else 0.0
+        last_hb_wall = time.monotonic()
+        in_realtime = True
+        while not self._stop.is_set():
+            if duration_s is not None and v.t_s >= duration_s - 1e-9:
+                break
+            if self.lockstep and self.peer_active:
+                in_realtime = False
+                await self._lockstep_tick()
+                continue
+            if self.lockstep and self.peer_addr is None and time.monotonic() < hold_until and v.t_s == 0.0:
+                # Hold at t = 0 for a lockstep peer; keep the heartbeat going in wall time.
+                if time.monotonic() - last_hb_wall >= 1.0:
+                    last_hb_wall = time.monotonic()
+                    from sitl.mav.telemetry import heartbeat
+
+                    self.server.send_all_links(lambda c: heartbeat(v, c))
+                await self._sleep_or_stop(0.02)
+                continue
+            if not in_realtime:
+                in_realtime = True
+                clock.reanchor(v.t_s)
+                log.warning("lockstep peer silent for %.1f s: running in real time", LOCKSTEP_TIMEOUT_S)
+            target = v.t_s + BATCH_S
+            await clock.wait_until(target)
+            self._advance_to(target)
+
+    async def _sleep_or_stop(self, s: float) -> None:
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(self._stop.wait(), s)
+
+    async def _lockstep_tick(self) -> None:
+        v = self.vehicle
+        peer = self.peer_addr
+        assert peer is not None
+        stamp_ns = int(round(v.t_s * 1e9))
+        self._awaited_ns = stamp_ns
+        self._reply.clear()
+        tr = self._transports.get("offboard")
+        link = self.server.links["offboard"]
+        if tr is not None:
+            self.server.send(link, link.codec.timesync_encode(0, stamp_ns), peer)
+        try:
+            await asyncio.wait_for(self._reply.wait(), LOCKSTEP_TIMEOUT_S)
+        except TimeoutError:
+            return  # peer_active turns False; the loop falls back to real time
+        self._awaited_ns = None
+        self.lockstep_ticks += 1
+        self._advance_to(v.t_s + self.tick_s)

@@ -1,0 +1,78 @@
+"""The vehicle's full parameter list: the controller's (``sitl.control.params``), the commander's and
+navigator's failsafe settings, identity, and the simulation's own SIM_* settings.
+
+SIM_THRUST_MAX and SIM_TRQ_*_MAX are read-only: they publish the normalisation of
+SET_ACTUATOR_CONTROL_TARGET (controls 0..2 = U2, U3, U4 divided by them, control 3 = U1 / SIM_THRUST_MAX).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from sitl.airframe import Airframe
+from sitl.control.params import CONTROL_PARAMS
+from sitl.control.rate import ActuatorScale
+from sitl.params import ParamSpec, ParamTable
+
+# fmt: off
+VEHICLE_PARAMS: tuple[ParamSpec, ...] = (
+    ParamSpec("COM_OF_LOSS_T", 1.0, 0.0, 60.0, "s", "REAL32", "Offboard signal lost time-out"),
+    ParamSpec("COM_OBL_RC_ACT", 0, 0, 7, "", "INT32",
+              "Offboard loss action: 0 Position (Hold without RC), 3 Return, 4 Land, 5 Hold"),
+    ParamSpec("NAV_RCL_ACT", 2, 0, 6, "", "INT32", "RC loss action (no RC in SITL: informational)"),
+    ParamSpec("NAV_DLL_ACT", 0, 0, 6, "", "INT32", "Data link loss action (informational)"),
+    ParamSpec("COM_DISARM_LAND", 2.0, -1.0, 20.0, "s", "REAL32", "Auto-disarm this long after landing (<=0 off)"),
+    ParamSpec("COM_DISARM_PRFLT", 10.0, -1.0, 60.0, "s", "REAL32",
+              "Auto-disarm if armed on the ground without taking off for this long (<=0 off)"),
+    ParamSpec("COM_RCL_EXCEPT", 4, 0, 7, "", "INT32", "RC loss exceptions bitmask (informational)"),
+    ParamSpec("BAT_LOW_THR", 0.15, 0.12, 0.5, "norm", "REAL32", "Low battery threshold (arming refused)"),
+    ParamSpec("BAT_CRIT_THR", 0.07, 0.05, 0.5, "norm", "REAL32", "Critical battery threshold"),
+    ParamSpec("GF_ACTION", 2, 0, 5, "", "INT32", "Geofence breach action (informational: no fence yet)"),
+    ParamSpec("GF_MAX_HOR_DIST", 0.0, 0.0, 10000.0, "m", "REAL32", "Geofence max horizontal distance (0 off)"),
+    ParamSpec("GF_MAX_VER_DIST", 0.0, 0.0, 10000.0, "m", "REAL32", "Geofence max vertical distance (0 off)"),
+    ParamSpec("SYS_AUTOSTART", 10015, 0, 9999999, "", "INT32", "Airframe id (10015: PX4's SITL quadrotor)"),
+    ParamSpec("MAV_SYS_ID", 1, 1, 250, "", "INT32", "MAVLink system id (set by --instance)", read_only=True),
+    ParamSpec("MAV_COMP_ID", 1, 1, 250, "", "INT32", "MAVLink component id", read_only=True),
+    ParamSpec("MAV_TYPE", 2, 0, 40, "", "INT32", "MAV_TYPE (2 quadrotor)", read_only=True),
+    ParamSpec("SIM_POS_NOISE", 0.0, 0.0, 100.0, "m^2", "REAL32",
+              "Variance of the noise on LOCAL_POSITION_NED / GLOBAL_POSITION_INT position"),
+    ParamSpec("SIM_ATT_NOISE", 0.0, 0.0, 10.0, "rad^2", "REAL32",
+              "Variance of the noise on ATTITUDE / ATTITUDE_QUATERNION angles"),
+    ParamSpec("SIM_VEL_NOISE", 0.0, 0.0, 100.0, "(m/s)^2", "REAL32", "Variance of the velocity noise"),
+    ParamSpec("SIM_GYR_NOISE", 0.0, 0.0, 10.0, "(rad/s)^2", "REAL32",
+              "Variance of the body-rate noise (ATTITUDE rates, HIGHRES_IMU gyro)"),
+    ParamSpec("SIM_ACC_NOISE", 0.0, 0.0, 100.0, "(m/s^2)^2", "REAL32", "Variance of the accelerometer noise"),
+    ParamSpec("SIM_POS_RATE", 250.0, 1.0, 1000.0, "Hz", "REAL32", "Position/velocity sensor sample rate"),
+    ParamSpec("SIM_ATT_RATE", 250.0, 1.0, 1000.0, "Hz", "REAL32", "Attitude/rate sensor sample rate"),
+    ParamSpec("SIM_IMU_RATE", 250.0, 1.0, 1000.0, "Hz", "REAL32", "IMU sample rate"),
+    ParamSpec("SIM_SEED", 0, 0, 2147483647, "", "INT32", "Noise seed (set by --seed)", read_only=True),
+    ParamSpec("SIM_LOCKSTEP", 0, 0, 1, "", "INT32", "Lockstep enabled (set by --lockstep)", read_only=True),
+    ParamSpec("SIM_THRUST_MAX", 0.0, 0.0, 1e6, "N", "REAL32",
+              "Thrust at actuator control 1.0 (4 b Om_max^2)", read_only=True),
+    ParamSpec("SIM_TRQ_R_MAX", 0.0, 0.0, 1e6, "N m", "REAL32", "Roll torque at control 1.0 (l b Om_max^2)",
+              read_only=True),
+    ParamSpec("SIM_TRQ_P_MAX", 0.0, 0.0, 1e6, "N m", "REAL32", "Pitch torque at control 1.0 (l b Om_max^2)",
+              read_only=True),
+    ParamSpec("SIM_TRQ_Y_MAX", 0.0, 0.0, 1e6, "N m", "REAL32", "Yaw torque at control 1.0 (2 d Om_max^2)",
+              read_only=True),
+)
+# fmt: on
+
+
+def make_param_table(airframe: Airframe, sysid: int = 1, seed: int = 0, lockstep: bool = False,
+                     on_change: Callable[[str, float], None] | None = None) -> ParamTable:
+    """The vehicle's parameter table, with the read-only values filled in for ``airframe``."""
+    table = ParamTable((*CONTROL_PARAMS, *VEHICLE_PARAMS), on_change=on_change)
+    scale = ActuatorScale.from_airframe(airframe)
+    table.force("SIM_THRUST_MAX", scale.thrust_max_n)
+    table.force("SIM_TRQ_R_MAX", scale.torque_max_n_m[0])
+    table.force("SIM_TRQ_P_MAX", scale.torque_max_n_m[1])
+    table.force("SIM_TRQ_Y_MAX", scale.torque_max_n_m[2])
+    table.force("MAV_SYS_ID", sysid)
+    table.force("SIM_SEED", seed)
+    table.force("SIM_LOCKSTEP", int(lockstep))
+    if "MPC_THR_HOVER" in table.specs:
+        from sitl.control.cascade import hover_thrust_norm
+
+        table.force("MPC_THR_HOVER", round(hover_thrust_norm(airframe), 4))
+    return table
