@@ -12,8 +12,9 @@ are marked "ours" in the description:
 * ``MC_*RATE_P/I/D`` are PX4's normalised-torque gains; the torque they produce is
   ``torque_n_m = u_norm * torque_max_n_m`` per axis, with the airframe's published maxima
   (:class:`sitl.control.rate.ActuatorScale`: ``l b Om_max^2`` for roll and pitch, ``2 d Om_max^2`` for yaw).
-  PX4's defaults (0.15 / 0.2 / 0.003) fly the paper airframe, but the yaw axis (its torque is 40x smaller
-  relative to inertia than a typical PX4 frame's) is given more gain.
+  PX4's defaults (P 0.15, I 0.2, D 0.003) fly the paper airframe, a little softly; ours are P 0.25,
+  D 0.004 for roll/pitch (no attitude overshoot on either shipped airframe, 25 ms motor lag included) and
+  P 0.4, I 0.3 for yaw.
 * ``MPC_THR_HOVER``: PX4's default is 0.5; the airframe's real value is ``m g / T_max`` (0.402 for both
   shipped airframes, see :func:`sitl.control.cascade.hover_thrust_norm`). :meth:`ControlParams.for_airframe`
   uses it unless the caller sets the parameter; a wrong value is absorbed by the vertical integrator.
@@ -124,12 +125,12 @@ CONTROL_PARAMS: tuple[ParamSpec, ...] = (
     _p("MC_YAW_P", 2.8, 0.0, 5.0, "1/s", "Yaw attitude gain: rad/s per rad"),
     _p("MC_YAW_WEIGHT", 0.4, 0.0, 1.0, "", "Yaw weight of the attitude error (roll/pitch have priority)"),
     # ---- rate loop (mc_rate_control); normalised torque per rad/s, see module doc
-    _p("MC_ROLLRATE_P", 0.15, 0.01, 0.5, "norm s", "Roll rate P: normalised torque per rad/s"),
+    _p("MC_ROLLRATE_P", 0.25, 0.01, 0.6, "norm s", "Roll rate P: per rad/s (ours; PX4 0.15)"),
     _p("MC_ROLLRATE_I", 0.2, 0.0, 10.0, "norm", "Roll rate I: normalised torque per rad"),
-    _p("MC_ROLLRATE_D", 0.003, 0.0, 0.01, "norm s^2", "Roll rate D (on measurement): per rad/s^2"),
-    _p("MC_PITCHRATE_P", 0.15, 0.01, 0.6, "norm s", "Pitch rate P: normalised torque per rad/s"),
+    _p("MC_ROLLRATE_D", 0.004, 0.0, 0.01, "norm s^2", "Roll rate D: per rad/s^2 (ours; PX4 0.003)"),
+    _p("MC_PITCHRATE_P", 0.25, 0.01, 0.6, "norm s", "Pitch rate P: per rad/s (ours; PX4 0.15)"),
     _p("MC_PITCHRATE_I", 0.2, 0.0, 10.0, "norm", "Pitch rate I: normalised torque per rad"),
-    _p("MC_PITCHRATE_D", 0.003, 0.0, 0.01, "norm s^2", "Pitch rate D (on measurement): per rad/s^2"),
+    _p("MC_PITCHRATE_D", 0.004, 0.0, 0.01, "norm s^2", "Pitch rate D: per rad/s^2 (ours; PX4 0.003)"),
     _p("MC_YAWRATE_P", 0.4, 0.0, 1.0, "norm s", "Yaw rate P: normalised torque per rad/s (ours; PX4 0.2)"),
     _p("MC_YAWRATE_I", 0.3, 0.0, 10.0, "norm", "Yaw rate I: normalised torque per rad (ours; PX4 0.1)"),
     _p("MC_YAWRATE_D", 0.0, 0.0, 0.01, "norm s^2", "Yaw rate D (on measurement): per rad/s^2"),
@@ -199,12 +200,12 @@ class ControlParams:
     mc_pitch_p: float = 6.5
     mc_yaw_p: float = 2.8
     mc_yaw_weight: float = 0.4
-    mc_rollrate_p: float = 0.15
+    mc_rollrate_p: float = 0.25
     mc_rollrate_i: float = 0.2
-    mc_rollrate_d: float = 0.003
-    mc_pitchrate_p: float = 0.15
+    mc_rollrate_d: float = 0.004
+    mc_pitchrate_p: float = 0.25
     mc_pitchrate_i: float = 0.2
-    mc_pitchrate_d: float = 0.003
+    mc_pitchrate_d: float = 0.004
     mc_yawrate_p: float = 0.4
     mc_yawrate_i: float = 0.3
     mc_yawrate_d: float = 0.0

@@ -4,8 +4,9 @@ The design follows PX4's ``mc_pos_control/PositionControl`` (read, not copied):
 
 1. ``vel_sp = MPC_*_P (pos_sp - pos) + vel_ff`` per axis where a position is set, else the velocity setpoint;
    horizontal speed limited to ``MPC_XY_VEL_MAX``, vertical to ``[-MPC_Z_VEL_MAX_UP, MPC_Z_VEL_MAX_DN]``.
-2. ``acc_sp = P (vel_sp - vel) + I int(vel error) - D d(vel)/dt + acc_ff`` (derivative on measurement,
-   low-passed at ``MPC_VELD_LP``).
+2. ``acc_sp = P (vel_sp - vel) + I int(vel error) + D (acc_ff - d(vel)/dt) + acc_ff``: the derivative acts
+   on the measurement (no kick on setpoint steps) relative to the acceleration feedforward (so a known
+   acceleration is not damped away, unlike PX4's ``- D d(vel)/dt``); d(vel)/dt low-passed at ``MPC_VELD_LP``.
 3. Thrust vector, normalised (``|thr| = T / T_max``, NED, pointing up): the body z axis is
    ``normalize(-a_x, -a_y, g)`` (tilt decoupled from vertical acceleration) limited to ``MPC_TILTMAX_AIR``,
    and the collective is ``(a_z hover/g - hover) / bz_z``, hover = ``MPC_THR_HOVER``.
@@ -115,7 +116,9 @@ class PositionControl:
             ff = ff if ff == ff else 0.0
             if vs[i] == vs[i]:
                 ev[i] = vs[i] - vel[i]
-                acc[i] = self.kv[i] * ev[i] + self.vel_int[i] - self.kd[i] * vd[i] + ff
+                # D on the measured acceleration relative to the feedforward: no kick on setpoint steps,
+                # and a known acceleration feedforward is not damped away.
+                acc[i] = self.kv[i] * ev[i] + self.vel_int[i] + self.kd[i] * (ff - vd[i]) + ff
             else:
                 acc[i] = ff
 
