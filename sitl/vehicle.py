@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from sitl.airframe import Airframe
-from sitl.autopilot import ActuatorTarget, Autopilot, AttitudeTarget, PositionTarget
+from sitl.autopilot import ActuatorTarget, AttitudeTarget, Autopilot, PositionTarget
 from sitl.battery import Battery, BatteryReading
 from sitl.dynamics import Quadrotor, euler_from_quat
 from sitl.params import ParamTable
@@ -194,6 +194,16 @@ class Vehicle:
         s["rates"].set_variance(p.get("SIM_GYR_NOISE", 0.0))
         s["gyro"].set_variance(p.get("SIM_GYR_NOISE", 0.0))
         s["accel"].set_variance(p.get("SIM_ACC_NOISE", 0.0))
+        for name, key in (("position", "SIM_POS_RATE"), ("velocity", "SIM_POS_RATE"), ("attitude", "SIM_ATT_RATE"),
+                          ("rates", "SIM_ATT_RATE"), ("accel", "SIM_IMU_RATE"), ("gyro", "SIM_IMU_RATE")):
+            s[name].period_s = 1.0 / (p.get(key, 250.0) or 250.0)
+
+    def on_param_change(self, name: str, value: float) -> None:
+        """React to a changed parameter (noise, sensor rates, controller gains)."""
+        if name.startswith("SIM_"):
+            self.apply_sim_params()
+        else:
+            self.autopilot.reload_params()
 
     # ------------------------------------------------------------------ status
     @property
@@ -356,7 +366,7 @@ class Vehicle:
         """Accept a validated offboard setpoint (the server has checked frames and finiteness)."""
         self._last_setpoint_t_s = self.t_s
         self.counters.setpoints_accepted += 1
-        self.autopilot.set_offboard_target(target)
+        self.autopilot.set_offboard_target(target, self.plant.snapshot())
         return True
 
     def reject_setpoint(self, why: str) -> None:
@@ -396,7 +406,7 @@ class Vehicle:
         out = self.autopilot.update(dt_s, state, idle=idle)
         if out.saturated:
             self.counters.saturations += 1
-        self.plant.command_speeds(out.rotor_speed_rad_s)
+        self.plant.command_speeds(out.rotor_speed_cmd_rad_s)
 
     def _supervise(self, state: object) -> None:
         """Land detection, auto-disarm, takeoff completion, offboard loss."""

@@ -72,3 +72,29 @@ class DatagramParser:
         self.codec.have_prefix_error = False
         self.stats.messages += len(out)
         return out
+
+
+def pack_raw(codec: mavlink.MAVLink, msg_id: int, crc_extra: int, payload: bytes) -> bytes:
+    """Pack a MAVLink 2 frame for a message the dialect lacks (e.g. PROTOCOL_VERSION 300).
+
+    Uses and advances ``codec``'s sequence number and identity; trailing zero bytes are trimmed as
+    MAVLink 2 requires.
+    """
+    import struct
+
+    from pymavlink.generator.mavcrc import x25crc
+
+    body = payload.rstrip(b"\x00") or payload[:1]
+    header = struct.pack("<BBBBBBBHB", 0xFD, len(body), 0, 0, codec.seq, codec.srcSystem, codec.srcComponent,
+                         msg_id & 0xFFFF, msg_id >> 16)
+    crc = x25crc(header[1:] + body)
+    crc.accumulate(bytes([crc_extra]))
+    codec.seq = (codec.seq + 1) % 256
+    return header + body + struct.pack("<H", crc.crc)
+
+
+def protocol_version_frame(codec: mavlink.MAVLink) -> bytes:
+    """PROTOCOL_VERSION (300): MAVLink 2.0 supported (version 200, min 100, max 200), no hashes."""
+    import struct
+
+    return pack_raw(codec, 300, 217, struct.pack("<HHH8s8s", 200, 100, 200, b"\x00" * 8, b"\x00" * 8))

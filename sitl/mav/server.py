@@ -19,7 +19,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from sitl.autopilot import ActuatorTarget, AttitudeTarget, PositionTarget
 from sitl.mav import streams as ids
-from sitl.mav.codec import DatagramParser, new_codec
+from sitl.mav.codec import DatagramParser, new_codec, protocol_version_frame
 from sitl.mav.streams import DEFAULT_RATES_HZ, StreamTable
 from sitl.mav.telemetry import BUILDERS
 from sitl.params import MAV_PARAM_TYPE_INT32, MAV_PARAM_TYPE_REAL32, ParamError, decode_bytewise
@@ -42,11 +42,13 @@ Transmit = Callable[[str, bytes, Addr | None], None]
 PEER_TIMEOUT_S = 10.0
 PARAMS_PER_TICK = 25
 AUTOPILOT_VERSION = 148
+PROTOCOL_VERSION = 300
 FORCE_MAGIC = 21196
 
 # MAV_PROTOCOL_CAPABILITY bits we really implement.
 CAPABILITIES = (
-    8  # COMMAND_INT
+    4  # MISSION_INT (the mission protocol is answered with MISSION_ITEM_INT semantics)
+    | 8  # COMMAND_INT
     | 16  # PARAM_ENCODE_BYTEWISE
     | 64  # SET_ATTITUDE_TARGET
     | 128  # SET_POSITION_TARGET_LOCAL_NED
@@ -148,7 +150,9 @@ class MavServer:
             "SET_POSITION_TARGET_LOCAL_NED": self._on_set_position_target,
             "SET_ATTITUDE_TARGET": self._on_set_attitude_target,
             "SET_ACTUATOR_CONTROL_TARGET": self._on_set_actuator_control_target,
+            "FILE_TRANSFER_PROTOCOL": self._on_ftp,
         }
+        self._last_heartbeat_wall = -1e9
 
     # ------------------------------------------------------------------ I/O boundary
     def receive(self, link_name: str, addr: Addr, data: bytes) -> None:
@@ -193,6 +197,15 @@ class MavServer:
     def send(self, link: Link, msg: mavlink.MAVLink_message, addr: Addr | None = None) -> None:
         """Pack ``msg`` on ``link`` and transmit it to ``addr`` (None: all peers + default dest)."""
         data = msg.pack(link.codec)
+        if msg.get_msgId() == 0:
+            self._last_heartbeat_wall = self.wall()
+        link.stats.messages_out += 1
+        link.stats.bytes_out += len(data)
+        if self.tap is not None:
+            self.tap(data)
+        self.transmit(link.name, data, addr)
+
+    def _send_raw(self, link: Link, data: bytes, addr: Addr | None) -> None:
         link.stats.messages_out += 1
         link.stats.bytes_out += len(data)
         if self.tap is not None:
@@ -210,6 +223,10 @@ class MavServer:
         v = self.vehicle
         now_wall = self.wall()
         try:
+            if now_wall - self._last_heartbeat_wall >= 1.0:
+                # MAVSDK drops a link after 3 s without HEARTBEAT in wall time, whatever the simulation
+                # speed: make sure one goes out at least every wall second.
+                self.send_all_links(lambda c: BUILDERS[ids.HEARTBEAT](v, c))
             while v.statustext:
                 severity, text = v.statustext.popleft()
                 self._statustext_all(severity, text)
@@ -372,6 +389,8 @@ class MavServer:
             return self._request_message(link, peer, cmd, int(p[0]))
         if cmd == 520:  # REQUEST_AUTOPILOT_CAPABILITIES
             return self._request_message(link, peer, cmd, AUTOPILOT_VERSION)
+        if cmd == 519:  # REQUEST_PROTOCOL_VERSION
+            return self._request_message(link, peer, cmd, PROTOCOL_VERSION)
         if cmd == 410:  # GET_HOME_POSITION
             return self._request_message(link, peer, cmd, ids.HOME_POSITION)
         return CommandResult(UNSUPPORTED)
@@ -419,6 +438,10 @@ class MavServer:
 
     def _request_message(self, link: Link, peer: Peer, command: int, msg_id: int) -> CommandResult:
         v = self.vehicle
+        if msg_id == PROTOCOL_VERSION:
+            self._ack(link, peer, command, ACCEPTED)
+            self._send_raw(link, protocol_version_frame(link.codec), peer.addr)
+            return _AlreadyAcked()
         if msg_id == AUTOPILOT_VERSION:
             build = self._autopilot_version
         elif msg_id in BUILDERS:
@@ -448,6 +471,25 @@ class MavServer:
     # ------------------------------------------------------------------ misc services
     def _on_heartbeat(self, link: Link, peer: Peer, msg: mavlink.MAVLink_message) -> None:
         return
+
+    def _on_ftp(self, link: Link, peer: Peer, msg: mavlink.MAVLink_message) -> None:
+        """MAVLink FTP is not implemented: NAK every request so clients fall back at once (MAVProxy fetches
+        parameters over FTP first, and waits ~6 s for an answer otherwise)."""
+        req = bytes(msg.payload)
+        if len(req) < 12:
+            return
+        seq = int.from_bytes(req[0:2], "little")
+        session, opcode = req[2], req[3]
+        reply = bytearray(251)
+        reply[0:2] = ((seq + 1) % 65536).to_bytes(2, "little")
+        reply[2] = session
+        reply[5] = opcode
+        if opcode in (1, 2):  # TerminateSession, ResetSessions: nothing to do, ACK
+            reply[3], reply[4] = 128, 0
+        else:
+            reply[3], reply[4], reply[12] = 129, 1, 10  # NAK, size 1, FileNotFound
+        self.send(link, link.codec.file_transfer_protocol_encode(0, peer.sysid or 0, peer.compid or 0,
+                                                                 list(reply)), peer.addr)
 
     def _on_ping(self, link: Link, peer: Peer, msg: mavlink.MAVLink_message) -> None:
         if msg.target_system == 0:  # a ping request (a reply would carry our id as target)

@@ -196,9 +196,15 @@ def odometry_truth(v: Vehicle, c: mavlink.MAVLink) -> mavlink.MAVLink_message:
 
 def attitude_target(v: Vehicle, c: mavlink.MAVLink) -> mavlink.MAVLink_message:
     o = v.autopilot.last_output
-    q = o.attitude_sp_wxyz
+    mask = 0
+    q = o.q_sp_wxyz
+    if not all(math.isfinite(a) for a in q):
+        q, mask = (1.0, 0.0, 0.0, 0.0), mask | (1 << 7)
     r = o.rate_sp_frd_rad_s
-    return c.attitude_target_encode(v.time_boot_ms, 0, list(q), r[0], r[1], r[2], o.thrust_norm)
+    if not all(math.isfinite(a) for a in r):
+        r, mask = (0.0, 0.0, 0.0), mask | 0b111
+    thrust = o.thrust_norm_sp if math.isfinite(o.thrust_norm_sp) else o.u1_n / v.autopilot.scale.thrust_max_n
+    return c.attitude_target_encode(v.time_boot_ms, mask, list(q), r[0], r[1], r[2], thrust)
 
 
 def position_target_local_ned(v: Vehicle, c: mavlink.MAVLink) -> mavlink.MAVLink_message:
