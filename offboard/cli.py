@@ -1,0 +1,141 @@
+"""``quad-offboard``: the companion computer. Flies the vehicle over MAVLink with EKF + NLQT/LQT (or streams
+the reference to the vehicle's own PX4-style cascade) and reports how well it tracked.
+
+Exit codes: 0 flight complete; 1 the flight failed (refusal, time-out, vehicle left OFFBOARD); 2 bad usage or
+configuration; 3 no vehicle heartbeat within --timeout; 4 link lost mid-flight; 130 interrupted (after
+landing).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import sys
+from pathlib import Path
+
+from offboard.config import ConfigError, load_config
+from offboard.flight import RunOptions, run
+from offboard.link import LinkError, parse_connect
+from offboard.plan import with_duration
+from offboard.report import build_report, print_summary, sample_rows, write_csv, write_json
+from offboard.session import EXIT_USAGE, SessionSettings
+from offboard.trajectories import TrajectoryError, make_trajectory
+
+logger = logging.getLogger("quad-offboard")
+
+
+def _positive(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command line."""
+    p = argparse.ArgumentParser(
+        prog="quad-offboard",
+        description="Offboard companion computer: EKF + NLQT/LQT over MAVLink 2 (paper: Nur et al. 2017). "
+        "Arms, takes off, switches to OFFBOARD, tracks the reference, lands; writes a report.",
+        epilog="Exit codes: 0 ok, 1 flight failed, 2 usage, 3 no vehicle, 4 link lost, 130 interrupted.",
+    )
+    p.add_argument("--connect", default=None,
+                   help="udpin://HOST:PORT (listen, default udpin://0.0.0.0:14540+INSTANCE) or udpout:HOST:PORT")
+    p.add_argument("--instance", type=int, default=0,
+                   help="vehicle instance N: default --connect port 14540+N (default 0)")
+    p.add_argument("--timeout", type=_positive, default=10.0, help="wait this long for the vehicle (s, default 10)")
+    p.add_argument("--trajectory", default="circle",
+                   help="hover | step | circle | helix | figure8 | fast_circle | S1..S5 | FILE.csv (default circle)")
+    p.add_argument("--radius", type=_positive, default=None, help="circle radius / figure-8 amplitude (m)")
+    p.add_argument("--period", type=_positive, default=None, help="circle / figure-8 period (s)")
+    p.add_argument("--altitude", type=_positive, default=None, help="altitude above home (m, default 1)")
+    p.add_argument("--duration", type=_positive, default=None,
+                   help="tracking time (s; default the trajectory's own length)")
+    p.add_argument("--estimator", choices=("ekf", "none"), default="ekf",
+                   help="ekf (default) or none (raw telemetry straight to the controller)")
+    p.add_argument("--controller", choices=("nlqt", "px4"), default="nlqt",
+                   help="nlqt: the paper's NLQT + LQT; px4: stream the reference to the vehicle's cascade")
+    p.add_argument("--output", choices=("actuators", "attitude"), default="actuators",
+                   help="nlqt output: SET_ACTUATOR_CONTROL_TARGET (U1..U4) or SET_ATTITUDE_TARGET")
+    p.add_argument("--attitude-rates", action="store_true",
+                   help="with --output attitude: send desired body rates as feedforward (type_mask 0)")
+    p.add_argument("--config", type=Path, default=None, help="design-model / gains TOML (offboard/config)")
+    p.add_argument("--rate", type=_positive, default=250.0, help="control and telemetry rate (Hz, default 250)")
+    p.add_argument("--no-lockstep", action="store_true",
+                   help="never register as the lockstep peer (fly in real time even if SIM_LOCKSTEP = 1)")
+    p.add_argument("--report", type=Path, default=None, metavar="FILE.json", help="write the JSON report")
+    p.add_argument("--csv", type=Path, default=None, metavar="FILE.csv",
+                   help="write per-sample reference / truth / estimate rows")
+    p.add_argument("--quiet", action="store_true", help="no summary table")
+    p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    return p  # fmt: skip
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``quad-offboard``; returns the exit code."""
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, stream=sys.stderr,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")  # fmt: skip
+    if not 0 <= args.instance <= 200:
+        logger.error("--instance must be in 0..200")
+        return EXIT_USAGE
+    if not 1.0 <= args.rate <= 1000.0:
+        logger.error("--rate must be in [1, 1000] Hz")
+        return EXIT_USAGE
+    try:
+        endpoint = parse_connect(args.connect or f"udpin://0.0.0.0:{14540 + args.instance}")
+        config = load_config(args.config)
+        traj = make_trajectory(args.trajectory, args.radius, args.period, args.altitude)
+    except (LinkError, ConfigError, TrajectoryError) as exc:
+        logger.error("%s", exc)
+        return EXIT_USAGE
+    duration = args.duration if args.duration is not None else traj.duration_s
+    traj = with_duration(traj, duration)
+    settings = SessionSettings(controller=args.controller, output=args.output, track_duration_s=duration,
+                               attitude_rates=args.attitude_rates)  # fmt: skip
+    options = RunOptions(endpoint=endpoint, config=config, trajectory=traj, session=settings,
+                         estimator=args.estimator, rate_hz=args.rate, timeout_s=args.timeout,
+                         lockstep="off" if args.no_lockstep else "auto")  # fmt: skip
+    logger.info("connecting %s; trajectory %s for %.2f s; %s -> %s, estimator %s, %.0f Hz", endpoint,
+                args.trajectory, duration, args.controller, args.output, args.estimator, args.rate)  # fmt: skip
+    try:
+        outcome = run(options)
+    except LinkError as exc:
+        logger.error("%s", exc)
+        return EXIT_USAGE
+    run_settings = {
+        "connect": str(endpoint), "trajectory": args.trajectory, "radius_m": args.radius,
+        "period_s": args.period, "altitude_m": args.altitude, "duration_s": duration,
+        "estimator": args.estimator, "controller": args.controller, "output": args.output,
+        "attitude_rates": args.attitude_rates, "rate_hz": args.rate, "config": config.source,
+        "lockstep_requested": not args.no_lockstep, "timeout_s": args.timeout,
+        "trajectory_object": repr(traj)[:300],
+    }  # fmt: skip
+    report = build_report(outcome, run_settings)
+    if args.report is not None:
+        try:
+            write_json(report, args.report)
+        except OSError as exc:
+            logger.error("cannot write %s: %s", args.report, exc)
+    if args.csv is not None and outcome.session is not None:
+        try:
+            args.csv.parent.mkdir(parents=True, exist_ok=True)
+            with args.csv.open("w", newline="") as fh:
+                write_csv(sample_rows(outcome.session), fh)
+        except OSError as exc:
+            logger.error("cannot write %s: %s", args.csv, exc)
+    if not args.quiet:
+        print_summary(report)
+    if outcome.exit_code != 0:
+        logger.error("%s", outcome.message)
+    else:
+        logger.info("%s", outcome.message)
+    return outcome.exit_code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,214 @@
+"""Estimator front-ends of the offboard process: the EKF (``--estimator ekf``) or raw telemetry (``none``).
+
+Both take the vehicle's NOISY telemetry only (LOCAL_POSITION_NED, ATTITUDE; stamped by time_boot_ms, s) and
+the commanded input, and give the controller an :class:`offboard.controller.Estimate`. They never see the
+ground truth (SIM_STATE / ODOMETRY go to :class:`offboard.scoring.Scorer` only).
+
+``none`` is the paper's "before EKF" case: the latest measurement as it came, velocity and body rates from
+the telemetry too (LOCAL_POSITION_NED vx, vy, vz; ATTITUDE rollspeed, pitchspeed, yawspeed). A non-finite,
+duplicate or out-of-order sample is dropped (the last good one is held) and counted.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from offboard.config import OffboardConfig
+from offboard.controller import Estimate
+from offboard.ekf import QuadEkf
+
+
+@dataclass
+class RawStats:
+    """What the raw front-end dropped."""
+
+    accepted: dict[str, int] = field(default_factory=lambda: {"position": 0, "attitude": 0})
+    non_finite: int = 0
+    out_of_order: int = 0
+    duplicate: int = 0
+
+
+class Estimator(Protocol):
+    """Measurement sink + estimate source, in vehicle time (s)."""
+
+    name: str
+
+    def on_position(self, t_s: float, pos_ned_m: ArrayLike, vel_ned_m_s: ArrayLike) -> bool:
+        """LOCAL_POSITION_NED sample (3,) m, (3,) m/s; True if used."""
+        ...
+
+    def on_attitude(self, t_s: float, euler_rad: ArrayLike, rate_frd_rad_s: ArrayLike) -> bool:
+        """ATTITUDE sample [phi, theta, psi] rad, [p, q, r] rad/s; True if used."""
+        ...
+
+    def ready(self) -> bool:
+        """True once an estimate can be given."""
+        ...
+
+    def estimate(self, t_s: float) -> Estimate:
+        """The estimate at vehicle time t_s (the EKF predicts to it)."""
+        ...
+
+    def set_input(self, t_s: float, u: ArrayLike) -> None:
+        """The input [U1 N, U2, U3, U4 N m] applied from t_s on (the EKF's process model)."""
+        ...
+
+    def stats_dict(self) -> dict:
+        """Counters for the report."""
+        ...
+
+
+def _finite(*vecs: ArrayLike) -> bool:
+    try:
+        return all(math.isfinite(float(x)) for v in vecs for x in np.ravel(v))
+    except (TypeError, ValueError):
+        return False
+
+
+class RawEstimator:
+    """``--estimator none``: the latest good measurement, held (module docstring)."""
+
+    name = "none"
+
+    def __init__(self) -> None:
+        self._pos: tuple[float, np.ndarray, np.ndarray] | None = None
+        self._att: tuple[float, np.ndarray, np.ndarray] | None = None
+        self.stats = RawStats()
+
+    def _accept(self, kind: str, last: tuple | None, t_s: float, a: ArrayLike, b: ArrayLike) -> tuple | None:
+        if not (_finite(a, b) and math.isfinite(t_s)):
+            self.stats.non_finite += 1
+            return None
+        if last is not None:
+            if t_s == last[0]:
+                self.stats.duplicate += 1
+                return None
+            if t_s < last[0]:
+                self.stats.out_of_order += 1
+                return None
+        self.stats.accepted[kind] += 1
+        return (float(t_s), np.asarray(a, dtype=float).reshape(3).copy(), np.asarray(b, dtype=float).reshape(3).copy())
+
+    def on_position(self, t_s: float, pos_ned_m: ArrayLike, vel_ned_m_s: ArrayLike) -> bool:
+        new = self._accept("position", self._pos, t_s, pos_ned_m, vel_ned_m_s)
+        if new is not None:
+            self._pos = new
+        return new is not None
+
+    def on_attitude(self, t_s: float, euler_rad: ArrayLike, rate_frd_rad_s: ArrayLike) -> bool:
+        new = self._accept("attitude", self._att, t_s, euler_rad, rate_frd_rad_s)
+        if new is not None:
+            self._att = new
+        return new is not None
+
+    def ready(self) -> bool:
+        return self._pos is not None and self._att is not None
+
+    def estimate(self, t_s: float) -> Estimate:
+        assert self._pos is not None and self._att is not None
+        return Estimate(self._pos[1].copy(), self._pos[2].copy(), self._att[1].copy(), self._att[2].copy())
+
+    def set_input(self, t_s: float, u: ArrayLike) -> None:
+        return
+
+    def stats_dict(self) -> dict:
+        s = self.stats
+        return {"accepted": dict(s.accepted), "non_finite": s.non_finite, "out_of_order": s.out_of_order,
+                "duplicate": s.duplicate}  # fmt: skip
+
+
+class EkfEstimator:
+    """``--estimator ekf``: :class:`offboard.ekf.QuadEkf`, initialised from the first position + attitude.
+
+    Position and angles are fused (the paper's measurements); the telemetry's velocity and rates are not
+    (set ``fuse_rates`` to add them). Until the EKF starts, samples are kept to initialise it.
+    """
+
+    name = "ekf"
+
+    def __init__(self, config: OffboardConfig, fuse_rates: bool = False) -> None:
+        self._cfg = config
+        self._ekf: QuadEkf | None = None
+        self._first_pos: tuple[float, np.ndarray] | None = None
+        self._first_att: tuple[float, np.ndarray] | None = None
+        self._fuse_rates = fuse_rates
+        self._pre_non_finite = 0
+
+    @property
+    def ekf(self) -> QuadEkf | None:
+        """The filter (None before initialisation)."""
+        return self._ekf
+
+    def _maybe_start(self) -> None:
+        if self._ekf is not None or self._first_pos is None or self._first_att is None:
+            return
+        t0 = max(self._first_pos[0], self._first_att[0])
+        x0 = np.zeros(12)
+        x0[0:3] = self._first_pos[1]
+        x0[6:9] = self._first_att[1]
+        self._ekf = QuadEkf(self._cfg, x0=x0, t0_s=t0)
+
+    def on_position(self, t_s: float, pos_ned_m: ArrayLike, vel_ned_m_s: ArrayLike) -> bool:
+        if self._ekf is None:
+            if not (_finite(pos_ned_m) and math.isfinite(t_s)):
+                self._pre_non_finite += 1
+                return False
+            self._first_pos = (float(t_s), np.asarray(pos_ned_m, dtype=float).reshape(3).copy())
+            self._maybe_start()
+            return True
+        return self._ekf.update_position(t_s, pos_ned_m, vel_ned_m_s if self._fuse_rates else None)
+
+    def on_attitude(self, t_s: float, euler_rad: ArrayLike, rate_frd_rad_s: ArrayLike) -> bool:
+        if self._ekf is None:
+            if not (_finite(euler_rad) and math.isfinite(t_s)):
+                self._pre_non_finite += 1
+                return False
+            self._first_att = (float(t_s), np.asarray(euler_rad, dtype=float).reshape(3).copy())
+            self._maybe_start()
+            return True
+        return self._ekf.update_attitude(t_s, euler_rad, rate_frd_rad_s if self._fuse_rates else None)
+
+    def ready(self) -> bool:
+        return self._ekf is not None
+
+    def estimate(self, t_s: float) -> Estimate:
+        assert self._ekf is not None
+        self._ekf.predict_to(t_s)
+        return self._ekf.estimate()
+
+    def set_input(self, t_s: float, u: ArrayLike) -> None:
+        if self._ekf is not None:
+            self._ekf.predict_to(t_s, u)
+
+    def stats_dict(self) -> dict:
+        if self._ekf is None:
+            return {"started": False, "non_finite": self._pre_non_finite}
+        s = self._ekf.stats
+        return {
+            "started": True,
+            "accepted": dict(s.accepted),
+            "out_of_order": s.out_of_order,
+            "duplicate": s.duplicate,
+            "non_finite": s.non_finite + self._pre_non_finite,
+            "gated": s.gated,
+            "covariance_repairs": s.covariance_repairs,
+            "nis_mean": {k: _nan_to_none(s.nis_mean(k)) for k in ("position", "attitude")},
+        }
+
+
+def _nan_to_none(x: float) -> float | None:
+    return None if not math.isfinite(x) else float(x)
+
+
+def make_estimator(name: str, config: OffboardConfig) -> Estimator:
+    """'ekf' or 'none'."""
+    if name == "ekf":
+        return EkfEstimator(config)
+    if name == "none":
+        return RawEstimator()
+    raise ValueError(f"unknown estimator {name!r}: choose ekf or none")

@@ -1,0 +1,299 @@
+"""The offboard's MAVLink link: connection strings, a sans-IO codec with statistics, a thin asyncio adapter.
+
+* :func:`parse_connect` turns ``udpin://HOST:PORT`` (listen; MAVSDK's convention, default
+  ``udpin://0.0.0.0:14540``) or ``udpout:HOST:PORT`` (send to the vehicle first) into an :class:`Endpoint`.
+* :class:`MavCodec` is pymavlink's generated ``MAVLink`` object used as a sans-IO codec: ``decode(datagram)``
+  feeds one datagram to ``parse_buffer`` (robust parsing; an unfinished frame is dropped with its datagram,
+  never carried into the next one) and returns the messages; ``encode(msg)`` packs one. It counts messages
+  in/out per type, parse errors and sequence gaps per source (``LinkStats``). It never touches a socket.
+* :class:`UdpLink` is the ``asyncio.DatagramProtocol`` around it. In ``udpin`` mode it replies to the address
+  the vehicle's datagrams come from; in ``udpout`` mode to the fixed address.
+
+Our identity (documented choice): the vehicle's system id with component id 191
+(MAV_COMP_ID_ONBOARD_COMPUTER), as a companion computer on the vehicle does; it never clashes with the
+autopilot (component 1). Until the vehicle's heartbeat is heard the system id is ``DEFAULT_SYSID``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import re
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from pymavlink.dialects.v20 import common as mavlink
+
+logger = logging.getLogger(__name__)
+
+DEFAULT_CONNECT = "udpin://0.0.0.0:14540"
+DEFAULT_SYSID = 1
+COMPANION_COMPID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
+AUTOPILOT_COMPID = 1
+
+Addr = tuple[str, int]
+
+
+class LinkError(ValueError):
+    """A connection string is malformed or the socket cannot be opened."""
+
+
+@dataclass(frozen=True)
+class Endpoint:
+    """Where to talk to the vehicle.
+
+    ``mode`` 'udpin': bind ``host:port`` and answer whoever sends (the vehicle streams to us first);
+    'udpout': bind an ephemeral port and send to ``host:port``.
+    """
+
+    mode: str
+    host: str
+    port: int
+
+    def __str__(self) -> str:
+        return f"{self.mode}://{self.host}:{self.port}"
+
+
+_CONNECT_RE = re.compile(r"^(?P<scheme>udpin|udpout|udp)(?::/{0,2}|://)(?P<host>[^:/]*):(?P<port>\d+)$")
+
+
+def parse_connect(text: str) -> Endpoint:
+    """Parse ``udpin://HOST:PORT``, ``udpin:HOST:PORT``, ``udpout:HOST:PORT`` or ``udp://:PORT`` (= udpin).
+
+    An empty host means 0.0.0.0 for udpin and 127.0.0.1 for udpout.
+
+    Raises:
+        LinkError: naming the accepted forms.
+    """
+    m = _CONNECT_RE.match(text.strip())
+    if m is None:
+        raise LinkError(
+            f"--connect {text!r}: expected udpin://HOST:PORT (listen) or udpout:HOST:PORT (send first)"
+        )
+    scheme = m["scheme"]
+    mode = "udpout" if scheme == "udpout" else "udpin"
+    port = int(m["port"])
+    if not 0 < port < 65536:
+        raise LinkError(f"--connect {text!r}: port {port} out of range 1..65535")
+    host = m["host"] or ("0.0.0.0" if mode == "udpin" else "127.0.0.1")
+    return Endpoint(mode, host, port)
+
+
+@dataclass
+class LinkStats:
+    """Traffic counters of the link (what the report shows).
+
+    ``gaps``: messages missing according to the sender's sequence numbers (per source, summed);
+    ``parse_errors``: bad CRCs, garbage, truncated frames; ``unknown_ids``: frames of ids the dialect lacks.
+    """
+
+    datagrams_in: int = 0
+    bytes_in: int = 0
+    datagrams_out: int = 0
+    bytes_out: int = 0
+    send_errors: int = 0
+    parse_errors: int = 0
+    unknown_ids: int = 0
+    truncated: int = 0
+    gaps: int = 0
+    in_by_type: Counter = field(default_factory=Counter)
+    out_by_type: Counter = field(default_factory=Counter)
+
+    def as_dict(self) -> dict:
+        """JSON-friendly copy."""
+        return {
+            "datagrams_in": self.datagrams_in,
+            "bytes_in": self.bytes_in,
+            "datagrams_out": self.datagrams_out,
+            "bytes_out": self.bytes_out,
+            "send_errors": self.send_errors,
+            "parse_errors": self.parse_errors,
+            "unknown_ids": self.unknown_ids,
+            "truncated": self.truncated,
+            "gaps": self.gaps,
+            "messages_in": dict(sorted(self.in_by_type.items())),
+            "messages_out": dict(sorted(self.out_by_type.items())),
+        }
+
+
+class MavCodec:
+    """Sans-IO MAVLink 2 codec of the companion computer (pymavlink ``MAVLink`` object, robust parsing).
+
+    Args:
+        sysid: our system id (see the module docstring); ``set_identity`` changes it later.
+        compid: our component id (191, onboard computer).
+    """
+
+    def __init__(self, sysid: int = DEFAULT_SYSID, compid: int = COMPANION_COMPID) -> None:
+        self._enc = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self._dec = mavlink.MAVLink(None)
+        self._dec.robust_parsing = True
+        self._last_seq: dict[tuple[int, int], int] = {}
+        self.stats = LinkStats()
+
+    @property
+    def mav(self) -> mavlink.MAVLink:
+        """The encoder object (its ``*_encode`` methods build messages)."""
+        return self._enc
+
+    @property
+    def sysid(self) -> int:
+        """Our system id."""
+        return self._enc.srcSystem
+
+    def set_identity(self, sysid: int, compid: int = COMPANION_COMPID) -> None:
+        """Adopt a system id (the vehicle's) and component id for everything sent from now on."""
+        self._enc.srcSystem = sysid
+        self._enc.srcComponent = compid
+
+    def encode(self, msg: mavlink.MAVLink_message) -> bytes:
+        """Pack one message (our sequence numbers) and count it."""
+        data = msg.pack(self._enc)
+        self._enc.seq = (self._enc.seq + 1) % 256
+        self.stats.out_by_type[msg.get_type()] += 1
+        return data
+
+    def decode(self, data: bytes) -> list[mavlink.MAVLink_message]:
+        """Messages of one datagram; bad frames are counted and dropped; never raises."""
+        st = self.stats
+        st.datagrams_in += 1
+        st.bytes_in += len(data)
+        dec = self._dec
+        try:
+            msgs = dec.parse_buffer(data) or []
+        except Exception as exc:  # pymavlink may raise on pathological input even when robust
+            logger.debug("parse error: %s", exc)
+            msgs = []
+            st.parse_errors += 1
+        out: list[mavlink.MAVLink_message] = []
+        for msg in msgs:
+            if isinstance(msg, mavlink.MAVLink_bad_data):
+                if "unknown MAVLink message ID" in str(getattr(msg, "reason", "")):
+                    st.unknown_ids += 1
+                else:
+                    st.parse_errors += 1
+                continue
+            if msg.get_type() == "UNKNOWN" or msg.get_msgId() < 0:
+                st.unknown_ids += 1
+                continue
+            self._count_gap(msg)
+            st.in_by_type[msg.get_type()] += 1
+            out.append(msg)
+        if len(dec.buf) - dec.buf_index > 0:
+            st.truncated += 1
+            st.parse_errors += 1
+        # One datagram holds whole frames: drop an unfinished remainder so it cannot eat the next datagram.
+        dec.buf = bytearray()
+        dec.buf_index = 0
+        dec.expected_length = mavlink.HEADER_LEN_V1 + 2
+        dec.have_prefix_error = False
+        return out
+
+    def _count_gap(self, msg: mavlink.MAVLink_message) -> None:
+        key = (msg.get_srcSystem(), msg.get_srcComponent())
+        seq = msg.get_seq()
+        last = self._last_seq.get(key)
+        if last is not None:
+            missing = (seq - last - 1) % 256
+            if missing < 128:  # larger jumps are duplicates / reordering, not loss
+                self.stats.gaps += missing
+        self._last_seq[key] = seq
+
+
+Receiver = Callable[[list[mavlink.MAVLink_message], Addr, float], None]
+
+
+class UdpLink(asyncio.DatagramProtocol):
+    """asyncio adapter: datagrams -> :meth:`MavCodec.decode` -> ``receiver(messages, addr, t_wall)``.
+
+    Args:
+        endpoint: where to talk.
+        codec: the codec (owned by the caller, so its stats outlive the socket).
+        receiver: called for every datagram with its messages, the source address and the arrival time
+            (``loop.time()``, s). Exceptions from it are logged and swallowed (bad input never kills the loop).
+        inbound_filter: optional bytes -> bytes applied before decoding (test hook; None in the CLI).
+    """
+
+    def __init__(
+        self,
+        endpoint: Endpoint,
+        codec: MavCodec,
+        receiver: Receiver,
+        inbound_filter: Callable[[bytes], bytes] | None = None,
+    ) -> None:
+        self.endpoint = endpoint
+        self.codec = codec
+        self.receiver = receiver
+        self.inbound_filter = inbound_filter
+        self.transport: asyncio.DatagramTransport | None = None
+        self.remote: Addr | None = (endpoint.host, endpoint.port) if endpoint.mode == "udpout" else None
+        self.last_rx_wall_s: float | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+
+    async def open(self) -> None:
+        """Bind the socket (udpin: HOST:PORT; udpout: ephemeral)."""
+        loop = asyncio.get_running_loop()
+        self._loop = loop
+        kw: dict = {}
+        if self.endpoint.mode == "udpin":
+            kw["local_addr"] = (self.endpoint.host, self.endpoint.port)
+        else:
+            kw["local_addr"] = ("0.0.0.0", 0)
+        try:
+            await loop.create_datagram_endpoint(lambda: self, **kw)
+        except OSError as exc:
+            raise LinkError(
+                f"cannot open {self.endpoint}: {exc.strerror or exc} (another offboard on this port? "
+                "use the vehicle's instance port 14540+N)"
+            ) from exc
+        logger.info("link %s open", self.endpoint)
+
+    def close(self) -> None:
+        """Close the socket."""
+        if self.transport is not None:
+            self.transport.close()
+            self.transport = None
+
+    # asyncio.DatagramProtocol
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        self.transport = transport  # type: ignore[assignment]
+
+    def datagram_received(self, data: bytes, addr: tuple) -> None:
+        now = self._loop.time() if self._loop is not None else 0.0
+        try:
+            if self.inbound_filter is not None:
+                data = self.inbound_filter(data)
+            msgs = self.codec.decode(data)
+        except Exception:  # never let a datagram kill the loop
+            logger.exception("decoding a datagram from %s failed", addr)
+            return
+        if not msgs:
+            return
+        self.last_rx_wall_s = now
+        if self.endpoint.mode == "udpin" and any(
+            m.get_srcComponent() == AUTOPILOT_COMPID for m in msgs
+        ):  # reply to where the vehicle's datagrams come from
+            self.remote = (addr[0], addr[1])
+        try:
+            self.receiver(msgs, (addr[0], addr[1]), now)
+        except Exception:
+            logger.exception("handling messages from %s failed", addr)
+
+    def error_received(self, exc: Exception) -> None:
+        logger.debug("link error: %s", exc)
+
+    def send(self, msg: mavlink.MAVLink_message) -> bool:
+        """Encode and send one message to the vehicle; False if there is no remote yet or sending failed."""
+        if self.transport is None or self.remote is None:
+            return False
+        data = self.codec.encode(msg)
+        try:
+            self.transport.sendto(data, self.remote)
+        except OSError as exc:
+            self.codec.stats.send_errors += 1
+            logger.debug("send failed: %s", exc)
+            return False
+        self.codec.stats.datagrams_out += 1
+        self.codec.stats.bytes_out += len(data)
+        return True

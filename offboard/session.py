@@ -1,0 +1,500 @@
+"""The offboard flight as a sans-IO state machine, driven by vehicle time.
+
+:class:`FlightSession` is fed the vehicle's messages (:meth:`FlightSession.on_message`) and one call per
+control tick (:meth:`FlightSession.tick`, vehicle time in s), and returns the messages to send. It never
+touches a socket or a clock; the asyncio runtime (:mod:`offboard.flight`) calls it from the lockstep TIMESYNC
+(every tick of simulated time) or from a real-time timer. Every time-out here is in vehicle time, so in
+lockstep the whole flight runs on simulated time.
+
+Phases: WAIT_DATA -> ARM -> TAKEOFF (the vehicle's AUTO.TAKEOFF to the reference's start altitude, then it
+holds) -> OFFBOARD (stream setpoints at the hover point, then DO_SET_MODE OFFBOARD, as a PX4 user does) ->
+FLY (:class:`offboard.plan.FlightPlan`: hold, smooth transfer to the reference start, track, smooth stop)
+-> LAND (NAV_LAND, wait for disarm) -> DONE; or FAILED with a message. :meth:`request_land` (Ctrl-C) jumps to
+LAND when airborne.
+
+Data flow (the separation the tests check): LOCAL_POSITION_NED / ATTITUDE -> estimator -> controller;
+ODOMETRY / SIM_STATE -> :class:`offboard.scoring.Scorer` only.
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from offboard import messages as msgs
+from offboard.config import OffboardConfig
+from offboard.controller import Command, NlqtController
+from offboard.estimation import Estimator
+from offboard.link import AUTOPILOT_COMPID
+from offboard.plan import FlightPlan, HoldReference
+from offboard.scoring import ControlStats, Scorer
+from offboard.trajectories import Trajectory
+
+logger = logging.getLogger(__name__)
+
+EXIT_OK, EXIT_FLIGHT_FAILED, EXIT_USAGE, EXIT_NO_VEHICLE, EXIT_LINK_LOST = 0, 1, 2, 3, 4
+EXIT_INTERRUPTED = 130
+
+
+class Phase(enum.Enum):
+    """Flight phases in order."""
+
+    WAIT_DATA = "wait_data"
+    ARM = "arm"
+    TAKEOFF = "takeoff"
+    OFFBOARD = "offboard"
+    FLY = "fly"
+    LAND = "land"
+    DONE = "done"
+    FAILED = "failed"
+
+
+@dataclass(frozen=True)
+class SessionSettings:
+    """How to fly. Times in vehicle seconds.
+
+    controller: 'nlqt' or 'px4'; output: 'actuators' or 'attitude' (nlqt only); track_duration_s: the
+    tracking phase; attitude_rates: send the desired body rates as feedforward with --output attitude.
+    """
+
+    controller: str = "nlqt"
+    output: str = "actuators"
+    track_duration_s: float = 15.0
+    attitude_rates: bool = False
+    command_retry_s: float = 1.0
+    command_attempts: int = 5
+    data_timeout_s: float = 5.0
+    takeoff_timeout_s: float = 30.0
+    offboard_stream_s: float = 0.2
+    settle_after_s: float = 0.5
+    land_timeout_s: float = 60.0
+    hold_s: float = 0.5
+
+
+@dataclass
+class VehicleView:
+    """What the vehicle told us (heartbeat, acks, texts): no truth here."""
+
+    custom_mode: int | None = None
+    armed: bool = False
+    landed_state: int | None = None
+    heartbeats: int = 0
+    statustext: deque = field(default_factory=lambda: deque(maxlen=32))
+    acks: dict[int, int] = field(default_factory=dict)  # command -> latest result
+
+    @property
+    def mode_name(self) -> str:
+        """PX4 mode label ('?' before the first heartbeat)."""
+        return "?" if self.custom_mode is None else msgs.px4_mode_name(self.custom_mode)
+
+
+@dataclass
+class _Pending:
+    """A command awaiting its ACK."""
+
+    command: int
+    build: object  # () -> MAVLink_message (confirmation -> message)
+    sent_t_s: float
+    attempts: int = 1
+
+
+class FlightSession:
+    """The flight (module docstring).
+
+    Args:
+        mav: pymavlink codec object used only to build messages.
+        vehicle_sysid: the vehicle's system id (targets).
+        config: offboard configuration (design model for hover thrust, gravity).
+        trajectory: the reference to track (own time from 0).
+        estimator: the estimator front-end (telemetry only).
+        scale: actuator / thrust normalisation from the vehicle's SIM_* params.
+        settings: see :class:`SessionSettings`.
+        controller: the NLQT controller (built from config if None; unused with controller 'px4').
+    """
+
+    def __init__(
+        self,
+        mav: mavlink.MAVLink,
+        vehicle_sysid: int,
+        config: OffboardConfig,
+        trajectory: Trajectory,
+        estimator: Estimator,
+        scale: msgs.ActuatorScale,
+        settings: SessionSettings,
+        controller: NlqtController | None = None,
+    ) -> None:
+        if settings.controller not in ("nlqt", "px4"):
+            raise ValueError(f"controller {settings.controller!r}: choose nlqt or px4")
+        if settings.output not in ("actuators", "attitude"):
+            raise ValueError(f"output {settings.output!r}: choose actuators or attitude")
+        self.mav = mav
+        self.target = vehicle_sysid
+        self.config = config
+        self.trajectory = trajectory
+        self.estimator = estimator
+        self.scale = scale
+        self.settings = settings
+        self.controller = controller if controller is not None else (
+            NlqtController(config) if settings.controller == "nlqt" else None
+        )  # fmt: skip
+        dm = config.design_model
+        self._u_hover = np.array([dm.mass_kg * dm.gravity_m_s2, 0.0, 0.0, 0.0])
+        self.vehicle = VehicleView()
+        self.scorer = Scorer()
+        self.control = ControlStats()
+        self.phase = Phase.WAIT_DATA
+        self.phase_t_s = math.nan
+        self.phase_log: list[tuple[float, str]] = []
+        self.plan: FlightPlan | None = None
+        self.hold_ref: HoldReference | None = None
+        self.result_message = ""
+        self.exit_code = EXIT_OK
+        self.interrupted = False
+        self.offboard_active = False
+        self._pending: _Pending | None = None
+        self._denied: tuple[int, int] | None = None
+        self._acked: int | None = None
+        self._land_sent = False
+        self._denied_t_s: float | None = None
+        self._confirmation = 0
+        self._stream_since_s: float | None = None
+        self._saw_takeoff_mode = False
+        self._takeoff_alt_m = 0.0
+        self._t_last: float | None = None
+        self._last_cmd: Command | None = None
+        self.ticks = 0
+        self.setpoints_sent = 0
+        self.last_setpoint: mavlink.MAVLink_message | None = None
+
+    # ------------------------------------------------------------------ inputs
+    @property
+    def finished(self) -> bool:
+        """True in DONE or FAILED."""
+        return self.phase in (Phase.DONE, Phase.FAILED)
+
+    def on_message(self, msg: mavlink.MAVLink_message, t_vehicle_s: float | None = None) -> None:
+        """One message from the vehicle. Never raises for bad content (counted by the estimator/scorer).
+
+        Args:
+            t_vehicle_s: the caller's estimate of vehicle time at arrival (stamps SIM_STATE, which has none).
+        """
+        if msg.get_srcSystem() != self.target:
+            return
+        mtype = msg.get_type()
+        if mtype == "LOCAL_POSITION_NED":
+            self.estimator.on_position(msg.time_boot_ms * 1e-3, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz))
+        elif mtype == "ATTITUDE":
+            self.estimator.on_attitude(
+                msg.time_boot_ms * 1e-3,
+                (msg.roll, msg.pitch, msg.yaw),
+                (msg.rollspeed, msg.pitchspeed, msg.yawspeed),
+            )
+        elif mtype == "ODOMETRY":  # ground truth: scorer only
+            if msg.frame_id == msgs.FRAME_LOCAL_NED:
+                self.scorer.add_odometry(msg.time_usec * 1e-6, (msg.x, msg.y, msg.z), tuple(msg.q))
+        elif mtype == "SIM_STATE":  # ground truth: scorer only
+            if t_vehicle_s is not None:
+                self.scorer.add_sim_state(t_vehicle_s, (msg.roll, msg.pitch, msg.yaw))
+        elif mtype == "HEARTBEAT":
+            if msg.get_srcComponent() == AUTOPILOT_COMPID:
+                self._on_heartbeat(msg)
+        elif mtype == "COMMAND_ACK":
+            self.vehicle.acks[msg.command] = msg.result
+            if self._pending is not None and msg.command == self._pending.command:
+                self._on_ack(msg.command, msg.result)
+        elif mtype == "STATUSTEXT":
+            text = msg.text if isinstance(msg.text, str) else msg.text.decode("utf-8", "replace")
+            text = text.rstrip("\x00")
+            self.vehicle.statustext.append((msg.severity, text))
+            (logger.warning if msg.severity <= 4 else logger.info)("vehicle: %s", text)
+        elif mtype == "EXTENDED_SYS_STATE":
+            self.vehicle.landed_state = msg.landed_state
+
+    def _on_heartbeat(self, msg: mavlink.MAVLink_message) -> None:
+        v = self.vehicle
+        if v.custom_mode != msg.custom_mode:
+            logger.info("vehicle mode %s", msgs.px4_mode_name(msg.custom_mode))
+        v.custom_mode = msg.custom_mode
+        v.armed = bool(msg.base_mode & msgs.MODE_FLAG_ARMED)
+        v.heartbeats += 1
+        if msg.custom_mode == msgs.MODE_TAKEOFF:
+            self._saw_takeoff_mode = True
+
+    def _on_ack(self, command: int, result: int) -> None:
+        if result == msgs.RESULT_IN_PROGRESS:
+            return
+        self._pending = None
+        if result != msgs.RESULT_ACCEPTED:
+            self._denied = (command, result)
+            self._denied_t_s = self._t_last if self._t_last is not None else 0.0
+        else:
+            self._acked = command
+
+    def request_land(self, reason: str = "interrupted") -> None:
+        """Ctrl-C / SIGTERM: land first if airborne (or armed), else finish now."""
+        if self.finished or self.phase == Phase.LAND:
+            return
+        self.interrupted = True
+        logger.warning("%s: %s", reason, "landing first" if self.vehicle.armed else "stopping")
+        if self.vehicle.armed or self.phase in (Phase.TAKEOFF, Phase.OFFBOARD, Phase.FLY):
+            self._enter(Phase.LAND, self._t_last or 0.0)
+        else:
+            self._finish(Phase.FAILED, EXIT_INTERRUPTED, f"{reason} before take-off")
+
+    # ------------------------------------------------------------------ tick
+    def tick(self, t_s: float) -> list[mavlink.MAVLink_message]:
+        """One control cycle at vehicle time t_s (s): phase logic + setpoint. Returns messages to send."""
+        out: list[mavlink.MAVLink_message] = []
+        if self._t_last is not None and t_s < self._t_last:
+            t_s = self._t_last  # never run time backwards
+        self._t_last = t_s
+        self.ticks += 1
+        if math.isnan(self.phase_t_s):
+            self._enter(self.phase, t_s)
+        if self.finished:
+            return out
+        try:
+            self._phase_logic(t_s, out)
+            if self.phase in (Phase.OFFBOARD, Phase.FLY) and self.estimator.ready():
+                out.extend(self._control_cycle(t_s))
+            elif self.estimator.ready():
+                self.estimator.estimate(t_s)  # keep the filter moving
+        except Exception as exc:  # a bug must not leave the vehicle without setpoints silently
+            logger.exception("control tick failed at t=%.3f s", t_s)
+            if self.phase in (Phase.OFFBOARD, Phase.FLY):
+                self.result_message = f"internal error in the control tick: {exc}"
+                self._enter(Phase.LAND, t_s)
+        return out
+
+    def _enter(self, phase: Phase, t_s: float) -> None:
+        if phase != self.phase or math.isnan(self.phase_t_s):
+            self.phase_log.append((t_s, phase.value))
+            logger.info("t=%.3f s: phase %s", t_s, phase.value)
+        self.phase = phase
+        self.phase_t_s = t_s
+        self._pending = None
+        self._denied = None
+        self._acked = None
+        self._denied_t_s = None
+        if phase == Phase.LAND:
+            self.offboard_active = False
+
+    def _finish(self, phase: Phase, code: int, message: str) -> None:
+        if not self.finished:
+            self.phase_log.append((self._t_last or 0.0, phase.value))
+        self.phase = phase
+        self.exit_code = code
+        self.result_message = message
+        (logger.info if code == EXIT_OK else logger.error)("%s", message)
+
+    def _send_command(self, t_s: float, command: int, build, out: list) -> None:
+        self._confirmation = 0
+        self._pending = _Pending(command, build, t_s)
+        out.append(build(0))
+
+    def _retry(self, t_s: float, out: list) -> bool:
+        """Resend the pending command if its ACK is late; False when attempts are exhausted."""
+        p = self._pending
+        if p is None or t_s - p.sent_t_s < self.settings.command_retry_s:
+            return True
+        if p.attempts >= self.settings.command_attempts:
+            return False
+        p.attempts += 1
+        p.sent_t_s = t_s
+        out.append(p.build(min(255, p.attempts - 1)))
+        return True
+
+    def _denial_reason(self, keyword: str) -> str:
+        for _, text in reversed(self.vehicle.statustext):
+            if keyword.lower() in text.lower():
+                return text
+        return ""
+
+    def _phase_logic(self, t_s: float, out: list) -> None:
+        s = self.settings
+        age = t_s - self.phase_t_s
+        tgt = self.target
+        if self.phase == Phase.WAIT_DATA:
+            if self.estimator.ready():
+                self._enter(Phase.ARM, t_s)
+                self._send_command(t_s, msgs.CMD_COMPONENT_ARM_DISARM,
+                                   lambda c: msgs.command_long(self.mav, tgt, msgs.CMD_COMPONENT_ARM_DISARM, 1.0,
+                                                            confirmation=c), out)  # fmt: skip
+            elif age > s.data_timeout_s:
+                self._finish(Phase.FAILED, EXIT_FLIGHT_FAILED,
+                             f"no position/attitude telemetry for {s.data_timeout_s:.0f} s")  # fmt: skip
+        elif self.phase == Phase.ARM:
+            if self._refused(t_s, "arm", "Arming refused by the vehicle"):
+                return
+            if self._acked == msgs.CMD_COMPONENT_ARM_DISARM or (self._pending is None and self.vehicle.armed):
+                self._start_takeoff(t_s, out)
+            elif not self._retry(t_s, out):
+                self._finish(Phase.FAILED, EXIT_FLIGHT_FAILED,
+                             f"no answer to the arm command after {s.command_attempts} tries")  # fmt: skip
+        elif self.phase == Phase.TAKEOFF:
+            if self._refused(t_s, "takeoff", "Takeoff refused by the vehicle"):
+                return
+            if not self._retry(t_s, out):
+                self._finish(Phase.FAILED, EXIT_FLIGHT_FAILED, "no answer to the takeoff command")
+                return
+            est = self.estimator.estimate(t_s)
+            near = abs(-float(est.pos_ned_m[2]) - self._takeoff_alt_m) < 0.15
+            holding = self.vehicle.custom_mode == msgs.MODE_LOITER
+            if self._pending is None and holding and (self._saw_takeoff_mode or near) and age > 0.5:
+                self._enter(Phase.OFFBOARD, t_s)
+                self.hold_ref = HoldReference(est.pos_ned_m, float(est.euler_rad[2]))
+                self._stream_since_s = t_s
+            elif age > s.takeoff_timeout_s:
+                self._finish(Phase.FAILED, EXIT_FLIGHT_FAILED,
+                             f"takeoff not complete after {s.takeoff_timeout_s:.0f} s "
+                             f"(mode {self.vehicle.mode_name})")  # fmt: skip
+        elif self.phase == Phase.OFFBOARD:
+            if self._refused(t_s, "offboard", "OFFBOARD refused by the vehicle"):
+                return
+            if self._acked == msgs.CMD_DO_SET_MODE:
+                self.offboard_active = True
+                assert self.hold_ref is not None
+                self.plan = FlightPlan(self.trajectory, t_s, self.hold_ref.pos_ned_m, self.hold_ref.yaw_rad,
+                                       s.track_duration_s, hold_s=s.hold_s)  # fmt: skip
+                logger.info("OFFBOARD at t=%.3f s; tracking %.3f..%.3f s", t_s, self.plan.t_track_start_s,
+                            self.plan.t_track_end_s)  # fmt: skip
+                self._enter(Phase.FLY, t_s)
+            elif self._pending is None and age >= s.offboard_stream_s:
+                self._send_command(t_s, msgs.CMD_DO_SET_MODE,
+                                   lambda c: msgs.command_long(self.mav, tgt, msgs.CMD_DO_SET_MODE, 1.0,
+                                                            float(msgs.PX4_MAIN_OFFBOARD), 0.0,
+                                                            confirmation=c), out)  # fmt: skip
+            elif not self._retry(t_s, out):
+                self._finish(Phase.FAILED, EXIT_FLIGHT_FAILED, "no answer to the OFFBOARD mode command")
+        elif self.phase == Phase.FLY:
+            assert self.plan is not None
+            mode = self.vehicle.custom_mode
+            if age > 1.5 and mode is not None and mode != msgs.MODE_OFFBOARD:
+                self.offboard_active = False
+                self._finish(Phase.FAILED, EXIT_FLIGHT_FAILED,
+                             f"the vehicle left OFFBOARD (now {self.vehicle.mode_name}) at t={t_s:.2f} s; "
+                             "not fighting it")  # fmt: skip
+            elif t_s >= self.plan.t_end_s + s.settle_after_s:
+                self._enter(Phase.LAND, t_s)
+        elif self.phase == Phase.LAND:
+            if not self._land_sent:
+                self._land_sent = True
+                self._send_command(t_s, msgs.CMD_NAV_LAND,
+                                   lambda c: msgs.command_long(self.mav, tgt, msgs.CMD_NAV_LAND, confirmation=c),
+                                   out)  # fmt: skip
+                return
+            if self._denied is not None:
+                self._finish(Phase.FAILED, EXIT_FLIGHT_FAILED, "Land refused by the vehicle")
+                return
+            self._retry(t_s, out)
+            if not self.vehicle.armed and age > 0.5:
+                code = EXIT_INTERRUPTED if self.interrupted else (EXIT_FLIGHT_FAILED if self.result_message
+                                                                   else EXIT_OK)  # fmt: skip
+                msg = self.result_message or ("interrupted: landed and disarmed" if self.interrupted
+                                              else "flight complete: landed and disarmed")  # fmt: skip
+                self._finish(Phase.DONE if code == EXIT_OK else Phase.FAILED, code, msg)
+            elif age > s.land_timeout_s:
+                self._finish(Phase.FAILED, EXIT_FLIGHT_FAILED,
+                             f"landing not complete after {s.land_timeout_s:.0f} s (mode "
+                             f"{self.vehicle.mode_name}, armed {self.vehicle.armed})")  # fmt: skip
+
+    def _refused(self, t_s: float, what: str, prefix: str) -> bool:
+        """After a non-ACCEPTED ACK, wait briefly for the vehicle's STATUSTEXT, then fail with it."""
+        if self._denied is None:
+            return False
+        keyword = {"arm": "arm", "takeoff": "takeoff", "offboard": "offboard"}[what]
+        reason = self._denial_reason(keyword)
+        if reason or t_s - (self._denied_t_s or t_s) >= 0.3:
+            cmd, result = self._denied
+            self._finish(Phase.FAILED, EXIT_FLIGHT_FAILED,
+                         f"{prefix} (command {cmd}, result {result}): {reason or 'no reason given'}")  # fmt: skip
+        return True
+
+    def _start_takeoff(self, t_s: float, out: list) -> None:
+        start = self.trajectory.sample(0.0)
+        self._takeoff_alt_m = max(0.5, -float(start.pos_ned_m[2]))
+        self._saw_takeoff_mode = False
+        self._enter(Phase.TAKEOFF, t_s)
+        alt = self._takeoff_alt_m
+        self._send_command(t_s, msgs.CMD_NAV_TAKEOFF, lambda c: msgs.takeoff_relative(self.mav, self.target, alt), out)
+        logger.info("takeoff to %.2f m above home", alt)
+
+    # ------------------------------------------------------------------ control
+    def reference(self):
+        """The reference in force: the plan once OFFBOARD is confirmed, else the hover hold."""
+        return self.plan if self.plan is not None else self.hold_ref
+
+    def _control_cycle(self, t_s: float) -> list[mavlink.MAVLink_message]:
+        ref_traj = self.reference()
+        if ref_traj is None:
+            return []
+        est = self.estimator.estimate(t_s)
+        s = self.settings
+        tracking = self.plan is not None and self.plan.phase_at(t_s) == "track"
+        if s.controller == "px4":
+            r = ref_traj.sample(t_s)
+            msg = msgs.position_target(self.mav, self.target, t_s, r.pos_ned_m, r.vel_ned_m_s, r.acc_ned_m_s2,
+                                    r.yaw_rad)  # fmt: skip
+            self.estimator.set_input(t_s, self._u_hover)
+            if tracking:
+                self.control.add(math.nan, np.full(3, math.nan), False, False, False, False)
+        else:
+            assert self.controller is not None
+            cmd = self.controller.update(t_s, est, ref_traj)
+            clamped = False
+            if s.output == "actuators":
+                controls, clamped = self.scale.normalise(cmd.thrust_n, cmd.torque_frd_n_m)
+                msg = msgs.actuator_target(self.mav, self.target, t_s, controls)
+            else:
+                thrust = self.scale.thrust_norm(cmd.thrust_n)
+                clamped = thrust != cmd.thrust_n / self.scale.thrust_max_n
+                msg = msgs.attitude_target(self.mav, self.target, t_s, cmd.attitude_d_wxyz, thrust,
+                                        cmd.rate_d_frd_rad_s if s.attitude_rates else None)  # fmt: skip
+            self.estimator.set_input(t_s, cmd.u if self.offboard_active else self._u_hover)
+            self._last_cmd = cmd
+            if tracking:
+                self.control.add(cmd.thrust_n, cmd.torque_frd_n_m, cmd.saturated, clamped, cmd.tilt_clamped,
+                                 cmd.fallback)  # fmt: skip
+        if self.plan is not None:
+            r = ref_traj.sample(t_s)
+            ref_row = [*r.pos_ned_m, *self.reference_attitude(r.acc_ned_m_s2, r.yaw_rad)]
+            est_row = [*est.pos_ned_m, *est.euler_rad]
+            self.scorer.add_tick(t_s, ref_row, est_row)
+        self.setpoints_sent += 1
+        self.last_setpoint = msg
+        return [msg]
+
+    def reference_attitude(self, acc_ned_m_s2: np.ndarray, yaw_rad: float) -> tuple[float, float, float]:
+        """Attitude the reference implies (exact inversion of its acceleration, PAPER.md), rad."""
+        g = self.config.design_model.gravity_m_s2
+        ax, ay, az = (float(v) for v in acc_ned_m_s2)
+        c, s_ = math.cos(yaw_rad), math.sin(yaw_rad)
+        n = math.sqrt(ax * ax + ay * ay + (g - az) ** 2)
+        phi = math.asin(max(-1.0, min(1.0, (c * ay - s_ * ax) / n)))
+        theta = math.atan2(-(c * ax + s_ * ay), g - az)
+        return phi, theta, yaw_rad
+
+    def reference_rows(self, t: np.ndarray) -> np.ndarray:
+        """Reference rows (N, 6) [x, y, z, roll, pitch, yaw] at vehicle times t (N,) (for the scorer)."""
+        ref = self.plan
+        if ref is None:
+            return np.zeros((len(t), 6))
+        flat = ref.sample_flat_outputs(np.asarray(t, dtype=float))
+        rows = np.zeros((len(t), 6))
+        rows[:, 0:3] = flat[0, :, 0:3]
+        for i in range(len(t)):
+            rows[i, 3:6] = self.reference_attitude(flat[2, i, 0:3], float(flat[0, i, 3]))
+        return rows
+
+    def scores(self) -> dict:
+        """Scorer summary over the tracking window (empty scores if tracking never started)."""
+        if self.plan is None:
+            return self.scorer.summary(self.reference_rows, math.inf, -math.inf)
+        end = min(self.plan.t_track_end_s, self._t_last if self._t_last is not None else -math.inf)
+        return self.scorer.summary(self.reference_rows, self.plan.t_track_start_s, end)
