@@ -460,7 +460,7 @@ class Vehicle:
             target, name = Mode.RTL, "Return"
         else:
             target, name = Mode.LOITER, "Hold"
-        self.say(SEV_CRITICAL, f"Failsafe: offboard signal lost for {loss_t:.1f} s, switching to {name}")
+        self.say(SEV_CRITICAL, f"Failsafe: offboard lost {loss_t:.1f} s, switching to {name}")
         self._set_mode(target)
         self._failsafe_active = True
 
