@@ -8,6 +8,7 @@ import logging
 import math
 import signal
 import sys
+import time
 from pathlib import Path
 
 from sitl.airframe import AirframeError, load_airframe
@@ -111,7 +112,9 @@ def main(argv: list[str] | None = None) -> int:
                 log.info("saved params to %s", args.param_file)
             except OSError as exc:
                 log.error("cannot save params: %s", exc)
-    log.info("vehicle stopped at t = %.3f s", vehicle.t_s)
+    wall = time.monotonic() - runner.wall_start
+    log.info("vehicle stopped at t = %.3f s simulated after %.3f s wall (%.2fx real time)", vehicle.t_s, wall,
+             vehicle.t_s / wall if wall > 0 else 0.0)
     return 0
 
 

@@ -249,6 +249,7 @@ class VehicleRunner:
     async def run(self, duration_s: float | None = None) -> None:
         """Run until :meth:`stop` (or ``duration_s`` of simulated time)."""
         await self._open()
+        self.wall_start = time.monotonic()
         try:
             await self._loop(duration_s)
         finally:

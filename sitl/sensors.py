@@ -123,6 +123,8 @@ class SensorSuite:
         """Readings due at the plant's current time, from its true state (left untouched)."""
         t = plant.t_s
         s = self.sensors
+        if t + 1e-9 < min(sn.next_t_s for sn in s.values()):
+            return Readings(t_s=t)
         x = plant.x
         out: dict[str, tuple[float, ...]] = {}
         if s["position"].due(t):

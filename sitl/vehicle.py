@@ -384,17 +384,22 @@ class Vehicle:
         if self._step_count % self._control_every == 0 or self._step_count == 1:
             self._control(dt * self._control_every)
         self.plant.step()
+        sensors = self.sensors.sensors.values()
+        if self.plant.t_s + 1e-9 >= min(sn.next_t_s for sn in sensors):
+            self._sample_sensors()
+        if self._step_count % 10 == 0:
+            w = self.plant.rotor_speed_rad_s
+            d = self.airframe.rotor.drag_coeff_n_m_s2
+            power = d * sum(x * x * x for x in w)
+            self.battery_reading = self.battery.update(dt * 10, power)
+
+    def _sample_sensors(self) -> None:
         r = self.sensors.sample(self.plant)
         meas = self.meas
         for name in _READING_FIELDS:
             v = getattr(r, name)
             if v is not None:
                 meas[name] = (r.t_s, v)
-        if self._step_count % 10 == 0:
-            w = self.plant.rotor_speed_rad_s
-            d = self.airframe.rotor.drag_coeff_n_m_s2
-            power = d * sum(x * x * x for x in w)
-            self.battery_reading = self.battery.update(dt * 10, power)
 
     def _control(self, dt_s: float) -> None:
         state = self.plant.snapshot()

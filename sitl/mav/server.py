@@ -153,6 +153,7 @@ class MavServer:
             "FILE_TRANSFER_PROTOCOL": self._on_ftp,
         }
         self._last_heartbeat_wall = -1e9
+        self._ticks = 0
 
     # ------------------------------------------------------------------ I/O boundary
     def receive(self, link_name: str, addr: Addr, data: bytes) -> None:
@@ -219,26 +220,39 @@ class MavServer:
 
     # ------------------------------------------------------------------ periodic work
     def tick(self) -> None:
-        """Stream what is due, flush STATUSTEXT, pace parameter lists, expire peers. Never raises."""
+        """Stream what is due, flush STATUSTEXT, pace parameter lists, expire peers. Never raises.
+
+        Called after every physics step, so the common case (nothing due) returns after a few comparisons.
+        """
         v = self.vehicle
-        now_wall = self.wall()
         try:
-            if now_wall - self._last_heartbeat_wall >= 1.0:
-                # MAVSDK drops a link after 3 s without HEARTBEAT in wall time, whatever the simulation
-                # speed: make sure one goes out at least every wall second.
-                self.send_all_links(lambda c: BUILDERS[ids.HEARTBEAT](v, c))
+            self._ticks += 1
+            if self._ticks % 100 == 0:
+                self._housekeeping()
             while v.statustext:
                 severity, text = v.statustext.popleft()
                 self._statustext_all(severity, text)
+            t = v.t_s
             for link in self.links.values():
-                for msg_id in link.streams.due(v.t_s):
-                    self.send(link, BUILDERS[msg_id](v, link.codec))
-                self._pace_params(link)
-                for addr in [a for a, p in link.peers.items() if now_wall - p.last_heard_wall_s > PEER_TIMEOUT_S]:
-                    log.info("%s link: peer %s:%d timed out", link.name, *addr)
-                    del link.peers[addr]
+                if t + 1e-9 >= link.streams.next_due_s:
+                    for msg_id in link.streams.due(t):
+                        self.send(link, BUILDERS[msg_id](v, link.codec))
+                if link.param_queue:
+                    self._pace_params(link)
         except Exception:
             log.exception("telemetry tick failed")
+
+    def _housekeeping(self) -> None:
+        now_wall = self.wall()
+        if now_wall - self._last_heartbeat_wall >= 1.0:
+            # MAVSDK drops a link after 3 s without HEARTBEAT in wall time, whatever the simulation
+            # speed: make sure one goes out at least every wall second.
+            v = self.vehicle
+            self.send_all_links(lambda c: BUILDERS[ids.HEARTBEAT](v, c))
+        for link in self.links.values():
+            for addr in [a for a, p in link.peers.items() if now_wall - p.last_heard_wall_s > PEER_TIMEOUT_S]:
+                log.info("%s link: peer %s:%d timed out", link.name, *addr)
+                del link.peers[addr]
 
     def destinations(self, link_name: str) -> list[Addr]:
         """Where a broadcast on ``link_name`` goes: its default destination and every recent peer."""

@@ -68,6 +68,8 @@ class StreamTable:
         self.streams: dict[int, _Stream] = {}
         for msg_id, hz in self.defaults_hz.items():
             self.streams[msg_id] = _Stream(1.0 / hz)
+        #: Earliest time any stream is due (s): lets the caller skip :meth:`due` cheaply.
+        self.next_due_s = 0.0
 
     def set_interval(self, msg_id: int, interval_us: float, now_s: float) -> bool:
         """SET_MESSAGE_INTERVAL semantics: >0 interval (us), 0 default rate, -1 stop. False if unsupported."""
@@ -85,6 +87,7 @@ class StreamTable:
             self.streams[msg_id] = _Stream(interval_s, now_s)
         else:
             return False
+        self.next_due_s = min(self.next_due_s, now_s)
         return True
 
     def interval_us(self, msg_id: int) -> int:
@@ -97,10 +100,16 @@ class StreamTable:
     def due(self, now_s: float) -> list[int]:
         """Message ids due at ``now_s`` (each stream keeps a fixed grid; missed slots are skipped)."""
         out = []
+        if now_s + 1e-9 < self.next_due_s:
+            return out
+        nxt = math.inf
         for msg_id, s in self.streams.items():
             if now_s + 1e-9 >= s.next_t_s:
                 out.append(msg_id)
                 s.next_t_s += s.interval_s
                 if s.next_t_s <= now_s:
                     s.next_t_s = now_s + s.interval_s
+            if s.next_t_s < nxt:
+                nxt = s.next_t_s
+        self.next_due_s = nxt
         return out
