@@ -14,7 +14,7 @@ import math
 import sys
 from pathlib import Path
 
-from offboard.config import ConfigError, load_config
+from offboard.config import DEFAULT_CONFIG_PATH, ConfigError, load_config
 from offboard.flight import RunOptions, run
 from offboard.link import LinkError, parse_connect
 from offboard.plan import with_duration
@@ -23,6 +23,9 @@ from offboard.session import EXIT_USAGE, SessionSettings
 from offboard.trajectories import TrajectoryError, make_trajectory
 
 logger = logging.getLogger("quad-offboard")
+
+#: Gains overlay used for --output attitude when no --config is given (see the file's header).
+ATTITUDE_OUTPUT_CONFIG = DEFAULT_CONFIG_PATH.with_name("attitude_output.toml")
 
 
 def _positive(text: str) -> float:
@@ -57,6 +60,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="tracking time (s; default the trajectory's own length)")
     p.add_argument("--estimator", choices=("ekf", "none"), default="ekf",
                    help="ekf (default) or none (raw telemetry straight to the controller)")
+    p.add_argument("--ekf-noise", choices=("vehicle", "config"), default="vehicle",
+                   help="EKF measurement variances: vehicle = the vehicle's SIM_POS_NOISE / SIM_ATT_NOISE "
+                        "(floored at 1e-6; the simulation's sensor datasheet), config = the TOML's (default vehicle)")
     p.add_argument("--controller", choices=("nlqt", "px4"), default="nlqt",
                    help="nlqt: the paper's NLQT + LQT; px4: stream the reference to the vehicle's cascade")
     p.add_argument("--output", choices=("actuators", "attitude"), default="actuators",
@@ -88,7 +94,11 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_USAGE
     try:
         endpoint = parse_connect(args.connect or f"udpin://0.0.0.0:{14540 + args.instance}")
-        config = load_config(args.config)
+        config_path = args.config
+        if config_path is None and args.output == "attitude" and args.controller == "nlqt":
+            config_path = ATTITUDE_OUTPUT_CONFIG  # slower translational loop around the vehicle's attitude loop
+            logger.info("--output attitude: using %s (override with --config)", config_path)
+        config = load_config(config_path)
         traj = make_trajectory(args.trajectory, args.radius, args.period, args.altitude)
     except (LinkError, ConfigError, TrajectoryError) as exc:
         logger.error("%s", exc)
@@ -99,7 +109,7 @@ def main(argv: list[str] | None = None) -> int:
                                attitude_rates=args.attitude_rates)  # fmt: skip
     options = RunOptions(endpoint=endpoint, config=config, trajectory=traj, session=settings,
                          estimator=args.estimator, rate_hz=args.rate, timeout_s=args.timeout,
-                         lockstep="off" if args.no_lockstep else "auto")  # fmt: skip
+                         lockstep="off" if args.no_lockstep else "auto", ekf_noise=args.ekf_noise)  # fmt: skip
     logger.info("connecting %s; trajectory %s for %.2f s; %s -> %s, estimator %s, %.0f Hz", endpoint,
                 args.trajectory, duration, args.controller, args.output, args.estimator, args.rate)  # fmt: skip
     try:
@@ -110,7 +120,7 @@ def main(argv: list[str] | None = None) -> int:
     run_settings = {
         "connect": str(endpoint), "trajectory": args.trajectory, "radius_m": args.radius,
         "period_s": args.period, "altitude_m": args.altitude, "duration_s": duration,
-        "estimator": args.estimator, "controller": args.controller, "output": args.output,
+        "estimator": args.estimator, "ekf_noise": args.ekf_noise, "controller": args.controller, "output": args.output,
         "attitude_rates": args.attitude_rates, "rate_hz": args.rate, "config": config.source,
         "lockstep_requested": not args.no_lockstep, "timeout_s": args.timeout,
         "trajectory_object": repr(traj)[:300],

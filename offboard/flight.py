@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import logging
 import signal
 import time
@@ -50,6 +51,11 @@ PARAM_NAMES_INFO = ("SIM_LOCKSTEP", "SIM_POS_NOISE", "SIM_ATT_NOISE", "SIM_VEL_N
                     "SIM_SEED", "SIM_POS_RATE", "SIM_ATT_RATE", "SYS_AUTOSTART", "COM_OF_LOSS_T",
                     "MAV_SYS_ID")  # fmt: skip
 HEARTBEAT_RATE_HZ = 10.0
+#: Streams of the offboard link we never read: stopped (SET_MESSAGE_INTERVAL -1) to lighten the lockstep tick.
+UNUSED_STREAMS = {"ATTITUDE_QUATERNION": 31, "GLOBAL_POSITION_INT": 33, "HIGHRES_IMU": 105,
+                  "SERVO_OUTPUT_RAW": 36, "ACTUATOR_OUTPUT_STATUS": 375, "ATTITUDE_TARGET": 83,
+                  "POSITION_TARGET_LOCAL_NED": 85, "VFR_HUD": 74, "ALTITUDE": 141, "GPS_RAW_INT": 24}  # fmt: skip
+EKF_VAR_FLOOR = 1e-6
 
 
 class RunError(RuntimeError):
@@ -72,6 +78,7 @@ class RunOptions:
     rate_hz: float = 250.0
     timeout_s: float = 10.0
     lockstep: str = "auto"  # auto: follow SIM_LOCKSTEP; off: never register
+    ekf_noise: str = "vehicle"  # vehicle: EKF R from SIM_POS_NOISE / SIM_ATT_NOISE; config: from the TOML
     inbound_filter: Callable[[bytes], bytes] | None = None  # test hook at the codec boundary; None in the CLI
 
 
@@ -90,6 +97,7 @@ class RunOutcome:
     wall_s: float = 0.0
     sim_s: float = 0.0
     stream_acks: dict[str, int] = field(default_factory=dict)
+    ekf_meas_var: tuple[float, float] | None = None  # (position m^2, angle rad^2) the EKF assumed
 
     @property
     def realtime_factor(self) -> float | None:
@@ -121,6 +129,7 @@ class OffboardRuntime:
         self._last_tick_sim: float | None = None
         self._lost = False
         self.stream_acks: dict[str, int] = {}
+        self.ekf_meas_var: tuple[float, float] | None = None
 
     # ------------------------------------------------------------------ receive path
     def _on_datagram(self, messages: list[mavlink.MAVLink_message], addr: Addr, t_wall: float) -> None:
@@ -256,16 +265,29 @@ class OffboardRuntime:
                 w.cancel()
         return event.is_set()
 
-    async def _set_rate(self, name: str, msg_id: int, rate_hz: float) -> int | None:
+    async def _set_rate(self, name: str, msg_id: int, rate_hz: float | None) -> int | None:
+        """SET_MESSAGE_INTERVAL for one stream (rate None: stop it)."""
         tgt = self.vehicle_sysid or 0
+        interval = -1.0 if rate_hz is None else 1e6 / rate_hz
         res = await self._command(
             lambda c: msgs.command_long(self.codec.mav, tgt, msgs.CMD_SET_MESSAGE_INTERVAL, float(msg_id),
-                                        1e6 / rate_hz, 0, 0, 0, 0, 0, confirmation=c),
+                                        interval, 0, 0, 0, 0, 0, confirmation=c),
             msgs.CMD_SET_MESSAGE_INTERVAL)  # fmt: skip
         self.stream_acks[name] = -1 if res is None else res
-        if res != msgs.RESULT_ACCEPTED:
+        if res != msgs.RESULT_ACCEPTED and rate_hz is not None:
             logger.warning("stream %s at %.0f Hz not accepted (result %s)", name, rate_hz, res)
         return res
+
+    def estimator_config(self) -> OffboardConfig:
+        """The EKF's config: measurement variances from the vehicle's SIM_* noise params (``ekf_noise`` =
+        'vehicle', the sensor datasheet of the simulation; floored at EKF_VAR_FLOOR) or the TOML's."""
+        cfg = self.opt.config
+        pos, att = self.params.get("SIM_POS_NOISE"), self.params.get("SIM_ATT_NOISE")
+        if self.opt.ekf_noise != "vehicle" or pos is None or att is None:
+            return cfg
+        ekf = dataclasses.replace(cfg.ekf, pos_meas_var_m2=max(pos, EKF_VAR_FLOOR),
+                                  angle_meas_var_rad2=max(att, EKF_VAR_FLOOR))  # fmt: skip
+        return dataclasses.replace(cfg, ekf=ekf)
 
     # ------------------------------------------------------------------ main
     async def run(self) -> RunOutcome:
@@ -281,7 +303,8 @@ class OffboardRuntime:
             sim_s = self._last_tick_sim - self._first_tick_sim
         logger.debug("run took %.2f s wall", time.monotonic() - wall0)
         return RunOutcome(code, message, self.session, self.codec, dict(self.params), self.lockstep,
-                          self.timing, self.vehicle_sysid, wall_s, sim_s, dict(self.stream_acks))  # fmt: skip
+                          self.timing, self.vehicle_sysid, wall_s, sim_s, dict(self.stream_acks),
+                          self.ekf_meas_var)  # fmt: skip
 
     async def _run(self) -> tuple[int, str]:
         opt = self.opt
@@ -313,13 +336,17 @@ class OffboardRuntime:
                 self.params.get("SIM_THRUST_MAX", 1.0),
                 tuple(self.params.get(n, 1.0) for n in PARAM_NAMES_REQUIRED_ACTUATORS[1:]),  # type: ignore[arg-type]
             )
-            estimator = make_estimator(opt.estimator, opt.config)
+            est_cfg = self.estimator_config()
+            self.ekf_meas_var = (est_cfg.ekf.pos_meas_var_m2, est_cfg.ekf.angle_meas_var_rad2)
+            estimator = make_estimator(opt.estimator, est_cfg)
             self.session = FlightSession(self.codec.mav, self.vehicle_sysid or 0, opt.config, opt.trajectory,
                                          estimator, scale, opt.session)  # fmt: skip
             for name, mid in (("ATTITUDE", msgs.MSG_ATTITUDE), ("LOCAL_POSITION_NED", msgs.MSG_LOCAL_POSITION_NED),
                               ("SIM_STATE", msgs.MSG_SIM_STATE), ("ODOMETRY", msgs.MSG_ODOMETRY)):  # fmt: skip
                 await self._set_rate(name, mid, opt.rate_hz)
             await self._set_rate("HEARTBEAT", 0, HEARTBEAT_RATE_HZ)
+            for name, mid in UNUSED_STREAMS.items():
+                await self._set_rate(name, mid, None)
             if self._lost:
                 return self._lost_result()
             want_lockstep = opt.lockstep == "auto" and int(self.params.get("SIM_LOCKSTEP", 0)) == 1

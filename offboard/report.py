@@ -82,7 +82,7 @@ def build_report(outcome, settings: dict[str, Any]) -> dict[str, Any]:
         "lockstep": outcome.params.get("SIM_LOCKSTEP"),
         "airframe": "not reported by the vehicle; see params (SIM_THRUST_MAX, SIM_TRQ_*_MAX, SYS_AUTOSTART)",
     }
-    report["settings"] = {**settings, "vehicle": vehicle}
+    report["settings"] = {**settings, "vehicle": vehicle, "ekf_meas_var": outcome.ekf_meas_var}
     return _clean(report)
 
 

@@ -456,7 +456,7 @@ class FlightSession:
                 clamped = thrust != cmd.thrust_n / self.scale.thrust_max_n
                 msg = msgs.attitude_target(self.mav, self.target, t_s, cmd.attitude_d_wxyz, thrust,
                                         cmd.rate_d_frd_rad_s if s.attitude_rates else None)  # fmt: skip
-            self.estimator.set_input(t_s, cmd.u if self.offboard_active else self._u_hover)
+            self.estimator.set_input(t_s, self._ekf_input(cmd))
             self._last_cmd = cmd
             if tracking:
                 self.control.add(cmd.thrust_n, cmd.torque_frd_n_m, cmd.saturated, clamped, cmd.tilt_clamped,
@@ -469,6 +469,16 @@ class FlightSession:
         self.setpoints_sent += 1
         self.last_setpoint = msg
         return [msg]
+
+    def _ekf_input(self, cmd: Command) -> np.ndarray:
+        """The input the vehicle really applies, as far as we know it: our U1..U4 with --output actuators;
+        with --output attitude only U1 (the vehicle's own attitude loop makes the torques: modelled as 0,
+        feeding our LQT's torques instead made the EKF diverge); hover before OFFBOARD."""
+        if not self.offboard_active:
+            return self._u_hover
+        if self.settings.output == "actuators":
+            return cmd.u
+        return np.array([cmd.thrust_n, 0.0, 0.0, 0.0])
 
     def reference_attitude(self, acc_ned_m_s2: np.ndarray, yaw_rad: float) -> tuple[float, float, float]:
         """Attitude the reference implies (exact inversion of its acceleration, PAPER.md), rad."""
