@@ -38,6 +38,7 @@ LOCKSTEP_WAIT_S = 3.0
 LOCKSTEP_TIMEOUT_S = 1.0
 TIMESYNC_ID = 111
 BATCH_S = 0.004  # real-time mode: physics steps per wake-up (sim seconds)
+MAX_DATAGRAM = 1400  # bytes of MAVLink frames per UDP datagram (below a 1500-byte MTU)
 
 
 @dataclass(frozen=True)
@@ -67,6 +68,7 @@ class _LinkProtocol(asyncio.DatagramProtocol):
     def datagram_received(self, data: bytes, addr: tuple) -> None:
         try:
             self.runner.server.receive(self.name, (addr[0], addr[1]), data)
+            self.runner.flush()
         except Exception:  # never let a datagram kill the loop
             log.exception("receive on %s failed", self.name)
 
@@ -143,6 +145,7 @@ class VehicleRunner:
         self.lockstep = lockstep
         self.log_dir = log_dir
         self._transports: dict[str, asyncio.DatagramTransport] = {}
+        self._outbox: dict[tuple[str, Addr], list[bytes]] = {}
         self.server = MavServer(vehicle, sysid,
                                 {"gcs": (host, ports.gcs_dest), "offboard": (host, ports.offboard_dest)},
                                 self._transmit, time.monotonic)
@@ -154,7 +157,7 @@ class VehicleRunner:
         # Lockstep peer state.
         self.peer_addr: Addr | None = None
         self.tick_s = 0.004
-        self._reply = asyncio.Event()
+        self._reply_fut: asyncio.Future[bool] | None = None
         self._awaited_ns: int | None = None
         self._last_reply_wall = -math.inf
         self.lockstep_ticks = 0
@@ -162,17 +165,34 @@ class VehicleRunner:
 
     # ------------------------------------------------------------------ I/O
     def _transmit(self, link: str, data: bytes, addr: Addr | None) -> None:
-        tr = self._transports.get(link)
-        if tr is None:
+        """Queue a frame; :meth:`flush` packs the queued frames of each destination into few datagrams
+        (as PX4 does), which saves a system call per message."""
+        if addr is not None:
+            self._outbox.setdefault((link, addr), []).append(data)
+        else:
+            for dest in self.server.destinations(link):
+                self._outbox.setdefault((link, dest), []).append(data)
+
+    def flush(self) -> None:
+        """Send everything queued, at most ``MAX_DATAGRAM`` bytes per datagram."""
+        if not self._outbox:
             return
-        try:
-            if addr is not None:
-                tr.sendto(data, addr)
-            else:
-                for dest in self.server.destinations(link):
-                    tr.sendto(data, dest)
-        except OSError as exc:
-            log.debug("send on %s failed: %s", link, exc)
+        outbox, self._outbox = self._outbox, {}
+        for (link, addr), frames in outbox.items():
+            tr = self._transports.get(link)
+            if tr is None:
+                continue
+            buf = bytearray()
+            try:
+                for f in frames:
+                    if buf and len(buf) + len(f) > MAX_DATAGRAM:
+                        tr.sendto(bytes(buf), addr)
+                        buf.clear()
+                    buf += f
+                if buf:
+                    tr.sendto(bytes(buf), addr)
+            except OSError as exc:
+                log.debug("send on %s failed: %s", link, exc)
 
     async def _open(self) -> None:
         loop = asyncio.get_running_loop()
@@ -223,7 +243,9 @@ class VehicleRunner:
         if mtype == "TIMESYNC" and addr == self.peer_addr and msg.tc1 != 0:  # type: ignore[attr-defined]
             if self._awaited_ns is not None and msg.ts1 == self._awaited_ns:  # type: ignore[attr-defined]
                 self._last_reply_wall = time.monotonic()
-                self._reply.set()
+                fut = self._reply_fut
+                if fut is not None and not fut.done():
+                    fut.set_result(True)
 
     def register_peer(self, addr: Addr, interval_us: float) -> bool:
         """A SET_MESSAGE_INTERVAL(TIMESYNC) arrived: make ``addr`` the lockstep peer."""
@@ -236,7 +258,7 @@ class VehicleRunner:
         return True
 
     # ------------------------------------------------------------------ simulation loop
-    def _advance_to(self, t_target_s: float) -> None:
+    def _advance_to(self, t_target_s: float, flush: bool = True) -> None:
         v = self.vehicle
         server = self.server
         truth = self._truth
@@ -245,6 +267,8 @@ class VehicleRunner:
             server.tick()
             if truth is not None:
                 truth.maybe_write(v)
+        if flush:
+            self.flush()
 
     async def run(self, duration_s: float | None = None) -> None:
         """Run until :meth:`stop` (or ``duration_s`` of simulated time)."""
@@ -259,6 +283,7 @@ class VehicleRunner:
         v = self.vehicle
         clock = RealTimeClock(self.speedup)
         self.server.tick()  # t = 0 telemetry
+        self.flush()
         hold_until = time.monotonic() + LOCKSTEP_WAIT_S if self.lockstep else 0.0
         last_hb_wall = time.monotonic()
         in_realtime = True
@@ -276,6 +301,7 @@ class VehicleRunner:
                     from sitl.mav.telemetry import heartbeat
 
                     self.server.send_all_links(lambda c: heartbeat(v, c))
+                    self.flush()
                 await self._sleep_or_stop(0.02)
                 continue
             if not in_realtime:
@@ -296,15 +322,19 @@ class VehicleRunner:
         assert peer is not None
         stamp_ns = int(round(v.t_s * 1e9))
         self._awaited_ns = stamp_ns
-        self._reply.clear()
-        tr = self._transports.get("offboard")
+        loop = asyncio.get_running_loop()
+        fut: asyncio.Future[bool] = loop.create_future()
+        self._reply_fut = fut
+        timer = loop.call_later(LOCKSTEP_TIMEOUT_S, lambda: fut.done() or fut.set_result(False))
         link = self.server.links["offboard"]
-        if tr is not None:
-            self.server.send(link, link.codec.timesync_encode(0, stamp_ns), peer)
-        try:
-            await asyncio.wait_for(self._reply.wait(), LOCKSTEP_TIMEOUT_S)
-        except TimeoutError:
+        self.server.send(link, link.codec.timesync_encode(0, stamp_ns), peer)
+        self.flush()
+        ok = await fut
+        timer.cancel()
+        self._reply_fut = None
+        if not ok:
             return  # peer_active turns False; the loop falls back to real time
         self._awaited_ns = None
         self.lockstep_ticks += 1
-        self._advance_to(v.t_s + self.tick_s)
+        # The next tick's telemetry and its TIMESYNC request leave in the same datagram(s).
+        self._advance_to(v.t_s + self.tick_s, flush=False)

@@ -36,10 +36,14 @@ _used: set[int] = set()
 
 
 def free_instance() -> int:
-    """An instance number whose four ports are free now (instances 20..199, random start)."""
-    start = _rng.randrange(20, 200)
-    for k in range(180):
-        n = 20 + (start - 20 + k) % 180
+    """An instance number whose four ports are free now.
+
+    PX4's port scheme makes instance N stream to 14540 + N, which is the offboard bind port of instance
+    N - 40: instances must stay within a window of 40 to coexist. Tests use 20..59 (tools use 120..159).
+    """
+    start = _rng.randrange(20, 60)
+    for k in range(40):
+        n = 20 + (start - 20 + k) % 40
         if n not in _used and all(_free(p) for p in _ports(n)):
             _used.add(n)
             return n

@@ -98,3 +98,41 @@ def protocol_version_frame(codec: mavlink.MAVLink) -> bytes:
     import struct
 
     return pack_raw(codec, 300, 217, struct.pack("<HHH8s8s", 200, 100, 200, b"\x00" * 8, b"\x00" * 8))
+
+
+class FastFrame:
+    """Packs one scalar-field message type straight from values, byte-identical to pymavlink's ``pack``.
+
+    pymavlink builds a message object, a header object and a bytearray per frame; the telemetry hot path
+    (ATTITUDE and LOCAL_POSITION_NED at 250 Hz) packs with one precompiled struct instead.
+
+    Args:
+        msg_cls: the pymavlink message class (scalar fields only, no arrays).
+    """
+
+    _HEADER = __import__("struct").Struct("<BBBBBBBHB")
+
+    def __init__(self, msg_cls: type) -> None:
+        from fastcrc import crc16
+
+        self._crc = crc16.mcrf4xx
+        names = list(msg_cls.fieldnames)
+        self.order = [names.index(n) for n in msg_cls.ordered_fieldnames]
+        self.struct = msg_cls.unpacker
+        if any(c.isdigit() for c in self.struct.format):
+            raise ValueError(f"{msg_cls.__name__} has array fields: use pymavlink's encoder")
+        self.crc_extra = bytes([msg_cls.crc_extra])
+        self.msg_id = msg_cls.id
+
+    def pack(self, codec: mavlink.MAVLink, *values: float) -> bytes:
+        """A MAVLink 2 frame of ``values`` (definition order), using and advancing ``codec``'s sequence."""
+        payload = self.struct.pack(*[values[i] for i in self.order])
+        plen = len(payload)
+        while plen > 1 and payload[plen - 1] == 0:
+            plen -= 1
+        msg_id = self.msg_id
+        frame = self._HEADER.pack(0xFD, plen, 0, 0, codec.seq, codec.srcSystem, codec.srcComponent,
+                                  msg_id & 0xFFFF, msg_id >> 16) + payload[:plen]
+        crc = self._crc(frame[1:] + self.crc_extra, 0xFFFF)
+        codec.seq = (codec.seq + 1) % 256
+        return frame + crc.to_bytes(2, "little")

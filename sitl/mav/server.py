@@ -195,9 +195,14 @@ class MavServer:
             tc = 0  # these carry no (or a meaningless) target component
         return ts in (0, self.sysid) and tc in (0, self.compid)
 
-    def send(self, link: Link, msg: mavlink.MAVLink_message, addr: Addr | None = None) -> None:
-        """Pack ``msg`` on ``link`` and transmit it to ``addr`` (None: all peers + default dest)."""
-        data = msg.pack(link.codec)
+    def send(self, link: Link, msg: mavlink.MAVLink_message | bytes, addr: Addr | None = None) -> None:
+        """Pack ``msg`` (or send a packed frame) on ``link`` to ``addr`` (None: all peers + default dest)."""
+        if isinstance(msg, bytes):
+            self._send_raw(link, msg, addr)
+            return
+        codec = link.codec
+        data = msg.pack(codec)
+        codec.seq = (codec.seq + 1) % 256  # pymavlink advances the sequence in send(), not in pack()
         if msg.get_msgId() == 0:
             self._last_heartbeat_wall = self.wall()
         link.stats.messages_out += 1
@@ -213,7 +218,7 @@ class MavServer:
             self.tap(data)
         self.transmit(link.name, data, addr)
 
-    def send_all_links(self, build: Callable[[mavlink.MAVLink], mavlink.MAVLink_message]) -> None:
+    def send_all_links(self, build: Callable[[mavlink.MAVLink], mavlink.MAVLink_message | bytes]) -> None:
         """Build and send one message on every link."""
         for link in self.links.values():
             self.send(link, build(link.codec))

@@ -15,6 +15,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from sitl.dynamics import euler_from_quat, quat_from_euler
 from sitl.mav import streams as ids
+from sitl.mav.codec import FastFrame
 from sitl.vehicle import Mode, Vehicle
 
 MAV_TYPE_QUADROTOR = 2
@@ -34,7 +35,13 @@ _AHRS, _BATTERY, _PREARM_CHECK = 1 << 21, 1 << 25, 1 << 28
 SENSORS_PRESENT = (_GYRO | _ACCEL | _MAG | _BARO | _GPS | _ANGULAR_RATE_CONTROL | _ATTITUDE_STAB | _YAW_POSITION
                    | _Z_ALTITUDE_CONTROL | _XY_POSITION_CONTROL | _MOTOR_OUTPUTS | _AHRS | _BATTERY | _PREARM_CHECK)
 
-Builder = Callable[[Vehicle, mavlink.MAVLink], mavlink.MAVLink_message | None]
+Builder = Callable[[Vehicle, mavlink.MAVLink], mavlink.MAVLink_message | bytes]
+
+_ATTITUDE = FastFrame(mavlink.MAVLink_attitude_message)
+_LOCAL_POSITION_NED = FastFrame(mavlink.MAVLink_local_position_ned_message)
+_GLOBAL_POSITION_INT = FastFrame(mavlink.MAVLink_global_position_int_message)
+_SIM_STATE = FastFrame(mavlink.MAVLink_sim_state_message)
+_HIGHRES_IMU = FastFrame(mavlink.MAVLink_highres_imu_message)
 
 
 def base_mode(v: Vehicle) -> int:
@@ -70,10 +77,10 @@ def _euler(v: Vehicle) -> tuple[int, tuple[float, ...]]:
     return int(t * 1000 + 1e-6), e
 
 
-def attitude(v: Vehicle, c: mavlink.MAVLink) -> mavlink.MAVLink_message:
+def attitude(v: Vehicle, c: mavlink.MAVLink) -> bytes:
     t_ms, e = _euler(v)
     _, w = v.meas["rate_frd_rad_s"]
-    return c.attitude_encode(t_ms, e[0], e[1], e[2], w[0], w[1], w[2])
+    return _ATTITUDE.pack(c, t_ms, e[0], e[1], e[2], w[0], w[1], w[2])
 
 
 def attitude_quaternion(v: Vehicle, c: mavlink.MAVLink) -> mavlink.MAVLink_message:
@@ -83,10 +90,10 @@ def attitude_quaternion(v: Vehicle, c: mavlink.MAVLink) -> mavlink.MAVLink_messa
     return c.attitude_quaternion_encode(t_ms, q[0], q[1], q[2], q[3], w[0], w[1], w[2])
 
 
-def local_position_ned(v: Vehicle, c: mavlink.MAVLink) -> mavlink.MAVLink_message:
+def local_position_ned(v: Vehicle, c: mavlink.MAVLink) -> bytes:
     t, p = v.meas["pos_ned_m"]
     _, vel = v.meas["vel_ned_m_s"]
-    return c.local_position_ned_encode(int(t * 1000 + 1e-6), p[0], p[1], p[2], vel[0], vel[1], vel[2])
+    return _LOCAL_POSITION_NED.pack(c, int(t * 1000 + 1e-6), p[0], p[1], p[2], vel[0], vel[1], vel[2])
 
 
 def _geodetic(v: Vehicle) -> tuple[float, float, float]:
@@ -94,15 +101,15 @@ def _geodetic(v: Vehicle) -> tuple[float, float, float]:
     return v.home.to_geodetic((p[0], p[1], p[2]))
 
 
-def global_position_int(v: Vehicle, c: mavlink.MAVLink) -> mavlink.MAVLink_message:
+def global_position_int(v: Vehicle, c: mavlink.MAVLink) -> bytes:
     t, p = v.meas["pos_ned_m"]
     _, vel = v.meas["vel_ned_m_s"]
     lat, lon, alt = v.home.to_geodetic((p[0], p[1], p[2]))
     _, e = v.meas["euler_rad"]
     hdg = int(round(math.degrees(e[2]) % 360.0 * 100)) % 36000
-    return c.global_position_int_encode(int(t * 1000 + 1e-6), int(round(lat * 1e7)), int(round(lon * 1e7)),
-                                        int(round(alt * 1000)), int(round(-p[2] * 1000)),
-                                        _cm(vel[0]), _cm(vel[1]), _cm(vel[2]), hdg)
+    return _GLOBAL_POSITION_INT.pack(c, int(t * 1000 + 1e-6), int(round(lat * 1e7)), int(round(lon * 1e7)),
+                                     int(round(alt * 1000)), int(round(-p[2] * 1000)),
+                                     _cm(vel[0]), _cm(vel[1]), _cm(vel[2]), hdg)
 
 
 def _cm(x: float) -> int:
@@ -155,25 +162,24 @@ def home_position(v: Vehicle, c: mavlink.MAVLink) -> mavlink.MAVLink_message:
                                   0.0, 0.0, 0.0, int(v.t_s * 1e6))
 
 
-def highres_imu(v: Vehicle, c: mavlink.MAVLink) -> mavlink.MAVLink_message:
+def highres_imu(v: Vehicle, c: mavlink.MAVLink) -> bytes:
     t, a = v.meas["accel_frd_m_s2"]
     _, g = v.meas["gyro_frd_rad_s"]
     _, p = v.meas["pos_ned_m"]
     alt = v.home.alt_amsl_m - p[2]
     pressure_hpa = 1013.25 * (1.0 - 2.25577e-5 * alt) ** 5.25588
-    return c.highres_imu_encode(int(t * 1e6), a[0], a[1], a[2], g[0], g[1], g[2], 0.21, 0.0, 0.42,
-                                pressure_hpa, 0.0, alt, 25.0, 0x1FFF)
+    return _HIGHRES_IMU.pack(c, int(t * 1e6), a[0], a[1], a[2], g[0], g[1], g[2], 0.21, 0.0, 0.42,
+                             pressure_hpa, 0.0, alt, 25.0, 0x1FFF, 0)
 
 
-def sim_state(v: Vehicle, c: mavlink.MAVLink) -> mavlink.MAVLink_message:
+def sim_state(v: Vehicle, c: mavlink.MAVLink) -> bytes:
     x = v.plant.x
     q = x[6:10]
     phi, th, psi = euler_from_quat(q)
     lat, lon, alt = v.home.to_geodetic((x[0], x[1], x[2]))
     f = v.plant.specific_force_frd_m_s2()
-    return c.sim_state_encode(q[0], q[1], q[2], q[3], phi, th, psi, f[0], f[1], f[2], x[10], x[11], x[12],
-                              lat, lon, alt, 0.0, 0.0, x[3], x[4], x[5],
-                              int(round(lat * 1e7)), int(round(lon * 1e7)))
+    return _SIM_STATE.pack(c, q[0], q[1], q[2], q[3], phi, th, psi, f[0], f[1], f[2], x[10], x[11], x[12],
+                           lat, lon, alt, 0.0, 0.0, x[3], x[4], x[5], int(round(lat * 1e7)), int(round(lon * 1e7)))
 
 
 _NAN21 = [float("nan")] + [0.0] * 20

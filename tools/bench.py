@@ -1,0 +1,514 @@
+"""``quad-bench``: performance of the plant, the vehicle, the offboard controller and the link, in one run.
+
+Every figure is measured on this machine in this run; ratios against RotorPy are taken in the same run.
+Targets (the issues that own them say more) are printed beside the numbers; a missed target is shown, not
+hidden. ``--json FILE`` writes exactly the metric keys (numbers), plus machine info and the date.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import datetime as dt
+import json
+import logging
+import math
+import os
+import platform
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+log = logging.getLogger("quad-bench")
+
+#: metric -> (target, "<=" or ">=", unit, description)
+TARGETS: dict[str, tuple[float, str, str, str]] = {
+    "plant_step_us": (15.0, "<=", "us", "one 1 ms RK4 step, paper airframe (median)"),
+    "plant_step_realistic_us": (15.0, "<=", "us", "same, realistic airframe (motor lag, drag)"),
+    "physics_rtf": (60.0, ">=", "x", "physics-only real-time factor at 1 kHz"),
+    "vehicle_rtf": (20.0, ">=", "x", "vehicle in-process: physics + control + sensors + both links' telemetry"),
+    "telemetry_encode_us": (math.nan, "", "us", "build + pack one 4 ms tick of default streams, both links"),
+    "offboard_cycle_us": (150.0, "<=", "us", "EKF predict + 2 updates + NLQT + LQT + encode (median)"),
+    "offboard_ekf_us": (math.nan, "", "us", "  of which EKF predict + position + attitude updates"),
+    "offboard_control_us": (math.nan, "", "us", "  of which NLQT + LQT"),
+    "offboard_encode_us": (math.nan, "", "us", "  of which SET_ACTUATOR_CONTROL_TARGET encode + pack"),
+    "lockstep_peer_rtf": (30.0, ">=", "x", "quad-sitl --lockstep driven by a minimal pymavlink peer"),
+    "lockstep_rtf": (10.0, ">=", "x", "quad-sitl --lockstep + quad-offboard closed loop over UDP"),
+    "rt_cycle_p50_ms": (math.nan, "", "ms", "real-time offboard loop at 250 Hz, cycle time p50"),
+    "rt_cycle_p99_ms": (1.0, "<=", "ms", "real-time offboard loop at 250 Hz, cycle time p99"),
+    "missed_deadline_pct": (0.1, "<=", "%", "real-time offboard loop: missed 4 ms deadlines"),
+    "rtt_p50_ms": (math.nan, "", "ms", "TIMESYNC round trip to the vehicle over loopback, p50"),
+    "rtt_p99_ms": (1.0, "<=", "ms", "TIMESYNC round trip, p99"),
+    "parse_msgs_per_s": (20000.0, ">=", "msg/s", "setpoints/s the real-time vehicle takes in and keeps up"),
+    "vehicle_cpu_pct": (25.0, "<=", "%", "vehicle CPU (one core) in real time, default streams"),
+    "rotorpy_step_us": (math.nan, "", "us", "RotorPy Multirotor.step, 1 ms step (median)"),
+    "rotorpy_step_ratio": (50.0, ">=", "x", "RotorPy step time / ours, same simulated second, same step"),
+    "rotorpy_env_rtf": (math.nan, "", "x", "RotorPy simulate() with its SE3 controller, 1 ms step"),
+}
+
+
+def _median_us(fn: Callable[[], object], n: int) -> tuple[float, float]:
+    ts = []
+    pc = time.perf_counter
+    for _ in range(n):
+        t0 = pc()
+        fn()
+        ts.append(pc() - t0)
+    ts.sort()
+    return statistics.median(ts) * 1e6, ts[int(0.99 * (len(ts) - 1))] * 1e6
+
+
+# ---------------------------------------------------------------------------------------------- plant
+def bench_plant(quick: bool) -> dict[str, float]:
+    from sitl.airframe import load_airframe
+    from sitl.dynamics import Quadrotor
+
+    out: dict[str, float] = {}
+    for name, key in (("paper", "plant_step_us"), ("realistic", "plant_step_realistic_us")):
+        af = load_airframe(name)
+        wh = af.hover_speed_rad_s
+        quad = Quadrotor(af, pos_ned_m=(0, 0, -10), rotor_speed_rad_s=(wh,) * 4, ground=False,
+                         rate_frd_rad_s=(0.1, -0.1, 0.05))
+        quad.command_speeds((wh * 1.01, wh * 0.99, wh * 1.0, wh * 1.0))
+        med, _ = _median_us(quad.step, 5000 if quick else 20000)
+        out[key] = med
+    af = load_airframe("paper")
+    quad = Quadrotor(af, pos_ned_m=(0, 0, -10), rotor_speed_rad_s=(af.hover_speed_rad_s,) * 4, ground=False)
+    quad.command_speeds((af.hover_speed_rad_s,) * 4)
+    sim_s = 2.0 if quick else 10.0
+    t0 = time.perf_counter()
+    quad.run(sim_s)
+    out["physics_rtf"] = sim_s / (time.perf_counter() - t0)
+    return out
+
+
+def bench_vehicle(quick: bool) -> dict[str, float]:
+    """The vehicle in-process with both links' default streams (transmit discarded)."""
+    from sitl.airframe import load_airframe
+    from sitl.mav.server import MavServer
+    from sitl.vehicle import Vehicle
+    from sitl.vehicle_params import make_param_table
+
+    af = load_airframe("paper")
+    v = Vehicle(af, make_param_table(af))
+    enc_time = [0.0]
+    srv = MavServer(v, 1, {"gcs": ("127.0.0.1", 9), "offboard": ("127.0.0.1", 9)}, lambda *a: None, time.monotonic)
+    v.arm()
+    v.takeoff(None)
+    for _ in range(3000):  # airborne first
+        v.step()
+        srv.tick()
+    sim_s = 2.0 if quick else 5.0
+    n = int(sim_s / v.plant.dt_s)
+    pc = time.perf_counter
+    t0 = pc()
+    for _ in range(n):
+        v.step()
+        a = pc()
+        srv.tick()
+        enc_time[0] += pc() - a
+    wall = pc() - t0
+    return {"vehicle_rtf": sim_s / wall, "telemetry_encode_us": enc_time[0] / (sim_s / 0.004) * 1e6}
+
+
+# ---------------------------------------------------------------------------------------------- offboard
+def bench_offboard_cycle(quick: bool) -> dict[str, float]:
+    from pymavlink.dialects.v20 import common as mavlink
+
+    from offboard.config import load_config
+    from offboard.controller import Estimate, NlqtController
+    from offboard.ekf import QuadEkf
+    from offboard.trajectories import make_trajectory
+
+    cfg = load_config()
+    traj = make_trajectory("circle")
+    ctl = NlqtController(cfg)
+    ekf = QuadEkf(cfg)
+    codec = mavlink.MAVLink(None, srcSystem=1, srcComponent=191)
+    dt_s = 0.004
+    state = {"t": 0.0, "u": None}
+    ref0 = traj.sample(0.0)
+    pos = list(ref0.pos_ned_m)
+
+    def ekf_part() -> Estimate:
+        t = state["t"]
+        ekf.predict_to(t, state["u"])
+        ekf.update_position(t, pos)
+        ekf.update_attitude(t, [0.0, 0.0, 0.0])
+        return ekf.estimate()
+
+    def control_part(est: Estimate):
+        return ctl.update(state["t"], est, traj)
+
+    def encode_part(cmd) -> bytes:
+        u = cmd.u
+        return codec.set_actuator_control_target_encode(
+            int(state["t"] * 1e6), 0, 1, 1, [u[1] / 0.75, u[2] / 0.75, u[3] / 0.44, u[0] / 12.9, 0, 0, 0, 0]
+        ).pack(codec)
+
+    n = 2000 if quick else 10000
+    ts_e, ts_c, ts_x, ts_all = [], [], [], []
+    pc = time.perf_counter
+    for k in range(n):
+        state["t"] = k * dt_s
+        r = traj.sample(state["t"])
+        pos[:] = r.pos_ned_m
+        a = pc()
+        est = ekf_part()
+        b = pc()
+        cmd = control_part(est)
+        c = pc()
+        encode_part(cmd)
+        d = pc()
+        state["u"] = cmd.u
+        ts_e.append(b - a)
+        ts_c.append(c - b)
+        ts_x.append(d - c)
+        ts_all.append(d - a)
+    med = lambda xs: statistics.median(xs) * 1e6  # noqa: E731
+    return {"offboard_cycle_us": med(ts_all), "offboard_ekf_us": med(ts_e), "offboard_control_us": med(ts_c),
+            "offboard_encode_us": med(ts_x)}
+
+
+# ---------------------------------------------------------------------------------------------- processes
+def _free_instance() -> int:
+    for n in range(120, 160):  # a window of 40: instance N streams to instance N-40's bind port
+        ok = True
+        for port in (18570 + n, 14550 + n, 14580 + n, 14540 + n):
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+                try:
+                    s.bind(("127.0.0.1", port))
+                except OSError:
+                    ok = False
+        if ok:
+            return n
+    raise RuntimeError("no free instance")
+
+
+@contextlib.contextmanager
+def _vehicle(*args: str):
+    n = _free_instance()
+    logf = tempfile.NamedTemporaryFile("w+", suffix=".log", delete=False)
+    proc = subprocess.Popen([sys.executable, "-m", "sitl.cli", "--instance", str(n), *args],
+                            stdout=logf, stderr=subprocess.STDOUT)
+    try:
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline and "offboard link: bound" not in Path(logf.name).read_text():
+            if proc.poll() is not None:
+                raise RuntimeError(Path(logf.name).read_text())
+            time.sleep(0.05)
+        yield n, proc
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(2)
+            try:
+                proc.wait(10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+        logf.close()
+        os.unlink(logf.name)
+
+
+def _cpu_s(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def bench_vehicle_cpu(quick: bool) -> dict[str, float]:
+    with _vehicle() as (_, proc):
+        time.sleep(1.0)
+        c0, w0 = _cpu_s(proc.pid), time.monotonic()
+        time.sleep(3.0 if quick else 10.0)
+        c1, w1 = _cpu_s(proc.pid), time.monotonic()
+    return {"vehicle_cpu_pct": 100.0 * (c1 - c0) / (w1 - w0)}
+
+
+def bench_rtt(quick: bool) -> dict[str, float]:
+    from pymavlink.dialects.v20 import common as mavlink
+
+    with _vehicle() as (n, _):
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.bind(("127.0.0.1", 14540 + n))
+        sock.settimeout(1.0)
+        codec = mavlink.MAVLink(None, srcSystem=254, srcComponent=190)
+        parser = mavlink.MAVLink(None)
+        parser.robust_parsing = True
+        dest = ("127.0.0.1", 14580 + n)
+        rtts = []
+        for k in range(200 if quick else 1000):
+            stamp = 1_000_000 + k
+            t0 = time.perf_counter()
+            sock.sendto(codec.timesync_encode(0, stamp).pack(codec), dest)
+            deadline = t0 + 0.5
+            while time.perf_counter() < deadline:
+                try:
+                    data = sock.recv(65536)
+                except TimeoutError:
+                    break
+                msgs = parser.parse_buffer(data) or []
+                if any(m.get_type() == "TIMESYNC" and m.ts1 == stamp and m.tc1 != 0 for m in msgs):
+                    rtts.append(time.perf_counter() - t0)
+                    break
+            time.sleep(0.002)
+        sock.close()
+    rtts.sort()
+    return {"rtt_p50_ms": statistics.median(rtts) * 1e3, "rtt_p99_ms": rtts[int(0.99 * (len(rtts) - 1))] * 1e3}
+
+
+def bench_parse(quick: bool) -> dict[str, float]:
+    """Flood the real-time vehicle with setpoints at rising rates; the highest rate it keeps up with."""
+    from pymavlink.dialects.v20 import common as mavlink
+
+    best = 0.0
+    for rate in (5000, 10000, 20000, 40000, 80000):
+        with _vehicle() as (n, _):
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            sock.bind(("127.0.0.1", 14540 + n))
+            sock.setblocking(False)
+            codec = mavlink.MAVLink(None, srcSystem=254, srcComponent=190)
+            parser = mavlink.MAVLink(None)
+            parser.robust_parsing = True
+            frames = b"".join(codec.set_position_target_local_ned_encode(0, n + 1, 1, 1, 2552, 0, 0, -1, 0, 0, 0,
+                                                                         0, 0, 0, 0, 0).pack(codec)
+                              for _ in range(10))
+            dest = ("127.0.0.1", 14580 + n)
+            period = 10.0 / rate
+            dur = 2.0 if quick else 4.0
+            t_start = time.perf_counter()
+            next_t = t_start
+            first_sim = last_sim = None
+            first_wall = last_wall = 0.0
+            while time.perf_counter() - t_start < dur:
+                now = time.perf_counter()
+                while next_t <= now:
+                    sock.sendto(frames, dest)
+                    next_t += period
+                with contextlib.suppress(BlockingIOError):
+                    while True:
+                        for m in parser.parse_buffer(sock.recv(65536)) or []:
+                            if m.get_type() == "HEARTBEAT" or not hasattr(m, "time_boot_ms"):
+                                continue
+                            if first_sim is None:
+                                first_sim, first_wall = m.time_boot_ms / 1e3, time.perf_counter()
+                            last_sim, last_wall = m.time_boot_ms / 1e3, time.perf_counter()
+            sock.close()
+            if first_sim is None or last_sim is None:
+                break
+            lag = (last_wall - first_wall) - (last_sim - first_sim)
+            if lag > 0.05:
+                break
+            best = float(rate)
+    return {"parse_msgs_per_s": best}
+
+
+class _MinimalPeer:
+    """Registers as lockstep peer and answers every tick, nothing else."""
+
+    def __init__(self, n: int, tick_us: int = 4000) -> None:
+        from pymavlink.dialects.v20 import common as mavlink
+
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 14540 + n))
+        self.sock.settimeout(2.0)
+        self.codec = mavlink.MAVLink(None, srcSystem=n + 1, srcComponent=191)
+        self.parser = mavlink.MAVLink(None)
+        self.parser.robust_parsing = True
+        self.dest = ("127.0.0.1", 14580 + n)
+        self.sock.sendto(self.codec.command_long_encode(n + 1, 1, 511, 0, 111, tick_us, 0, 0, 0, 0, 0)
+                         .pack(self.codec), self.dest)
+
+    def _timesyncs(self, data: bytes) -> list:
+        """Decode only the TIMESYNC frames of a datagram (a minimal peer needs nothing else)."""
+        out = []
+        i, n = 0, len(data)
+        while i + 12 <= n:
+            if data[i] != 0xFD:
+                i += 1
+                continue
+            length = data[i + 1]
+            size = 12 + length + (13 if data[i + 2] & 1 else 0)
+            if data[i + 7] == 111 and data[i + 8] == 0 and data[i + 9] == 0:
+                out.extend(m for m in self.parser.parse_buffer(data[i:i + size]) or []
+                           if m.get_type() == "TIMESYNC")
+            i += size
+        return out
+
+    def run(self, sim_s: float) -> float:
+        """Answer ticks until ``sim_s`` simulated seconds passed; returns simulated s per wall s."""
+        t0_sim = None
+        t0_wall = 0.0
+        while True:
+            data = self.sock.recv(65536)
+            for m in self._timesyncs(data):
+                if m.tc1 == 0:
+                    t = m.ts1 * 1e-9
+                    if t0_sim is None:
+                        t0_sim, t0_wall = t, time.perf_counter()
+                    self.sock.sendto(self.codec.timesync_encode(m.ts1 + 1, m.ts1).pack(self.codec), self.dest)
+                    if t - t0_sim >= sim_s:
+                        return (t - t0_sim) / (time.perf_counter() - t0_wall)
+
+
+def bench_lockstep_peer(quick: bool) -> dict[str, float]:
+    with _vehicle("--lockstep") as (n, _):
+        peer = _MinimalPeer(n)
+        rtf = peer.run(5.0 if quick else 20.0)
+        peer.sock.close()
+    return {"lockstep_peer_rtf": rtf}
+
+
+def bench_closed_loop(quick: bool) -> dict[str, float]:
+    """quad-offboard against the vehicle: lockstep real-time factor, and the real-time loop's timing."""
+    out: dict[str, float] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        report = Path(tmp) / "lockstep.json"
+        with _vehicle("--lockstep") as (n, _):
+            t0 = time.perf_counter()
+            r = subprocess.run([sys.executable, "-m", "offboard.cli", "--instance", str(n), "--trajectory", "circle",
+                                "--duration", "5" if quick else "15", "--report", str(report)],
+                               capture_output=True, text=True, timeout=300)
+            wall = time.perf_counter() - t0
+        if r.returncode == 0 and report.exists():
+            rep = json.loads(report.read_text())
+            sim = rep.get("flight", {}).get("sim_duration_s") or rep.get("sim_duration_s")
+            if sim:
+                out["lockstep_rtf"] = float(sim) / wall
+        else:
+            log.warning("lockstep closed loop failed (%d): %s", r.returncode, r.stderr[-500:])
+        report = Path(tmp) / "rt.json"
+        with _vehicle() as (n, _):
+            r = subprocess.run([sys.executable, "-m", "offboard.cli", "--instance", str(n), "--trajectory", "circle",
+                                "--duration", "5" if quick else "15", "--report", str(report)],
+                               capture_output=True, text=True, timeout=300)
+        if r.returncode == 0 and report.exists():
+            timing = json.loads(report.read_text()).get("loop_timing", {})
+            for src, dst in (("cycle_p50_ms", "rt_cycle_p50_ms"), ("cycle_p99_ms", "rt_cycle_p99_ms"),
+                             ("missed_deadline_pct", "missed_deadline_pct")):
+                if src in timing:
+                    out[dst] = float(timing[src])
+        else:
+            log.warning("real-time closed loop failed (%d): %s", r.returncode, r.stderr[-500:])
+    return out
+
+
+# ---------------------------------------------------------------------------------------------- RotorPy
+def bench_rotorpy(quick: bool, ours_step_us: float | None) -> dict[str, float]:
+    try:
+        import numpy as np
+        from rotorpy.vehicles.crazyflie_params import quad_params
+        from rotorpy.vehicles.multirotor import Multirotor
+    except ImportError:
+        log.info("RotorPy not installed (pip install -e '.[bench]'): skipping the comparison")
+        return {}
+    quad = Multirotor(quad_params)
+    w = 1788.53
+    state = {"x": np.zeros(3), "v": np.zeros(3), "q": np.array([0, 0, 0, 1.0]), "w": np.zeros(3),
+             "wind": np.zeros(3), "rotor_speeds": np.ones(4) * w}
+    ctrl = {"cmd_motor_speeds": np.ones(4) * w}
+    n = 200 if quick else 1000  # one simulated second at 1 ms is 1000 steps
+    ts = []
+    for _ in range(n):
+        t0 = time.perf_counter()
+        state = quad.step(state, ctrl, 0.001)
+        ts.append(time.perf_counter() - t0)
+    step_us = statistics.median(ts) * 1e6
+    out = {"rotorpy_step_us": step_us}
+    if ours_step_us:
+        out["rotorpy_step_ratio"] = step_us / ours_step_us
+    try:
+        from rotorpy.controllers.quadrotor_control import SE3Control
+        from rotorpy.estimators.nullestimator import NullEstimator
+        from rotorpy.sensors.external_mocap import MotionCapture
+        from rotorpy.sensors.imu import Imu
+        from rotorpy.simulate import simulate
+        from rotorpy.trajectories.hover_traj import HoverTraj
+        from rotorpy.wind.default_winds import NoWind
+        from rotorpy.world import World
+
+        sim_s = 0.5 if quick else 2.0
+        x0 = {"x": np.zeros(3), "v": np.zeros(3), "q": np.array([0, 0, 0, 1.0]), "w": np.zeros(3),
+              "wind": np.zeros(3), "rotor_speeds": np.ones(4) * w}
+        t0 = time.perf_counter()
+        simulate(World({"bounds": {"extents": [-10, 10, -10, 10, -10, 10]}, "blocks": []}), x0,
+                 Multirotor(quad_params), SE3Control(quad_params), HoverTraj(), NoWind(), Imu(),
+                 MotionCapture(sampling_rate=1000), NullEstimator(), sim_s, 0.001, 0.25, use_mocap=False,
+                 terminate=False)
+        out["rotorpy_env_rtf"] = sim_s / (time.perf_counter() - t0)
+    except Exception as exc:  # RotorPy's API differs between versions: say so, keep the rest
+        log.warning("RotorPy simulate() benchmark skipped: %s", exc)
+    return out
+
+
+# ---------------------------------------------------------------------------------------------- report
+def _ok(key: str, value: float) -> str:
+    target, op, _, _ = TARGETS[key]
+    if not op or math.isnan(target):
+        return ""
+    good = value <= target if op == "<=" else value >= target
+    return "yes" if good else "NO"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="quad-bench", description=__doc__.splitlines()[0])
+    ap.add_argument("--json", type=Path, default=None, help="write the metrics to this JSON file")
+    ap.add_argument("--quick", action="store_true", help="shorter runs (noisier numbers)")
+    ap.add_argument("--only", default=None, help="comma-separated groups: plant,vehicle,offboard,procs,rotorpy")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    groups = set((args.only or "plant,vehicle,offboard,procs,rotorpy").split(","))
+    metrics: dict[str, float] = {}
+    steps: list[tuple[str, Callable[[], dict[str, float]]]] = []
+    q = args.quick
+    if "plant" in groups:
+        steps.append(("plant", lambda: bench_plant(q)))
+    if "vehicle" in groups:
+        steps.append(("vehicle", lambda: bench_vehicle(q)))
+    if "offboard" in groups:
+        steps.append(("offboard cycle", lambda: bench_offboard_cycle(q)))
+    if "procs" in groups:
+        steps += [("vehicle CPU", lambda: bench_vehicle_cpu(q)), ("TIMESYNC RTT", lambda: bench_rtt(q)),
+                  ("parse rate", lambda: bench_parse(q)), ("lockstep minimal peer", lambda: bench_lockstep_peer(q)),
+                  ("closed loop", lambda: bench_closed_loop(q))]
+    if "rotorpy" in groups:
+        steps.append(("RotorPy", lambda: bench_rotorpy(q, metrics.get("plant_step_us"))))
+    for name, fn in steps:
+        log.info("measuring: %s", name)
+        try:
+            metrics.update(fn())
+        except Exception as exc:
+            log.error("%s failed: %s", name, exc)
+    _print(metrics)
+    if args.json:
+        doc = {k: metrics[k] for k in TARGETS if k in metrics}
+        doc["machine"] = {"python": platform.python_version(), "implementation": platform.python_implementation(),
+                          "system": platform.platform(), "processor": platform.processor() or platform.machine(),
+                          "cpus": os.cpu_count()}
+        doc["date"] = dt.datetime.now(dt.UTC).isoformat(timespec="seconds")
+        args.json.write_text(json.dumps(doc, indent=2) + "\n")
+    return 0
+
+
+def _print(metrics: dict[str, float]) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"quad-bench ({platform.python_implementation()} {platform.python_version()}, "
+                        f"{os.cpu_count()} cores, {dt.date.today()})")
+    for col in ("metric", "value", "target", "met", "what"):
+        table.add_column(col)
+    for key, (target, op, unit, what) in TARGETS.items():
+        if key not in metrics:
+            continue
+        v = metrics[key]
+        tgt = "" if not op else f"{op} {target:g} {unit}"
+        table.add_row(key, f"{v:.3g} {unit}", tgt, _ok(key, v), what)
+    Console(stderr=False).print(table)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
