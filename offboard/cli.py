@@ -18,6 +18,7 @@ from offboard.config import DEFAULT_CONFIG_PATH, ConfigError, load_config
 from offboard.flight import RunOptions, run
 from offboard.link import LinkError, parse_connect
 from offboard.plan import with_duration
+from offboard.progress import ProgressWriter
 from offboard.report import build_report, print_summary, sample_rows, write_csv, write_json
 from offboard.session import EXIT_USAGE, SessionSettings
 from offboard.trajectories import TrajectoryError, make_trajectory
@@ -76,6 +77,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--report", type=Path, default=None, metavar="FILE.json", help="write the JSON report")
     p.add_argument("--csv", type=Path, default=None, metavar="FILE.csv",
                    help="write per-sample reference / truth / estimate rows")
+    p.add_argument("--progress", default=None, metavar="FILE",
+                   help="write live progress as JSON lines (10 per vehicle second) to FILE, or - for stdout")
     p.add_argument("--quiet", action="store_true", help="no summary table")
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     return p  # fmt: skip
@@ -107,9 +110,18 @@ def main(argv: list[str] | None = None) -> int:
     traj = with_duration(traj, duration)
     settings = SessionSettings(controller=args.controller, output=args.output, track_duration_s=duration,
                                attitude_rates=args.attitude_rates)  # fmt: skip
+    progress = None
+    if args.progress is not None:
+        try:
+            stream = sys.stdout if args.progress == "-" else open(args.progress, "w", buffering=1)  # noqa: SIM115
+        except OSError as exc:
+            logger.error("cannot write progress to %s: %s", args.progress, exc)
+            return EXIT_USAGE
+        progress = ProgressWriter(stream).update
     options = RunOptions(endpoint=endpoint, config=config, trajectory=traj, session=settings,
                          estimator=args.estimator, rate_hz=args.rate, timeout_s=args.timeout,
-                         lockstep="off" if args.no_lockstep else "auto", ekf_noise=args.ekf_noise)  # fmt: skip
+                         lockstep="off" if args.no_lockstep else "auto", ekf_noise=args.ekf_noise,
+                         progress=progress)  # fmt: skip
     logger.info("connecting %s; trajectory %s for %.2f s; %s -> %s, estimator %s, %.0f Hz", endpoint,
                 args.trajectory, duration, args.controller, args.output, args.estimator, args.rate)  # fmt: skip
     try:

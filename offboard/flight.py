@@ -80,6 +80,7 @@ class RunOptions:
     lockstep: str = "auto"  # auto: follow SIM_LOCKSTEP; off: never register
     ekf_noise: str = "vehicle"  # vehicle: EKF R from SIM_POS_NOISE / SIM_ATT_NOISE; config: from the TOML
     inbound_filter: Callable[[bytes], bytes] | None = None  # test hook at the codec boundary; None in the CLI
+    progress: Callable[..., None] | None = None  # progress(t_s, session, timing, codec) each tick (dashboards)
 
 
 @dataclass
@@ -180,6 +181,8 @@ class OffboardRuntime:
         for m in out:
             self.link.send(m)
         self.timing.add(time.perf_counter() - c0, lateness_s)
+        if self.opt.progress is not None:
+            self.opt.progress(t_s, self.session, self.timing, self.codec)
         if self._first_tick_wall is None:
             self._first_tick_wall, self._first_tick_sim = time.monotonic(), t_s
         self._last_tick_sim = t_s
