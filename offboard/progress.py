@@ -74,8 +74,9 @@ class ProgressWriter:
         if rec["ref_pos_ned_m"] and rec["truth_pos_ned_m"]:
             rec["track_err_m"] = math.dist(rec["ref_pos_ned_m"], rec["truth_pos_ned_m"])
         stats = session.estimator.stats_dict()
-        rec["nis"] = {k: v for k, v in stats.items() if "nis" in k and isinstance(v, int | float)
-                      and math.isfinite(v)}
+        nis = stats.get("nis_mean", {})
+        rec["nis"] = {k: v for k, v in nis.items() if isinstance(v, int | float) and math.isfinite(v)} \
+            if isinstance(nis, dict) else {}
         cycles = timing.cycles_us[-250:]
         if cycles:
             s = sorted(cycles)

@@ -1,0 +1,261 @@
+"""``quad-fly``: one command flies the paper's experiment.
+
+It starts ``quad-sitl`` and ``quad-offboard`` as two processes on loopback (as a user would), shows a live
+dashboard, and leaves a run folder with the vehicle's .tlog and truth CSV, the offboard's JSON report and
+samples CSV, both processes' logs and (with the ``plot`` extra) PNG plots like the paper's Figs. 4-6.
+
+Ctrl-C lands the vehicle (the offboard process lands first, then exits), stops both processes and keeps
+the logs. A child that dies is reported with its last log lines and a non-zero exit code.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from tools.dashboard import Dashboard
+
+log = logging.getLogger("quad-fly")
+
+EXIT_CHILD_FAILED = 1
+
+
+def _free_instance(start: int = 0) -> int:
+    """The first instance (0..39) whose ports are free (instances stay in a window of 40)."""
+    for n in range(start, 40):
+        ok = True
+        for port in (18570 + n, 14550 + n, 14580 + n, 14540 + n):
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+                try:
+                    s.bind(("127.0.0.1", port))
+                except OSError:
+                    ok = False
+                    break
+        if ok:
+            return n
+    raise RuntimeError("no free vehicle instance in 0..39 (other vehicles running?)")
+
+
+def _tail(path: Path, n: int = 15) -> str:
+    try:
+        lines = path.read_text(errors="replace").splitlines()
+    except OSError:
+        return "(no log)"
+    return "\n".join(lines[-n:])
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="quad-fly", description=__doc__.splitlines()[0])
+    p.add_argument("--lockstep", action="store_true", help="lockstep: as fast as the two processes allow")
+    p.add_argument("--duration", type=float, default=10.0, help="tracking time (s, default 10)")
+    p.add_argument("--trajectory", default="circle", help="hover|step|circle|helix|figure8|fast_circle|FILE.csv")
+    p.add_argument("--radius", type=float, default=None, help="circle radius (m)")
+    p.add_argument("--period", type=float, default=None, help="period (s)")
+    p.add_argument("--altitude", type=float, default=None, help="altitude above home (m)")
+    p.add_argument("--noise-var", type=float, default=0.0, help="telemetry noise variance (position m^2, attitude rad^2)")
+    p.add_argument("--estimator", choices=("ekf", "none"), default="ekf")
+    p.add_argument("--controller", choices=("nlqt", "px4"), default="nlqt")
+    p.add_argument("--output", choices=("actuators", "attitude"), default="actuators")
+    p.add_argument("--airframe", default="paper", help="paper | realistic | PATH")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--rate", type=float, default=250.0, help="control and telemetry rate (Hz)")
+    p.add_argument("--config", default=None, help="offboard design-model TOML")
+    p.add_argument("--instance", type=int, default=None, help="vehicle instance (default: first free)")
+    p.add_argument("--out", type=Path, default=None, help="run folder (default runs/<date>-<trajectory>)")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.add_argument("--dashboard", choices=("auto", "live", "plain"), default="auto",
+                   help="live panel (TTY), plain lines, or auto (default)")
+    return p
+
+
+class Flight:
+    """The two child processes and their supervision."""
+
+    def __init__(self, args: argparse.Namespace, out: Path, instance: int) -> None:
+        self.args = args
+        self.out = out
+        self.instance = instance
+        self.vehicle: subprocess.Popen | None = None
+        self.offboard: subprocess.Popen | None = None
+        self.records = 0
+        self._interrupts = 0
+
+    def vehicle_cmd(self) -> list[str]:
+        a = self.args
+        cmd = [sys.executable, "-m", "sitl.cli", "--instance", str(self.instance), "--airframe", a.airframe,
+               "--seed", str(a.seed), "--noise-var", str(a.noise_var), "--log", str(self.out)]
+        if a.lockstep:
+            cmd.append("--lockstep")
+        return cmd
+
+    def offboard_cmd(self) -> list[str]:
+        a = self.args
+        cmd = [sys.executable, "-m", "offboard.cli", "--instance", str(self.instance), "--trajectory", a.trajectory,
+               "--duration", str(a.duration), "--estimator", a.estimator, "--controller", a.controller,
+               "--output", a.output, "--rate", str(a.rate), "--report", str(self.out / "report.json"),
+               "--csv", str(self.out / "samples.csv"), "--progress", "-", "--quiet"]
+        for flag, val in (("--radius", a.radius), ("--period", a.period), ("--altitude", a.altitude),
+                          ("--config", a.config)):
+            if val is not None:
+                cmd += [flag, str(val)]
+        return cmd
+
+    def start_vehicle(self) -> None:
+        logf = (self.out / "vehicle.log").open("w")
+        self.vehicle = subprocess.Popen(self.vehicle_cmd(), stdout=logf, stderr=subprocess.STDOUT,
+                                        start_new_session=True)
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline:
+            if "offboard link: bound" in (self.out / "vehicle.log").read_text(errors="replace"):
+                return
+            if self.vehicle.poll() is not None:
+                raise ChildError("vehicle", self.vehicle.returncode, _tail(self.out / "vehicle.log"))
+            time.sleep(0.05)
+        raise ChildError("vehicle", None, "did not bind its links within 20 s\n" + _tail(self.out / "vehicle.log"))
+
+    def run_offboard(self, dash: Dashboard) -> int:
+        errf = (self.out / "offboard.log").open("w")
+        self.offboard = subprocess.Popen(self.offboard_cmd(), stdout=subprocess.PIPE, stderr=errf, text=True,
+                                         start_new_session=True)
+        assert self.offboard.stdout is not None
+        with (self.out / "progress.jsonl").open("w") as prog:
+            for line in self.offboard.stdout:
+                prog.write(line)
+                try:
+                    rec = json.loads(line)
+                except json.JSONDecodeError:
+                    continue
+                self.records += 1
+                dash.update(rec)
+                if self.vehicle is not None and self.vehicle.poll() is not None:
+                    break  # the offboard notices the lost link and exits on its own
+        return self.offboard.wait()
+
+    def interrupt(self, signum: int, frame: object) -> None:
+        """Ctrl-C: ask the offboard to land and exit (a second Ctrl-C stops everything now)."""
+        self._interrupts += 1
+        if self.offboard is not None and self.offboard.poll() is None:
+            if self._interrupts == 1:
+                log.warning("interrupted: landing the vehicle first (Ctrl-C again to stop at once)")
+            os.killpg(self.offboard.pid, signal.SIGINT)
+        elif self.vehicle is not None and self.vehicle.poll() is None:
+            os.killpg(self.vehicle.pid, signal.SIGINT)
+
+    def stop_vehicle(self) -> int | None:
+        v = self.vehicle
+        if v is None:
+            return None
+        if v.poll() is None:
+            os.killpg(v.pid, signal.SIGINT)
+            try:
+                v.wait(10)
+            except subprocess.TimeoutExpired:
+                os.killpg(v.pid, signal.SIGKILL)
+                v.wait(5)
+        return v.returncode
+
+    def kill_all(self) -> None:
+        for p in (self.offboard, self.vehicle):
+            if p is not None and p.poll() is None:
+                try:
+                    os.killpg(p.pid, signal.SIGKILL)
+                    p.wait(5)
+                except (ProcessLookupError, subprocess.TimeoutExpired):
+                    pass
+
+
+class ChildError(RuntimeError):
+    """A child process failed."""
+
+    def __init__(self, who: str, code: int | None, tail: str) -> None:
+        super().__init__(f"{who} process failed (exit {code}):\n{tail}")
+        self.who, self.code, self.tail = who, code, tail
+
+
+def summary(report: dict, out: Path, plots: list[Path]) -> None:
+    """The closing table (rich)."""
+    from rich.console import Console
+    from rich.table import Table
+
+    t = Table(title=f"quad-fly run: {out}")
+    t.add_column("")
+    for a in ("x", "y", "z", "roll", "pitch", "yaw"):
+        t.add_column(a, justify="right")
+    for key, label in (("tracking_rmse", "tracking RMSE (truth vs ref)"), ("estimate_rmse", "estimate RMSE")):
+        row = report.get(key) or {}
+        t.add_row(label, *[("-" if row.get(a) is None else f"{row[a]:.3g}") for a in
+                           ("x", "y", "z", "roll", "pitch", "yaw")])
+    Console().print(t)
+    lt = report.get("loop_timing", {})
+    res = report.get("result", {})
+    print(f"result: {res.get('message', '?')}; cycle p50 {lt.get('cycle_p50_us', 0):.0f} us, "
+          f"p99 {lt.get('cycle_p99_us', 0):.0f} us, missed deadlines {lt.get('missed_deadlines', 0)}; "
+          f"simulated {lt.get('sim_s', 0) or 0:.1f} s in {lt.get('wall_s', 0) or 0:.1f} s wall")
+    print("units: m for x, y, z; rad for roll, pitch, yaw")
+    print(f"run folder: {out} (report.json, samples.csv, *.tlog, truth-*.csv, logs"
+          + (", " + ", ".join(p.name for p in plots) if plots else "") + ")")
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    out = args.out or Path("runs") / f"{time.strftime('%Y%m%d-%H%M%S')}-{Path(args.trajectory).stem}"
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        instance = args.instance if args.instance is not None else _free_instance()
+    except RuntimeError as exc:
+        log.error("%s", exc)
+        return 2
+    flight = Flight(args, out, instance)
+    old = signal.signal(signal.SIGINT, flight.interrupt)
+    signal.signal(signal.SIGTERM, flight.interrupt)
+    live = {"auto": None, "live": True, "plain": False}[args.dashboard]
+    code = 0
+    try:
+        log.info("vehicle instance %d (%s airframe%s); run folder %s", instance, args.airframe,
+                 ", lockstep" if args.lockstep else "", out)
+        flight.start_vehicle()
+        with Dashboard(live=live) as dash:
+            code = flight.run_offboard(dash)
+    except ChildError as exc:
+        log.error("%s", exc)
+        flight.kill_all()
+        return EXIT_CHILD_FAILED
+    finally:
+        vcode = flight.stop_vehicle()
+        signal.signal(signal.SIGINT, old)
+    vehicle_died = vcode not in (0, None, -signal.SIGINT)
+    if code != 0 or vehicle_died:
+        who = "offboard" if code != 0 else "vehicle"
+        log.error("%s process failed (offboard exit %s, vehicle exit %s)", who, code, vcode)
+        log.error("last offboard log lines:\n%s", _tail(out / "offboard.log"))
+        log.error("last vehicle log lines:\n%s", _tail(out / "vehicle.log"))
+        return code if code not in (0, None) else EXIT_CHILD_FAILED
+    report_path = out / "report.json"
+    if not report_path.exists():
+        log.error("the offboard wrote no report")
+        return EXIT_CHILD_FAILED
+    report = json.loads(report_path.read_text())
+    plots: list[Path] = []
+    if not args.no_plots:
+        from tools.plots import make_plots
+
+        title = (f"{args.trajectory}, noise var {args.noise_var:g}, estimator {args.estimator}, "
+                 f"{args.controller}, {args.airframe} airframe, seed {args.seed}")
+        plots = make_plots(out / "samples.csv", out, title, report)
+        if not plots:
+            log.warning("no plots written (install the plot extra: pip install -e '.[plot]')")
+    summary(report, out, plots)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
