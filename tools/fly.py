@@ -55,12 +55,13 @@ def _tail(path: Path, n: int = 15) -> str:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="quad-fly", description=__doc__.splitlines()[0])
     p.add_argument("--lockstep", action="store_true", help="lockstep: as fast as the two processes allow")
-    p.add_argument("--duration", type=float, default=10.0, help="tracking time (s, default 10)")
+    p.add_argument("--duration", type=float, default=8.0, help="tracking time (s, default 8)")
     p.add_argument("--trajectory", default="circle", help="hover|step|circle|helix|figure8|fast_circle|FILE.csv")
     p.add_argument("--radius", type=float, default=None, help="circle radius (m)")
     p.add_argument("--period", type=float, default=None, help="period (s)")
     p.add_argument("--altitude", type=float, default=None, help="altitude above home (m)")
-    p.add_argument("--noise-var", type=float, default=0.0, help="telemetry noise variance (position m^2, attitude rad^2)")
+    p.add_argument("--noise-var", type=float, default=0.0,
+                   help="telemetry noise variance (position m^2, attitude rad^2)")
     p.add_argument("--estimator", choices=("ekf", "none"), default="ekf")
     p.add_argument("--controller", choices=("nlqt", "px4"), default="nlqt")
     p.add_argument("--output", choices=("actuators", "attitude"), default="actuators")
@@ -193,7 +194,7 @@ def summary(report: dict, out: Path, plots: list[Path]) -> None:
         row = report.get(key) or {}
         t.add_row(label, *[("-" if row.get(a) is None else f"{row[a]:.3g}") for a in
                            ("x", "y", "z", "roll", "pitch", "yaw")])
-    Console().print(t)
+    Console(width=None if sys.stdout.isatty() else 120).print(t)
     lt = report.get("loop_timing", {})
     res = report.get("result", {})
     print(f"result: {res.get('message', '?')}; cycle p50 {lt.get('cycle_p50_us', 0):.0f} us, "

@@ -5,7 +5,6 @@ from __future__ import annotations
 import time
 
 import pytest
-
 from mavutil_client import Gcs
 
 pytestmark = pytest.mark.integration

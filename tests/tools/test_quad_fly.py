@@ -1,0 +1,92 @@
+"""quad-fly and quad-table2, run as a user runs them (console entry points as subprocesses), headless."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.integration
+
+
+def _run(args: list[str], cwd: Path, timeout: float = 240) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", *args], cwd=cwd, capture_output=True, text=True, timeout=timeout)
+
+
+def _instance() -> str:
+    from conftest import free_instance
+
+    return str(free_instance())
+
+
+def test_quad_fly_lockstep_short_run_writes_report_and_plots(tmp_path):
+    out = tmp_path / "run"
+    r = _run(["tools.fly", "--lockstep", "--duration", "3", "--out", str(out), "--instance", _instance()], tmp_path)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["result"]["ok"] is True
+    rmse = rep["tracking_rmse"]
+    assert 0 < rmse["x"] < 0.01 and 0 < rmse["y"] < 0.01 and rmse["z"] < 0.01
+    assert (out / "samples.csv").stat().st_size > 1000
+    assert list(out.glob("vehicle-*.tlog")) and list(out.glob("truth-*.csv"))
+    assert (out / "progress.jsonl").read_text().count("\n") > 50
+    try:
+        import matplotlib  # noqa: F401
+    except ImportError:
+        assert "no plots" in r.stderr
+    else:
+        for name in ("position.png", "attitude.png", "tracking_error.png"):
+            data = (out / name).read_bytes()
+            assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+    assert "tracking RMSE" in r.stdout and "t=" in r.stdout  # summary and plain progress lines (no TTY)
+
+
+def test_quad_fly_reports_a_child_that_fails_to_start(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("name = 'x'\n[body]\nmass_kg = -1\n")
+    r = _run(["tools.fly", "--lockstep", "--airframe", str(bad), "--out", str(tmp_path / "run"),
+              "--instance", _instance()], tmp_path, timeout=60)
+    assert r.returncode != 0
+    assert "vehicle process failed" in r.stderr and "bad.toml" in r.stderr
+
+
+def test_quad_fly_reports_a_vehicle_that_dies_mid_flight(tmp_path):
+    out = tmp_path / "run"
+    n = _instance()
+    proc = subprocess.Popen([sys.executable, "-m", "tools.fly", "--duration", "20", "--out", str(out),
+                             "--instance", n], cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and "phase=fly" not in (out / "progress.jsonl").read_text() \
+            if (out / "progress.jsonl").exists() else time.monotonic() < deadline:
+        time.sleep(0.2)
+    # Kill the vehicle (found by its instance argument) the hard way.
+    pids = subprocess.run(["pgrep", "-f", f"sitl.cli --instance {n} "], capture_output=True, text=True).stdout.split()
+    assert pids, "vehicle process not found"
+    for pid in pids:
+        os.kill(int(pid), signal.SIGKILL)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode != 0
+    assert "failed" in stderr and "last vehicle log lines" in stderr
+
+
+def test_quad_table2_one_seed_gives_all_eight_rows(tmp_path):
+    js = tmp_path / "rows.json"
+    r = _run(["tools.table2", "--seeds", "1", "--duration", "2", "--out", str(tmp_path / "t2"), "--json", str(js)],
+             tmp_path, timeout=400)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
+    rows = json.loads(js.read_text())
+    assert [(row["variance"], row["estimator"]) for row in rows] == [
+        (v, e) for v in (0.0, 0.001, 0.005, 0.009) for e in ("ekf", "none")]
+    for row in rows:
+        assert row["seeds"] == 1 and all(row[a] >= 0 for a in ("x", "y", "z", "roll", "pitch", "yaw"))
+    clean, noisy = rows[0], rows[6]
+    assert clean["x"] < noisy["x"]  # noise makes it worse
+    assert (tmp_path / "t2" / "table2.md").read_text().count("| ekf |") == 4
+    assert (tmp_path / "t2" / "table2.csv").exists()
