@@ -193,25 +193,25 @@ def _free_instance() -> int:
 @contextlib.contextmanager
 def _vehicle(*args: str):
     n = _free_instance()
-    logf = tempfile.NamedTemporaryFile("w+", suffix=".log", delete=False)
-    proc = subprocess.Popen([sys.executable, "-m", "sitl.cli", "--instance", str(n), *args],
-                            stdout=logf, stderr=subprocess.STDOUT)
-    try:
-        deadline = time.monotonic() + 20
-        while time.monotonic() < deadline and "offboard link: bound" not in Path(logf.name).read_text():
-            if proc.poll() is not None:
-                raise RuntimeError(Path(logf.name).read_text())
-            time.sleep(0.05)
-        yield n, proc
-    finally:
-        if proc.poll() is None:
-            proc.send_signal(2)
+    with tempfile.TemporaryDirectory() as tmp:
+        log_path = Path(tmp) / "vehicle.log"
+        with log_path.open("w") as logf:
+            proc = subprocess.Popen([sys.executable, "-m", "sitl.cli", "--instance", str(n), *args],
+                                    stdout=logf, stderr=subprocess.STDOUT)
             try:
-                proc.wait(10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-        logf.close()
-        os.unlink(logf.name)
+                deadline = time.monotonic() + 20
+                while time.monotonic() < deadline and "offboard link: bound" not in log_path.read_text():
+                    if proc.poll() is not None:
+                        raise RuntimeError(log_path.read_text())
+                    time.sleep(0.05)
+                yield n, proc
+            finally:
+                if proc.poll() is None:
+                    proc.send_signal(2)
+                    try:
+                        proc.wait(10)
+                    except subprocess.TimeoutExpired:
+                        proc.kill()
 
 
 def _cpu_s(pid: int) -> float:
@@ -374,10 +374,10 @@ def bench_closed_loop(quick: bool) -> dict[str, float]:
                                capture_output=True, text=True, timeout=300)
             wall = time.perf_counter() - t0
         if r.returncode == 0 and report.exists():
-            rep = json.loads(report.read_text())
-            sim = rep.get("flight", {}).get("sim_duration_s") or rep.get("sim_duration_s")
-            if sim:
-                out["lockstep_rtf"] = float(sim) / wall
+            timing = json.loads(report.read_text()).get("loop_timing", {})
+            if timing.get("sim_s"):
+                # Whole process lifetime: start-up, connect, takeoff, tracking, landing.
+                out["lockstep_rtf"] = float(timing["sim_s"]) / wall
         else:
             log.warning("lockstep closed loop failed (%d): %s", r.returncode, r.stderr[-500:])
         report = Path(tmp) / "rt.json"
@@ -387,10 +387,10 @@ def bench_closed_loop(quick: bool) -> dict[str, float]:
                                capture_output=True, text=True, timeout=300)
         if r.returncode == 0 and report.exists():
             timing = json.loads(report.read_text()).get("loop_timing", {})
-            for src, dst in (("cycle_p50_ms", "rt_cycle_p50_ms"), ("cycle_p99_ms", "rt_cycle_p99_ms"),
-                             ("missed_deadline_pct", "missed_deadline_pct")):
-                if src in timing:
-                    out[dst] = float(timing[src])
+            if timing.get("cycles"):
+                out["rt_cycle_p50_ms"] = float(timing["cycle_p50_us"]) / 1000.0
+                out["rt_cycle_p99_ms"] = float(timing["cycle_p99_us"]) / 1000.0
+                out["missed_deadline_pct"] = 100.0 * float(timing["missed_deadlines"]) / float(timing["cycles"])
         else:
             log.warning("real-time closed loop failed (%d): %s", r.returncode, r.stderr[-500:])
     return out

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import re
 import shutil
 import subprocess
@@ -58,10 +59,8 @@ def test_mavproxy_gets_every_param_and_takes_off_to_3_m(vehicle_factory, tmp_pat
         assert abs(-lp.z - 3.0) < 0.2
     finally:
         watcher.close()
-        try:
+        with contextlib.suppress(OSError):
             proc.stdin.close()
-        except OSError:
-            pass
         proc.terminate()
         try:
             proc.wait(10)
