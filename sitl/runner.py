@@ -239,13 +239,14 @@ class VehicleRunner:
     def _on_lockstep_msg(self, link: str, addr: Addr, msg: object) -> None:
         if not self.lockstep or link != "offboard":
             return
-        mtype = msg.get_type()  # type: ignore[attr-defined]
-        if mtype == "TIMESYNC" and addr == self.peer_addr and msg.tc1 != 0:  # type: ignore[attr-defined]
-            if self._awaited_ns is not None and msg.ts1 == self._awaited_ns:  # type: ignore[attr-defined]
-                self._last_reply_wall = time.monotonic()
-                fut = self._reply_fut
-                if fut is not None and not fut.done():
-                    fut.set_result(True)
+        is_reply = (msg.get_type() == "TIMESYNC" and addr == self.peer_addr  # type: ignore[attr-defined]
+                    and msg.tc1 != 0 and self._awaited_ns is not None  # type: ignore[attr-defined]
+                    and msg.ts1 == self._awaited_ns)  # type: ignore[attr-defined]
+        if is_reply:
+            self._last_reply_wall = time.monotonic()
+            fut = self._reply_fut
+            if fut is not None and not fut.done():
+                fut.set_result(True)
 
     def register_peer(self, addr: Addr, interval_us: float) -> bool:
         """A SET_MESSAGE_INTERVAL(TIMESYNC) arrived: make ``addr`` the lockstep peer."""
