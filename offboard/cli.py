@@ -62,8 +62,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--estimator", choices=("ekf", "none"), default="ekf",
                    help="ekf (default) or none (raw telemetry straight to the controller)")
     p.add_argument("--ekf-noise", choices=("vehicle", "config"), default="vehicle",
-                   help="EKF measurement variances: vehicle = the vehicle's SIM_POS_NOISE / SIM_ATT_NOISE "
+                   help="EKF measurement variances: vehicle = the vehicle's SIM_POS/VEL/ATT/GYR_NOISE "
                         "(floored at 1e-6; the simulation's sensor datasheet), config = the TOML's (default vehicle)")
+    p.add_argument("--ekf-fuse", choices=("config", "all", "paper"), default="config",
+                   help="EKF measurements: all = position + velocity and angles + rates, paper = position and "
+                        "angles only (the paper's setting), config = the TOML's [ekf] fuse_velocity / fuse_rates "
+                        "(default config; the packaged TOML fuses all)")
     p.add_argument("--controller", choices=("nlqt", "px4"), default="nlqt",
                    help="nlqt: the paper's NLQT + LQT; px4: stream the reference to the vehicle's cascade")
     p.add_argument("--output", choices=("actuators", "attitude"), default="actuators",
@@ -121,6 +125,7 @@ def main(argv: list[str] | None = None) -> int:
     options = RunOptions(endpoint=endpoint, config=config, trajectory=traj, session=settings,
                          estimator=args.estimator, rate_hz=args.rate, timeout_s=args.timeout,
                          lockstep="off" if args.no_lockstep else "auto", ekf_noise=args.ekf_noise,
+                         ekf_fuse=args.ekf_fuse,
                          progress=progress)  # fmt: skip
     logger.info("connecting %s; trajectory %s for %.2f s; %s -> %s, estimator %s, %.0f Hz", endpoint,
                 args.trajectory, duration, args.controller, args.output, args.estimator, args.rate)  # fmt: skip
@@ -132,7 +137,8 @@ def main(argv: list[str] | None = None) -> int:
     run_settings = {
         "connect": str(endpoint), "trajectory": args.trajectory, "radius_m": args.radius,
         "period_s": args.period, "altitude_m": args.altitude, "duration_s": duration,
-        "estimator": args.estimator, "ekf_noise": args.ekf_noise, "controller": args.controller, "output": args.output,
+        "estimator": args.estimator, "ekf_noise": args.ekf_noise, "ekf_fuse": args.ekf_fuse,
+        "controller": args.controller, "output": args.output,
         "attitude_rates": args.attitude_rates, "rate_hz": args.rate, "config": config.source,
         "lockstep_requested": not args.no_lockstep, "timeout_s": args.timeout,
         "trajectory_object": repr(traj)[:300],

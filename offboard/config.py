@@ -36,6 +36,9 @@ class DesignModel:
     gravity_m_s2: float
     rotor_speed_min_rad_s: float
     rotor_speed_max_rad_s: float
+    drag_xy_n_s_m: float = 0.0
+    drag_z_n_s_m: float = 0.0
+    motor_time_constant_s: float = 0.0
 
     @property
     def inertia_kg_m2(self) -> tuple[float, float, float]:
@@ -100,6 +103,10 @@ class EkfConfig:
     init_rate_std_rad_s: float
     gate_probability: float
     max_step_s: float
+    fuse_velocity: bool = True
+    fuse_rates: bool = True
+    accel_noise_psd_unknown_input_m2_s3: float = 10.0
+    ang_accel_noise_psd_unknown_input_rad2_s3: float = 100.0
 
 
 @dataclass(frozen=True)
@@ -135,6 +142,9 @@ _BOUNDS: dict[tuple[str, str], tuple[float, float, bool]] = {
     ("design_model", "gravity_m_s2"): (0.0, 30.0, False),
     ("design_model", "rotor_speed_min_rad_s"): (0.0, 1.0e5, True),
     ("design_model", "rotor_speed_max_rad_s"): (0.0, 1.0e5, False),
+    ("design_model", "drag_xy_n_s_m"): (0.0, 100.0, True),
+    ("design_model", "drag_z_n_s_m"): (0.0, 100.0, True),
+    ("design_model", "motor_time_constant_s"): (0.0, 1.0, True),
     ("nlqt", "q_x"): (0.0, 1.0e12, False),
     ("nlqt", "r_x"): (0.0, 1.0e12, False),
     ("nlqt", "q_y"): (0.0, 1.0e12, False),
@@ -158,6 +168,8 @@ _BOUNDS: dict[tuple[str, str], tuple[float, float, bool]] = {
     ("ekf", "rate_meas_var_rad2_s2"): (0.0, 1.0e3, False),
     ("ekf", "accel_noise_psd_m2_s3"): (0.0, 1.0e6, False),
     ("ekf", "ang_accel_noise_psd_rad2_s3"): (0.0, 1.0e6, False),
+    ("ekf", "accel_noise_psd_unknown_input_m2_s3"): (0.0, 1.0e6, False),
+    ("ekf", "ang_accel_noise_psd_unknown_input_rad2_s3"): (0.0, 1.0e6, False),
     ("ekf", "init_pos_std_m"): (0.0, 1.0e4, False),
     ("ekf", "init_vel_std_m_s"): (0.0, 1.0e3, False),
     ("ekf", "init_angle_std_rad"): (0.0, 10.0, False),

@@ -3,20 +3,34 @@
 State ``x = [pos_ned_m (3), vel_ned_m_s (3), phi, theta, psi (rad), p, q, r (rad/s, FRD)]``.
 Process model = the plant equations driven by the commanded ``u = [U1 (N), U2, U3, U4 (N m)]``:
 
-* ``m a = [0, 0, m g] + R(phi, theta, psi) [0, 0, -U1]`` (NED, full nonlinear, PAPER.md "Plant");
+* ``m a = [0, 0, m g] + R(phi, theta, psi) [0, 0, -U1] + F_drag`` (NED, full nonlinear, PAPER.md "Plant");
+  ``F_drag = -(c_xy v + (c_z - c_xy) b3 (b3 . v))``, b3 = R e3, is the design model's optional linear body
+  drag (0 for the paper airframe);
 * exact ZYX Euler kinematics (not the paper's small-angle phi' = p);
-* Euler's equations with the rotor momentum h_z (offboard.lqt docstring; h_z from the inverse mixing of u).
+* Euler's equations with the rotor momentum h_z (offboard.lqt docstring; h_z from the inverse mixing of u);
+* optionally (design model ``motor_time_constant_s`` > 0) the commanded u reaches the plant through a
+  first-order lag; the filter propagates with the lagged input's mean over each step.
 
-Discretised by explicit Euler sub-steps of at most ``max_step_s``; the transition Jacobian is the exact
-Jacobian of that discrete map, ``F = prod (I + h A(x_k))`` with the ANALYTIC continuous Jacobian A at the
-current estimate (not "around the equilibrium" as the paper says). Process noise: white acceleration and white
-angular acceleration (per-axis [pos, vel] and [angle, rate] blocks ``q [[h^3/3, h^2/2], [h^2/2, h]]``).
+Discretised by second-order Taylor sub-steps of at most ``max_step_s`` (:func:`_discrete`: Euler plus the
+h^2/2 acceleration terms of position and angles); the transition Jacobian is the exact Jacobian of that
+discrete map, built from the ANALYTIC continuous Jacobian A at the current estimate (not "around the
+equilibrium" as the paper says). Process noise: white acceleration and white
+angular acceleration held over each step (per-axis [pos, vel] and [angle, rate] blocks
+``q [[h^3/4, h^2/2], [h^2/2, h]]``, rank one: the "discrete white noise acceleration" model), with one
+density pair while the commanded input is what the vehicle applies and a larger pair while it is not
+(:meth:`QuadEkf.set_input_model`).
 
-Measurements are fused one after the other as they arrive, each stamped (s, from time_boot_ms):
-position (+ velocity) from LOCAL_POSITION_NED, Euler angles (+ body rates) from ATTITUDE. Stamps older than
-the
-filter time, duplicated stamps, non-finite values and chi-square-gated outliers are dropped and counted in
-:attr:`QuadEkf.stats`. The yaw residual is wrapped. z is always passed to filterpy as an (m, 1) column.
+Measurements are fused one after the other as they arrive, each stamped (s, from time_boot_ms), as
+sequential 3-vector updates in Joseph form (``P = (I - K H) P (I - K H)^T + K R K^T``, then symmetrised):
+position, then velocity (LOCAL_POSITION_NED); Euler angles, then body rates (ATTITUDE). Which of velocity /
+rates are fused is the caller's choice ([ekf] fuse_velocity / fuse_rates; the paper fuses position and angles
+only). Stamps older than the filter time, duplicated stamps, non-finite values and chi-square-gated outliers
+(per 3-vector) are dropped and counted in :attr:`QuadEkf.stats`. The yaw residual is wrapped.
+
+Hot path: one predict is a plain-float derivative + analytic Jacobian written into a preallocated F, and
+filterpy's ``predict`` (``F P F^T + Q``); one 3-vector update is a plain-float 3x3 innovation covariance and
+inverse and four small numpy products. ``use_filterpy_update`` routes the same updates through
+``ExtendedKalmanFilter.update`` instead (z passed as an (m, 1) column: a flat z broadcasts silently).
 """
 
 from __future__ import annotations
@@ -32,7 +46,6 @@ from scipy.stats import chi2
 
 from offboard.config import DesignModel, OffboardConfig
 from offboard.controller import Estimate
-from offboard.frames import wrap_pi
 from offboard.lqt import mixing_matrix, rotor_momentum_z, rotor_speeds_from_wrench
 
 FloatArray = NDArray[np.float64]
@@ -40,133 +53,234 @@ logger = logging.getLogger(__name__)
 
 N_STATES = 12
 _DIAG = np.diag_indices(N_STATES)
+_TWO_PI = 2.0 * math.pi
 #: consecutive gated measurements of one kind after which the filter re-opens the covariance of those states
 MAX_CONSECUTIVE_GATED = 50
+#: the 3-vector measurement blocks: name -> first state index (H selects states i0 .. i0+2)
+BLOCKS = {"position": 0, "velocity": 3, "attitude": 6, "rate": 9}
+
+# Non-zero pattern of the continuous Jacobian A (row, col), in the order _model() returns its values.
+_A_PATTERN: tuple[tuple[int, int], ...] = (
+    (0, 3), (1, 4), (2, 5),
+    (3, 3), (3, 4), (3, 5), (4, 3), (4, 4), (4, 5), (5, 3), (5, 4), (5, 5),
+    (3, 6), (3, 7), (3, 8), (4, 6), (4, 7), (4, 8), (5, 6), (5, 7), (5, 8),
+    (6, 6), (6, 7), (6, 9), (6, 10), (6, 11),
+    (7, 6), (7, 10), (7, 11),
+    (8, 6), (8, 7), (8, 10), (8, 11),
+    (9, 10), (9, 11), (10, 9), (10, 11), (11, 9), (11, 10),
+)  # fmt: skip
+_A_FLAT = np.array([r * N_STATES + c for r, c in _A_PATTERN])
+
+
+def _model(
+    xs: list[float], u1: float, u2: float, u3: float, u4: float, h_z: float, dm: DesignModel
+) -> tuple[list[float], list[float], tuple[float, float, float, float]]:
+    """Plain-float core: (xdot (12 floats), A values on :data:`_A_PATTERN`, (sin, cos phi, sin, cos theta))."""
+    _, _, _, vx, vy, vz, phi, th, psi, p, q, r = xs
+    ixx, iyy, izz, m = dm.ixx_kg_m2, dm.iyy_kg_m2, dm.izz_kg_m2, dm.mass_kg
+    cf, sf, ct, st, cp, sp = math.cos(phi), math.sin(phi), math.cos(th), math.sin(th), math.cos(psi), math.sin(psi)
+    ct = math.copysign(max(abs(ct), 1e-6), ct)
+    k = u1 / m
+    # b3 = R e3 (body z axis in NED) and its partial derivatives by phi, theta, psi
+    b0, b1, b2 = cp * st * cf + sp * sf, sp * st * cf - cp * sf, ct * cf
+    d0f, d1f, d2f = -cp * st * sf + sp * cf, -sp * st * sf - cp * cf, -ct * sf
+    d0t, d1t, d2t = cp * ct * cf, sp * ct * cf, -st * cf
+    d0p, d1p = -sp * st * cf + cp * sf, cp * st * cf + sp * sf
+    ax, ay, az = -k * b0, -k * b1, dm.gravity_m_s2 - k * b2
+    a33 = a34 = a35 = a43 = a44 = a45 = a53 = a54 = a55 = 0.0
+    e36, e37, e38 = -k * d0f, -k * d0t, -k * d0p
+    e46, e47, e48 = -k * d1f, -k * d1t, -k * d1p
+    e56, e57 = -k * d2f, -k * d2t
+    e58 = 0.0
+    cxy, cz = dm.drag_xy_n_s_m / m, dm.drag_z_n_s_m / m
+    if cxy != 0.0 or cz != 0.0:
+        dc = cz - cxy
+        bv = b0 * vx + b1 * vy + b2 * vz
+        ax -= cxy * vx + dc * b0 * bv
+        ay -= cxy * vy + dc * b1 * bv
+        az -= cxy * vz + dc * b2 * bv
+        a33, a34, a35 = -cxy - dc * b0 * b0, -dc * b0 * b1, -dc * b0 * b2
+        a43, a44, a45 = a34, -cxy - dc * b1 * b1, -dc * b1 * b2
+        a53, a54, a55 = a35, a45, -cxy - dc * b2 * b2
+        bvf = d0f * vx + d1f * vy + d2f * vz
+        bvt = d0t * vx + d1t * vy + d2t * vz
+        bvp = d0p * vx + d1p * vy
+        e36 -= dc * (d0f * bv + b0 * bvf)
+        e37 -= dc * (d0t * bv + b0 * bvt)
+        e38 -= dc * (d0p * bv + b0 * bvp)
+        e46 -= dc * (d1f * bv + b1 * bvf)
+        e47 -= dc * (d1t * bv + b1 * bvt)
+        e48 -= dc * (d1p * bv + b1 * bvp)
+        e56 -= dc * (d2f * bv + b2 * bvf)
+        e57 -= dc * (d2t * bv + b2 * bvt)
+        e58 -= dc * (b2 * bvp)
+    w = q * sf + r * cf
+    wphi = q * cf - r * sf  # dw/dphi
+    tt = st / ct
+    ict = 1.0 / ct
+    xd = [
+        vx, vy, vz, ax, ay, az,
+        p + w * tt, q * cf - r * sf, w * ict,
+        ((iyy - izz) * q * r - q * h_z + u2) / ixx,
+        ((izz - ixx) * p * r + p * h_z + u3) / iyy,
+        ((ixx - iyy) * p * q + u4) / izz,
+    ]  # fmt: skip
+    A = [
+        1.0, 1.0, 1.0,
+        a33, a34, a35, a43, a44, a45, a53, a54, a55,
+        e36, e37, e38, e46, e47, e48, e56, e57, e58,
+        wphi * tt, w * ict * ict, 1.0, sf * tt, cf * tt,
+        -q * sf - r * cf, cf, -sf,
+        wphi * ict, w * st * ict * ict, sf * ict, cf * ict,
+        ((iyy - izz) * r - h_z) / ixx, (iyy - izz) * q / ixx,
+        ((izz - ixx) * r + h_z) / iyy, (izz - ixx) * p / iyy,
+        (ixx - iyy) * q / izz, (ixx - iyy) * p / izz,
+    ]  # fmt: skip
+    return xd, A, (sf, cf, st, ct)
+
+
+def _f_pattern() -> tuple[tuple[int, int], ...]:
+    pat = [(i, 3 + j) for i in range(3) for j in range(6)]  # position rows: h v + h^2/2 a
+    pat += [(3 + i, 3 + j) for i in range(3) for j in range(6)]  # velocity rows
+    pat += [(6, 6), (6, 7), (7, 6), (8, 6), (8, 7)]  # angle rows, angle columns
+    pat += [(6 + i, 9 + j) for i in range(3) for j in range(3)]  # angle rows, rate columns
+    pat += [(9, 10), (9, 11), (10, 9), (10, 11), (11, 9), (11, 10)]  # rate rows
+    return tuple(pat)
+
+
+_F_PATTERN = _f_pattern()
+_F_FLAT = np.array([r * N_STATES + c for r, c in _F_PATTERN])
+
+
+def _discrete(
+    xs: list[float], u: list[float], h: float, h_z: float, dm: DesignModel
+) -> tuple[list[float], list[float]]:
+    """One second-order Taylor step of the design model (plain floats): (x_next, F values on _F_PATTERN).
+
+    ``x+ = x + h f(x) + h^2/2 g(x)`` with ``g = [a, 0, W(eta) w', 0]``: position gets the h^2/2 acceleration
+    term and the Euler angles the h^2/2 angular-acceleration term (W = the body-rate -> Euler-rate map; the
+    dW/dt w part, quadratic in the rates, is left out). Explicit Euler (g = 0) would integrate position from
+    the velocity at the start of each step only; with velocity / rates fused that bias (h^2/2 a per step, a few
+    mm/s on S2) is the largest error left. F is the exact Jacobian of this map.
+    """
+    xd, A, (sf, cf, st, ct) = _model(xs, u[0], u[1], u[2], u[3], h_z, dm)
+    hh = 0.5 * h * h
+    pd, qd, rd = xd[9], xd[10], xd[11]
+    tt, ict = st / ct, 1.0 / ct
+    # W rows (body rates -> Euler rates) and g_angles = W w'
+    w01, w02, w11, w12, w21, w22 = sf * tt, cf * tt, cf, -sf, sf * ict, cf * ict
+    wq = qd * sf + rd * cf
+    wqf = qd * cf - rd * sf
+    g6, g7, g8 = pd + wq * tt, wqf, wq * ict
+    # G = dg/dx on the angle/rate blocks
+    G66, G67, G76, G86, G87 = wqf * tt, wq * ict * ict, -wq, wqf * ict, wq * st * ict * ict
+    a910, a911, a109, a1011, a119, a1110 = A[33], A[34], A[35], A[36], A[37], A[38]
+    WA = (
+        w01 * a109 + w02 * a119, a910 + w02 * a1110, a911 + w01 * a1011,
+        w11 * a109 + w12 * a119, w12 * a1110, w11 * a1011,
+        w21 * a109 + w22 * a119, w22 * a1110, w21 * a1011,
+    )  # fmt: skip
+    Av = A[3:21]  # rows 3..5: cols 3, 4, 5 (drag) then 6, 7, 8 (attitude), reordered below
+    rows = []
+    for i in range(3):
+        rows.append((Av[3 * i], Av[3 * i + 1], Av[3 * i + 2], Av[9 + 3 * i], Av[9 + 3 * i + 1], Av[9 + 3 * i + 2]))
+    vals = []
+    for i in range(3):  # position rows: h I (velocity columns) + h^2/2 d a / dx
+        r = rows[i]
+        vals += [(h if j == i else 0.0) + hh * r[j] for j in range(3)] + [hh * r[j] for j in range(3, 6)]
+    for i in range(3):  # velocity rows: I + h d a / dx
+        r = rows[i]
+        vals += [(1.0 if j == i else 0.0) + h * r[j] for j in range(3)] + [h * r[j] for j in range(3, 6)]
+    vals += [
+        1.0 + h * A[21] + hh * G66, h * A[22] + hh * G67, h * A[26] + hh * G76,
+        h * A[29] + hh * G86, h * A[30] + hh * G87,
+        h + hh * WA[0], h * w01 + hh * WA[1], h * w02 + hh * WA[2],
+        hh * WA[3], h * w11 + hh * WA[4], h * w12 + hh * WA[5],
+        hh * WA[6], h * w21 + hh * WA[7], h * w22 + hh * WA[8],
+        h * a910, h * a911, h * a109, h * a1011, h * a119, h * a1110,
+    ]  # fmt: skip
+    xn = [
+        xs[0] + h * xd[0] + hh * xd[3], xs[1] + h * xd[1] + hh * xd[4], xs[2] + h * xd[2] + hh * xd[5],
+        xs[3] + h * xd[3], xs[4] + h * xd[4], xs[5] + h * xd[5],
+        xs[6] + h * xd[6] + hh * g6, xs[7] + h * xd[7] + hh * g7, xs[8] + h * xd[8] + hh * g8,
+        xs[9] + h * pd, xs[10] + h * qd, xs[11] + h * rd,
+    ]  # fmt: skip
+    return xn, vals
 
 
 def process_derivative(x: FloatArray, u: FloatArray, model: DesignModel, h_z: float = 0.0) -> FloatArray:
     """Continuous-time xdot (12,) of the design model for state x (12,) and input u = [U1, U2, U3, U4]."""
-    phi, th, psi, p, q, r = (float(v) for v in x[6:12])
-    u1, u2, u3, u4 = (float(v) for v in u)
-    ixx, iyy, izz = model.ixx_kg_m2, model.iyy_kg_m2, model.izz_kg_m2
-    cf, sf, ct, st, cp, sp = (
-        math.cos(phi),
-        math.sin(phi),
-        math.cos(th),
-        math.sin(th),
-        math.cos(psi),
-        math.sin(psi),
-    )
-    ct = math.copysign(max(abs(ct), 1e-6), ct)
-    k = u1 / model.mass_kg
-    w = q * sf + r * cf
-    xd = np.empty(N_STATES)
-    xd[0:3] = x[3:6]
-    xd[3] = -(cp * st * cf + sp * sf) * k
-    xd[4] = -(sp * st * cf - cp * sf) * k
-    xd[5] = model.gravity_m_s2 - ct * cf * k
-    xd[6] = p + w * st / ct
-    xd[7] = q * cf - r * sf
-    xd[8] = w / ct
-    xd[9] = ((iyy - izz) * q * r - q * h_z + u2) / ixx
-    xd[10] = ((izz - ixx) * p * r + p * h_z + u3) / iyy
-    xd[11] = ((ixx - iyy) * p * q + u4) / izz
-    return xd
+    xd, _, _ = _model([float(v) for v in x], *(float(v) for v in u), h_z, model)
+    return np.array(xd)
 
 
 def process_jacobian(x: FloatArray, u: FloatArray, model: DesignModel, h_z: float = 0.0) -> FloatArray:
     """Analytic d(xdot)/dx (12, 12) of :func:`process_derivative` at (x, u)."""
-    phi, th, psi, p, q, r = (float(v) for v in x[6:12])
-    ixx, iyy, izz = model.ixx_kg_m2, model.iyy_kg_m2, model.izz_kg_m2
-    cf, sf, ct, st, cp, sp = (
-        math.cos(phi),
-        math.sin(phi),
-        math.cos(th),
-        math.sin(th),
-        math.cos(psi),
-        math.sin(psi),
-    )
-    ct = math.copysign(max(abs(ct), 1e-6), ct)
-    k = float(u[0]) / model.mass_kg
-    A = np.zeros((N_STATES, N_STATES))
-    A[0, 3] = A[1, 4] = A[2, 5] = 1.0
-    # d(-k R e3)/d(phi, theta, psi)
-    A[3, 6] = -k * (-cp * st * sf + sp * cf)
-    A[3, 7] = -k * (cp * ct * cf)
-    A[3, 8] = -k * (-sp * st * cf + cp * sf)
-    A[4, 6] = -k * (-sp * st * sf - cp * cf)
-    A[4, 7] = -k * (sp * ct * cf)
-    A[4, 8] = -k * (cp * st * cf + sp * sf)
-    A[5, 6] = k * ct * sf
-    A[5, 7] = k * st * cf
-    w = q * sf + r * cf
-    wphi = q * cf - r * sf  # dw/dphi
-    tt = st / ct
-    A[6, 6] = wphi * tt
-    A[6, 7] = w / (ct * ct)
-    A[6, 9], A[6, 10], A[6, 11] = 1.0, sf * tt, cf * tt
-    A[7, 6] = -q * sf - r * cf
-    A[7, 10], A[7, 11] = cf, -sf
-    A[8, 6] = wphi / ct
-    A[8, 7] = w * st / (ct * ct)
-    A[8, 10], A[8, 11] = sf / ct, cf / ct
-    A[9, 10] = ((iyy - izz) * r - h_z) / ixx
-    A[9, 11] = (iyy - izz) * q / ixx
-    A[10, 9] = ((izz - ixx) * r + h_z) / iyy
-    A[10, 11] = (izz - ixx) * p / iyy
-    A[11, 9] = (ixx - iyy) * q / izz
-    A[11, 10] = (ixx - iyy) * p / izz
-    return A
+    _, a, _ = _model([float(v) for v in x], *(float(v) for v in u), h_z, model)
+    A = np.zeros(N_STATES * N_STATES)
+    A[_A_FLAT] = a
+    return A.reshape(N_STATES, N_STATES)
 
 
 def discrete_step(
     x: FloatArray, u: FloatArray, dt_s: float, model: DesignModel, h_z: float = 0.0, max_step_s: float = 0.005
 ) -> tuple[FloatArray, FloatArray]:
-    """Propagate x (12,) by dt_s with Euler sub-steps; returns (x_next (12,), F (12, 12) = d x_next / d x)."""
+    """Propagate x (12,) by dt_s in sub-steps of :func:`_discrete` (at most max_step_s each); returns
+    (x_next (12,), F (12, 12) = d x_next / d x)."""
     n = max(1, math.ceil(dt_s / max_step_s - 1e-9))
     h = dt_s / n
-    x = np.asarray(x, dtype=float)
+    xs = [float(v) for v in x]
+    us = [float(v) for v in u]
     F = None
     for _ in range(n):
-        Fk = process_jacobian(x, u, model, h_z)
-        Fk *= h
-        Fk[_DIAG] += 1.0
-        x = x + h * process_derivative(x, u, model, h_z)
+        xs, vals = _discrete(xs, us, h, h_z, model)
+        Fk = np.eye(N_STATES)
+        Fk.reshape(-1)[_F_FLAT] = vals
         F = Fk if F is None else Fk @ F
-    return x, F
+    return np.array(xs), F
+
+
+def _inv3_floats(s: list[list[float]]) -> list[list[float]] | None:
+    """Inverse of a 3x3 (nested lists) by cofactors, None if singular."""
+    (a, b, c), (d, e, f), (g, h, i) = s
+    A, B, C = e * i - f * h, f * g - d * i, d * h - e * g
+    det = a * A + b * B + c * C
+    if not det > 0.0:  # S is symmetric PD: a non-positive determinant is a broken covariance
+        return None
+    r = 1.0 / det
+    return [
+        [A * r, (c * h - b * i) * r, (b * f - c * e) * r],
+        [B * r, (a * i - c * g) * r, (c * d - a * f) * r],
+        [C * r, (b * g - a * h) * r, (a * e - b * d) * r],
+    ]
 
 
 def _inv3(S: FloatArray) -> FloatArray:
-    """Inverse of a 3x3 matrix by cofactors (faster than numpy.linalg.inv at this size); nan if singular."""
-    (a, b, c), (d, e, f), (g, h, i) = S.tolist()
-    A, B, C = e * i - f * h, f * g - d * i, d * h - e * g
-    det = a * A + b * B + c * C
-    if det == 0.0:
-        return np.full((3, 3), math.nan)
-    r = 1.0 / det
-    return np.array(
-        [
-            [A * r, (c * h - b * i) * r, (b * f - c * e) * r],
-            [B * r, (a * i - c * g) * r, (c * d - a * f) * r],
-            [C * r, (b * g - a * h) * r, (a * e - b * d) * r],
-        ]
-    )
+    """Inverse of a 3x3 matrix by cofactors; nan if singular or not positive definite."""
+    inv = _inv3_floats(np.asarray(S, dtype=float).tolist())
+    return np.full((3, 3), math.nan) if inv is None else np.array(inv)
+
+
+def _kinds() -> dict[str, int]:
+    return dict.fromkeys(BLOCKS, 0)
 
 
 @dataclass
 class EkfStats:
-    """Counters of everything the filter dropped or repaired."""
+    """Counters of everything the filter dropped or repaired. ``accepted`` / ``nis_sum`` / ``gated_by`` are per
+    3-vector block ('position', 'velocity', 'attitude' (angles), 'rate')."""
 
-    accepted: dict[str, int] = field(default_factory=lambda: {"position": 0, "attitude": 0})
+    accepted: dict[str, int] = field(default_factory=_kinds)
     out_of_order: int = 0
     duplicate: int = 0
     non_finite: int = 0
     gated: int = 0
+    gated_by: dict[str, int] = field(default_factory=_kinds)
     covariance_repairs: int = 0
-    nis_sum: dict[str, float] = field(default_factory=lambda: {"position": 0.0, "attitude": 0.0})
+    nis_sum: dict[str, float] = field(default_factory=lambda: dict.fromkeys(BLOCKS, 0.0))
 
     def nis_mean(self, kind: str) -> float:
-        """Running mean NIS of accepted measurements of ``kind`` ('position' or 'attitude'); nan if none."""
+        """Running mean NIS (3 dof) of accepted measurements of block ``kind``; nan if none."""
         n = self.accepted[kind]
         return self.nis_sum[kind] / n if n else math.nan
 
@@ -174,12 +288,10 @@ class EkfStats:
 class _Filter(ExtendedKalmanFilter):
     """filterpy EKF whose prior mean is the nonlinear discrete step (F set in the same call)."""
 
-    step_fn = None  # set per instance: (x, u) -> (x_next, F)
+    step_fn = None  # set per instance: (x (12, 1), u) -> None (sets self.x and self.F)
 
     def predict_x(self, u: FloatArray = 0) -> None:  # type: ignore[override]
-        x_next, F = self.step_fn(self.x[:, 0], u)
-        self.x = x_next[:, None]
-        self.F = F
+        self.step_fn(u)
 
 
 class QuadEkf:
@@ -189,10 +301,8 @@ class QuadEkf:
         config: offboard configuration ([design_model], [ekf]).
         x0: initial state (12,); default hover at the origin.
         t0_s: filter time of x0, s.
-        use_filterpy_update: fuse through ``ExtendedKalmanFilter.update`` (Joseph form, slower) instead of the
-            equivalent selection-matrix fast path (same gain; covariance in the simple form, then
-            symmetrised).
-            Prediction always goes through filterpy's ``predict`` with the nonlinear ``predict_x``.
+        use_filterpy_update: fuse through ``ExtendedKalmanFilter.update`` (Joseph form too, slower) instead of
+            the equivalent hand-written 3-vector path. Prediction always goes through filterpy's ``predict``.
     """
 
     def __init__(
@@ -206,26 +316,38 @@ class QuadEkf:
         e = config.ekf
         self._cfg = e
         self._kf = _Filter(dim_x=N_STATES, dim_z=3)
-        self._kf.step_fn = self._step
+        self._kf.step_fn = self._predict_x
         self._kf.x = (
-            np.zeros((N_STATES, 1)) if x0 is None else np.asarray(x0, dtype=float).reshape(N_STATES, 1)
+            np.zeros((N_STATES, 1)) if x0 is None else np.asarray(x0, dtype=float).reshape(N_STATES, 1).copy()
         )
         std = [e.init_pos_std_m] * 3 + [e.init_vel_std_m_s] * 3 + [e.init_angle_std_rad] * 3
         self._P0 = np.diag(np.square(std + [e.init_rate_std_rad_s] * 3))
         self._kf.P = self._P0.copy()
         self._t = float(t0_s)
         self._dt_step = 0.0
-        self._u = np.array([self._dm.mass_kg * self._dm.gravity_m_s2, 0.0, 0.0, 0.0])
+        hover = self._dm.mass_kg * self._dm.gravity_m_s2
+        self._u = [hover, 0.0, 0.0, 0.0]  # commanded
+        self._u_eff = [hover, 0.0, 0.0, 0.0]  # after the modelled motor lag
+        self._tau = self._dm.motor_time_constant_s
         self._h_z = 0.0
         self._inv_mix = np.linalg.inv(
             mixing_matrix(self._dm.arm_length_m, self._dm.thrust_coeff_n_s2, self._dm.drag_coeff_n_m_s2)
         )
+        self._F = np.eye(N_STATES)
+        self._F_flat = self._F.reshape(-1)  # view: writing it writes F
         self._last_stamp = {"position": -math.inf, "attitude": -math.inf}
-        self._consecutive_gated = {"position": 0, "attitude": 0}
-        self._gate = {m: float(chi2.ppf(e.gate_probability, m)) for m in (3, 6)}
-        self._Qcache: tuple[float, FloatArray] = (-1.0, np.zeros((N_STATES, N_STATES)))
-        self._R_pos = np.diag([e.pos_meas_var_m2] * 3)
-        self._R_att = np.diag([e.angle_meas_var_rad2] * 3)
+        self._consecutive_gated = _kinds()
+        self._gate = float(chi2.ppf(e.gate_probability, 3))
+        self._Qcache: tuple[tuple[float, bool, bool], FloatArray] = ((-1.0, True, True), np.zeros((12, 12)))
+        self._thrust_known = True
+        self._torques_known = True
+        self._R = {
+            "position": [e.pos_meas_var_m2] * 3,
+            "velocity": [e.vel_meas_var_m2_s2] * 3,
+            "attitude": [e.angle_meas_var_rad2] * 3,
+            "rate": [e.rate_meas_var_rad2_s2] * 3,
+        }
+        self._R_arr = {k: np.array(v) for k, v in self._R.items()}
         self._use_filterpy_update = use_filterpy_update
         self.stats = EkfStats()
 
@@ -245,24 +367,66 @@ class QuadEkf:
         """State covariance (12, 12) (copy)."""
         return self._kf.P.copy()
 
+    @property
+    def measurement_variances(self) -> dict[str, list[float]]:
+        """The diagonal R of each block (copy)."""
+        return {k: list(v) for k, v in self._R.items()}
+
     def estimate(self) -> Estimate:
         """Current estimate as the controller's :class:`Estimate`."""
         x = self._kf.x[:, 0]
         return Estimate(x[0:3].copy(), x[3:6].copy(), x[6:9].copy(), x[9:12].copy())
 
     # ------------------------------------------------------------------------------------------- predict
-    def _step(self, x: FloatArray, u: FloatArray) -> tuple[FloatArray, FloatArray]:
-        return discrete_step(x, u, self._dt_step, self._dm, self._h_z, self._cfg.max_step_s)
+    def _predict_x(self, _u: object) -> None:
+        """filterpy's predict_x: nonlinear Euler step(s) of the mean; F written into the preallocated buffer."""
+        kf = self._kf
+        dt = self._dt_step
+        u = self._u
+        if self._tau > 0.0:  # mean over the step of the first-order-lagged input, then the lag's end value
+            lam = math.exp(-dt / self._tau)
+            f = self._tau / dt * (1.0 - lam)
+            ue = self._u_eff
+            u = [c + (e - c) * f for c, e in zip(self._u, ue, strict=True)]
+            self._u_eff = [c + (e - c) * lam for c, e in zip(self._u, ue, strict=True)]
+        n = max(1, math.ceil(dt / self._cfg.max_step_s - 1e-9))
+        if n > 1:
+            x_next, F = discrete_step(kf.x[:, 0], u, dt, self._dm, self._h_z, self._cfg.max_step_s)
+            kf.x = x_next[:, None]
+            kf.F = F
+            return
+        xn, vals = _discrete(kf.x[:, 0].tolist(), u, dt, self._h_z, self._dm)
+        self._F_flat[_F_FLAT] = vals
+        xn[8] = (xn[8] + math.pi) % _TWO_PI - math.pi
+        kf.x = np.array(xn).reshape(N_STATES, 1)
+        kf.F = self._F
+
+    def set_input_model(self, thrust_known: bool = True, torques_known: bool = True) -> None:
+        """Whether the commanded U1 / U2..U4 given to :meth:`predict_to` are what the vehicle applies.
+
+        An unknown part (the vehicle's own controller flies: take-off, hold, ``--controller px4``; or its own
+        attitude loop makes the torques: ``--output attitude``) is propagated as given (hover thrust / zero
+        torque) but with the [ekf] ``*_unknown_input`` noise densities instead of the model-mismatch ones, so
+        that the fused velocity / rates carry the motion and position / angles follow them (no bias injected
+        by a wrong input model).
+        """
+        self._thrust_known, self._torques_known = bool(thrust_known), bool(torques_known)
 
     def _process_noise(self, dt: float) -> FloatArray:
-        if self._Qcache[0] == dt:
+        key = (dt, self._thrust_known, self._torques_known)
+        if self._Qcache[0] == key:
             return self._Qcache[1]
+        e = self._cfg
+        qa = e.accel_noise_psd_m2_s3 if self._thrust_known else e.accel_noise_psd_unknown_input_m2_s3
+        qw = e.ang_accel_noise_psd_rad2_s3 if self._torques_known else e.ang_accel_noise_psd_unknown_input_rad2_s3
         Q = np.zeros((N_STATES, N_STATES))
-        blk = np.array([[dt**3 / 3.0, dt**2 / 2.0], [dt**2 / 2.0, dt]])
+        # piecewise-constant (per step) white acceleration: q/dt [h^2/2, h]^T [h^2/2, h] (rank 1, so a fused
+        # velocity / rate corrects position / angle by the same acceleration: the trapezoid rule)
+        blk = np.array([[dt**3 / 4.0, dt**2 / 2.0], [dt**2 / 2.0, dt]])
         for i in range(3):
-            Q[np.ix_([i, i + 3], [i, i + 3])] = self._cfg.accel_noise_psd_m2_s3 * blk
-            Q[np.ix_([i + 6, i + 9], [i + 6, i + 9])] = self._cfg.ang_accel_noise_psd_rad2_s3 * blk
-        self._Qcache = (dt, Q)
+            Q[np.ix_([i, i + 3], [i, i + 3])] = qa * blk
+            Q[np.ix_([i + 6, i + 9], [i + 6, i + 9])] = qw * blk
+        self._Qcache = (key, Q)
         return Q
 
     def predict_to(self, t_s: float, u: ArrayLike | None = None) -> bool:
@@ -272,62 +436,68 @@ class QuadEkf:
         time.
         """
         if u is not None:
-            ua = np.asarray(u, dtype=float)
-            if ua.shape == (4,) and all(map(math.isfinite, ua.tolist())):
-                self._u = ua.copy()
-                om, _ = rotor_speeds_from_wrench(ua[0], ua[1:], self._dm, self._inv_mix)
-                self._h_z = rotor_momentum_z(om, self._dm.rotor_inertia_kg_m2)
+            try:
+                ul = [float(v) for v in (u.tolist() if isinstance(u, np.ndarray) else u)]
+            except (TypeError, ValueError):
+                ul = []
+            if len(ul) == 4 and math.isfinite(ul[0] + ul[1] + ul[2] + ul[3]):
+                if ul != self._u:
+                    self._u = ul
+                    om, _ = rotor_speeds_from_wrench(ul[0], ul[1:], self._dm, self._inv_mix)
+                    self._h_z = rotor_momentum_z(om, self._dm.rotor_inertia_kg_m2)
             else:
                 self.stats.non_finite += 1
-        if not math.isfinite(t_s) or t_s < self._t:
+        if not t_s >= self._t:  # also False for nan
             return False
         dt = t_s - self._t
         if dt == 0.0:
             return True
-        x_prev, P_prev = self._kf.x, self._kf.P  # predict rebinds both, no copy needed
+        if not math.isfinite(dt):
+            return False
+        kf = self._kf
+        x_prev, P_prev = kf.x, kf.P  # predict rebinds both, no copy needed
         self._dt_step = dt
-        self._kf.Q = self._process_noise(dt)
-        self._kf.predict(self._u)
+        kf.Q = self._process_noise(dt)
+        kf.predict()
         self._t = float(t_s)
-        self._kf.x[8, 0] = wrap_pi(float(self._kf.x[8, 0]))
         self._guard(x_prev, P_prev)
         return True
 
     # -------------------------------------------------------------------------------------------- update
     def update_position(self, t_s: float, pos_ned_m: ArrayLike, vel_ned_m_s: ArrayLike | None = None) -> bool:
-        """Fuse LOCAL_POSITION_NED: position (3,) m [+ velocity (3,) m/s] stamped t_s (s).
+        """Fuse LOCAL_POSITION_NED: position (3,) m [+ velocity (3,) m/s] stamped t_s (s), sequentially.
 
-        Returns True if accepted; False if dropped (stale, duplicate, non-finite or gated; see :attr:`stats`).
+        Returns True if accepted (at least one block); False if dropped (stale, duplicate, non-finite or gated;
+        see :attr:`stats`).
         """
-        e = self._cfg
-        if vel_ned_m_s is None:
-            return self._update("position", t_s, pos_ned_m, 0, self._R_pos, None)
-        z = np.concatenate([np.ravel(pos_ned_m), np.ravel(vel_ned_m_s)]).astype(float)
-        return self._update(
-            "position", t_s, z, 0, np.diag([e.pos_meas_var_m2] * 3 + [e.vel_meas_var_m2_s2] * 3), None
-        )
+        return self._update_message("position", "velocity", t_s, pos_ned_m, vel_ned_m_s)
 
     def update_attitude(
         self, t_s: float, euler_rad: ArrayLike, rate_frd_rad_s: ArrayLike | None = None
     ) -> bool:
-        """Fuse ATTITUDE: [phi, theta, psi] (3,) rad [+ body rates (3,) rad/s] stamped t_s (s).
+        """Fuse ATTITUDE: [phi, theta, psi] (3,) rad [+ body rates (3,) rad/s] stamped t_s (s), sequentially.
 
-        Returns True if accepted; False if dropped (stale, duplicate, non-finite or gated; see :attr:`stats`).
+        Returns True if accepted (at least one block); False if dropped (stale, duplicate, non-finite or gated;
+        see :attr:`stats`).
         """
-        e = self._cfg
-        if rate_frd_rad_s is None:
-            return self._update("attitude", t_s, euler_rad, 6, self._R_att, 2)
-        z = np.concatenate([np.ravel(euler_rad), np.ravel(rate_frd_rad_s)]).astype(float)
-        R = np.diag([e.angle_meas_var_rad2] * 3 + [e.rate_meas_var_rad2_s2] * 3)
-        return self._update("attitude", t_s, z, 6, R, 2)
+        return self._update_message("attitude", "rate", t_s, euler_rad, rate_frd_rad_s)
 
-    def _update(
-        self, kind: str, t_s: float, z_in: ArrayLike, i0: int, R: FloatArray, yaw_row: int | None
+    @staticmethod
+    def _floats3(v: ArrayLike) -> list[float] | None:
+        try:
+            out = [float(a) for a in (v.tolist() if isinstance(v, np.ndarray) else v)]
+        except (TypeError, ValueError):
+            return None
+        if len(out) != 3 or not math.isfinite(out[0] + out[1] + out[2]):
+            return None
+        return out
+
+    def _update_message(
+        self, kind: str, second: str, t_s: float, z1_in: ArrayLike, z2_in: ArrayLike | None
     ) -> bool:
-        """Sequential update of the contiguous states i0 .. i0+m-1 (H is a selection matrix)."""
-        z = np.asarray(z_in, dtype=float).reshape(-1)
-        m = R.shape[0]
-        if z.shape != (m,) or not (math.isfinite(t_s) and all(map(math.isfinite, z.tolist()))):
+        z1 = self._floats3(z1_in)
+        z2 = None if z2_in is None else self._floats3(z2_in)
+        if z1 is None or (z2_in is not None and z2 is None) or not math.isfinite(t_s):
             self.stats.non_finite += 1
             return False
         if t_s < self._t:
@@ -338,55 +508,81 @@ class QuadEkf:
             return False
         self._last_stamp[kind] = t_s
         self.predict_to(t_s)
-        sl = slice(i0, i0 + m)
         kf = self._kf
-        y = z - kf.x[sl, 0]
-        if yaw_row is not None:
-            y[yaw_row] = (y[yaw_row] + math.pi) % (2.0 * math.pi) - math.pi
-        S = kf.P[sl, sl] + R
-        Si = _inv3(S) if m == 3 else np.linalg.inv(S)
-        nis = float(y @ Si @ y)
-        if not nis <= self._gate[m]:
+        x_prev, P_prev = kf.x, kf.P  # the block updates rebind both
+        ok = self._block(kind, z1)
+        if z2 is not None:
+            ok = self._block(second, z2) or ok
+        if kf.P is not P_prev:
+            kf.P = 0.5 * (kf.P + kf.P.T)
+            self._guard(x_prev, P_prev)
+        return ok
+
+    def _block(self, kind: str, z: list[float]) -> bool:
+        """One 3-vector update of states i0..i0+2 (H = selection), Joseph form. False if gated."""
+        kf = self._kf
+        i0 = BLOCKS[kind]
+        sl = slice(i0, i0 + 3)
+        x, P = kf.x, kf.P
+        hx = x[sl, 0].tolist()
+        y = [z[0] - hx[0], z[1] - hx[1], z[2] - hx[2]]
+        if kind == "attitude":
+            y[2] = (y[2] + math.pi) % _TWO_PI - math.pi
+        r = self._R[kind]
+        S = P[sl, sl].tolist()
+        S[0][0] += r[0]
+        S[1][1] += r[1]
+        S[2][2] += r[2]
+        Si = _inv3_floats(S)
+        if Si is None:
+            nis = math.inf
+        else:
+            w = [Si[i][0] * y[0] + Si[i][1] * y[1] + Si[i][2] * y[2] for i in range(3)]
+            nis = y[0] * w[0] + y[1] * w[1] + y[2] * w[2]
+        if not nis <= self._gate:
             self.stats.gated += 1
+            self.stats.gated_by[kind] += 1
             self._consecutive_gated[kind] += 1
             if self._consecutive_gated[kind] >= MAX_CONSECUTIVE_GATED:
-                logger.warning("EKF: %d consecutive %s measurements gated; re-opening covariance", m, kind)
-                kf.P[sl, sl] += self._P0[sl, sl]
+                logger.warning("EKF: %d consecutive %s measurements gated; re-opening covariance",
+                               MAX_CONSECUTIVE_GATED, kind)  # fmt: skip
+                P = P.copy()
+                P[sl, sl] += self._P0[sl, sl]
+                kf.P = P
                 self._consecutive_gated[kind] = 0
             return False
         self._consecutive_gated[kind] = 0
         self.stats.accepted[kind] += 1
         self.stats.nis_sum[kind] += nis
-        x_prev, P_prev = kf.x.copy(), kf.P.copy()
         if self._use_filterpy_update:
-            H = np.zeros((m, N_STATES))
-            H[np.arange(m), np.arange(i0, i0 + m)] = 1.0
+            H = np.zeros((3, N_STATES))
+            H[(0, 1, 2), (i0, i0 + 1, i0 + 2)] = 1.0
+            yc = np.array(y)[:, None]
             kf.update(
-                z[:, None],  # (m, 1) column: a flat z would broadcast silently
+                np.array(z)[:, None],  # (m, 1) column: a flat z would broadcast silently
                 HJacobian=lambda _x: H,
                 Hx=lambda xx: xx[sl],
-                R=R,
-                residual=lambda _z, _hx: y[:, None],
+                R=np.diag(r),
+                residual=lambda _z, _hx: yc,
             )
         else:
-            PHt = kf.P[:, sl]
-            K = PHt @ Si
-            kf.x += (K @ y)[:, None]
-            kf.P = kf.P - K @ PHt.T
-        kf.x[8, 0] = (kf.x[8, 0] + math.pi) % (2.0 * math.pi) - math.pi
-        self._guard(x_prev, P_prev)
+            PHt = P[:, sl]  # (12, 3)
+            K = PHt @ np.array(Si)  # (12, 3)
+            kf.x = x + K @ np.array(y)[:, None]
+            A = P - K @ P[sl, :]  # (I - K H) P
+            kf.P = A - A[:, sl] @ K.T + (K * self._R_arr[kind]) @ K.T  # ... (I - K H)^T + K R K^T
+        if kind == "attitude":
+            kf.x[8, 0] = (kf.x[8, 0] + math.pi) % _TWO_PI - math.pi
         return True
 
     def _guard(self, x_prev: FloatArray, P_prev: FloatArray) -> None:
-        """Keep x finite and P symmetric positive-definite; repair (and count) otherwise."""
+        """Keep x finite and P's diagonal positive; repair (and count) otherwise."""
         kf = self._kf
         P = kf.P
-        P = 0.5 * (P + P.T)
-        if not (math.isfinite(float(P.sum()) + float(kf.x.sum())) and min(P.diagonal().tolist()) > 0.0):
+        if not (math.isfinite(float(P.sum()) + float(kf.x.sum())) and float(P.diagonal().min()) > 0.0):
             self.stats.covariance_repairs += 1
             logger.warning(
                 "EKF: non-finite or non-PSD result repaired (state restored, covariance re-opened)"
             )
             kf.x = x_prev
-            P = 0.5 * (P_prev + P_prev.T) + self._P0
-        kf.P = P
+            kf.P = 0.5 * (P_prev + P_prev.T) + self._P0

@@ -20,7 +20,7 @@ from numpy.typing import ArrayLike
 
 from offboard.config import OffboardConfig
 from offboard.controller import Estimate
-from offboard.ekf import QuadEkf
+from offboard.ekf import BLOCKS, QuadEkf
 
 
 @dataclass
@@ -54,8 +54,9 @@ class Estimator(Protocol):
         """The estimate at vehicle time t_s (the EKF predicts to it)."""
         ...
 
-    def set_input(self, t_s: float, u: ArrayLike) -> None:
-        """The input [U1 N, U2, U3, U4 N m] applied from t_s on (the EKF's process model)."""
+    def set_input(self, t_s: float, u: ArrayLike, thrust_known: bool = True, torques_known: bool = True) -> None:
+        """The input [U1 N, U2, U3, U4 N m] applied from t_s on (the EKF's process model); a part the vehicle
+        makes itself (its own controller) is flagged unknown."""
         ...
 
     def stats_dict(self) -> dict:
@@ -113,7 +114,7 @@ class RawEstimator:
         assert self._pos is not None and self._att is not None
         return Estimate(self._pos[1].copy(), self._pos[2].copy(), self._att[1].copy(), self._att[2].copy())
 
-    def set_input(self, t_s: float, u: ArrayLike) -> None:
+    def set_input(self, t_s: float, u: ArrayLike, thrust_known: bool = True, torques_known: bool = True) -> None:
         return
 
     def stats_dict(self) -> dict:
@@ -125,19 +126,25 @@ class RawEstimator:
 class EkfEstimator:
     """``--estimator ekf``: :class:`offboard.ekf.QuadEkf`, initialised from the first position + attitude.
 
-    Position and angles are fused (the paper's measurements); the telemetry's velocity and rates are not
-    (set ``fuse_rates`` to add them). Until the EKF starts, samples are kept to initialise it.
+    Position and angles are always fused (the paper's measurements); the telemetry's velocity and body rates
+    too when the config says so ([ekf] fuse_velocity, fuse_rates; both default on) or ``fuse_velocity`` /
+    ``fuse_rates`` override it. Until the EKF starts, samples are kept to initialise it (position, velocity,
+    angles, rates).
     """
 
     name = "ekf"
 
-    def __init__(self, config: OffboardConfig, fuse_rates: bool = False) -> None:
+    def __init__(
+        self, config: OffboardConfig, fuse_rates: bool | None = None, fuse_velocity: bool | None = None
+    ) -> None:
         self._cfg = config
         self._ekf: QuadEkf | None = None
-        self._first_pos: tuple[float, np.ndarray] | None = None
-        self._first_att: tuple[float, np.ndarray] | None = None
-        self._fuse_rates = fuse_rates
+        self._first_pos: tuple[float, np.ndarray, np.ndarray | None] | None = None
+        self._first_att: tuple[float, np.ndarray, np.ndarray | None] | None = None
+        self._fuse_rates = config.ekf.fuse_rates if fuse_rates is None else bool(fuse_rates)
+        self._fuse_vel = config.ekf.fuse_velocity if fuse_velocity is None else bool(fuse_velocity)
         self._pre_non_finite = 0
+        self._input_known = (False, False)  # until told: the vehicle's own controller flies
 
     @property
     def ekf(self) -> QuadEkf | None:
@@ -151,24 +158,31 @@ class EkfEstimator:
         x0 = np.zeros(12)
         x0[0:3] = self._first_pos[1]
         x0[6:9] = self._first_att[1]
+        if self._fuse_vel and self._first_pos[2] is not None:
+            x0[3:6] = self._first_pos[2]
+        if self._fuse_rates and self._first_att[2] is not None:
+            x0[9:12] = self._first_att[2]
         self._ekf = QuadEkf(self._cfg, x0=x0, t0_s=t0)
+        self._ekf.set_input_model(*self._input_known)
 
     def on_position(self, t_s: float, pos_ned_m: ArrayLike, vel_ned_m_s: ArrayLike) -> bool:
         if self._ekf is None:
             if not (_finite(pos_ned_m) and math.isfinite(t_s)):
                 self._pre_non_finite += 1
                 return False
-            self._first_pos = (float(t_s), np.asarray(pos_ned_m, dtype=float).reshape(3).copy())
+            vel = _vec3(vel_ned_m_s)
+            self._first_pos = (float(t_s), np.asarray(pos_ned_m, dtype=float).reshape(3).copy(), vel)
             self._maybe_start()
             return True
-        return self._ekf.update_position(t_s, pos_ned_m, vel_ned_m_s if self._fuse_rates else None)
+        return self._ekf.update_position(t_s, pos_ned_m, vel_ned_m_s if self._fuse_vel else None)
 
     def on_attitude(self, t_s: float, euler_rad: ArrayLike, rate_frd_rad_s: ArrayLike) -> bool:
         if self._ekf is None:
             if not (_finite(euler_rad) and math.isfinite(t_s)):
                 self._pre_non_finite += 1
                 return False
-            self._first_att = (float(t_s), np.asarray(euler_rad, dtype=float).reshape(3).copy())
+            rates = _vec3(rate_frd_rad_s)
+            self._first_att = (float(t_s), np.asarray(euler_rad, dtype=float).reshape(3).copy(), rates)
             self._maybe_start()
             return True
         return self._ekf.update_attitude(t_s, euler_rad, rate_frd_rad_s if self._fuse_rates else None)
@@ -181,8 +195,11 @@ class EkfEstimator:
         self._ekf.predict_to(t_s)
         return self._ekf.estimate()
 
-    def set_input(self, t_s: float, u: ArrayLike) -> None:
+    def set_input(self, t_s: float, u: ArrayLike, thrust_known: bool = True, torques_known: bool = True) -> None:
+        self._input_known = (bool(thrust_known), bool(torques_known))
         if self._ekf is not None:
+            self._ekf.predict_to(t_s)  # the old input up to now
+            self._ekf.set_input_model(*self._input_known)
             self._ekf.predict_to(t_s, u)
 
     def stats_dict(self) -> dict:
@@ -196,9 +213,17 @@ class EkfEstimator:
             "duplicate": s.duplicate,
             "non_finite": s.non_finite + self._pre_non_finite,
             "gated": s.gated,
+            "gated_by": dict(s.gated_by),
             "covariance_repairs": s.covariance_repairs,
-            "nis_mean": {k: _nan_to_none(s.nis_mean(k)) for k in ("position", "attitude")},
+            "fused": {"position": True, "velocity": self._fuse_vel, "attitude": True, "rate": self._fuse_rates},
+            "measurement_var": self._ekf.measurement_variances,
+            "nis_mean": {k: _nan_to_none(s.nis_mean(k)) for k in BLOCKS},
         }
+
+
+def _vec3(v: ArrayLike) -> np.ndarray | None:
+    """A finite (3,) copy of v, or None."""
+    return np.asarray(v, dtype=float).reshape(3).copy() if _finite(v) and np.size(v) == 3 else None
 
 
 def _nan_to_none(x: float) -> float | None:

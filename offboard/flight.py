@@ -78,7 +78,8 @@ class RunOptions:
     rate_hz: float = 250.0
     timeout_s: float = 10.0
     lockstep: str = "auto"  # auto: follow SIM_LOCKSTEP; off: never register
-    ekf_noise: str = "vehicle"  # vehicle: EKF R from SIM_POS_NOISE / SIM_ATT_NOISE; config: from the TOML
+    ekf_noise: str = "vehicle"  # vehicle: EKF R from SIM_POS/VEL/ATT/GYR_NOISE; config: from the TOML
+    ekf_fuse: str = "config"  # config: [ekf] fuse_velocity / fuse_rates; paper: position + angles; all: + vel, rates
     inbound_filter: Callable[[bytes], bytes] | None = None  # test hook at the codec boundary; None in the CLI
     progress: Callable[..., None] | None = None  # progress(t_s, session, timing, codec) each tick (dashboards)
 
@@ -98,7 +99,7 @@ class RunOutcome:
     wall_s: float = 0.0
     sim_s: float = 0.0
     stream_acks: dict[str, int] = field(default_factory=dict)
-    ekf_meas_var: tuple[float, float] | None = None  # (position m^2, angle rad^2) the EKF assumed
+    ekf_meas_var: dict[str, float] | None = None  # the EKF's R diagonal and what it fused
 
     @property
     def realtime_factor(self) -> float | None:
@@ -130,7 +131,7 @@ class OffboardRuntime:
         self._last_tick_sim: float | None = None
         self._lost = False
         self.stream_acks: dict[str, int] = {}
-        self.ekf_meas_var: tuple[float, float] | None = None
+        self.ekf_meas_var: dict[str, float] | None = None
 
     # ------------------------------------------------------------------ receive path
     def _on_datagram(self, messages: list[mavlink.MAVLink_message], addr: Addr, t_wall: float) -> None:
@@ -283,13 +284,23 @@ class OffboardRuntime:
 
     def estimator_config(self) -> OffboardConfig:
         """The EKF's config: measurement variances from the vehicle's SIM_* noise params (``ekf_noise`` =
-        'vehicle', the sensor datasheet of the simulation; floored at EKF_VAR_FLOOR) or the TOML's."""
+        'vehicle', the sensor datasheet of the simulation: SIM_POS_NOISE, SIM_VEL_NOISE, SIM_ATT_NOISE,
+        SIM_GYR_NOISE, each floored at EKF_VAR_FLOOR; a param the vehicle did not report keeps the TOML's value)
+        or the TOML's (``ekf_noise`` = 'config'); ``ekf_fuse`` 'paper' / 'all' overrides [ekf] fuse_velocity
+        and fuse_rates."""
         cfg = self.opt.config
-        pos, att = self.params.get("SIM_POS_NOISE"), self.params.get("SIM_ATT_NOISE")
-        if self.opt.ekf_noise != "vehicle" or pos is None or att is None:
-            return cfg
-        ekf = dataclasses.replace(cfg.ekf, pos_meas_var_m2=max(pos, EKF_VAR_FLOOR),
-                                  angle_meas_var_rad2=max(att, EKF_VAR_FLOOR))  # fmt: skip
+        ekf = cfg.ekf
+        if self.opt.ekf_noise == "vehicle":
+            changes = {}
+            for param, name in (("SIM_POS_NOISE", "pos_meas_var_m2"), ("SIM_VEL_NOISE", "vel_meas_var_m2_s2"),
+                                ("SIM_ATT_NOISE", "angle_meas_var_rad2"), ("SIM_GYR_NOISE", "rate_meas_var_rad2_s2")):
+                value = self.params.get(param)
+                if value is not None and value == value:
+                    changes[name] = max(float(value), EKF_VAR_FLOOR)
+            ekf = dataclasses.replace(ekf, **changes)
+        if self.opt.ekf_fuse in ("paper", "all"):
+            full = self.opt.ekf_fuse == "all"
+            ekf = dataclasses.replace(ekf, fuse_velocity=full, fuse_rates=full)
         return dataclasses.replace(cfg, ekf=ekf)
 
     # ------------------------------------------------------------------ main
@@ -340,7 +351,10 @@ class OffboardRuntime:
                 tuple(self.params.get(n, 1.0) for n in PARAM_NAMES_REQUIRED_ACTUATORS[1:]),  # type: ignore[arg-type]
             )
             est_cfg = self.estimator_config()
-            self.ekf_meas_var = (est_cfg.ekf.pos_meas_var_m2, est_cfg.ekf.angle_meas_var_rad2)
+            e = est_cfg.ekf
+            self.ekf_meas_var = {"position_m2": e.pos_meas_var_m2, "velocity_m2_s2": e.vel_meas_var_m2_s2,
+                                 "angle_rad2": e.angle_meas_var_rad2, "rate_rad2_s2": e.rate_meas_var_rad2_s2,
+                                 "fuse_velocity": e.fuse_velocity, "fuse_rates": e.fuse_rates}  # fmt: skip
             estimator = make_estimator(opt.estimator, est_cfg)
             self.session = FlightSession(self.codec.mav, self.vehicle_sysid or 0, opt.config, opt.trajectory,
                                          estimator, scale, opt.session)  # fmt: skip

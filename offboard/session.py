@@ -441,7 +441,7 @@ class FlightSession:
             r = ref_traj.sample(t_s)
             msg = msgs.position_target(self.mav, self.target, t_s, r.pos_ned_m, r.vel_ned_m_s, r.acc_ned_m_s2,
                                     r.yaw_rad)  # fmt: skip
-            self.estimator.set_input(t_s, self._u_hover)
+            self.estimator.set_input(t_s, self._u_hover, thrust_known=False, torques_known=False)
             if tracking:
                 self.control.add(math.nan, np.full(3, math.nan), False, False, False, False)
         else:
@@ -456,7 +456,7 @@ class FlightSession:
                 clamped = thrust != cmd.thrust_n / self.scale.thrust_max_n
                 msg = msgs.attitude_target(self.mav, self.target, t_s, cmd.attitude_d_wxyz, thrust,
                                         cmd.rate_d_frd_rad_s if s.attitude_rates else None)  # fmt: skip
-            self.estimator.set_input(t_s, self._ekf_input(cmd))
+            self.estimator.set_input(t_s, self._ekf_input(cmd), *self._input_known())
             self._last_cmd = cmd
             if tracking:
                 self.control.add(cmd.thrust_n, cmd.torque_frd_n_m, cmd.saturated, clamped, cmd.tilt_clamped,
@@ -479,6 +479,12 @@ class FlightSession:
         if self.settings.output == "actuators":
             return cmd.u
         return np.array([cmd.thrust_n, 0.0, 0.0, 0.0])
+
+    def _input_known(self) -> tuple[bool, bool]:
+        """(thrust known, torques known) of :meth:`_ekf_input`: both before OFFBOARD are the vehicle's."""
+        if not self.offboard_active:
+            return False, False
+        return True, self.settings.output == "actuators"
 
     def reference_attitude(self, acc_ned_m_s2: np.ndarray, yaw_rad: float) -> tuple[float, float, float]:
         """Attitude the reference implies (exact inversion of its acceleration, PAPER.md), rad."""
