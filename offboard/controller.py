@@ -16,7 +16,7 @@ from numpy.typing import NDArray
 
 from offboard.config import OffboardConfig, load_config
 from offboard.frames import euler_to_quat
-from offboard.lqt import AttitudeLqt, mixing_matrix, rotor_momentum_z, rotor_speeds_from_wrench
+from offboard.lqt import AttitudeLqt, desaturate_wrench, mixing_matrix, rotor_momentum_z
 from offboard.nlqt import NlqtTranslation
 from offboard.trajectories import Trajectory
 
@@ -154,14 +154,10 @@ class NlqtController:
             out.euler_acc_d_rad_s2,
             self._h_z,
         )
-        om, saturated = rotor_speeds_from_wrench(
+        # saturation: keep U1 (the altitude loop's), shrink the torques (roll/pitch first, then yaw)
+        thrust, torque, om, saturated = desaturate_wrench(
             out.thrust_n, torque, self.config.design_model, self._inv_mix
         )
-        if saturated:
-            wrench = self._mix @ (om * om)
-            thrust, torque = float(wrench[0]), wrench[1:]
-        else:
-            thrust = out.thrust_n
         self._h_z = rotor_momentum_z(om, self.config.design_model.rotor_inertia_kg_m2)
         return Command(
             t_s=t_s,

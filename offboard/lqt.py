@@ -71,6 +71,54 @@ def rotor_speeds_from_wrench(
     return np.array([math.sqrt(min(max(v, lo), hi)) if v == v else lo for v in w2]), saturated
 
 
+def _max_scale(base: list[float], d: list[float], lo: float, hi: float) -> float:
+    """Largest s in [0, 1] with lo <= base_i + s d_i <= hi for every i (base already inside)."""
+    s = 1.0
+    for b, di in zip(base, d, strict=True):
+        if di > 0.0 and b + di > hi:
+            s = min(s, (hi - b) / di)
+        elif di < 0.0 and b + di < lo:
+            s = min(s, (lo - b) / di)
+    return max(0.0, s)
+
+
+def desaturate_wrench(
+    thrust_n: float, torque_frd_n_m: FloatArray, dm: DesignModel, inv_mix: FloatArray
+) -> tuple[float, FloatArray, FloatArray, bool]:
+    """Wrench the rotors can make, keeping the collective thrust: (U1 N, [U2, U3, U4] N m, Om (4,) rad/s,
+    saturated).
+
+    Clamping each Om_i^2 on its own (:func:`rotor_speeds_from_wrench`) changes U1: a negative Om_i^2 clamped
+    up to Om_min^2 adds thrust, so torque saturation on noisy attitudes makes the vehicle climb. Here, as in
+    PX4's desaturation but without its thrust changes: U1 is only clamped to [4 b Om_min^2, 4 b Om_max^2];
+    then roll/pitch torque is scaled down (one factor, the direction kept) until every rotor fits, and
+    then the yaw torque with the room left (yaw has the lowest priority).
+    """
+    lo, hi = dm.rotor_speed_min_rad_s**2, dm.rotor_speed_max_rad_s**2
+    t1, t2, t3 = (float(v) for v in torque_frd_n_m)
+    T = float(thrust_n)
+    if not math.isfinite(T + t1 + t2 + t3):
+        om = np.full(4, math.sqrt(lo))
+        return 4.0 * dm.thrust_coeff_n_s2 * lo, np.zeros(3), om, True
+    M = inv_mix.tolist()
+    base = [M[i][0] * T for i in range(4)]  # equal share of U1 per rotor
+    saturated = False
+    b0 = base[0]
+    if b0 < lo or b0 > hi:  # thrust outside what four rotors can make: clamp it (only then)
+        b0 = min(max(b0, lo), hi)
+        T = b0 / M[0][0]
+        base = [M[i][0] * T for i in range(4)]
+        saturated = True
+    d_rp = [M[i][1] * t1 + M[i][2] * t2 for i in range(4)]
+    s_rp = _max_scale(base, d_rp, lo, hi)
+    base = [b + s_rp * d for b, d in zip(base, d_rp, strict=True)]
+    d_y = [M[i][3] * t3 for i in range(4)]
+    s_y = _max_scale(base, d_y, lo, hi)
+    w2 = [min(max(b + s_y * d, lo), hi) for b, d in zip(base, d_y, strict=True)]
+    saturated = saturated or s_rp < 1.0 or s_y < 1.0
+    return T, np.array([s_rp * t1, s_rp * t2, s_y * t3]), np.sqrt(np.array(w2)), saturated
+
+
 def rotor_momentum_z(rotor_speed_rad_s: FloatArray, rotor_inertia_kg_m2: float) -> float:
     """h_z = Jr sum_i s_i Om_i (kg m^2/s, FRD z) from the spin table."""
     return rotor_inertia_kg_m2 * float(np.dot(SPIN_DIRECTION, rotor_speed_rad_s))
@@ -179,6 +227,7 @@ __all__ = [
     "SPIN_DIRECTION",
     "AttitudeLqt",
     "body_angular_acceleration",
+    "desaturate_wrench",
     "mixing_matrix",
     "rotor_momentum_z",
     "rotor_speeds_from_wrench",
