@@ -22,13 +22,12 @@ import asyncio
 import contextlib
 import csv
 import logging
-import math
 import struct
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from sitl.clock import RealTimeClock
+from sitl.clock import LockstepClock, RealTimeClock
 from sitl.mav.server import Addr, MavServer
 from sitl.vehicle import Vehicle
 
@@ -157,9 +156,8 @@ class VehicleRunner:
         # Lockstep peer state.
         self.peer_addr: Addr | None = None
         self.tick_s = 0.004
-        self._reply_fut: asyncio.Future[bool] | None = None
         self._awaited_ns: int | None = None
-        self._last_reply_wall = -math.inf
+        self.clock: RealTimeClock | LockstepClock | None = None
         self.lockstep_ticks = 0
         self.wall_start = time.monotonic()
 
@@ -231,22 +229,15 @@ class VehicleRunner:
             self._truth.close()
 
     # ------------------------------------------------------------------ lockstep
-    @property
-    def peer_active(self) -> bool:
-        """A lockstep peer is registered and replied recently."""
-        return self.peer_addr is not None and time.monotonic() - self._last_reply_wall < LOCKSTEP_TIMEOUT_S
-
     def _on_lockstep_msg(self, link: str, addr: Addr, msg: object) -> None:
         if not self.lockstep or link != "offboard":
             return
         is_reply = (msg.get_type() == "TIMESYNC" and addr == self.peer_addr  # type: ignore[attr-defined]
                     and msg.tc1 != 0 and self._awaited_ns is not None  # type: ignore[attr-defined]
                     and msg.ts1 == self._awaited_ns)  # type: ignore[attr-defined]
-        if is_reply:
-            self._last_reply_wall = time.monotonic()
-            fut = self._reply_fut
-            if fut is not None and not fut.done():
-                fut.set_result(True)
+        if is_reply and isinstance(self.clock, LockstepClock):
+            self._awaited_ns = None
+            self.clock.grant(msg.ts1 * 1e-9 + self.tick_s)  # type: ignore[attr-defined]
 
     def register_peer(self, addr: Addr, interval_us: float) -> bool:
         """A SET_MESSAGE_INTERVAL(TIMESYNC) arrived: make ``addr`` the lockstep peer."""
@@ -254,7 +245,6 @@ class VehicleRunner:
             return False
         self.peer_addr = addr
         self.tick_s = round(interval_us) * 1e-6
-        self._last_reply_wall = time.monotonic()
         log.info("lockstep peer %s:%d registered, tick %.1f ms", addr[0], addr[1], self.tick_s * 1e3)
         return True
 
@@ -275,67 +265,61 @@ class VehicleRunner:
         """Run until :meth:`stop` (or ``duration_s`` of simulated time)."""
         await self._open()
         self.wall_start = time.monotonic()
+        hb = asyncio.create_task(self._wall_heartbeat())
         try:
             await self._loop(duration_s)
         finally:
+            self._stop.set()
+            hb.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await hb
             self.close()
 
     async def _loop(self, duration_s: float | None) -> None:
         v = self.vehicle
-        clock = RealTimeClock(self.speedup)
+        self.clock = clock = (LockstepClock(LOCKSTEP_TIMEOUT_S, LOCKSTEP_WAIT_S) if self.lockstep
+                              else RealTimeClock(self.speedup))
         self.server.tick()  # t = 0 telemetry
         self.flush()
-        hold_until = time.monotonic() + LOCKSTEP_WAIT_S if self.lockstep else 0.0
-        last_hb_wall = time.monotonic()
-        in_realtime = True
+        was_fallback = False
         while not self._stop.is_set():
             if duration_s is not None and v.t_s >= duration_s - 1e-9:
                 break
-            if self.lockstep and self.peer_active:
-                in_realtime = False
-                await self._lockstep_tick()
-                continue
-            if self.lockstep and self.peer_addr is None and time.monotonic() < hold_until and v.t_s == 0.0:
-                # Hold at t = 0 for a lockstep peer; keep the heartbeat going in wall time.
-                if time.monotonic() - last_hb_wall >= 1.0:
-                    last_hb_wall = time.monotonic()
-                    from sitl.mav.telemetry import heartbeat
-
-                    self.server.send_all_links(lambda c: heartbeat(v, c))
-                    self.flush()
-                await self._sleep_or_stop(0.02)
-                continue
-            if not in_realtime:
-                in_realtime = True
-                clock.reanchor(v.t_s)
-                log.warning("lockstep peer silent for %.1f s: running in real time", LOCKSTEP_TIMEOUT_S)
-            target = v.t_s + BATCH_S
+            if self.lockstep and self.peer_addr is not None:
+                # One tick: ask the peer (TIMESYNC request stamped with now), advance once it replies.
+                target = v.t_s + self.tick_s
+                self._awaited_ns = int(round(v.t_s * 1e9))
+                link = self.server.links["offboard"]
+                self.server.send(link, link.codec.timesync_encode(0, self._awaited_ns), self.peer_addr)
+                self.flush()
+            else:
+                target = v.t_s + BATCH_S
             await clock.wait_until(target)
-            self._advance_to(target)
+            if self.lockstep and clock.in_fallback != was_fallback:  # type: ignore[union-attr]
+                was_fallback = clock.in_fallback  # type: ignore[union-attr]
+                if was_fallback:
+                    log.warning("no lockstep peer for %.1f s: running in real time", LOCKSTEP_TIMEOUT_S)
+                else:
+                    log.info("lockstep peer back: simulated time follows it again")
+            if self.lockstep and not clock.in_fallback:  # type: ignore[union-attr]
+                self.lockstep_ticks += 1
+                # The next tick's telemetry and its TIMESYNC request leave in the same datagram(s).
+                self._advance_to(target, flush=False)
+            else:
+                self._advance_to(target)
+
+    async def _wall_heartbeat(self) -> None:
+        """A HEARTBEAT at least every wall second, whatever simulated time does (MAVSDK drops a link after
+        3 s without one), e.g. while a lockstep vehicle holds for its peer."""
+        from sitl.mav.telemetry import heartbeat
+
+        v = self.vehicle
+        while not self._stop.is_set():
+            await self._sleep_or_stop(0.5)
+            if time.monotonic() - self.server.last_heartbeat_wall >= 1.0:
+                self.server.send_all_links(lambda c: heartbeat(v, c))
+                self.flush()
 
     async def _sleep_or_stop(self, s: float) -> None:
         with contextlib.suppress(TimeoutError):
             await asyncio.wait_for(self._stop.wait(), s)
-
-    async def _lockstep_tick(self) -> None:
-        v = self.vehicle
-        peer = self.peer_addr
-        assert peer is not None
-        stamp_ns = int(round(v.t_s * 1e9))
-        self._awaited_ns = stamp_ns
-        loop = asyncio.get_running_loop()
-        fut: asyncio.Future[bool] = loop.create_future()
-        self._reply_fut = fut
-        timer = loop.call_later(LOCKSTEP_TIMEOUT_S, lambda: fut.done() or fut.set_result(False))
-        link = self.server.links["offboard"]
-        self.server.send(link, link.codec.timesync_encode(0, stamp_ns), peer)
-        self.flush()
-        ok = await fut
-        timer.cancel()
-        self._reply_fut = None
-        if not ok:
-            return  # peer_active turns False; the loop falls back to real time
-        self._awaited_ns = None
-        self.lockstep_ticks += 1
-        # The next tick's telemetry and its TIMESYNC request leave in the same datagram(s).
-        self._advance_to(v.t_s + self.tick_s, flush=False)

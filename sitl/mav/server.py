@@ -152,7 +152,7 @@ class MavServer:
             "SET_ACTUATOR_CONTROL_TARGET": self._on_set_actuator_control_target,
             "FILE_TRANSFER_PROTOCOL": self._on_ftp,
         }
-        self._last_heartbeat_wall = -1e9
+        self.last_heartbeat_wall = -1e9
         self._ticks = 0
 
     # ------------------------------------------------------------------ I/O boundary
@@ -204,7 +204,7 @@ class MavServer:
         data = msg.pack(codec)
         codec.seq = (codec.seq + 1) % 256  # pymavlink advances the sequence in send(), not in pack()
         if msg.get_msgId() == 0:
-            self._last_heartbeat_wall = self.wall()
+            self.last_heartbeat_wall = self.wall()
         link.stats.messages_out += 1
         link.stats.bytes_out += len(data)
         if self.tap is not None:
@@ -249,11 +249,6 @@ class MavServer:
 
     def _housekeeping(self) -> None:
         now_wall = self.wall()
-        if now_wall - self._last_heartbeat_wall >= 1.0:
-            # MAVSDK drops a link after 3 s without HEARTBEAT in wall time, whatever the simulation
-            # speed: make sure one goes out at least every wall second.
-            v = self.vehicle
-            self.send_all_links(lambda c: BUILDERS[ids.HEARTBEAT](v, c))
         for link in self.links.values():
             for addr in [a for a, p in link.peers.items() if now_wall - p.last_heard_wall_s > PEER_TIMEOUT_S]:
                 log.info("%s link: peer %s:%d timed out", link.name, *addr)

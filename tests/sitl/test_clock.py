@@ -50,3 +50,22 @@ def test_lockstep_waits_for_grants_and_falls_back_to_real_time():
         assert not clock.peer_active
 
     asyncio.run(main())
+
+
+def test_lockstep_holds_at_start_for_a_first_grant_then_falls_back():
+    async def main():
+        loop = asyncio.get_running_loop()
+        clock = LockstepClock(fallback_after_s=0.2, initial_wait_s=0.3)
+        t0 = loop.time()
+        await asyncio.wait_for(clock.wait_until(0.004), 2.0)  # nobody grants: holds 0.3 s, then real time
+        assert loop.time() - t0 >= 0.3
+        assert clock.in_fallback
+        clock.grant(0.008)  # a peer turns up: it drives the clock again
+        await asyncio.wait_for(clock.wait_until(0.008), 0.1)
+        task = asyncio.create_task(clock.wait_until(0.012))
+        await asyncio.sleep(0.05)
+        assert not task.done() and not clock.in_fallback
+        clock.grant(0.012)
+        await asyncio.wait_for(task, 0.1)
+
+    asyncio.run(main())
