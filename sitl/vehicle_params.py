@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from sitl.airframe import Airframe
+from sitl.airframe import AIRFRAME_DIR, Airframe
 from sitl.control.params import CONTROL_PARAMS
 from sitl.control.rate import ActuatorScale
 from sitl.params import ParamSpec, ParamTable
@@ -47,6 +47,8 @@ VEHICLE_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("SIM_IMU_RATE", 250.0, 1.0, 1000.0, "Hz", "REAL32", "IMU sample rate"),
     ParamSpec("SIM_SEED", 0, 0, 2147483647, "", "INT32", "Noise seed (set by --seed)", read_only=True),
     ParamSpec("SIM_LOCKSTEP", 0, 0, 1, "", "INT32", "Lockstep enabled (set by --lockstep)", read_only=True),
+    ParamSpec("SIM_AIRFRAME", 0, -1, 1, "", "INT32",
+              "Airframe simulated: 0 paper, 1 realistic, -1 a custom file (--airframe)", read_only=True),
     ParamSpec("SIM_THRUST_MAX", 0.0, 0.0, 1e6, "N", "REAL32",
               "Thrust at actuator control 1.0 (4 b Om_max^2)", read_only=True),
     ParamSpec("SIM_TRQ_R_MAX", 0.0, 0.0, 1e6, "N m", "REAL32", "Roll torque at control 1.0 (l b Om_max^2)",
@@ -71,6 +73,8 @@ def make_param_table(airframe: Airframe, sysid: int = 1, seed: int = 0, lockstep
     table.force("MAV_SYS_ID", sysid)
     table.force("SIM_SEED", seed)
     table.force("SIM_LOCKSTEP", int(lockstep))
+    table.force("SIM_AIRFRAME", {"paper": 0, "realistic": 1}.get(airframe.name, -1)
+                if airframe.source.startswith(str(AIRFRAME_DIR)) or airframe.source == "<builtin>" else -1)
     if "MPC_THR_HOVER" in table.specs:
         from sitl.control.cascade import hover_thrust_norm
 
