@@ -18,6 +18,7 @@ import numpy as np
 from offboard import messages as msgs
 from offboard.config import load_config
 from offboard.controller import NlqtController
+from offboard.ekf import discrete_step
 from offboard.estimation import EkfEstimator
 from offboard.link import MavCodec
 from offboard.plan import FlightPlan
@@ -35,20 +36,26 @@ def run(cycles: int = 5000, fuse_rates: bool = True, seed: int = 0) -> dict[str,
     scale = msgs.ActuatorScale(4 * cfg.design_model.thrust_coeff_n_s2 * 1200.0**2, (0.65, 0.65, 0.4))
     rng = np.random.default_rng(seed)
     sp, sa = math.sqrt(0.009), math.sqrt(0.009)
+    sv = sg = 1e-3
     dt = 0.004
     stage = {"ekf": [], "control": [], "encode": [], "total": []}
-    noise = rng.standard_normal((cycles + 1, 6)).tolist()
+    noise = rng.standard_normal((cycles + 1, 12)).tolist()
     warm = 200
+    # plant: the design model itself (closed loop, so the filter and controller see a flying vehicle)
+    x = np.zeros(12)
+    x[0:3] = traj.sample(0.0).pos_ned_m
+    u = np.array([cfg.design_model.mass_kg * cfg.design_model.gravity_m_s2, 0.0, 0.0, 0.0])
     for k in range(cycles + warm):
         t = k * dt
-        r = plan.sample(t)
         n = noise[k % cycles]
-        pos = [float(r.pos_ned_m[i]) + sp * n[i] for i in range(3)]
-        vel = [float(v) for v in r.vel_ned_m_s]
-        eul = [sa * n[3], sa * n[4], sa * n[5]]
+        xs = x.tolist()
+        pos = [xs[i] + sp * n[i] for i in range(3)]
+        vel = [xs[3 + i] + sv * n[3 + i] for i in range(3)]
+        eul = [xs[6 + i] + sa * n[6 + i] for i in range(3)]
+        rates = [xs[9 + i] + sg * n[9 + i] for i in range(3)]
         c0 = time.perf_counter()
         est.on_position(t, pos, vel)
-        est.on_attitude(t, eul, (0.0, 0.0, 0.0))
+        est.on_attitude(t, eul, rates)
         e = est.estimate(t)
         c1 = time.perf_counter()
         cmd = ctl.update(t, e, plan)
@@ -57,6 +64,8 @@ def run(cycles: int = 5000, fuse_rates: bool = True, seed: int = 0) -> dict[str,
         controls, _ = scale.normalise(cmd.thrust_n, cmd.torque_frd_n_m)
         codec.encode(msgs.actuator_target(codec.mav, 1, t, controls))
         c3 = time.perf_counter()
+        u = cmd.u
+        x, _ = discrete_step(x, u, dt, cfg.design_model)
         if k >= warm:
             stage["ekf"].append(c1 - c0)
             stage["control"].append(c2 - c1)
@@ -64,6 +73,10 @@ def run(cycles: int = 5000, fuse_rates: bool = True, seed: int = 0) -> dict[str,
             stage["total"].append(c3 - c0)
     tot = np.asarray(stage["total"]) * 1e6
     out = {"median_us": float(np.median(tot)), "p99_us": float(np.percentile(tot, 99))}
+    s = est.ekf.stats if est.ekf is not None else None
+    if s is not None:
+        out["gated"] = float(s.gated)
+        out["repairs"] = float(s.covariance_repairs)
     for k in ("ekf", "control", "encode"):
         out[f"{k}_median_us"] = float(np.median(stage[k]) * 1e6)
     return out

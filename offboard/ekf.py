@@ -46,7 +46,7 @@ from scipy.stats import chi2
 
 from offboard.config import DesignModel, OffboardConfig
 from offboard.controller import Estimate
-from offboard.lqt import mixing_matrix, rotor_momentum_z, rotor_speeds_from_wrench
+from offboard.lqt import SPIN_DIRECTION, mixing_matrix
 
 FloatArray = NDArray[np.float64]
 logger = logging.getLogger(__name__)
@@ -333,6 +333,7 @@ class QuadEkf:
         self._inv_mix = np.linalg.inv(
             mixing_matrix(self._dm.arm_length_m, self._dm.thrust_coeff_n_s2, self._dm.drag_coeff_n_m_s2)
         )
+        self._inv_mix_rows = self._inv_mix.tolist()
         self._F = np.eye(N_STATES)
         self._F_flat = self._F.reshape(-1)  # view: writing it writes F
         self._last_stamp = {"position": -math.inf, "attitude": -math.inf}
@@ -348,6 +349,9 @@ class QuadEkf:
             "rate": [e.rate_meas_var_rad2_s2] * 3,
         }
         self._R_arr = {k: np.array(v) for k, v in self._R.items()}
+        self._R6 = {"position": np.array(self._R["position"] + self._R["velocity"]),
+                    "attitude": np.array(self._R["attitude"] + self._R["rate"])}  # fmt: skip
+        self._R6_diag = {k: np.diag(v) for k, v in self._R6.items()}
         self._use_filterpy_update = use_filterpy_update
         self.stats = EkfStats()
 
@@ -413,23 +417,31 @@ class QuadEkf:
         self._thrust_known, self._torques_known = bool(thrust_known), bool(torques_known)
 
     def _process_noise(self, dt: float) -> FloatArray:
-        key = (dt, self._thrust_known, self._torques_known)
+        key = (round(dt, 9), self._thrust_known, self._torques_known)  # stamps jitter in the last bits
         if self._Qcache[0] == key:
             return self._Qcache[1]
         e = self._cfg
         qa = e.accel_noise_psd_m2_s3 if self._thrust_known else e.accel_noise_psd_unknown_input_m2_s3
         qw = e.ang_accel_noise_psd_rad2_s3 if self._torques_known else e.ang_accel_noise_psd_unknown_input_rad2_s3
-        Q = np.zeros((N_STATES, N_STATES))
         # piecewise-constant (per step) white acceleration: q/dt [h^2/2, h]^T [h^2/2, h] (rank 1, so a fused
         # velocity / rate corrects position / angle by the same acceleration: the trapezoid rule)
-        blk = np.array([[dt**3 / 4.0, dt**2 / 2.0], [dt**2 / 2.0, dt]])
-        for i in range(3):
-            Q[np.ix_([i, i + 3], [i, i + 3])] = qa * blk
-            Q[np.ix_([i + 6, i + 9], [i + 6, i + 9])] = qw * blk
+        b11, b12, b22 = dt**3 / 4.0, dt**2 / 2.0, dt
+        Q = np.zeros((N_STATES, N_STATES))
+        for i, qq in ((0, qa), (1, qa), (2, qa), (6, qw), (7, qw), (8, qw)):
+            Q[i, i], Q[i, i + 3], Q[i + 3, i], Q[i + 3, i + 3] = qq * b11, qq * b12, qq * b12, qq * b22
         self._Qcache = (key, Q)
         return Q
 
-    def predict_to(self, t_s: float, u: ArrayLike | None = None) -> bool:
+    def _rotor_momentum(self, u: list[float]) -> float:
+        """h_z of the rotor speeds the input needs (inverse mixing, clamped), plain floats."""
+        lo, hi = self._dm.rotor_speed_min_rad_s**2, self._dm.rotor_speed_max_rad_s**2
+        h = 0.0
+        for row, s_i in zip(self._inv_mix_rows, SPIN_DIRECTION, strict=True):
+            w2 = row[0] * u[0] + row[1] * u[1] + row[2] * u[2] + row[3] * u[3]
+            h += s_i * math.sqrt(min(max(w2, lo), hi))
+        return self._dm.rotor_inertia_kg_m2 * h
+
+    def predict_to(self, t_s: float, u: ArrayLike | None = None, _guard: bool = True) -> bool:
         """Propagate to time t_s (s) with the commanded input u = [U1 N, U2, U3, U4 N m] (held from now on).
 
         A non-finite u is ignored (the previous u is kept). Returns False if t_s is older than the filter
@@ -443,8 +455,7 @@ class QuadEkf:
             if len(ul) == 4 and math.isfinite(ul[0] + ul[1] + ul[2] + ul[3]):
                 if ul != self._u:
                     self._u = ul
-                    om, _ = rotor_speeds_from_wrench(ul[0], ul[1:], self._dm, self._inv_mix)
-                    self._h_z = rotor_momentum_z(om, self._dm.rotor_inertia_kg_m2)
+                    self._h_z = self._rotor_momentum(ul) if self._dm.rotor_inertia_kg_m2 != 0.0 else 0.0
             else:
                 self.stats.non_finite += 1
         if not t_s >= self._t:  # also False for nan
@@ -460,7 +471,8 @@ class QuadEkf:
         kf.Q = self._process_noise(dt)
         kf.predict()
         self._t = float(t_s)
-        self._guard(x_prev, P_prev)
+        if _guard:
+            self._guard(x_prev, P_prev)
         return True
 
     # -------------------------------------------------------------------------------------------- update
@@ -507,16 +519,67 @@ class QuadEkf:
             self.stats.duplicate += 1
             return False
         self._last_stamp[kind] = t_s
-        self.predict_to(t_s)
         kf = self._kf
-        x_prev, P_prev = kf.x, kf.P  # the block updates rebind both
-        ok = self._block(kind, z1)
-        if z2 is not None:
-            ok = self._block(second, z2) or ok
+        x_prev, P_prev = kf.x, kf.P  # predict and the block updates rebind both: no copies
+        self.predict_to(t_s, _guard=False)
+        if z2 is None or self._use_filterpy_update or not self._block6(kind, z1, z2):
+            ok = self._block(kind, z1)
+            if z2 is not None:
+                ok = self._block(second, z2) or ok
+        else:
+            ok = True
         if kf.P is not P_prev:
-            kf.P = 0.5 * (kf.P + kf.P.T)
+            P = kf.P
+            kf.P = 0.5 * (P + P.T)
             self._guard(x_prev, P_prev)
         return ok
+
+    def _block6(self, kind: str, z1: list[float], z2: list[float]) -> bool:
+        """Both 3-vectors of one message in one Joseph update (the same result as the two sequential
+        3-vector updates: R is block diagonal). The sequential NIS of each part is recovered (first part from
+        its own 3x3 S, second = 6-dof NIS - first). Returns False, changing nothing, when the 6x6 S is not
+        positive definite or either part would be gated: the caller then runs the sequential 3-vector path."""
+        kf = self._kf
+        i0 = BLOCKS[kind]
+        second = "velocity" if kind == "position" else "rate"
+        sl = slice(i0, i0 + 6)
+        x, P = kf.x, kf.P
+        hx = x[sl, 0].tolist()
+        y = [z1[0] - hx[0], z1[1] - hx[1], z1[2] - hx[2], z2[0] - hx[3], z2[1] - hx[4], z2[2] - hx[5]]
+        if kind == "attitude":
+            y[2] = (y[2] + math.pi) % _TWO_PI - math.pi
+        r = self._R6[kind]
+        S = P[sl, sl] + self._R6_diag[kind]
+        Sa = S[0:3, 0:3].tolist()
+        Sai = _inv3_floats(Sa)
+        if Sai is None:
+            return False
+        ya = y[0:3]
+        nis_a = sum(ya[i] * (Sai[i][0] * ya[0] + Sai[i][1] * ya[1] + Sai[i][2] * ya[2]) for i in range(3))
+        try:
+            Si = np.linalg.inv(S)
+        except np.linalg.LinAlgError:
+            return False
+        yv = np.array(y)
+        nis = float(yv @ Si @ yv)
+        nis_b = nis - nis_a
+        g = self._gate
+        if not (nis_a <= g and 0.0 <= nis_b <= g):
+            return False
+        st = self.stats
+        st.accepted[kind] += 1
+        st.accepted[second] += 1
+        st.nis_sum[kind] += nis_a
+        st.nis_sum[second] += nis_b
+        self._consecutive_gated[kind] = self._consecutive_gated[second] = 0
+        PHt = P[:, sl]  # (12, 6)
+        K = PHt @ Si
+        kf.x = x + K @ yv.reshape(6, 1)
+        A = P - K @ PHt.T
+        kf.P = A + (K * r - A[:, sl]) @ K.T  # Joseph, as in _block
+        if kind == "attitude":
+            kf.x[8, 0] = (kf.x[8, 0] + math.pi) % _TWO_PI - math.pi
+        return True
 
     def _block(self, kind: str, z: list[float]) -> bool:
         """One 3-vector update of states i0..i0+2 (H = selection), Joseph form. False if gated."""
@@ -566,11 +629,12 @@ class QuadEkf:
                 residual=lambda _z, _hx: yc,
             )
         else:
-            PHt = P[:, sl]  # (12, 3)
+            PHt = P[:, sl]  # (12, 3) = P H^T
             K = PHt @ np.array(Si)  # (12, 3)
-            kf.x = x + K @ np.array(y)[:, None]
-            A = P - K @ P[sl, :]  # (I - K H) P
-            kf.P = A - A[:, sl] @ K.T + (K * self._R_arr[kind]) @ K.T  # ... (I - K H)^T + K R K^T
+            kf.x = x + K @ np.array(y).reshape(3, 1)
+            A = P - K @ PHt.T  # (I - K H) P   (P symmetric: H P = PHt^T)
+            # Joseph: A (I - K H)^T + K R K^T = A - A H^T K^T + K R K^T = A + (K R - A H^T) K^T
+            kf.P = A + (K * self._R_arr[kind] - A[:, sl]) @ K.T
         if kind == "attitude":
             kf.x[8, 0] = (kf.x[8, 0] + math.pi) % _TWO_PI - math.pi
         return True
