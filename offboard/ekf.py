@@ -56,6 +56,8 @@ _DIAG = np.diag_indices(N_STATES)
 _TWO_PI = 2.0 * math.pi
 #: consecutive gated measurements of one kind after which the filter re-opens the covariance of those states
 MAX_CONSECUTIVE_GATED = 50
+#: no variance may exceed this multiple of its initial value (P is scaled back symmetrically: QuadEkf._guard)
+VARIANCE_CAP_FACTOR = 100.0
 #: the 3-vector measurement blocks: name -> first state index (H selects states i0 .. i0+2)
 BLOCKS = {"position": 0, "velocity": 3, "attitude": 6, "rate": 9}
 
@@ -277,6 +279,7 @@ class EkfStats:
     gated: int = 0
     gated_by: dict[str, int] = field(default_factory=_kinds)
     covariance_repairs: int = 0
+    covariance_capped: int = 0
     nis_sum: dict[str, float] = field(default_factory=lambda: dict.fromkeys(BLOCKS, 0.0))
 
     def nis_mean(self, kind: str) -> float:
@@ -323,6 +326,7 @@ class QuadEkf:
         std = [e.init_pos_std_m] * 3 + [e.init_vel_std_m_s] * 3 + [e.init_angle_std_rad] * 3
         self._P0 = np.diag(np.square(std + [e.init_rate_std_rad_s] * 3))
         self._kf.P = self._P0.copy()
+        self._var_cap = (VARIANCE_CAP_FACTOR * self._P0.diagonal()).tolist()
         self._t = float(t0_s)
         self._dt_step = 0.0
         hover = self._dm.mass_kg * self._dm.gravity_m_s2
@@ -640,13 +644,24 @@ class QuadEkf:
         return True
 
     def _guard(self, x_prev: FloatArray, P_prev: FloatArray) -> None:
-        """Keep x finite and P's diagonal positive; repair (and count) otherwise."""
+        """Keep x finite and P's diagonal positive (repair and count otherwise), and every variance below
+        :data:`VARIANCE_CAP_FACTOR` x its initial value: a state driven far by a wrong input (e.g. pitch near
+        90 deg, where the Euler kinematics are singular) would otherwise grow P to ~1e13 and lose positive
+        definiteness to rounding. The cap scales rows and columns together (P -> D P D, D diagonal <= 1), which
+        keeps P symmetric positive definite."""
         kf = self._kf
         P = kf.P
-        if not (math.isfinite(float(P.sum()) + float(kf.x.sum())) and float(P.diagonal().min()) > 0.0):
+        d = P.diagonal().tolist()
+        if not (math.isfinite(float(P.sum()) + float(kf.x.sum())) and min(d) > 0.0):
             self.stats.covariance_repairs += 1
             logger.warning(
                 "EKF: non-finite or non-PSD result repaired (state restored, covariance re-opened)"
             )
             kf.x = x_prev
             kf.P = 0.5 * (P_prev + P_prev.T) + self._P0
+            return
+        cap = self._var_cap
+        if any(di > ci for di, ci in zip(d, cap, strict=True)):
+            self.stats.covariance_capped += 1
+            sc = np.array([min(1.0, math.sqrt(ci / di)) for di, ci in zip(d, cap, strict=True)])
+            kf.P = P * np.outer(sc, sc)

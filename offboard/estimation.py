@@ -215,6 +215,7 @@ class EkfEstimator:
             "gated": s.gated,
             "gated_by": dict(s.gated_by),
             "covariance_repairs": s.covariance_repairs,
+            "covariance_capped": s.covariance_capped,
             "fused": {"position": True, "velocity": self._fuse_vel, "attitude": True, "rate": self._fuse_rates},
             "measurement_var": self._ekf.measurement_variances,
             "nis_mean": {k: _nan_to_none(s.nis_mean(k)) for k in BLOCKS},

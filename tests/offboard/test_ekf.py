@@ -5,6 +5,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.stats import chi2
 
 from offboard.config import load_config
@@ -159,3 +162,112 @@ def test_persistent_jump_is_eventually_accepted() -> None:
     accepted = [ekf.update_position(0.8 + k * 0.004, [5.0, 0, -1]) for k in range(1, 120)]
     assert not accepted[0] and any(accepted)
     assert abs(ekf.x[0] - 5.0) < 0.5
+
+
+# ------------------------------------------------------------------ velocity / rate fusion (issue 5, task 1a)
+def _simulate_full(seed: int, steps: int = 500, dt: float = 0.004, fuse: bool = True):
+    """As _simulate_consistency, but LOCAL_POSITION_NED velocity and ATTITUDE rates are measured and fused
+    too (when ``fuse``); R of every block from the config. Returns (ekf, NEES samples, position errors)."""
+    rng = np.random.default_rng(seed)
+    e = CFG.ekf
+    x_true = np.zeros(12)
+    x_true[2] = -1.0
+    P0 = np.diag([e.init_pos_std_m**2] * 3 + [e.init_vel_std_m_s**2] * 3 + [e.init_angle_std_rad**2] * 3
+                 + [e.init_rate_std_rad_s**2] * 3) * 0.01  # fmt: skip
+    ekf = QuadEkf(CFG, x0=x_true + rng.multivariate_normal(np.zeros(12), P0))
+    ekf._kf.P = P0.copy()
+    Lq = np.linalg.cholesky(ekf._process_noise(dt) + 1e-18 * np.eye(12))
+    sd = {k: math.sqrt(v) for k, v in (("p", e.pos_meas_var_m2), ("v", e.vel_meas_var_m2_s2),
+                                      ("a", e.angle_meas_var_rad2), ("r", e.rate_meas_var_rad2_s2))}  # fmt: skip
+    nees, pos_err = [], []
+    for k in range(1, steps + 1):
+        t = k * dt
+        u = HOVER_U + np.array([0.0, *(-0.05 * x_true[6:9] - 0.01 * x_true[9:12])])
+        ekf.predict_to(t, u)
+        x_true, _ = discrete_step(x_true, u, dt, DM, 0.0, e.max_step_s)
+        x_true = x_true + Lq @ rng.standard_normal(12)
+        n = rng.standard_normal(12)
+        vel = x_true[3:6] + sd["v"] * n[3:6] if fuse else None
+        rates = x_true[9:12] + sd["r"] * n[9:12] if fuse else None
+        ekf.update_position(t, x_true[0:3] + sd["p"] * n[0:3], vel)
+        ekf.update_attitude(t, x_true[6:9] + sd["a"] * n[6:9], rates)
+        err = ekf.x - x_true
+        err[8] = (err[8] + math.pi) % (2 * math.pi) - math.pi
+        nees.append(float(err @ np.linalg.solve(ekf.covariance, err)))
+        pos_err.append(err[0:3])
+    return ekf, np.asarray(nees), np.asarray(pos_err)
+
+
+def test_fuses_velocity_and_rates_with_chi_square_consistent_nees_and_nis() -> None:
+    ekf, nees, pos_err = _simulate_full(seed=11)
+    n = nees.size - 50
+    lo, hi = chi2.ppf([0.0005, 0.9995], 12 * n) / n
+    assert 0.5 * lo < nees[50:].mean() < 1.5 * hi, (nees[50:].mean(), lo, hi)
+    for kind in ("position", "velocity", "attitude", "rate"):
+        k = ekf.stats.accepted[kind]
+        assert k >= 490, (kind, k)  # every block really fused
+        lo, hi = chi2.ppf([0.0005, 0.9995], 3 * k) / k
+        assert lo < ekf.stats.nis_mean(kind) < hi, (kind, ekf.stats.nis_mean(kind), lo, hi)
+    # fusing the velocity makes the position estimate better than position-only fusion on the same data
+    _, _, pos_err_paper = _simulate_full(seed=11, fuse=False)
+    assert np.sqrt(np.mean(pos_err[100:] ** 2)) < 0.7 * np.sqrt(np.mean(pos_err_paper[100:] ** 2))
+
+
+def test_velocity_and_rate_blocks_match_filterpy_update() -> None:
+    rng = np.random.default_rng(6)
+    a, b = QuadEkf(CFG), QuadEkf(CFG, use_filterpy_update=True)
+    for k in range(1, 60):
+        t = k * 0.004
+        z = rng.normal(scale=0.02, size=12)
+        for f in (a, b):
+            f.predict_to(t, HOVER_U)
+            f.update_position(t, z[0:3], z[3:6])
+            f.update_attitude(t, z[6:9], z[9:12])
+    assert a.stats.accepted == b.stats.accepted
+    np.testing.assert_allclose(a.x, b.x, atol=1e-9)
+    np.testing.assert_allclose(a.covariance, b.covariance, rtol=1e-6, atol=1e-12)
+    for kind in ("position", "velocity", "attitude", "rate"):
+        assert a.stats.nis_mean(kind) == pytest.approx(b.stats.nis_mean(kind), rel=1e-6)
+
+
+def test_unknown_input_phase_does_not_bias_position() -> None:
+    """While the vehicle's own controller flies (input unknown to us), a 2 m/s^2 climb the model does not know
+    must not leave a position bias once the velocity is fused (exact measurements, to see the bias alone:
+    treating the hover input as known leaves ~0.7 mm after 2 s)."""
+    ekf = QuadEkf(CFG, x0=np.r_[0, 0, -1, np.zeros(9)])
+    ekf.set_input_model(thrust_known=False, torques_known=False)
+    errs = []
+    for k in range(1, 500):
+        t = k * 0.004
+        z, vz = -1.0 - 0.5 * 2.0 * t * t, -2.0 * t  # accelerating up at 2 m/s^2
+        ekf.predict_to(t, HOVER_U)
+        ekf.update_position(t, [0.0, 0.0, z], [0.0, 0.0, vz])
+        ekf.update_attitude(t, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
+        errs.append(ekf.x[2] - z)
+    assert abs(np.mean(errs[-100:])) < 1e-4, np.mean(errs[-100:])
+    assert ekf.stats.gated == 0 and ekf.stats.covariance_repairs == 0
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), thrust_scale=st.floats(0.0, 3.0), torque_scale=st.floats(0.0, 5.0),
+       fuse=st.booleans())  # fmt: skip
+def test_covariance_stays_symmetric_pd_under_a_bad_input_model(seed, thrust_scale, torque_scale, fuse) -> None:
+    """The filter is fed an input unrelated to the motion (random thrust up to 3x hover, torques up to 5 N m,
+    i.e. angular accelerations ~800 rad/s^2 the plant never has), measurements of a different motion with
+    outliers; P must stay symmetric positive definite with no repair, the state finite."""
+    rng = np.random.default_rng(seed)
+    ekf = QuadEkf(CFG, x0=np.r_[0, 0, -1, np.zeros(9)])
+    for k in range(1, 150):
+        t = k * 0.004
+        u = np.array([thrust_scale * HOVER_U[0] * rng.uniform(0, 1), *(torque_scale * rng.uniform(-1, 1, 3))])
+        ekf.predict_to(t, u)
+        z = rng.normal(scale=0.3, size=12)
+        if k % 17 == 0:
+            z *= 100.0  # outliers
+        ekf.update_position(t, z[0:3], z[3:6] if fuse else None)
+        ekf.update_attitude(t, z[6:9], z[9:12] if fuse else None)
+        P = ekf.covariance
+        np.testing.assert_allclose(P, P.T, rtol=0, atol=1e-12 * max(1.0, float(np.abs(P).max())))
+        np.linalg.cholesky(P)  # raises if not positive definite
+        assert np.all(np.isfinite(ekf.x))
+    assert ekf.stats.covariance_repairs == 0

@@ -6,6 +6,7 @@ import logging
 import math
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -24,6 +25,7 @@ from offboard.lqt import (
     SPIN_DIRECTION,
     AttitudeLqt,
     body_angular_acceleration,
+    desaturate_wrench,
     mixing_matrix,
     rotor_momentum_z,
     rotor_speeds_from_wrench,
@@ -177,3 +179,49 @@ def test_controller_contract_and_fallback() -> None:
     cmd = ctrl.update(10.004, far, traj)
     assert cmd.tilt_clamped and abs(cmd.euler_d_rad[1]) <= math.radians(CFG.nlqt.tilt_max_deg) + 1e-9
     assert np.all(np.isfinite(cmd.u))
+
+
+# ------------------------------------------------------------------ saturation keeps the collective thrust
+@settings(max_examples=60, deadline=None)
+@given(
+    thrust=st.floats(0.3, 1.3),  # fraction of the largest collective thrust
+    torque=st.tuples(*[st.floats(-3.0, 3.0)] * 3),  # N m: far beyond what the rotors can make
+)
+def test_desaturation_holds_collective_thrust_and_keeps_the_torque_direction(thrust, torque) -> None:
+    inv_mix = np.linalg.inv(mixing_matrix(DM.arm_length_m, DM.thrust_coeff_n_s2, DM.drag_coeff_n_m_s2))
+    mix = mixing_matrix(DM.arm_length_m, DM.thrust_coeff_n_s2, DM.drag_coeff_n_m_s2)
+    u1 = thrust * DM.thrust_max_n
+    T, tau, om, saturated = desaturate_wrench(u1, np.array(torque), DM, inv_mix)
+    assert np.all(om >= DM.rotor_speed_min_rad_s - 1e-9) and np.all(om <= DM.rotor_speed_max_rad_s + 1e-9)
+    assert T == pytest.approx(min(u1, DM.thrust_max_n))  # U1 untouched (only clamped to what 4 rotors make)
+    made = mix @ (om * om)  # what the rotors really produce
+    assert made[0] == pytest.approx(T, rel=1e-9)
+    np.testing.assert_allclose(made[1:], tau, atol=1e-9)
+    rp, rp_d = np.array(torque[:2]), tau[:2]
+    if np.linalg.norm(rp) > 0:  # roll/pitch scaled by one factor in [0, 1]: direction kept
+        k = float(np.dot(rp_d, rp) / np.dot(rp, rp))
+        assert -1e-9 <= k <= 1 + 1e-9
+        np.testing.assert_allclose(rp_d, k * rp, atol=1e-9)
+    # the old per-rotor clamping changes U1 for the same request when it saturates
+    om_old, sat_old = rotor_speeds_from_wrench(u1, np.array(torque), DM, inv_mix)
+    if sat_old and T == u1:
+        assert saturated
+
+
+def test_controller_saturation_keeps_nlqt_thrust_under_noisy_attitude() -> None:
+    """Raw noisy angles (sigma 95 mrad) saturate the torques; the commanded U1 must stay the NLQT's, where
+    per-rotor clamping raised it (the vehicle climbed away with --estimator none)."""
+    ctl = NlqtController(CFG)
+    traj = make_trajectory("circle")
+    rng = np.random.default_rng(4)
+    n_sat, excess = 0, []
+    for k in range(400):
+        t = k * 0.004
+        r = traj.sample(t)
+        est = Estimate(r.pos_ned_m.copy(), r.vel_ned_m_s.copy(), rng.normal(scale=0.095, size=3), np.zeros(3))
+        cmd = ctl.update(t, est, traj)
+        nl = ctl._nlqt.update(t, est.pos_ned_m, est.vel_ned_m_s, est.euler_rad, traj)
+        n_sat += cmd.saturated
+        excess.append(cmd.thrust_n - min(nl.thrust_n, DM.thrust_max_n))
+    assert n_sat > 100  # the case really saturates
+    np.testing.assert_allclose(excess, 0.0, atol=1e-9)

@@ -144,20 +144,52 @@ def test_lockstep_s2_circle_paper_airframe_no_noise(vehicle_factory, offboard_fa
 
 
 def test_lockstep_noise_ekf_beats_raw_measurements(vehicle_factory, offboard_factory):
+    """S2 (15 s), noise variance 0.009 on position and attitude telemetry at 250 Hz (velocities and rates clean,
+    as the vehicle sends them). The EKF fuses position + velocity and angles + rates (R from the vehicle's
+    SIM_* params): measured 0.5 / 3.1 mm x / y with seed 1 (the paper's Table 2: 6.2 mm); raw telemetry
+    (--estimator none) ~120-150 mm, without climbing away (saturation keeps the collective thrust)."""
     noise = ("--lockstep", "--noise-var", "0.009", "--seed", "1")
     v1, v2 = vehicle_factory(*noise, instance=instance()), vehicle_factory(*noise, instance=instance())
-    common = ("--trajectory", "circle", "--duration", "5", "--quiet")
+    common = ("--trajectory", "circle", "--quiet")
     ekf = offboard_factory("ekf", "--connect", _connect(v1), "--estimator", "ekf", *common)
     raw = offboard_factory("raw", "--connect", _connect(v2), "--estimator", "none", *common)
     assert ekf.wait() == 0, ekf.log()[-3000:]
     raw.wait()
     re_, rr = ekf.report(), raw.report()
-    logger.info("noise 0.009: EKF %s; none %s", re_["tracking_rmse"], rr["tracking_rmse"])
+    logger.info("noise 0.009: EKF %s NIS %s; none %s", re_["tracking_rmse"], re_["estimator"]["nis_mean"],
+                rr["tracking_rmse"])  # fmt: skip
     assert re_["settings"]["vehicle"]["pos_noise_var_m2"] == pytest.approx(0.009)
+    assert re_["estimator"]["fused"] == {"position": True, "velocity": True, "attitude": True, "rate": True}
+    assert re_["settings"]["ekf_meas_var"]["velocity_m2_s2"] == pytest.approx(1e-6)  # SIM_VEL_NOISE 0, floored
     ex, ey = _xy(re_)
     rx, ry = _xy(rr)
     assert ex < rx and ey < ry
-    assert ex < 0.03 and ey < 0.03
+    assert ex < 4.5e-3 and ey < 4.5e-3, re_["tracking_rmse"]
+    assert re_["tracking_rmse"]["z"] < 5e-3
+    nis = re_["estimator"]["nis_mean"]
+    assert 2.7 < nis["position"] < 3.3 and 2.7 < nis["attitude"] < 3.3, nis  # R = the true noise: consistent
+    assert re_["estimator"]["covariance_repairs"] == 0
+    assert rr["tracking_rmse"]["z"] < 0.5, rr["tracking_rmse"]  # no climb-away under torque saturation
+
+
+def test_realistic_airframe_nlqt_at_most_half_the_px4_baseline_on_s2(vehicle_factory, offboard_factory):
+    """Realistic airframe (25 ms motor lag, linear drag, rotor inertia 3e-5, idle speed): the NLQT with the
+    packaged (paper) design model against the vehicle's own PX4-style cascade, same S2, no noise.
+    Measured 3.9 / 3.9 mm against 27.8 / 25.6 mm."""
+    va = vehicle_factory("--lockstep", "--airframe", "realistic", instance=instance())
+    vb = vehicle_factory("--lockstep", "--airframe", "realistic", instance=instance())
+    common = ("--trajectory", "circle", "--quiet")
+    nl = offboard_factory("real_nlqt", "--connect", _connect(va), *common)
+    px = offboard_factory("real_px4", "--connect", _connect(vb), "--controller", "px4", *common)
+    assert nl.wait() == 0, nl.log()[-3000:]
+    assert px.wait() == 0, px.log()[-3000:]
+    rn, rp = nl.report(), px.report()
+    logger.info("realistic S2: nlqt %s; px4 %s", rn["tracking_rmse"], rp["tracking_rmse"])
+    nx, ny = _xy(rn)
+    px_, py_ = _xy(rp)
+    assert nx <= 0.5 * px_ and ny <= 0.5 * py_, (rn["tracking_rmse"], rp["tracking_rmse"])
+    assert nx < 8e-3 and ny < 8e-3, rn["tracking_rmse"]
+    assert rn["estimator"]["covariance_repairs"] == 0
 
 
 def test_px4_baseline_flies(vehicle_factory, offboard_factory):
