@@ -191,11 +191,11 @@ def test_desaturation_holds_collective_thrust_and_keeps_the_torque_direction(thr
     inv_mix = np.linalg.inv(mixing_matrix(DM.arm_length_m, DM.thrust_coeff_n_s2, DM.drag_coeff_n_m_s2))
     mix = mixing_matrix(DM.arm_length_m, DM.thrust_coeff_n_s2, DM.drag_coeff_n_m_s2)
     u1 = thrust * DM.thrust_max_n
-    T, tau, om, saturated = desaturate_wrench(u1, np.array(torque), DM, inv_mix)
+    thrust_out, tau, om, saturated = desaturate_wrench(u1, np.array(torque), DM, inv_mix)
     assert np.all(om >= DM.rotor_speed_min_rad_s - 1e-9) and np.all(om <= DM.rotor_speed_max_rad_s + 1e-9)
-    assert T == pytest.approx(min(u1, DM.thrust_max_n))  # U1 untouched (only clamped to what 4 rotors make)
+    assert thrust_out == pytest.approx(min(u1, DM.thrust_max_n))  # U1 untouched (only clamped to what 4 rotors make)
     made = mix @ (om * om)  # what the rotors really produce
-    assert made[0] == pytest.approx(T, rel=1e-9)
+    assert made[0] == pytest.approx(thrust_out, rel=1e-9)
     np.testing.assert_allclose(made[1:], tau, atol=1e-9)
     rp, rp_d = np.array(torque[:2]), tau[:2]
     if np.linalg.norm(rp) > 0:  # roll/pitch scaled by one factor in [0, 1]: direction kept
@@ -204,7 +204,7 @@ def test_desaturation_holds_collective_thrust_and_keeps_the_torque_direction(thr
         np.testing.assert_allclose(rp_d, k * rp, atol=1e-9)
     # the old per-rotor clamping changes U1 for the same request when it saturates
     om_old, sat_old = rotor_speeds_from_wrench(u1, np.array(torque), DM, inv_mix)
-    if sat_old and T == u1:
+    if sat_old and thrust_out == u1:
         assert saturated
 
 
