@@ -19,6 +19,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import re
+import struct
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -117,6 +118,49 @@ class LinkStats:
         }
 
 
+try:  # optional C CRC (the vehicle's fast packer uses it too); without it every message takes pymavlink's pack
+    from fastcrc.crc16 import mcrf4xx as _mcrf4xx
+except ImportError:  # pragma: no cover
+    _mcrf4xx = None
+
+#: messages sent every control tick (packed by FastPacker)
+FAST_PACKED = (
+    mavlink.MAVLink_set_actuator_control_target_message,
+    mavlink.MAVLink_set_attitude_target_message,
+    mavlink.MAVLink_set_position_target_local_ned_message,
+)
+
+
+class FastPacker:
+    """MAVLink 2 frame of one numeric message type (arrays allowed, no strings) with one precompiled struct
+    and a C CRC; unsigned, byte-identical to ``msg.pack(mav)`` (tested). Does not advance the sequence."""
+
+    _HEADER = struct.Struct("<BBBBBBBHB")
+
+    def __init__(self, msg_cls: type) -> None:
+        self.struct = msg_cls.unpacker
+        self.fields = list(zip(msg_cls.ordered_fieldnames, msg_cls.array_lengths, strict=True))
+        self.crc_extra = bytes([msg_cls.crc_extra])
+        self.msg_id = msg_cls.id
+
+    def pack(self, msg: mavlink.MAVLink_message, mav: mavlink.MAVLink) -> bytes:
+        vals: list = []
+        for name, n in self.fields:
+            v = getattr(msg, name)
+            if n:
+                vals.extend(v[:n])
+            else:
+                vals.append(v)
+        payload = self.struct.pack(*vals)
+        plen = len(payload)
+        while plen > 1 and payload[plen - 1] == 0:  # MAVLink 2 trailing-zero truncation
+            plen -= 1
+        mid = self.msg_id
+        frame = self._HEADER.pack(0xFD, plen, 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, mid & 0xFFFF,
+                                  mid >> 16) + payload[:plen]  # fmt: skip
+        return frame + _mcrf4xx(frame[1:] + self.crc_extra, 0xFFFF).to_bytes(2, "little")
+
+
 class MavCodec:
     """Sans-IO MAVLink 2 codec of the companion computer (pymavlink ``MAVLink`` object, robust parsing).
 
@@ -127,6 +171,7 @@ class MavCodec:
 
     def __init__(self, sysid: int = DEFAULT_SYSID, compid: int = COMPANION_COMPID) -> None:
         self._enc = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self._fast = {cls.id: FastPacker(cls) for cls in FAST_PACKED}
         self._dec = mavlink.MAVLink(None)
         self._dec.robust_parsing = True
         self._last_seq: dict[tuple[int, int], int] = {}
@@ -148,8 +193,10 @@ class MavCodec:
         self._enc.srcComponent = compid
 
     def encode(self, msg: mavlink.MAVLink_message) -> bytes:
-        """Pack one message (our sequence numbers) and count it."""
-        data = msg.pack(self._enc)
+        """Pack one message (our sequence numbers) and count it. The per-tick setpoints take
+        :class:`FastPacker` (byte-identical to pymavlink's ``pack``, a third of its time)."""
+        fast = self._fast.get(msg.id) if _mcrf4xx is not None else None
+        data = fast.pack(msg, self._enc) if fast is not None else msg.pack(self._enc)
         self._enc.seq = (self._enc.seq + 1) % 256
         self.stats.out_by_type[msg.get_type()] += 1
         return data

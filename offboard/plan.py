@@ -50,15 +50,22 @@ def septic_coefficients(start: FloatArray, end: FloatArray, duration_s: float) -
     return np.linalg.solve(M, rhs)
 
 
+_POW = np.arange(8)
+# _DERIV[d, i, j] = j!/(j-d)! if i == j - d: row i of power s^i in the d-th derivative of sum c_j s^j
+_DERIV = np.zeros((4, 8, 8))
+for _d in range(4):
+    for _j in range(_d, 8):
+        _DERIV[_d, _j - _d, _j] = math.factorial(_j) / math.factorial(_j - _d)
+
+
 def eval_poly(c: FloatArray, s: FloatArray) -> FloatArray:
-    """Derivatives 0..3 of the polynomial(s) c (8, k) at s (N,): array (4, N, k)."""
-    s = np.asarray(s, dtype=float)
-    out = np.zeros((4, s.size, c.shape[1]))
-    for d in range(4):
-        for i in range(d, 8):
-            coef = math.factorial(i) / math.factorial(i - d)
-            out[d] += coef * np.outer(s ** (i - d), c[i])
-    return out
+    """Derivatives 0..3 of the polynomial(s) c (8, k) at s (N,): array (4, N, k).
+
+    One Vandermonde matrix and one batched product: ``out[d] = V (D_d c)`` with V = [s^0 .. s^7].
+    """
+    s = np.asarray(s, dtype=float).reshape(-1)
+    V = s[:, None] ** _POW  # (N, 8)
+    return V[None, :, :] @ (_DERIV @ np.asarray(c, dtype=float))  # (4, N, k)
 
 
 @dataclass(frozen=True)
@@ -188,6 +195,14 @@ class FlightPlan:
     def sample_flat_outputs(self, t_s: ArrayLike) -> FloatArray:
         """Flat outputs (4, N, 4) at absolute times t_s (N,)."""
         t = np.atleast_1d(np.asarray(t_s, dtype=float))
+        lo, hi = float(t.min()), float(t.max())
+        # fast paths: every time in one segment (the NLQT's horizon almost always is)
+        if self.t_track_start_s <= lo and hi <= self.t_track_end_s:
+            return self._track_flat(t)
+        if self.transfer.t_start_s <= lo and hi < self.t_track_start_s:
+            return self.transfer.flat(t)
+        if lo > self.t_track_end_s:
+            return self.stop.flat(t)
         out = np.zeros((4, t.size, 4))
         hold = t < self.transfer.t_start_s
         if hold.any():

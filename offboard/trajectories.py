@@ -154,17 +154,21 @@ class CircleTrajectory(_Base):
             [[1, 0], [0, 1], [0, -w], [w, 0], [-w * w, 0], [0, -w * w], [0, w**3], [-(w**3), 0]], dtype=float
         )
         object.__setattr__(self, "_M", M)
+        object.__setattr__(self, "_MT", np.ascontiguousarray(M.T))
+        object.__setattr__(self, "_offset", np.array([self.center_ne_m[0], self.center_ne_m[1], -self.altitude_m]))
 
     def _flat(self, t: FloatArray) -> FloatArray:
         wt = (2.0 * math.pi / self.period_s) * t
+        cs = np.empty((t.size, 2))
+        np.cos(wt, out=cs[:, 0])
+        np.sin(wt, out=cs[:, 1])
+        xy = cs @ self._MT  # (N, 8): columns (order, axis)
         out = np.zeros((4, t.size, 4))
-        out[:, :, 0:2] = (
-            (self._M @ np.stack((np.cos(wt), np.sin(wt)))).reshape(4, 2, t.size).transpose(0, 2, 1)
-        )
-        out[0, :, 0] += self.center_ne_m[0]
-        out[0, :, 1] += self.center_ne_m[1]
-        out[0, :, 2] = -(self.altitude_m + self.climb_rate_m_s * t)
-        out[1, :, 2] = -self.climb_rate_m_s
+        out[:, :, 0:2] = xy.reshape(t.size, 4, 2).transpose(1, 0, 2)
+        out[0, :, 0:3] += self._offset
+        if self.climb_rate_m_s != 0.0:
+            out[0, :, 2] -= self.climb_rate_m_s * t
+            out[1, :, 2] = -self.climb_rate_m_s
         out[0, :, 3] = self.yaw_rad
         return out
 

@@ -1,0 +1,34 @@
+"""The offboard's fast setpoint packer is byte-identical to pymavlink's pack (every tick's message)."""
+
+from __future__ import annotations
+
+import random
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from offboard import messages as msgs
+from offboard.link import MavCodec
+
+
+def test_fast_packed_setpoints_are_byte_identical_to_pymavlink() -> None:
+    rng = random.Random(3)
+    codec = MavCodec()
+    codec.set_identity(7)
+    ref = mavlink.MAVLink(None, srcSystem=7, srcComponent=codec.mav.srcComponent)
+    for i in range(600):
+        t = i * 0.004
+        kind = i % 3
+        ctl = [0.0, 0.0, 0.0, 0.0] if i % 11 == 0 else [rng.uniform(-1, 1) for _ in range(3)] + [rng.random()]
+        q = [1.0, 0.0, 0.0, 0.0] if i % 13 == 0 else [rng.uniform(-1, 1) for _ in range(4)]
+        pos, vel, acc = ([rng.uniform(-3, 3) for _ in range(3)] for _ in range(3))
+        if kind == 0:
+            build = lambda mav: msgs.actuator_target(mav, 8, t, ctl)  # noqa: E731
+        elif kind == 1:
+            build = lambda mav: msgs.attitude_target(mav, 8, t, q, ctl[3], ctl[:3] if i % 2 else None)  # noqa: E731
+        else:
+            build = lambda mav: msgs.position_target(mav, 8, t, pos, vel, acc, ctl[0])  # noqa: E731
+        fast = codec.encode(build(codec.mav))
+        slow = build(ref).pack(ref)
+        ref.seq = (ref.seq + 1) % 256
+        assert fast == slow, (i, kind)
+        assert codec.decode(fast)[0].get_type() == build(ref).get_type()
