@@ -111,6 +111,11 @@ class LockstepClock:
         return self.wall() - self._last_grant_wall < self.fallback_after_s
 
     @property
+    def holding(self) -> bool:
+        """True while still waiting, at the start, for a first grant."""
+        return self.grants == 0 and self.wall() < self._hold_until_wall
+
+    @property
     def in_fallback(self) -> bool:
         """True while pacing in real time for want of a peer."""
         return self._in_fallback

@@ -285,6 +285,9 @@ class VehicleRunner:
         while not self._stop.is_set():
             if duration_s is not None and v.t_s >= duration_s - 1e-9:
                 break
+            if self.lockstep and self.peer_addr is None and clock.holding:  # type: ignore[union-attr]
+                await self._sleep_or_stop(0.005)  # wait at t = 0 for a peer to register
+                continue
             if self.lockstep and self.peer_addr is not None:
                 # One tick: ask the peer (TIMESYNC request stamped with now), advance once it replies.
                 target = v.t_s + self.tick_s
