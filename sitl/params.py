@@ -1,7 +1,6 @@
 """The vehicle's parameter table: PX4-style names, INT32/REAL32 types, bytewise MAVLink encoding.
 
-A :class:`ParamTable` is built from specs (anything with ``name``, ``default``, ``min``, ``max``,
-``kind`` ('INT32' or 'REAL32'), ``unit``, ``description`` and optionally ``read_only``). Index order is the
+A :class:`ParamTable` is built from :class:`ParamSpec` declarations. Index order is the
 sorted name order, as PX4 lists its parameters. Values persist for the life of the process and can be
 loaded from / saved to a QGroundControl-format ``.params`` file (``sysid compid NAME VALUE TYPE``).
 
@@ -17,7 +16,7 @@ import struct
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Literal
 
 log = logging.getLogger(__name__)
 
@@ -26,22 +25,52 @@ MAV_PARAM_TYPE_REAL32 = 9
 _TYPE_OF_KIND = {"INT32": MAV_PARAM_TYPE_INT32, "REAL32": MAV_PARAM_TYPE_REAL32}
 
 
+class ParamError(ValueError):
+    """A parameter is unknown, or a value is not a finite number of the right type inside its range."""
+
+
 @dataclass(frozen=True)
 class ParamSpec:
-    """One parameter's declaration: name (<= 16 chars), default, range, unit, type and meaning."""
+    """Declaration of one parameter.
+
+    Attributes:
+        name: PX4-style name, at most 16 characters (MAVLink's param_id).
+        default: default value (in ``unit``).
+        min: smallest allowed value.
+        max: largest allowed value.
+        unit: unit string (``m/s``, ``deg``, ``norm`` ...), ``""`` for dimensionless gains.
+        kind: MAVLink type, ``INT32`` or ``REAL32``.
+        description: one line for a ground station.
+        read_only: set by the vehicle only (e.g. published normalisation maxima).
+    """
 
     name: str
     default: float
     min: float
     max: float
     unit: str
-    kind: str
+    kind: Literal["INT32", "REAL32"]
     description: str
     read_only: bool = False
 
+    def __post_init__(self) -> None:
+        if not 0 < len(self.name) <= 16 or not self.name.isascii():
+            raise ParamError(f"parameter name {self.name!r} must be 1..16 ASCII characters")
+        if self.kind not in ("INT32", "REAL32"):
+            raise ParamError(f"{self.name}: kind must be 'INT32' or 'REAL32', got {self.kind!r}")
+        if not self.min <= self.default <= self.max:
+            raise ParamError(f"{self.name}: default {self.default} outside [{self.min}, {self.max}]")
 
-class ParamError(ValueError):
-    """A parameter set was refused (unknown name, wrong type, out of range, read-only)."""
+    def check(self, value: float) -> float:
+        """``value`` as a float if finite and in range (INT32: integral); else raise ParamError."""
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ParamError(f"{self.name}: value must be a number, got {value!r}")
+        v = float(value)
+        if not math.isfinite(v) or not self.min <= v <= self.max:
+            raise ParamError(f"{self.name} = {value!r} is outside [{self.min:g}, {self.max:g}] {self.unit}".rstrip())
+        if self.kind == "INT32" and v != int(v):
+            raise ParamError(f"{self.name} = {value!r} must be an integer")
+        return v
 
 
 def encode_bytewise(value: float, kind: str) -> float:
@@ -66,15 +95,11 @@ class ParamTable:
         on_change: called as ``on_change(name, value)`` after every accepted change.
     """
 
-    def __init__(self, specs: Iterable[Any], on_change: Callable[[str, float], None] | None = None) -> None:
-        self.specs: dict[str, Any] = {}
+    def __init__(self, specs: Iterable[ParamSpec], on_change: Callable[[str, float], None] | None = None) -> None:
+        self.specs: dict[str, ParamSpec] = {}
         for spec in specs:
-            if len(spec.name) > 16:
-                raise ValueError(f"parameter name {spec.name!r} is longer than 16 characters")
             if spec.name in self.specs:
                 raise ValueError(f"parameter {spec.name!r} declared twice")
-            if spec.kind not in _TYPE_OF_KIND:
-                raise ValueError(f"parameter {spec.name!r}: kind must be INT32 or REAL32")
             self.specs[spec.name] = spec
         self.names: list[str] = sorted(self.specs)
         self.index_of: dict[str, int] = {n: i for i, n in enumerate(self.names)}
@@ -107,15 +132,10 @@ class ParamTable:
         if mav_type is not None and mav_type != _TYPE_OF_KIND[spec.kind]:
             want = spec.kind
             raise ParamError(f"{name} is {want}: PARAM_SET with type {mav_type} refused")
-        if getattr(spec, "read_only", False):
+        if spec.read_only:
             raise ParamError(f"{name} is read-only")
-        if not math.isfinite(value):
-            raise ParamError(f"{name}: value {value!r} is not finite")
-        if spec.kind == "INT32" and value != int(value):
-            raise ParamError(f"{name} is an integer: {value!r} refused")
-        if not spec.min <= value <= spec.max:
-            raise ParamError(f"{name}: {value:g} is outside [{spec.min:g}, {spec.max:g}] {spec.unit}".rstrip())
-        value = float(int(value)) if spec.kind == "INT32" else float(struct.unpack("<f", struct.pack("<f", value))[0])
+        value = spec.check(value)
+        value = float(int(value)) if spec.kind == "INT32" else struct.unpack("<f", struct.pack("<f", value))[0]
         old = self.values[name]
         self.values[name] = value
         if value != old and self.on_change is not None:
@@ -174,9 +194,11 @@ class ParamTable:
             if name not in self.specs:
                 raise ParamError(f"{path}:{lineno}: unknown parameter {name!r}")
             spec = self.specs[name]
-            if not (math.isfinite(value) and spec.min <= value <= spec.max):
-                raise ParamError(f"{path}:{lineno}: {name} = {value_text} is outside [{spec.min:g}, {spec.max:g}]")
-            if not getattr(spec, "read_only", False):
+            try:
+                spec.check(value)
+            except ParamError as exc:
+                raise ParamError(f"{path}:{lineno}: {exc}") from exc
+            if not spec.read_only:
                 pending.append((name, value))
         for name, value in pending:
             self.set(name, value)

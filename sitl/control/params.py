@@ -23,60 +23,17 @@ are marked "ours" in the description:
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from types import MappingProxyType
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING
+
+from sitl.params import ParamError, ParamSpec
 
 if TYPE_CHECKING:
     from sitl.airframe import Airframe
 
 
-class ParamError(ValueError):
-    """A parameter name is unknown, or its value is not a finite number inside the allowed range."""
-
-
-@dataclass(frozen=True)
-class ParamSpec:
-    """Declaration of one parameter.
-
-    Attributes:
-        name: PX4-style name, at most 16 characters (MAVLink's param_id).
-        default: default value (in ``unit``).
-        min: smallest allowed value.
-        max: largest allowed value.
-        unit: unit string (``m/s``, ``deg``, ``norm`` ...), ``""`` for dimensionless gains.
-        kind: MAVLink type, ``INT32`` or ``REAL32``.
-        description: one line for a ground station.
-    """
-
-    name: str
-    default: float
-    min: float
-    max: float
-    unit: str
-    kind: Literal["INT32", "REAL32"]
-    description: str
-
-    def __post_init__(self) -> None:
-        if not 0 < len(self.name) <= 16 or not self.name.isascii():
-            raise ParamError(f"parameter name {self.name!r} must be 1..16 ASCII characters")
-        if self.kind not in ("INT32", "REAL32"):
-            raise ParamError(f"{self.name}: kind must be 'INT32' or 'REAL32', got {self.kind!r}")
-        if not self.min <= self.default <= self.max:
-            raise ParamError(f"{self.name}: default {self.default} outside [{self.min}, {self.max}]")
-
-    def check(self, value: float) -> float:
-        """``value`` as a float if finite and in range (INT32: integral); else raise ParamError."""
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ParamError(f"{self.name}: value must be a number, got {value!r}")
-        v = float(value)
-        if not math.isfinite(v) or not self.min <= v <= self.max:
-            raise ParamError(f"{self.name} = {value!r} is outside [{self.min:g}, {self.max:g}] {self.unit}")
-        if self.kind == "INT32" and v != int(v):
-            raise ParamError(f"{self.name} = {value!r} must be an integer")
-        return v
 
 
 def _p(name: str, default: float, lo: float, hi: float, unit: str, desc: str,
