@@ -20,17 +20,21 @@ angular acceleration held over each step (per-axis [pos, vel] and [angle, rate] 
 density pair while the commanded input is what the vehicle applies and a larger pair while it is not
 (:meth:`QuadEkf.set_input_model`).
 
-Measurements are fused one after the other as they arrive, each stamped (s, from time_boot_ms), as
-sequential 3-vector updates in Joseph form (``P = (I - K H) P (I - K H)^T + K R K^T``, then symmetrised):
-position, then velocity (LOCAL_POSITION_NED); Euler angles, then body rates (ATTITUDE). Which of velocity /
-rates are fused is the caller's choice ([ekf] fuse_velocity / fuse_rates; the paper fuses position and angles
-only). Stamps older than the filter time, duplicated stamps, non-finite values and chi-square-gated outliers
-(per 3-vector) are dropped and counted in :attr:`QuadEkf.stats`. The yaw residual is wrapped.
+Measurements are taken as they arrive, each stamped (s, from time_boot_ms): position and velocity
+(LOCAL_POSITION_NED), Euler angles and body rates (ATTITUDE). Which of velocity / rates are fused is the
+caller's choice ([ekf] fuse_velocity / fuse_rates; the paper fuses position and angles only). Stamps older than
+the filter time, duplicated stamps and non-finite values are dropped; every 3-vector block is chi-square gated
+on its own innovation covariance the moment it arrives (so ``update_*`` return at once whether it was used);
+the yaw residual is wrapped. The accepted blocks of one stamp are then applied together, before anything reads
+the state or the filter moves on, as ONE Joseph-form update ``P = (I - K H) P (I - K H)^T + K R K^T`` (then
+symmetrised): with a block-diagonal R this is exactly the sequential 3-vector updates (``use_filterpy_update``
+runs those one by one through ``ExtendedKalmanFilter.update``; a test checks both give the same x and P), and
+with all four blocks H = I, so every product is a dense 12x12 one. Reported NIS per block = the block's own
+(marginal) innovation against its S, chi-square with 3 dof when the filter is consistent.
 
 Hot path: one predict is a plain-float derivative + analytic Jacobian written into a preallocated F, and
-filterpy's ``predict`` (``F P F^T + Q``); one 3-vector update is a plain-float 3x3 innovation covariance and
-inverse and four small numpy products. ``use_filterpy_update`` routes the same updates through
-``ExtendedKalmanFilter.update`` instead (z passed as an (m, 1) column: a flat z broadcasts silently).
+filterpy's ``predict`` (``F P F^T + Q``); one stamp's update is four plain-float 3x3 gates and one 12x12
+Joseph update. Variances are capped at VARIANCE_CAP_FACTOR x their initial value (see ``_guard``).
 """
 
 from __future__ import annotations
@@ -60,6 +64,7 @@ MAX_CONSECUTIVE_GATED = 50
 VARIANCE_CAP_FACTOR = 100.0
 #: the 3-vector measurement blocks: name -> first state index (H selects states i0 .. i0+2)
 BLOCKS = {"position": 0, "velocity": 3, "attitude": 6, "rate": 9}
+_ALL_BLOCKS = (0, 3, 6, 9)
 
 # Non-zero pattern of the continuous Jacobian A (row, col), in the order _model() returns its values.
 _A_PATTERN: tuple[tuple[int, int], ...] = (
@@ -327,6 +332,7 @@ class QuadEkf:
         self._P0 = np.diag(np.square(std + [e.init_rate_std_rad_s] * 3))
         self._kf.P = self._P0.copy()
         self._var_cap = (VARIANCE_CAP_FACTOR * self._P0.diagonal()).tolist()
+        self._var_cap_min = min(self._var_cap)
         self._t = float(t0_s)
         self._dt_step = 0.0
         hover = self._dm.mass_kg * self._dm.gravity_m_s2
@@ -342,7 +348,7 @@ class QuadEkf:
         self._F_flat = self._F.reshape(-1)  # view: writing it writes F
         self._last_stamp = {"position": -math.inf, "attitude": -math.inf}
         self._consecutive_gated = _kinds()
-        self._gate = float(chi2.ppf(e.gate_probability, 3))
+        self._gate_value = float(chi2.ppf(e.gate_probability, 3))
         self._Qcache: tuple[tuple[float, bool, bool], FloatArray] = ((-1.0, True, True), np.zeros((12, 12)))
         self._thrust_known = True
         self._torques_known = True
@@ -353,9 +359,10 @@ class QuadEkf:
             "rate": [e.rate_meas_var_rad2_s2] * 3,
         }
         self._R_arr = {k: np.array(v) for k, v in self._R.items()}
-        self._R6 = {"position": np.array(self._R["position"] + self._R["velocity"]),
-                    "attitude": np.array(self._R["attitude"] + self._R["rate"])}  # fmt: skip
-        self._R6_diag = {k: np.diag(v) for k, v in self._R6.items()}
+        self._R12 = np.array(self._R["position"] + self._R["velocity"] + self._R["attitude"] + self._R["rate"])
+        self._R12_diag = np.diag(self._R12)
+        self._pending: dict[int, list[float]] = {}  # first state index -> innovation (3), at the filter time
+        self._sel_cache: dict[tuple[int, ...], tuple[NDArray[np.int64], FloatArray, FloatArray]] = {}
         self._use_filterpy_update = use_filterpy_update
         self.stats = EkfStats()
 
@@ -368,11 +375,13 @@ class QuadEkf:
     @property
     def x(self) -> FloatArray:
         """State estimate (12,) (copy)."""
+        self._flush()
         return self._kf.x[:, 0].copy()
 
     @property
     def covariance(self) -> FloatArray:
         """State covariance (12, 12) (copy)."""
+        self._flush()
         return self._kf.P.copy()
 
     @property
@@ -382,6 +391,7 @@ class QuadEkf:
 
     def estimate(self) -> Estimate:
         """Current estimate as the controller's :class:`Estimate`."""
+        self._flush()
         x = self._kf.x[:, 0]
         return Estimate(x[0:3].copy(), x[3:6].copy(), x[6:9].copy(), x[9:12].copy())
 
@@ -469,6 +479,7 @@ class QuadEkf:
             return True
         if not math.isfinite(dt):
             return False
+        self._flush()
         kf = self._kf
         x_prev, P_prev = kf.x, kf.P  # predict rebinds both, no copy needed
         self._dt_step = dt
@@ -523,67 +534,108 @@ class QuadEkf:
             self.stats.duplicate += 1
             return False
         self._last_stamp[kind] = t_s
-        kf = self._kf
-        x_prev, P_prev = kf.x, kf.P  # predict and the block updates rebind both: no copies
-        self.predict_to(t_s, _guard=False)
-        if z2 is None or self._use_filterpy_update or not self._block6(kind, z1, z2):
-            ok = self._block(kind, z1)
+        self.predict_to(t_s)  # (applies what is pending from an older stamp first)
+        if not self._use_filterpy_update:
+            ok = self._gate(kind, z1)
             if z2 is not None:
-                ok = self._block(second, z2) or ok
-        else:
-            ok = True
+                ok = self._gate(second, z2) or ok
+            return ok
+        kf = self._kf
+        x_prev, P_prev = kf.x, kf.P  # the block updates rebind both: no copies
+        ok = self._block(kind, z1)
+        if z2 is not None:
+            ok = self._block(second, z2) or ok
         if kf.P is not P_prev:
             P = kf.P
             kf.P = 0.5 * (P + P.T)
             self._guard(x_prev, P_prev)
         return ok
 
-    def _block6(self, kind: str, z1: list[float], z2: list[float]) -> bool:
-        """Both 3-vectors of one message in one Joseph update (the same result as the two sequential
-        3-vector updates: R is block diagonal). The sequential NIS of each part is recovered (first part from
-        its own 3x3 S, second = 6-dof NIS - first). Returns False, changing nothing, when the 6x6 S is not
-        positive definite or either part would be gated: the caller then runs the sequential 3-vector path."""
+    def _gate(self, kind: str, z: list[float]) -> bool:
+        """Innovation + chi-square gate of one 3-vector block at the filter time; an accepted block is queued
+        for :meth:`_flush` (one joint Joseph update of everything measured at this stamp). False if gated."""
         kf = self._kf
         i0 = BLOCKS[kind]
-        second = "velocity" if kind == "position" else "rate"
-        sl = slice(i0, i0 + 6)
-        x, P = kf.x, kf.P
-        hx = x[sl, 0].tolist()
-        y = [z1[0] - hx[0], z1[1] - hx[1], z1[2] - hx[2], z2[0] - hx[3], z2[1] - hx[4], z2[2] - hx[5]]
+        pend = self._pending
+        if pend and i0 in pend:  # (cannot happen: duplicates are dropped) keep the first
+            return False
+        hx = kf.x[i0:i0 + 3, 0].tolist()
+        y = [z[0] - hx[0], z[1] - hx[1], z[2] - hx[2]]
         if kind == "attitude":
             y[2] = (y[2] + math.pi) % _TWO_PI - math.pi
-        r = self._R6[kind]
-        S = P[sl, sl] + self._R6_diag[kind]
-        Sa = S[0:3, 0:3].tolist()
-        Sai = _inv3_floats(Sa)
-        if Sai is None:
-            return False
-        ya = y[0:3]
-        nis_a = sum(ya[i] * (Sai[i][0] * ya[0] + Sai[i][1] * ya[1] + Sai[i][2] * ya[2]) for i in range(3))
-        try:
-            Si = np.linalg.inv(S)
-        except np.linalg.LinAlgError:
-            return False
-        yv = np.array(y)
-        nis = float(yv @ Si @ yv)
-        nis_b = nis - nis_a
-        g = self._gate
-        if not (nis_a <= g and 0.0 <= nis_b <= g):
-            return False
+        r = self._R[kind]
+        S = kf.P[i0:i0 + 3, i0:i0 + 3].tolist()
+        S[0][0] += r[0]
+        S[1][1] += r[1]
+        S[2][2] += r[2]
+        Si = _inv3_floats(S)
+        if Si is None:
+            nis = math.inf
+        else:
+            w0 = Si[0][0] * y[0] + Si[0][1] * y[1] + Si[0][2] * y[2]
+            w1 = Si[1][0] * y[0] + Si[1][1] * y[1] + Si[1][2] * y[2]
+            w2 = Si[2][0] * y[0] + Si[2][1] * y[1] + Si[2][2] * y[2]
+            nis = y[0] * w0 + y[1] * w1 + y[2] * w2
         st = self.stats
+        if not nis <= self._gate_value:
+            st.gated += 1
+            st.gated_by[kind] += 1
+            self._consecutive_gated[kind] += 1
+            if self._consecutive_gated[kind] >= MAX_CONSECUTIVE_GATED:
+                logger.warning("EKF: %d consecutive %s measurements gated; re-opening covariance",
+                               MAX_CONSECUTIVE_GATED, kind)  # fmt: skip
+                self._flush()
+                P = kf.P.copy()
+                P[i0:i0 + 3, i0:i0 + 3] += self._P0[i0:i0 + 3, i0:i0 + 3]
+                kf.P = P
+                self._consecutive_gated[kind] = 0
+            return False
+        self._consecutive_gated[kind] = 0
         st.accepted[kind] += 1
-        st.accepted[second] += 1
-        st.nis_sum[kind] += nis_a
-        st.nis_sum[second] += nis_b
-        self._consecutive_gated[kind] = self._consecutive_gated[second] = 0
-        PHt = P[:, sl]  # (12, 6)
-        K = PHt @ Si
-        kf.x = x + K @ yv.reshape(6, 1)
-        A = P - K @ PHt.T
-        kf.P = A + (K * r - A[:, sl]) @ K.T  # Joseph, as in _block
-        if kind == "attitude":
-            kf.x[8, 0] = (kf.x[8, 0] + math.pi) % _TWO_PI - math.pi
+        st.nis_sum[kind] += nis
+        pend[i0] = y
         return True
+
+    def _flush(self) -> None:
+        """Fuse the queued blocks (all measured at the filter time) in one Joseph update,
+        ``P = (I - K H) P (I - K H)^T + K R K^T``, H selecting the measured states. With R block diagonal this
+        equals the sequential 3-vector updates (the per-block NIS and gates above use each block's own
+        innovation covariance); with all four blocks H = I and every product is a dense 12x12 one."""
+        pend = self._pending
+        if not pend:
+            return
+        kf = self._kf
+        x_prev, P = kf.x, kf.P
+        keys = tuple(sorted(pend))
+        y = np.array([v for k in keys for v in pend[k]]).reshape(-1, 1)
+        pend.clear()
+        if keys == _ALL_BLOCKS:
+            r = self._R12
+            Si = np.linalg.inv(P + self._R12_diag)
+            K = P @ Si
+            kf.x = x_prev + K @ y
+            A = P - K @ P  # (I - K) P
+            kf.P = A + (K * r - A) @ K.T  # A (I - K)^T + K R K^T
+        else:
+            idx, r, rd = self._sel_cache.get(keys) or self._selection(keys)
+            PHt = P[:, idx]  # (12, m)
+            Si = np.linalg.inv(PHt[idx, :] + rd)
+            K = PHt @ Si
+            kf.x = x_prev + K @ y
+            A = P - K @ PHt.T
+            kf.P = A + (K * r - A[:, idx]) @ K.T
+        if 6 in keys:
+            kf.x[8, 0] = (kf.x[8, 0] + math.pi) % _TWO_PI - math.pi
+        Pn = kf.P
+        kf.P = 0.5 * (Pn + Pn.T)
+        self._guard(x_prev, P)
+
+    def _selection(self, keys: tuple[int, ...]) -> tuple[NDArray[np.int64], FloatArray, FloatArray]:
+        inv = {v: k for k, v in BLOCKS.items()}
+        idx = np.array([i for k in keys for i in range(k, k + 3)])
+        r = np.array([v for k in keys for v in self._R[inv[k]]])
+        self._sel_cache[keys] = (idx, r, np.diag(r))
+        return self._sel_cache[keys]
 
     def _block(self, kind: str, z: list[float]) -> bool:
         """One 3-vector update of states i0..i0+2 (H = selection), Joseph form. False if gated."""
@@ -606,7 +658,7 @@ class QuadEkf:
         else:
             w = [Si[i][0] * y[0] + Si[i][1] * y[1] + Si[i][2] * y[2] for i in range(3)]
             nis = y[0] * w[0] + y[1] * w[1] + y[2] * w[2]
-        if not nis <= self._gate:
+        if not nis <= self._gate_value:
             self.stats.gated += 1
             self.stats.gated_by[kind] += 1
             self._consecutive_gated[kind] += 1
@@ -661,7 +713,7 @@ class QuadEkf:
             kf.P = 0.5 * (P_prev + P_prev.T) + self._P0
             return
         cap = self._var_cap
-        if any(di > ci for di, ci in zip(d, cap, strict=True)):
+        if max(d) > self._var_cap_min and any(di > ci for di, ci in zip(d, cap, strict=True)):
             self.stats.covariance_capped += 1
             sc = np.array([min(1.0, math.sqrt(ci / di)) for di, ci in zip(d, cap, strict=True)])
             kf.P = P * np.outer(sc, sc)

@@ -226,8 +226,8 @@ def test_velocity_and_rate_blocks_match_filterpy_update() -> None:
     assert a.stats.accepted == b.stats.accepted
     np.testing.assert_allclose(a.x, b.x, atol=1e-9)
     np.testing.assert_allclose(a.covariance, b.covariance, rtol=1e-6, atol=1e-12)
-    for kind in ("position", "velocity", "attitude", "rate"):
-        assert a.stats.nis_mean(kind) == pytest.approx(b.stats.nis_mean(kind), rel=1e-6)
+    # the first block of a stamp sees the same prior on both paths (later ones: marginal vs conditional NIS)
+    assert a.stats.nis_mean("position") == pytest.approx(b.stats.nis_mean("position"), rel=1e-6)
 
 
 def test_unknown_input_phase_does_not_bias_position() -> None:

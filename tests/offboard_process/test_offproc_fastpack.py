@@ -21,12 +21,13 @@ def test_fast_packed_setpoints_are_byte_identical_to_pymavlink() -> None:
         ctl = [0.0, 0.0, 0.0, 0.0] if i % 11 == 0 else [rng.uniform(-1, 1) for _ in range(3)] + [rng.random()]
         q = [1.0, 0.0, 0.0, 0.0] if i % 13 == 0 else [rng.uniform(-1, 1) for _ in range(4)]
         pos, vel, acc = ([rng.uniform(-3, 3) for _ in range(3)] for _ in range(3))
-        if kind == 0:
-            build = lambda mav: msgs.actuator_target(mav, 8, t, ctl)  # noqa: E731
-        elif kind == 1:
-            build = lambda mav: msgs.attitude_target(mav, 8, t, q, ctl[3], ctl[:3] if i % 2 else None)  # noqa: E731
-        else:
-            build = lambda mav: msgs.position_target(mav, 8, t, pos, vel, acc, ctl[0])  # noqa: E731
+        def build(mav, kind=kind, t=t, ctl=ctl, q=q, pos=pos, vel=vel, acc=acc, rates=i % 2):
+            if kind == 0:
+                return msgs.actuator_target(mav, 8, t, ctl)
+            if kind == 1:
+                return msgs.attitude_target(mav, 8, t, q, ctl[3], ctl[:3] if rates else None)
+            return msgs.position_target(mav, 8, t, pos, vel, acc, ctl[0])
+
         fast = codec.encode(build(codec.mav))
         slow = build(ref).pack(ref)
         ref.seq = (ref.seq + 1) % 256
