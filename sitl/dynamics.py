@@ -65,6 +65,24 @@ def quat_from_euler(phi: float, theta: float, psi: float) -> tuple[float, float,
     )
 
 
+def rotation_matrix(q: Sequence[float]) -> tuple[float, ...]:
+    """R(q) body -> NED, row-major (r11, r12, r13, r21, ..., r33), for a unit quaternion [w, x, y, z].
+
+    (The derivative's drag branch inlines the same entries: it is the simulator's hot path.)
+    """
+    qw, qx, qy, qz = q
+    return (1.0 - 2.0 * (qy * qy + qz * qz), 2.0 * (qx * qy - qw * qz), 2.0 * (qx * qz + qw * qy),
+            2.0 * (qx * qy + qw * qz), 1.0 - 2.0 * (qx * qx + qz * qz), 2.0 * (qy * qz - qw * qx),
+            2.0 * (qx * qz - qw * qy), 2.0 * (qy * qz + qw * qx), 1.0 - 2.0 * (qx * qx + qy * qy))
+
+
+def ned_to_body(q: Sequence[float], v_ned: Sequence[float]) -> tuple[float, float, float]:
+    """``R(q)^T v``: a NED vector in body FRD axes."""
+    r11, r12, r13, r21, r22, r23, r31, r32, r33 = rotation_matrix(q)
+    a, b, c = v_ned
+    return (r11 * a + r21 * b + r31 * c, r12 * a + r22 * b + r32 * c, r13 * a + r23 * b + r33 * c)
+
+
 def euler_from_quat(q: Sequence[float]) -> tuple[float, float, float]:
     """Quaternion [w, x, y, z] -> ZYX Euler angles (phi, theta, psi) in rad."""
     w, x, y, z = q
@@ -333,18 +351,5 @@ class Quadrotor:
 
     def specific_force_frd_m_s2(self) -> tuple[float, float, float]:
         """What an ideal accelerometer reads: ``R^T (a - g)`` in body FRD (m/s^2)."""
-        qw, qx, qy, qz = self.x[6:10]
         an, ae, ad = self.accel_ned_m_s2
-        ad -= self._g
-        r11 = 1.0 - 2.0 * (qy * qy + qz * qz)
-        r12 = 2.0 * (qx * qy - qw * qz)
-        r13 = 2.0 * (qx * qz + qw * qy)
-        r21 = 2.0 * (qx * qy + qw * qz)
-        r22 = 1.0 - 2.0 * (qx * qx + qz * qz)
-        r23 = 2.0 * (qy * qz - qw * qx)
-        r31 = 2.0 * (qx * qz - qw * qy)
-        r32 = 2.0 * (qy * qz + qw * qx)
-        r33 = 1.0 - 2.0 * (qx * qx + qy * qy)
-        return (r11 * an + r21 * ae + r31 * ad,
-                r12 * an + r22 * ae + r32 * ad,
-                r13 * an + r23 * ae + r33 * ad)
+        return ned_to_body(self.x[6:10], (an, ae, ad - self._g))

@@ -5,7 +5,6 @@ from __future__ import annotations
 import os
 import random
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -15,20 +14,9 @@ from pathlib import Path
 
 import pytest
 
+from tools.ports import ports_free
+
 ROOT = Path(__file__).resolve().parent.parent
-
-
-def _ports(instance: int) -> list[int]:
-    return [18570 + instance, 14550 + instance, 14580 + instance, 14540 + instance]
-
-
-def _free(port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-    return True
 
 
 _rng = random.Random(os.getpid() ^ int(time.time()))
@@ -44,7 +32,7 @@ def free_instance() -> int:
     start = _rng.randrange(20, 60)
     for k in range(40):
         n = 20 + (start - 20 + k) % 40
-        if n not in _used and all(_free(p) for p in _ports(n)):
+        if n not in _used and ports_free(n):
             _used.add(n)
             return n
     raise RuntimeError("no free vehicle instance")

@@ -24,6 +24,8 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from tools.ports import free_instance
+
 log = logging.getLogger("quad-bench")
 
 #: metric -> (target, "<=" or ">=", unit, description)
@@ -177,17 +179,7 @@ def bench_offboard_cycle(quick: bool) -> dict[str, float]:
 
 # ---------------------------------------------------------------------------------------------- processes
 def _free_instance() -> int:
-    for n in range(120, 160):  # a window of 40: instance N streams to instance N-40's bind port
-        ok = True
-        for port in (18570 + n, 14550 + n, 14580 + n, 14540 + n):
-            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-                try:
-                    s.bind(("127.0.0.1", port))
-                except OSError:
-                    ok = False
-        if ok:
-            return n
-    raise RuntimeError("no free instance")
+    return free_instance(120, 160)
 
 
 @contextlib.contextmanager

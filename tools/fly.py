@@ -15,33 +15,17 @@ import json
 import logging
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 from tools.dashboard import Dashboard
+from tools.ports import free_instance
 
 log = logging.getLogger("quad-fly")
 
 EXIT_CHILD_FAILED = 1
-
-
-def _free_instance(start: int = 0) -> int:
-    """The first instance (0..39) whose ports are free (instances stay in a window of 40)."""
-    for n in range(start, 40):
-        ok = True
-        for port in (18570 + n, 14550 + n, 14580 + n, 14540 + n):
-            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-                try:
-                    s.bind(("127.0.0.1", port))
-                except OSError:
-                    ok = False
-                    break
-        if ok:
-            return n
-    raise RuntimeError("no free vehicle instance in 0..39 (other vehicles running?)")
 
 
 def _tail(path: Path, n: int = 15) -> str:
@@ -211,7 +195,7 @@ def main(argv: list[str] | None = None) -> int:
     out = args.out or Path("runs") / f"{time.strftime('%Y%m%d-%H%M%S')}-{Path(args.trajectory).stem}"
     out.mkdir(parents=True, exist_ok=True)
     try:
-        instance = args.instance if args.instance is not None else _free_instance()
+        instance = args.instance if args.instance is not None else free_instance(0, 40)
     except RuntimeError as exc:
         log.error("%s", exc)
         return 2

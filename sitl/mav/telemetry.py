@@ -13,7 +13,7 @@ from collections.abc import Callable
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl.dynamics import euler_from_quat, quat_from_euler
+from sitl.dynamics import euler_from_quat, ned_to_body, quat_from_euler
 from sitl.mav import streams as ids
 from sitl.mav.codec import FastFrame
 from sitl.vehicle import Mode, Vehicle
@@ -188,15 +188,9 @@ _NAN21 = [float("nan")] + [0.0] * 20
 def odometry_truth(v: Vehicle, c: mavlink.MAVLink) -> mavlink.MAVLink_message:
     """Ground truth as ODOMETRY: frame LOCAL_NED, child BODY_FRD, estimator_type MOCAP (6)."""
     x = v.plant.x
-    # ODOMETRY's velocity is in the child frame (body FRD).
-    qw, qx, qy, qz = x[6:10]
-    vn, ve, vd = x[3], x[4], x[5]
-    vb = (
-        (1 - 2 * (qy * qy + qz * qz)) * vn + 2 * (qx * qy + qw * qz) * ve + 2 * (qx * qz - qw * qy) * vd,
-        2 * (qx * qy - qw * qz) * vn + (1 - 2 * (qx * qx + qz * qz)) * ve + 2 * (qy * qz + qw * qx) * vd,
-        2 * (qx * qz + qw * qy) * vn + 2 * (qy * qz - qw * qx) * ve + (1 - 2 * (qx * qx + qy * qy)) * vd,
-    )
-    return c.odometry_encode(int(round(v.t_s * 1e6)), 1, 12, x[0], x[1], x[2], [qw, qx, qy, qz],
+    q = x[6:10]
+    vb = ned_to_body(q, x[3:6])  # ODOMETRY's velocity is in the child frame (body FRD)
+    return c.odometry_encode(int(round(v.t_s * 1e6)), 1, 12, x[0], x[1], x[2], list(q),
                              vb[0], vb[1], vb[2], x[10], x[11], x[12], _NAN21, _NAN21, 0, 6, 100)
 
 
