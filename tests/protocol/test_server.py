@@ -217,3 +217,29 @@ def test_garbage_truncated_and_unknown_ids_are_counted_not_raised(h):
     assert stats.bad_data + stats.unknown_ids >= 1 and stats.truncated >= 1
     (ack,) = h.command(400, 1)  # still answering
     assert ack.result == 0
+
+
+def test_qgc_connect_sequence_is_answered_without_hanging(h):
+    """QGroundControl's initial connect: version, protocol version, modes/metadata (refused), params, missions."""
+    import struct as _struct
+
+    from pymavlink.generator.mavcrc import x25crc
+
+    assert [m.get_type() for m in h.command(512, 148)] == ["COMMAND_ACK", "AUTOPILOT_VERSION"]
+    h.sent.clear()
+    h.server.receive("gcs", CLIENT, h.client.command_long_encode(1, 1, 519, 0, 1, 0, 0, 0, 0, 0, 0).pack(h.client))
+    frames = [data for _, data, _ in h.sent]
+    acks = [m for m in h.parser.parse_buffer(frames[0]) or [] if m.get_type() == "COMMAND_ACK"]
+    assert acks and acks[0].command == 519 and acks[0].result == 0
+    pv = frames[1]
+    msg_id = pv[7] | pv[8] << 8 | pv[9] << 16
+    assert msg_id == 300
+    crc = x25crc(pv[1:-2])
+    crc.accumulate(bytes([217]))
+    assert _struct.unpack("<H", pv[-2:])[0] == crc.crc
+    assert _struct.unpack("<HHH", (pv[10:-2] + bytes(6))[:6]) == (200, 100, 200)
+    for mid in (435, 397, 395):
+        (ack,) = h.command(512, mid)
+        assert ack.result == mavlink.MAV_RESULT_UNSUPPORTED
+    (mc,) = h.send(h.client.mission_request_list_encode(1, 1, 0))
+    assert mc.count == 0
