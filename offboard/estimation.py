@@ -144,7 +144,7 @@ class EkfEstimator:
         self._fuse_rates = config.ekf.fuse_rates if fuse_rates is None else bool(fuse_rates)
         self._fuse_vel = config.ekf.fuse_velocity if fuse_velocity is None else bool(fuse_velocity)
         self._pre_non_finite = 0
-        self._input_known = (False, False)  # until told: the vehicle's own controller flies
+        self._input_known = (not self._fuse_vel, not self._fuse_rates)  # until told: the vehicle's controller flies
 
     @property
     def ekf(self) -> QuadEkf | None:
@@ -196,7 +196,9 @@ class EkfEstimator:
         return self._ekf.estimate()
 
     def set_input(self, t_s: float, u: ArrayLike, thrust_known: bool = True, torques_known: bool = True) -> None:
-        self._input_known = (bool(thrust_known), bool(torques_known))
+        # the unknown-input noise densities only where the fused velocity / rates carry the motion; without them
+        # (the paper's position + angles) they would let P blow up and the gate reject good data
+        self._input_known = (bool(thrust_known) or not self._fuse_vel, bool(torques_known) or not self._fuse_rates)
         if self._ekf is not None:
             self._ekf.predict_to(t_s)  # the old input up to now
             self._ekf.set_input_model(*self._input_known)
