@@ -17,6 +17,7 @@ import os
 import platform
 import socket
 import statistics
+import struct
 import subprocess
 import sys
 import tempfile
@@ -298,6 +299,9 @@ def bench_parse(quick: bool) -> dict[str, float]:
     return {"parse_msgs_per_s": best}
 
 
+_TS = struct.Struct("<qq")
+
+
 class _MinimalPeer:
     """Registers as lockstep peer and answers every tick, nothing else."""
 
@@ -314,8 +318,12 @@ class _MinimalPeer:
         self.sock.sendto(self.codec.command_long_encode(n + 1, 1, 511, 0, 111, tick_us, 0, 0, 0, 0, 0)
                          .pack(self.codec), self.dest)
 
-    def _timesyncs(self, data: bytes) -> list:
-        """Decode only the TIMESYNC frames of a datagram (a minimal peer needs nothing else)."""
+    def _timesync_requests(self, data: bytes) -> list[int]:
+        """ts1 of every TIMESYNC request (tc1 = 0) in a datagram; other frames are skipped unparsed.
+
+        A minimal peer needs nothing else: the two int64 fields are read in place (the CRC was checked by
+        the kernel's loopback, and the vehicle is trusted here).
+        """
         out = []
         i, n = 0, len(data)
         while i + 12 <= n:
@@ -325,8 +333,10 @@ class _MinimalPeer:
             length = data[i + 1]
             size = 12 + length + (13 if data[i + 2] & 1 else 0)
             if data[i + 7] == 111 and data[i + 8] == 0 and data[i + 9] == 0:
-                out.extend(m for m in self.parser.parse_buffer(data[i:i + size]) or []
-                           if m.get_type() == "TIMESYNC")
+                payload = data[i + 10:i + 10 + length] + bytes(16 - min(16, length))
+                tc1, ts1 = _TS.unpack_from(payload)
+                if tc1 == 0:
+                    out.append(ts1)
             i += size
         return out
 
@@ -336,14 +346,13 @@ class _MinimalPeer:
         t0_wall = 0.0
         while True:
             data = self.sock.recv(65536)
-            for m in self._timesyncs(data):
-                if m.tc1 == 0:
-                    t = m.ts1 * 1e-9
-                    if t0_sim is None:
-                        t0_sim, t0_wall = t, time.perf_counter()
-                    self.sock.sendto(self.codec.timesync_encode(m.ts1 + 1, m.ts1).pack(self.codec), self.dest)
-                    if t - t0_sim >= sim_s:
-                        return (t - t0_sim) / (time.perf_counter() - t0_wall)
+            for ts1 in self._timesync_requests(data):
+                t = ts1 * 1e-9
+                if t0_sim is None:
+                    t0_sim, t0_wall = t, time.perf_counter()
+                self.sock.sendto(self.codec.timesync_encode(ts1 + 1, ts1).pack(self.codec), self.dest)
+                if t - t0_sim >= sim_s:
+                    return (t - t0_sim) / (time.perf_counter() - t0_wall)
 
 
 def bench_lockstep_peer(quick: bool) -> dict[str, float]:
