@@ -30,7 +30,7 @@ def run(cycles: int = 5000, fuse_rates: bool = True, seed: int = 0) -> dict[str,
     cfg = load_config()
     traj = make_trajectory("circle", None, None, None)
     plan = FlightPlan(traj, 0.0, traj.sample(0.0).pos_ned_m, 0.0, 15.0, hold_s=0.0)
-    est = EkfEstimator(cfg, fuse_rates=fuse_rates)
+    est = EkfEstimator(cfg, fuse_rates=fuse_rates, fuse_velocity=fuse_rates)
     ctl = NlqtController(cfg)
     codec = MavCodec()
     scale = msgs.ActuatorScale(4 * cfg.design_model.thrust_coeff_n_s2 * 1200.0**2, (0.65, 0.65, 0.4))
