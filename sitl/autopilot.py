@@ -163,7 +163,9 @@ class Autopilot:
     def update(self, dt_s: float, state: PlantState, idle: bool) -> ControlOutput:
         """One control tick: rotor speed commands for the current goal. ``idle``: spin at idle on the ground."""
         landed = self.land_detector.landed
-        if idle:
+        if idle or (self.descending and state.on_ground):
+            # On the ground (or touched down while landing): motors at idle, no attitude/yaw control, as PX4
+            # does on ground contact; otherwise the yaw loop fighting ground friction makes the frame hop.
             out = self.cascade.update(dt_s, state, TorqueSetpoint(self.cp.mpc_thr_min * self.scale.thrust_max_n,
                                                                   (0.0, 0.0, 0.0)), landed=True)
             self.last_output = out
