@@ -118,12 +118,14 @@ class SensorSuite:
         self.sensors: dict[str, NoisySensor] = {
             name: NoisySensor(getattr(config, name), 3, rng) for name in self.NAMES
         }
+        #: Earliest time any sensor is due (s): lets the caller skip :meth:`sample` cheaply.
+        self.next_due_s = 0.0
 
     def sample(self, plant: Quadrotor) -> Readings:
         """Readings due at the plant's current time, from its true state (left untouched)."""
         t = plant.t_s
         s = self.sensors
-        if t + 1e-9 < min(sn.next_t_s for sn in s.values()):
+        if t + 1e-9 < self.next_due_s:
             return Readings(t_s=t)
         x = plant.x
         out: dict[str, tuple[float, ...]] = {}
@@ -139,4 +141,5 @@ class SensorSuite:
             out["accel_frd_m_s2"] = s["accel"].measure(plant.specific_force_frd_m_s2())
         if s["gyro"].due(t):
             out["gyro_frd_rad_s"] = s["gyro"].measure(x[10:13])
+        self.next_due_s = min(sn.next_t_s for sn in s.values())
         return Readings(t_s=t, **out)

@@ -197,6 +197,7 @@ class Vehicle:
         for name, key in (("position", "SIM_POS_RATE"), ("velocity", "SIM_POS_RATE"), ("attitude", "SIM_ATT_RATE"),
                           ("rates", "SIM_ATT_RATE"), ("accel", "SIM_IMU_RATE"), ("gyro", "SIM_IMU_RATE")):
             s[name].period_s = 1.0 / (p.get(key, 250.0) or 250.0)
+        self.sensors.next_due_s = self.t_s  # re-plan the schedule at the next step
 
     def on_param_change(self, name: str, value: float) -> None:
         """React to a changed parameter (noise, sensor rates, controller gains)."""
@@ -384,8 +385,7 @@ class Vehicle:
         if self._step_count % self._control_every == 0 or self._step_count == 1:
             self._control(dt * self._control_every)
         self.plant.step()
-        sensors = self.sensors.sensors.values()
-        if self.plant.t_s + 1e-9 >= min(sn.next_t_s for sn in sensors):
+        if self.plant.t_s + 1e-9 >= self.sensors.next_due_s:
             self._sample_sensors()
         if self._step_count % 10 == 0:
             w = self.plant.rotor_speed_rad_s

@@ -154,6 +154,7 @@ class MavServer:
         }
         self.last_heartbeat_wall = -1e9
         self._ticks = 0
+        self._next_due_s = 0.0  # earliest stream due on any link (s)
 
     # ------------------------------------------------------------------ I/O boundary
     def receive(self, link_name: str, addr: Addr, data: bytes) -> None:
@@ -238,12 +239,17 @@ class MavServer:
                 severity, text = v.statustext.popleft()
                 self._statustext_all(severity, text)
             t = v.t_s
+            if t + 1e-9 < self._next_due_s and not self._params_pending:
+                return
+            nxt = math.inf
             for link in self.links.values():
                 if t + 1e-9 >= link.streams.next_due_s:
                     for msg_id in link.streams.due(t):
                         self.send(link, BUILDERS[msg_id](v, link.codec))
                 if link.param_queue:
                     self._pace_params(link)
+                nxt = min(nxt, link.streams.next_due_s)
+            self._next_due_s = nxt
         except Exception:
             log.exception("telemetry tick failed")
 
@@ -276,6 +282,10 @@ class MavServer:
     def _param_value(self, link: Link, name: str, addr: Addr | None) -> None:
         value, ptype, count, index = self.vehicle.params.encoded(name)
         self.send(link, link.codec.param_value_encode(name.encode(), value, ptype, count, index), addr)
+
+    @property
+    def _params_pending(self) -> bool:
+        return any(link.param_queue for link in self.links.values())
 
     def _pace_params(self, link: Link) -> None:
         names = self.vehicle.params.names
@@ -390,6 +400,7 @@ class MavServer:
                     return CommandResult(ACCEPTED)
                 return self._refuse("TIMESYNC stream: lockstep not enabled (start the vehicle with --lockstep)")
             ok = link.streams.set_interval(int(p[0]), p[1], v.t_s)
+            self._next_due_s = min(self._next_due_s, link.streams.next_due_s)
             return CommandResult(ACCEPTED) if ok else CommandResult(UNSUPPORTED, f"message {int(p[0])}")
         if cmd == 510:  # GET_MESSAGE_INTERVAL
             if not math.isfinite(p[0]):
