@@ -116,6 +116,9 @@ def main(argv: list[str] | None = None) -> int:
     behind = runner.clock.behind_s(vehicle.t_s) if runner.clock is not None else 0.0
     log.info("vehicle stopped at t = %.3f s simulated after %.3f s wall (%.2fx real time; %.1f ms behind "
              "the pacing schedule)", vehicle.t_s, wall, vehicle.t_s / wall if wall > 0 else 0.0, behind * 1e3)
+    if args.lockstep:
+        log.info("lockstep: %d ticks driven by the peer (%d replies on the fast path)", runner.lockstep_ticks,
+                 runner.fast_replies)
     return 0
 
 

@@ -27,6 +27,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from fastcrc.crc16 import mcrf4xx as _crc16
+
 from sitl.clock import LockstepClock, RealTimeClock
 from sitl.mav.server import Addr, MavServer
 from sitl.vehicle import Vehicle
@@ -36,6 +38,8 @@ log = logging.getLogger(__name__)
 LOCKSTEP_WAIT_S = 3.0
 LOCKSTEP_TIMEOUT_S = 1.0
 TIMESYNC_ID = 111
+_TIMESYNC = struct.Struct("<qq")  # tc1, ts1 (pymavlink's MAVLink_timesync_message layout)
+_TIMESYNC_CRC_EXTRA = bytes([34])
 BATCH_S = 0.004  # real-time mode: physics steps per wake-up (sim seconds)
 MAX_DATAGRAM = 1400  # bytes of MAVLink frames per UDP datagram (below a 1500-byte MTU)
 
@@ -66,7 +70,10 @@ class _LinkProtocol(asyncio.DatagramProtocol):
 
     def datagram_received(self, data: bytes, addr: tuple) -> None:
         try:
-            self.runner.server.receive(self.name, (addr[0], addr[1]), data)
+            a = (addr[0], addr[1])
+            if self.runner.fast_lockstep_reply(self.name, a, data):
+                return
+            self.runner.server.receive(self.name, a, data)
             self.runner.flush()
         except Exception:  # never let a datagram kill the loop
             log.exception("receive on %s failed", self.name)
@@ -159,6 +166,7 @@ class VehicleRunner:
         self._awaited_ns: int | None = None
         self.clock: RealTimeClock | LockstepClock | None = None
         self.lockstep_ticks = 0
+        self.fast_replies = 0
         self.wall_start = time.monotonic()
 
     # ------------------------------------------------------------------ I/O
@@ -238,6 +246,24 @@ class VehicleRunner:
         if is_reply and isinstance(self.clock, LockstepClock):
             self._awaited_ns = None
             self.clock.grant(msg.ts1 * 1e-9 + self.tick_s)  # type: ignore[attr-defined]
+
+    def fast_lockstep_reply(self, link: str, addr: Addr, data: bytes) -> bool:
+        """The peer's TIMESYNC reply alone in a datagram: checked (CRC, stamp) and granted without the general
+        parser, once per tick on the lockstep hot path. Anything else returns False for the general path."""
+        if (self._awaited_ns is None or link != "offboard" or addr != self.peer_addr or len(data) < 13
+                or data[0] != 0xFD or data[7] != TIMESYNC_ID or data[8] or data[9] or data[2] & 1
+                or len(data) != 12 + data[1] or data[1] > 16):
+            return False
+        if _crc16(data[1:-2] + _TIMESYNC_CRC_EXTRA, 0xFFFF) != int.from_bytes(data[-2:], "little"):
+            return False
+        tc1, ts1 = _TIMESYNC.unpack(data[10:-2] + bytes(16 - data[1]))  # MAVLink 2 trims trailing zeros
+        if tc1 == 0 or ts1 != self._awaited_ns or not isinstance(self.clock, LockstepClock):
+            return False
+        self.server.note_datagram(link, addr, data)
+        self.fast_replies += 1
+        self._awaited_ns = None
+        self.clock.grant(ts1 * 1e-9 + self.tick_s)
+        return True
 
     def register_peer(self, addr: Addr, interval_us: float) -> bool:
         """A SET_MESSAGE_INTERVAL(TIMESYNC) arrived: make ``addr`` the lockstep peer."""

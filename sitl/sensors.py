@@ -78,7 +78,7 @@ class NoisySensor:
     def measure(self, truth: Sequence[float]) -> tuple[float, ...]:
         """Truth plus noise, as a new tuple (the truth is not modified)."""
         if not self._noisy:
-            return tuple(float(v) for v in truth)
+            return tuple(truth)
         noise = self.rng.standard_normal(self.dim) * self.sigma
         return tuple(float(v + n) for v, n in zip(truth, noise, strict=True))
 

@@ -179,6 +179,17 @@ class MavServer:
                 link.stats.handler_errors += 1
                 log.exception("error handling %s from %s", msg.get_type(), addr)
 
+    def note_datagram(self, link_name: str, addr: Addr, data: bytes) -> None:
+        """Book-keeping for a datagram an I/O fast path handled itself (peer seen, counters, log tap)."""
+        link = self.links[link_name]
+        link.stats.datagrams_in += 1
+        link.stats.messages_in += 1
+        peer = link.peers.get(addr)
+        if peer is not None:
+            peer.last_heard_wall_s = self.wall()
+        if self.tap is not None:
+            self.tap(data)
+
     def _dispatch(self, link: Link, peer: Peer, msg: mavlink.MAVLink_message) -> None:
         if not self._for_us(msg):
             link.stats.wrong_target += 1
