@@ -63,7 +63,7 @@ class ProgressWriter:
         rec["est_pos_ned_m"] = _vec(est.pos_ned_m) if est is not None else None
         rec["est_euler_rad"] = _vec(est.euler_rad) if est is not None else None
         ref = None
-        if session.plan is not None:
+        if session.plan is not None and rec["phase"] in ("offboard", "fly"):  # the reference is flown only there
             try:
                 ref = session.plan.sample(t_s)
             except Exception:
