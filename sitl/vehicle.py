@@ -21,7 +21,7 @@ import numpy as np
 from sitl.airframe import Airframe
 from sitl.autopilot import ActuatorTarget, AttitudeTarget, Autopilot, PositionTarget
 from sitl.battery import Battery, BatteryReading
-from sitl.dynamics import Quadrotor, euler_from_quat
+from sitl.dynamics import PlantState, Quadrotor, euler_from_quat
 from sitl.params import ParamTable
 from sitl.sensors import SensorConfig, SensorSpec, SensorSuite
 
@@ -311,9 +311,6 @@ class Vehicle:
 
     def return_to_launch(self) -> CommandResult:
         """Switch to AUTO.RTL."""
-        if self.landed and not self.armed:
-            self._set_mode(Mode.RTL)
-            return CommandResult(ACCEPTED)
         self._set_mode(Mode.RTL)
         return CommandResult(ACCEPTED)
 
@@ -413,10 +410,10 @@ class Vehicle:
             self.counters.saturations += 1
         self.plant.command_speeds(out.rotor_speed_cmd_rad_s)
 
-    def _supervise(self, state: object) -> None:
+    def _supervise(self, state: PlantState) -> None:
         """Land detection, auto-disarm, takeoff completion, offboard loss."""
         t = self.t_s
-        landed_now = self.autopilot.land_detector_landed(self.plant.snapshot(), self.armed)
+        landed_now = self.autopilot.land_detector_landed(state, self.armed)
         if landed_now:
             if self._landed_since_s is None:
                 self._landed_since_s = t
