@@ -16,7 +16,7 @@ from numpy.typing import NDArray
 
 from offboard.config import OffboardConfig, load_config
 from offboard.frames import euler_to_quat
-from offboard.lqt import AttitudeLqt, desaturate_wrench, mixing_matrix, rotor_momentum_z
+from offboard.lqt import SPIN_DIRECTION, AttitudeLqt, desaturate_floats, mixing_matrix
 from offboard.nlqt import NlqtTranslation
 from offboard.trajectories import Trajectory
 
@@ -97,6 +97,8 @@ class NlqtController:
         self._inv_mix = np.linalg.inv(
             mixing_matrix(dm.arm_length_m, dm.thrust_coeff_n_s2, dm.drag_coeff_n_m_s2)
         )
+        self._inv_mix_rows = self._inv_mix.tolist()
+        self._rotor_inertia = dm.rotor_inertia_kg_m2
         self._mix = mixing_matrix(dm.arm_length_m, dm.thrust_coeff_n_s2, dm.drag_coeff_n_m_s2)
         self._t_prev: float | None = None
         self._h_z = 0.0
@@ -142,30 +144,31 @@ class NlqtController:
         except (ValueError, ArithmeticError) as exc:
             logger.warning("controller: reference/NLQT failed at t=%.3f s (%s), fallback command", t_s, exc)
             return self._fallback(t_s, dt)
-        if not all(map(math.isfinite, [out.thrust_n, *out.euler_acc_d_rad_s2.tolist()])):
+        acc_d = out.euler_acc_d_rad_s2.tolist()
+        if not math.isfinite(out.thrust_n + acc_d[0] + acc_d[1] + acc_d[2]):
             logger.warning("controller: non-finite NLQT output at t=%.3f s, fallback command", t_s)
             return self._fallback(t_s, dt)
-        self._yaw_hold = float(out.euler_d_rad[2])
-        torque, w_d = self._att.torque(
-            estimate.euler_rad,
-            estimate.rate_frd_rad_s,
-            out.euler_d_rad,
-            out.euler_rate_d_rad_s,
-            out.euler_acc_d_rad_s2,
-            self._h_z,
+        eul_d = out.euler_d_rad.tolist()
+        self._yaw_hold = eul_d[2]
+        tau, w_d = self._att.torque_floats(
+            estimate.euler_rad, estimate.rate_frd_rad_s, eul_d, out.euler_rate_d_rad_s, acc_d, self._h_z
         )
         # saturation: keep U1 (the altitude loop's), shrink the torques (roll/pitch first, then yaw)
-        thrust, torque, om, saturated = desaturate_wrench(
-            out.thrust_n, torque, self.config.design_model, self._inv_mix
-        )
-        self._h_z = rotor_momentum_z(om, self.config.design_model.rotor_inertia_kg_m2)
+        thrust, torque, w2, saturated = desaturate_floats(out.thrust_n, tau, self.config.design_model,
+                                                          self._inv_mix_rows)  # fmt: skip
+        # h_z = Jr sum_i s_i Om_i (rotor_momentum_z on plain floats)
+        sq = math.sqrt
+        self._h_z = self._rotor_inertia * (
+            SPIN_DIRECTION[0] * sq(w2[0]) + SPIN_DIRECTION[1] * sq(w2[1])
+            + SPIN_DIRECTION[2] * sq(w2[2]) + SPIN_DIRECTION[3] * sq(w2[3])
+        )  # fmt: skip
         return Command(
             t_s=t_s,
             thrust_n=thrust,
-            torque_frd_n_m=np.asarray(torque, dtype=float),
-            attitude_d_wxyz=euler_to_quat(out.euler_d_rad),
+            torque_frd_n_m=np.array(torque),
+            attitude_d_wxyz=euler_to_quat(eul_d),
             euler_d_rad=out.euler_d_rad,
-            rate_d_frd_rad_s=w_d,
+            rate_d_frd_rad_s=np.array(w_d),
             saturated=saturated,
             tilt_clamped=out.clamped,
             dt_s=dt,

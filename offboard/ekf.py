@@ -187,17 +187,17 @@ def _discrete(
         w11 * a109 + w12 * a119, w12 * a1110, w11 * a1011,
         w21 * a109 + w22 * a119, w22 * a1110, w21 * a1011,
     )  # fmt: skip
-    Av = A[3:21]  # rows 3..5: cols 3, 4, 5 (drag) then 6, 7, 8 (attitude), reordered below
-    rows = []
-    for i in range(3):
-        rows.append((Av[3 * i], Av[3 * i + 1], Av[3 * i + 2], Av[9 + 3 * i], Av[9 + 3 * i + 1], Av[9 + 3 * i + 2]))
-    vals = []
-    for i in range(3):  # position rows: h I (velocity columns) + h^2/2 d a / dx
-        r = rows[i]
-        vals += [(h if j == i else 0.0) + hh * r[j] for j in range(3)] + [hh * r[j] for j in range(3, 6)]
-    for i in range(3):  # velocity rows: I + h d a / dx
-        r = rows[i]
-        vals += [(1.0 if j == i else 0.0) + h * r[j] for j in range(3)] + [h * r[j] for j in range(3, 6)]
+    # rows 3..5 of A: cols 3, 4, 5 (drag) at A[3:12], cols 6, 7, 8 (attitude) at A[12:21]
+    (a33, a34, a35, a43, a44, a45, a53, a54, a55,
+     e36, e37, e38, e46, e47, e48, e56, e57, e58) = A[3:21]  # fmt: skip
+    vals = [  # position rows: h I (velocity columns) + h^2/2 d a / dx; velocity rows: I + h d a / dx
+        h + hh * a33, hh * a34, hh * a35, hh * e36, hh * e37, hh * e38,
+        hh * a43, h + hh * a44, hh * a45, hh * e46, hh * e47, hh * e48,
+        hh * a53, hh * a54, h + hh * a55, hh * e56, hh * e57, hh * e58,
+        1.0 + h * a33, h * a34, h * a35, h * e36, h * e37, h * e38,
+        h * a43, 1.0 + h * a44, h * a45, h * e46, h * e47, h * e48,
+        h * a53, h * a54, 1.0 + h * a55, h * e56, h * e57, h * e58,
+    ]  # fmt: skip
     vals += [
         1.0 + h * A[21] + hh * G66, h * A[22] + hh * G67, h * A[26] + hh * G76,
         h * A[29] + hh * G86, h * A[30] + hh * G87,
@@ -245,6 +245,18 @@ def discrete_step(
         Fk.reshape(-1)[_F_FLAT] = vals
         F = Fk if F is None else Fk @ F
     return np.array(xs), F
+
+
+try:  # the LAPACK gufunc behind np.linalg.solve, without its ~10 us of argument checks and errstate set-up
+    from numpy.linalg import _umath_linalg as _ul
+
+    def _solve(a: FloatArray, b: FloatArray) -> FloatArray:
+        """a^-1 b for square a (n, n) and b (n, k): a new array (nan where a is singular)."""
+        return _ul.solve(a, b, signature="dd->d")
+
+    _solve(np.eye(2), np.eye(2))
+except Exception:  # pragma: no cover - numpy without the private module
+    _solve = np.linalg.solve
 
 
 def _inv3_floats(s: list[list[float]]) -> list[list[float]] | None:
@@ -361,6 +373,8 @@ class QuadEkf:
         self._R_arr = {k: np.array(v) for k, v in self._R.items()}
         self._R12 = np.array(self._R["position"] + self._R["velocity"] + self._R["attitude"] + self._R["rate"])
         self._R12_diag = np.diag(self._R12)
+        self._R12_col = self._R12.reshape(N_STATES, 1).copy()
+        self._S_buf = np.empty((N_STATES, N_STATES))
         self._pending: dict[int, list[float]] = {}  # first state index -> innovation (3), at the filter time
         self._sel_cache: dict[tuple[int, ...], tuple[NDArray[np.int64], FloatArray, FloatArray]] = {}
         self._use_filterpy_update = use_filterpy_update
@@ -610,24 +624,25 @@ class QuadEkf:
         y = np.array([v for k in keys for v in pend[k]]).reshape(-1, 1)
         pend.clear()
         if keys == _ALL_BLOCKS:
-            r = self._R12
-            Si = np.linalg.inv(P + self._R12_diag)
-            K = P @ Si
-            kf.x = x_prev + K @ y
-            A = P - K @ P  # (I - K) P
-            kf.P = A + (K * r - A) @ K.T  # A (I - K)^T + K R K^T
+            # H = I: K = P S^-1 (S = P + R), and the Joseph form equals (I - K) P = R S^-1 P (I - K = R S^-1)
+            # = (P^-1 + R^-1)^-1; one solve X = S^-1 P gives K = X^T and P+ = R X (R diagonal: a row scaling)
+            S = self._S_buf
+            np.add(P, self._R12_diag, out=S)
+            X = _solve(S, P)
+            kf.x = x_prev + X.T @ y
+            X *= self._R12_col
+            Pn = X
         else:
             idx, r, rd = self._sel_cache.get(keys) or self._selection(keys)
-            PHt = P[:, idx]  # (12, m)
-            Si = np.linalg.inv(PHt[idx, :] + rd)
-            K = PHt @ Si
-            kf.x = x_prev + K @ y
-            A = P - K @ PHt.T
-            kf.P = A + (K * r - A[:, idx]) @ K.T
+            HP = P[idx, :]  # (m, 12) = H P
+            X = _solve(HP[:, idx] + rd, HP)  # S^-1 H P, so K = X^T (P, S symmetric)
+            kf.x = x_prev + X.T @ y
+            Pn = P - X.T @ HP  # (I - K H) P, = the Joseph form for the optimal K
         if 6 in keys:
             kf.x[8, 0] = (kf.x[8, 0] + math.pi) % _TWO_PI - math.pi
-        Pn = kf.P
-        kf.P = 0.5 * (Pn + Pn.T)
+        Pn += Pn.T  # symmetrise (numpy buffers the overlapping transpose)
+        Pn *= 0.5
+        kf.P = Pn
         self._guard(x_prev, P)
 
     def _selection(self, keys: tuple[int, ...]) -> tuple[NDArray[np.int64], FloatArray, FloatArray]:

@@ -31,7 +31,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from offboard import messages as msgs
 from offboard.config import OffboardConfig
 from offboard.estimation import make_estimator
-from offboard.link import AUTOPILOT_COMPID, Addr, Endpoint, MavCodec, UdpLink
+from offboard.link import AUTOPILOT_COMPID, DECODED_IDS, Addr, Endpoint, MavCodec, UdpLink
 from offboard.scoring import LoopTiming
 from offboard.session import (
     EXIT_FLIGHT_FAILED,
@@ -112,7 +112,7 @@ class OffboardRuntime:
 
     def __init__(self, options: RunOptions) -> None:
         self.opt = options
-        self.codec = MavCodec()
+        self.codec = MavCodec(decode_ids=DECODED_IDS)
         self.link = UdpLink(options.endpoint, self.codec, self._on_datagram, options.inbound_filter)
         self.session: FlightSession | None = None
         self.params: dict[str, float] = {}
@@ -175,12 +175,16 @@ class OffboardRuntime:
             self.session.on_message(msg, self.newest_stamp_s)
 
     # ------------------------------------------------------------------ ticks
-    def _run_tick(self, t_s: float, lateness_s: float = 0.0) -> None:
+    def _run_tick(self, t_s: float, lateness_s: float = 0.0, reply_ns: int | None = None) -> None:
+        """One control cycle; its messages leave in one datagram (with the lockstep TIMESYNC reply for
+        ``reply_ns``, after the setpoint, so the vehicle applies the setpoint before it advances)."""
         assert self.session is not None
         c0 = time.perf_counter()
         out = self.session.tick(t_s)
-        for m in out:
-            self.link.send(m)
+        if reply_ns is not None and not self.session.finished:
+            out.append(msgs.timesync_reply(self.codec.mav, reply_ns, reply_ns))
+        if out:
+            self.link.send_many(out)
         self.timing.add(time.perf_counter() - c0, lateness_s)
         if self.opt.progress is not None:
             self.opt.progress(t_s, self.session, self.timing, self.codec)
@@ -193,7 +197,8 @@ class OffboardRuntime:
     def _lockstep_tick(self, ts1_ns: int) -> None:
         t_s = ts1_ns * 1e-9
         if self.session is not None and not self.session.finished:
-            self._run_tick(t_s)
+            self._run_tick(t_s, reply_ns=ts1_ns)  # (no reply once finished: the vehicle falls back to real time)
+            return
         if self.session is not None and self.session.finished:
             return  # stop answering: the vehicle falls back to real time (it is landed, or failing safe)
         self.link.send(msgs.timesync_reply(self.codec.mav, ts1_ns, ts1_ns))

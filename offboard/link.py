@@ -161,19 +161,80 @@ class FastPacker:
         return frame + _mcrf4xx(frame[1:] + self.crc_extra, 0xFFFF).to_bytes(2, "little")
 
 
+#: message ids the offboard reads (flight.py / session.py); every other type is counted, not unpacked
+DECODED_IDS = (
+    mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+    mavlink.MAVLINK_MSG_ID_ODOMETRY, mavlink.MAVLINK_MSG_ID_SIM_STATE, mavlink.MAVLINK_MSG_ID_TIMESYNC,
+    mavlink.MAVLINK_MSG_ID_COMMAND_ACK, mavlink.MAVLINK_MSG_ID_STATUSTEXT, mavlink.MAVLINK_MSG_ID_PARAM_VALUE,
+    mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
+)  # fmt: skip
+_TYPE_NAMES = {mid: cls.msgname for mid, cls in mavlink.mavlink_map.items()}
+
+
+class FastDecoder:
+    """Decoder of one MAVLink 2 message type from an unsigned frame: the same message object as pymavlink's
+    ``MAVLink.decode`` (fields, header, ``_msgbuf``, ``_payload``, ``_crc``; tested), with a C CRC and a
+    precompiled field order. ``__call__`` returns None for a bad CRC or invalid frame."""
+
+    def __init__(self, msg_cls: type) -> None:
+        self.cls = msg_cls
+        self.unpacker = msg_cls.unpacker
+        self.size = msg_cls.unpacker.size
+        self.crc_extra = bytes([msg_cls.crc_extra])
+        lens = msg_cls.lengths
+        self.plain = sum(lens) == len(lens)
+        self.order = list(msg_cls.orders)
+        self.slices = [(sum(lens[:o]), lens[o]) for o in msg_cls.orders]
+        self.strings = "s" in msg_cls.unpacker.format
+
+    def __call__(self, data: bytes, i: int, end: int) -> mavlink.MAVLink_message | None:
+        frame = bytearray(data[i:end])
+        crc = frame[-2] | (frame[-1] << 8)
+        if _mcrf4xx(bytes(frame[1:-2]) + self.crc_extra, 0xFFFF) != crc:
+            return None
+        payload = bytes(frame[10:-2])
+        if len(payload) < self.size:
+            payload += bytes(self.size - len(payload))
+        t = self.unpacker.unpack(payload[: self.size])
+        if self.plain:
+            tlist = [t[o] for o in self.order]
+        else:
+            tlist = []
+            for tip, n in self.slices:
+                field = t[tip]
+                tlist.append(field if n == 1 or isinstance(field, bytes) else list(t[tip:tip + n]))
+        if self.strings:
+            tlist = [e.rstrip(b"\x00") if isinstance(e, bytes) else e for e in tlist]
+        m = self.cls(*tlist)
+        m._msgbuf = frame
+        m._payload = frame[6:-2]  # (pymavlink's own offset, kept identical)
+        m._crc = crc
+        m._header = mavlink.MAVLink_header(
+            frame[7] | (frame[8] << 8) | (frame[9] << 16), 0, frame[3], frame[1], frame[4], frame[5], frame[6]
+        )
+        return m
+
+
 class MavCodec:
     """Sans-IO MAVLink 2 codec of the companion computer (pymavlink ``MAVLink`` object, robust parsing).
 
     Args:
         sysid: our system id (see the module docstring); ``set_identity`` changes it later.
         compid: our component id (191, onboard computer).
+        decode_ids: the message ids to decode (the runtime passes :data:`DECODED_IDS`); frames of other known
+            types are only counted. None: decode every type of the dialect.
     """
 
-    def __init__(self, sysid: int = DEFAULT_SYSID, compid: int = COMPANION_COMPID) -> None:
+    def __init__(
+        self, sysid: int = DEFAULT_SYSID, compid: int = COMPANION_COMPID, decode_ids: tuple[int, ...] | None = None
+    ) -> None:
         self._enc = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self._fast = {cls.id: FastPacker(cls) for cls in FAST_PACKED}
         self._dec = mavlink.MAVLink(None)
         self._dec.robust_parsing = True
+        self._decode_ids = None if decode_ids is None else frozenset(decode_ids)
+        self._fast_dec: dict[int, FastDecoder] = {}
+        self._skip: set[int] = set()
         self._last_seq: dict[tuple[int, int], int] = {}
         self.stats = LinkStats()
 
@@ -202,10 +263,71 @@ class MavCodec:
         return data
 
     def decode(self, data: bytes) -> list[mavlink.MAVLink_message]:
-        """Messages of one datagram; bad frames are counted and dropped; never raises."""
+        """Messages of one datagram; bad frames are counted and dropped; never raises.
+
+        MAVLink 2 frames are walked by their headers: the types asked for (``decode_ids``; the runtime's
+        are :data:`DECODED_IDS`) are decoded (:class:`FastDecoder`, the same objects as pymavlink's parser
+        gives), every other known type is only counted (type, sequence gaps), neither unpacked nor
+        CRC-checked. Anything else (MAVLink 1, garbage, signed frames) takes pymavlink's robust parser."""
         st = self.stats
         st.datagrams_in += 1
         st.bytes_in += len(data)
+        out: list[mavlink.MAVLink_message] = []
+        i, n = 0, len(data)
+        fast = self._fast_dec
+        by_type = st.in_by_type
+        while i < n:
+            if data[i] != 0xFD or n - i < 12 or data[i + 2] != 0:  # not a plain unsigned v2 frame start
+                out.extend(self._decode_robust(data[i:]))
+                return out
+            end = i + 12 + data[i + 1]
+            if end > n:
+                st.truncated += 1
+                st.parse_errors += 1
+                return out
+            mid = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
+            dec = fast.get(mid)
+            if dec is None and mid not in self._skip:
+                dec = self._decoder(mid)
+            if dec is not None:
+                msg = dec(data, i, end)
+                if msg is None:
+                    st.parse_errors += 1
+                else:
+                    self._gap(data[i + 5], data[i + 6], data[i + 4])
+                    by_type[msg._type] += 1
+                    out.append(msg)
+            else:
+                name = _TYPE_NAMES.get(mid)
+                if name is None:
+                    st.unknown_ids += 1
+                else:
+                    self._gap(data[i + 5], data[i + 6], data[i + 4])
+                    by_type[name] += 1
+            i = end
+        return out
+
+    def _decoder(self, mid: int) -> FastDecoder | None:
+        """Build (and keep) the decoder of message id ``mid``; None (and remembered) for a type we skip."""
+        cls = mavlink.mavlink_map.get(mid)
+        if cls is None or _mcrf4xx is None or (self._decode_ids is not None and mid not in self._decode_ids):
+            self._skip.add(mid)
+            return None
+        dec = self._fast_dec[mid] = FastDecoder(cls)
+        return dec
+
+    def _gap(self, sysid: int, compid: int, seq: int) -> None:
+        key = (sysid, compid)
+        last = self._last_seq.get(key)
+        if last is not None:
+            missing = (seq - last - 1) % 256
+            if missing < 128:  # larger jumps are duplicates / reordering, not loss
+                self.stats.gaps += missing
+        self._last_seq[key] = seq
+
+    def _decode_robust(self, data: bytes) -> list[mavlink.MAVLink_message]:
+        """pymavlink's robust parser over (the rest of) a datagram; bad frames counted and dropped."""
+        st = self.stats
         dec = self._dec
         try:
             msgs = dec.parse_buffer(data) or []
@@ -335,6 +457,24 @@ class UdpLink(asyncio.DatagramProtocol):
         if self.transport is None or self.remote is None:
             return False
         data = self.codec.encode(msg)
+        try:
+            self.transport.sendto(data, self.remote)
+        except OSError as exc:
+            self.codec.stats.send_errors += 1
+            logger.debug("send failed: %s", exc)
+            return False
+        self.codec.stats.datagrams_out += 1
+        self.codec.stats.bytes_out += len(data)
+        return True
+
+    def send_many(self, msgs: list[mavlink.MAVLink_message]) -> bool:
+        """Encode several messages and send them in ONE datagram, in order (one syscall and one wake-up of
+        the vehicle instead of one per message); False if there is no remote yet or sending failed."""
+        if len(msgs) == 1:
+            return self.send(msgs[0])
+        if self.transport is None or self.remote is None:
+            return False
+        data = b"".join([self.codec.encode(m) for m in msgs])
         try:
             self.transport.sendto(data, self.remote)
         except OSError as exc:

@@ -94,14 +94,22 @@ def desaturate_wrench(
     then roll/pitch torque is scaled down (one factor, the direction kept) until every rotor fits, and
     then the yaw torque with the room left (yaw has the lowest priority).
     """
+    T, tau, w2, saturated = desaturate_floats(thrust_n, torque_frd_n_m, dm, inv_mix.tolist())
+    return T, np.array(tau), np.sqrt(np.array(w2)), saturated
+
+
+def desaturate_floats(
+    thrust_n: float, torque_frd_n_m: FloatArray | list[float], dm: DesignModel, inv_mix_rows: list[list[float]]
+) -> tuple[float, list[float], list[float], bool]:
+    """Plain-float core of :func:`desaturate_wrench`: (U1 N, [U2, U3, U4] N m, Om_i^2 (4) rad^2/s^2,
+    saturated); ``inv_mix_rows`` is the inverse mixing matrix as nested lists."""
     lo, hi = dm.rotor_speed_min_rad_s**2, dm.rotor_speed_max_rad_s**2
-    t1, t2, t3 = (float(v) for v in torque_frd_n_m)
+    t1, t2, t3 = torque_frd_n_m.tolist() if isinstance(torque_frd_n_m, np.ndarray) else torque_frd_n_m
     T = float(thrust_n)
     if not math.isfinite(T + t1 + t2 + t3):
-        om = np.full(4, math.sqrt(lo))
-        return 4.0 * dm.thrust_coeff_n_s2 * lo, np.zeros(3), om, True
-    M = inv_mix.tolist()
-    base = [M[i][0] * T for i in range(4)]  # equal share of U1 per rotor
+        return 4.0 * dm.thrust_coeff_n_s2 * lo, [0.0, 0.0, 0.0], [lo] * 4, True
+    M = inv_mix_rows
+    base = [M[0][0] * T, M[1][0] * T, M[2][0] * T, M[3][0] * T]  # equal share of U1 per rotor
     saturated = False
     b0 = base[0]
     if b0 < lo or b0 > hi:  # thrust outside what four rotors can make: clamp it (only then)
@@ -109,14 +117,15 @@ def desaturate_wrench(
         T = b0 / M[0][0]
         base = [M[i][0] * T for i in range(4)]
         saturated = True
-    d_rp = [M[i][1] * t1 + M[i][2] * t2 for i in range(4)]
+    d_rp = [M[0][1] * t1 + M[0][2] * t2, M[1][1] * t1 + M[1][2] * t2, M[2][1] * t1 + M[2][2] * t2,
+            M[3][1] * t1 + M[3][2] * t2]  # fmt: skip
     s_rp = _max_scale(base, d_rp, lo, hi)
-    base = [b + s_rp * d for b, d in zip(base, d_rp, strict=True)]
-    d_y = [M[i][3] * t3 for i in range(4)]
+    base = [base[0] + s_rp * d_rp[0], base[1] + s_rp * d_rp[1], base[2] + s_rp * d_rp[2], base[3] + s_rp * d_rp[3]]
+    d_y = [M[0][3] * t3, M[1][3] * t3, M[2][3] * t3, M[3][3] * t3]
     s_y = _max_scale(base, d_y, lo, hi)
     w2 = [min(max(b + s_y * d, lo), hi) for b, d in zip(base, d_y, strict=True)]
     saturated = saturated or s_rp < 1.0 or s_y < 1.0
-    return T, np.array([s_rp * t1, s_rp * t2, s_y * t3]), np.sqrt(np.array(w2)), saturated
+    return T, [s_rp * t1, s_rp * t2, s_y * t3], w2, saturated
 
 
 def rotor_momentum_z(rotor_speed_rad_s: FloatArray, rotor_inertia_kg_m2: float) -> float:
@@ -188,16 +197,30 @@ class AttitudeLqt:
             euler_d_rad, euler_rate_d_rad_s, euler_acc_d_rad_s2: desired Euler angles and derivatives.
             h_z: rotor angular momentum along body z (kg m^2/s), for the gyroscopic feedforward.
         """
-        phi, th, psi = (float(v) for v in euler_rad)
-        p, q, r = (float(v) for v in rate_frd_rad_s)
-        fd, tdd, psd = (float(v) for v in euler_d_rad)
+        tau, wd = self.torque_floats(euler_rad, rate_frd_rad_s, euler_d_rad, euler_rate_d_rad_s, euler_acc_d_rad_s2,
+                                     h_z)  # fmt: skip
+        return np.array(tau), np.array(wd)
+
+    def torque_floats(
+        self,
+        euler_rad: FloatArray | list[float],
+        rate_frd_rad_s: FloatArray | list[float],
+        euler_d_rad: FloatArray | list[float],
+        euler_rate_d_rad_s: FloatArray | list[float],
+        euler_acc_d_rad_s2: FloatArray | list[float],
+        h_z: float = 0.0,
+    ) -> tuple[list[float], tuple[float, float, float]]:
+        """:meth:`torque` on plain floats: ([U2, U3, U4] N m, w_d rad/s)."""
+        phi, th, psi = _floats(euler_rad)
+        p, q, r = _floats(rate_frd_rad_s)
+        fd, tdd, psd = _floats(euler_d_rad)
         # wrapped Euler error, mapped to body axes by W(eta) (Euler rates -> body rates)
         e1, e2, e3 = fd - phi, tdd - th, (psd - psi + math.pi) % (2.0 * math.pi) - math.pi
         cf, sf, ct, st = math.cos(phi), math.sin(phi), math.cos(th), math.sin(th)
         eb = (e1 - st * e3, cf * e2 + sf * ct * e3, -sf * e2 + cf * ct * e3)
         if self._ff_accel:
-            d1, d2, d3 = (float(v) for v in euler_rate_d_rad_s)
-            a1, a2, a3 = (float(v) for v in euler_acc_d_rad_s2)
+            d1, d2, d3 = _floats(euler_rate_d_rad_s)
+            a1, a2, a3 = _floats(euler_acc_d_rad_s2)
             cf, sf, ct, st = math.cos(fd), math.sin(fd), math.cos(tdd), math.sin(tdd)
             wd = (d1 - st * d3, cf * d2 + sf * ct * d3, -sf * d2 + cf * ct * d3)
             # d/dt of W(eta_d) eta'_d, exact
@@ -209,13 +232,22 @@ class AttitudeLqt:
         else:
             wd = wdd = (0.0, 0.0, 0.0)
         ka, kr, ii = self._ka, self._kr, self._ii
-        tau = [ka[i] * eb[i] + kr[i] * (wd[i] - (p, q, r)[i]) + ii[i] * wdd[i] for i in range(3)]
+        tau = [
+            ka[0] * eb[0] + kr[0] * (wd[0] - p) + ii[0] * wdd[0],
+            ka[1] * eb[1] + kr[1] * (wd[1] - q) + ii[1] * wdd[1],
+            ka[2] * eb[2] + kr[2] * (wd[2] - r) + ii[2] * wdd[2],
+        ]
         if self._ff_gyro:
             hx, hy, hz = ii[0] * p, ii[1] * q, ii[2] * r + h_z  # I w + h
             tau[0] += q * hz - r * hy
             tau[1] += r * hx - p * hz
             tau[2] += p * hy - q * hx
-        return np.array(tau), np.array(wd)
+        return tau, wd
+
+
+def _floats(v) -> list[float]:
+    """A vector (ndarray or sequence) as Python floats."""
+    return v.tolist() if isinstance(v, np.ndarray) else [float(a) for a in v]
 
 
 def yaw_error_rad(psi_d_rad: float, psi_rad: float) -> float:
@@ -227,6 +259,7 @@ __all__ = [
     "SPIN_DIRECTION",
     "AttitudeLqt",
     "body_angular_acceleration",
+    "desaturate_floats",
     "desaturate_wrench",
     "mixing_matrix",
     "rotor_momentum_z",

@@ -209,6 +209,7 @@ class NlqtTranslation:
         self._tan_tilt = math.tan(self._tilt_max)
         self._min_vert = nl.min_vertical_accel_m_s2
         self._qz, self._rz = nl.q_z, nl.r_z
+        self._k1z = math.sqrt(nl.q_z / nl.r_z)
         self._kx = lqt_gain_2x2(nl.q_x, nl.r_x, 1.0)
         self._ky = lqt_gain_2x2(nl.q_y, nl.r_y, 1.0)
         self._taus = np.linspace(0.0, nl.horizon_s, nl.horizon_nodes + 1)
@@ -270,17 +271,23 @@ class NlqtTranslation:
         if b_z > -1e-3 / self._m:
             b_z = -1e-3 / self._m
         flat = trajectory.sample_flat_outputs(t_s + self._taus)
-        ff = self.feedforward(flat, -b_z).tolist()
-        yaw, dyaw, ddyaw = float(flat[0, 0, 3]), float(flat[1, 0, 3]), float(flat[2, 0, 3])
-        px, py, pz = (float(v) for v in pos_ned_m)
-        vx, vy, vz = (float(v) for v in vel_ned_m_s)
+        self._set_z_weights(-b_z)
+        R = (self._W @ flat).tolist()  # (4 orders, 6 rows, 4 outputs); feedforward() picked out on floats
+        ff = [[R[o][0][0] + R[o + 1][1][0], R[o][2][1] + R[o + 1][3][1], R[o][4][2] + R[o + 1][5][2]]
+              for o in range(3)]  # fmt: skip
+        f0 = flat[:, 0, 3].tolist()
+        yaw, dyaw, ddyaw = f0[0], f0[1], f0[2]
+        px, py, pz = pos_ned_m.tolist() if isinstance(pos_ned_m, np.ndarray) else (float(v) for v in pos_ned_m)
+        vx, vy, vz = vel_ned_m_s.tolist() if isinstance(vel_ned_m_s, np.ndarray) else (float(v) for v in vel_ned_m_s)
         a_, da_, dda_ = [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]
         for axis, (k1, k2), p, v in ((0, self._kx, px, vx), (1, self._ky, py, vy)):
             u = -k1 * p - k2 * v + ff[0][axis]  # eq 22 with b = 1: u is the desired acceleration
             # derivatives assuming the inner loop delivers u (acc = u): feedforward through the attitude loop
             du = -k1 * v - k2 * u + ff[1][axis]
             a_[axis], da_[axis], dda_[axis] = u, du, -k1 * u - k2 * du + ff[2][axis]
-        k1z, k2z = lqt_gain_2x2(self._qz, self._rz, b_z)  # eq 20, recomputed every step (sgn(b_z) = -1)
+        # eq 20, recomputed every step (sgn(b_z) = -1): lqt_gain_2x2(q_z, r_z, b_z) inlined
+        k1z = -self._k1z
+        k2z = -math.sqrt(2.0 * self._k1z / -b_z)
         du1 = -k1z * pz - k2z * vz - ff[0][2]  # eq 22, input = thrust deviation from U1_g = -g/b_z, N
         az = b_z * du1  # resulting vertical acceleration (gravity cancelled by U1_g)
         du1_dot = -k1z * vz - k2z * az - ff[1][2]
