@@ -117,8 +117,10 @@ def main(argv: list[str] | None = None) -> int:
     log.info("vehicle stopped at t = %.3f s simulated after %.3f s wall (%.2fx real time; %.1f ms behind "
              "the pacing schedule)", vehicle.t_s, wall, vehicle.t_s / wall if wall > 0 else 0.0, behind * 1e3)
     if args.lockstep:
-        log.info("lockstep: %d ticks driven by the peer (%d replies on the fast path)", runner.lockstep_ticks,
-                 runner.fast_replies)
+        n = max(1, runner.lockstep_ticks)
+        log.info("lockstep: %d ticks driven by the peer (%d replies on the fast path); simulating a tick took "
+                 "%.0f us on average, the rest of the wall time was the round trip and the peer",
+                 runner.lockstep_ticks, runner.fast_replies, runner.lockstep_busy_s / n * 1e6)
     return 0
 
 

@@ -167,6 +167,7 @@ class VehicleRunner:
         self.clock: RealTimeClock | LockstepClock | None = None
         self.lockstep_ticks = 0
         self.fast_replies = 0
+        self.lockstep_busy_s = 0.0  # wall time spent simulating lockstep ticks (physics + control + telemetry)
         self.wall_start = time.monotonic()
 
     # ------------------------------------------------------------------ I/O
@@ -333,7 +334,9 @@ class VehicleRunner:
             if self.lockstep and not clock.in_fallback:  # type: ignore[union-attr]
                 self.lockstep_ticks += 1
                 # The next tick's telemetry and its TIMESYNC request leave in the same datagram(s).
+                t0 = time.perf_counter()
                 self._advance_to(target, flush=False)
+                self.lockstep_busy_s += time.perf_counter() - t0
             else:
                 self._advance_to(target)
 
