@@ -251,9 +251,13 @@ def main(argv: list[str] | None = None) -> int:
     if args.seeds < 1 or args.jobs < 1 or any(not (math.isfinite(v) and 0 <= v <= 1) for v in args.variances):
         log.error("--seeds and --jobs must be >= 1, variances in [0, 1]")
         return 2
+    if args.duration is None:
+        from offboard.trajectories import make_trajectory
+
+        args.duration = make_trajectory(args.trajectory, args.radius, args.period, args.altitude).duration_s
     setup = (f"Reference: {args.trajectory}"
              + (f" r={args.radius} m" if args.radius else "") + (f" period={args.period} s" if args.period else "")
-             + f", {args.duration or 'default'} s tracking; airframe {args.airframe}; lockstep, 250 Hz control "
+             + f", {args.duration:g} s tracking; airframe {args.airframe}; lockstep, 250 Hz control "
              f"and telemetry; noise on position (m^2) and attitude angles (rad^2) at 250 Hz, velocities and rates "
              f"clean; seeds 0..{args.seeds - 1}; means over seeds.")
     t0 = time.monotonic()
