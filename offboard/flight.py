@@ -20,6 +20,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import dataclasses
+import gc
 import logging
 import signal
 import time
@@ -430,6 +431,19 @@ class OffboardRuntime:
 
 
 def run(options: RunOptions) -> RunOutcome:
-    """Run a flight in a fresh event loop."""
-    return asyncio.run(OffboardRuntime(options).run())
+    """Run a flight in a fresh event loop.
+
+    The cyclic garbage collector is tuned for a control loop during the flight: everything allocated at
+    start-up is frozen out of collection, and full collections (tens of ms once the scorer holds a flight's
+    samples) are deferred to the end; reference counting still frees all acyclic garbage at once.
+    """
+    old = gc.get_threshold()
+    gc.collect()
+    gc.freeze()
+    gc.set_threshold(20000, 50, 100000)
+    try:
+        return asyncio.run(OffboardRuntime(options).run())
+    finally:
+        gc.set_threshold(*old)
+        gc.unfreeze()
 
