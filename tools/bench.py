@@ -508,7 +508,7 @@ def _print(metrics: dict[str, float]) -> None:
         v = metrics[key]
         tgt = "" if not op else f"{op} {target:g} {unit}"
         table.add_row(key, f"{v:.3g} {unit}", tgt, _ok(key, v), what)
-    Console(stderr=False).print(table)
+    Console(width=None if sys.stdout.isatty() else 140).print(table)
 
 
 if __name__ == "__main__":
