@@ -90,3 +90,28 @@ def test_quad_table2_one_seed_gives_all_eight_rows(tmp_path):
     assert clean["x"] < noisy["x"]  # noise makes it worse
     assert (tmp_path / "t2" / "table2.md").read_text().count("| ekf |") == 4
     assert (tmp_path / "t2" / "table2.csv").exists()
+
+
+def test_quad_fly_ctrl_c_lands_first_and_keeps_the_logs(tmp_path):
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "tools.fly", "--duration", "30", "--out", str(out),
+                             "--instance", _instance()], cwd=tmp_path, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    prog = out / "progress.jsonl"
+    deadline = time.monotonic() + 40
+    while time.monotonic() < deadline and not (prog.exists() and '"phase": "fly"' in prog.read_text()):
+        time.sleep(0.2)
+    assert prog.exists() and '"phase": "fly"' in prog.read_text(), "never reached the tracking phase"
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 130, stderr[-2000:]
+    records = [json.loads(line) for line in prog.read_text().splitlines() if line.strip()]
+    assert records[-1]["phase"] in ("land", "done")
+    assert "interrupted: landed and disarmed" in (out / "offboard.log").read_text()
+    (truth,) = out.glob("truth-*.csv")
+    last = truth.read_text().strip().splitlines()[-1].split(",")
+    assert last[-3:] == ["0", "AUTO.LOITER", "1"]  # the vehicle ended disarmed, on the ground
+    assert "landing the vehicle first" in stderr
+    assert list(out.glob("vehicle-*.tlog")) and (out / "offboard.log").exists()
+    left = subprocess.run(["pgrep", "-f", f"--out {out}"], capture_output=True, text=True).stdout.split()
+    assert not [p for p in left if int(p) != proc.pid]
