@@ -160,13 +160,31 @@ def test_bad_setpoints_are_rejected_and_the_vehicle_keeps_flying(vehicle_factory
         peer.close()
 
 
-def _scripted_run(vehicle_factory) -> tuple[list[bytes], float]:
-    vp = vehicle_factory("--lockstep", "--seed", "7", "--noise-var", "0.009")
+def _scripted_run(vehicle_factory, seed: int = 7) -> tuple[list[bytes], float]:
+    """One flight whose every decision is taken at a fixed simulated time, never on a message's arrival
+    (heartbeats also go out on wall time, so "wait for the mode in the heartbeat" would not repeat)."""
+    vp = vehicle_factory("--lockstep", "--seed", str(seed), "--noise-var", "0.009")
     peer = LockstepPeer(vp.offboard_port)
+
+    def at(t_s: float, on_tick=None) -> None:
+        peer.run(lambda p: p.t_s >= t_s - 1e-9, on_tick=on_tick, wall_timeout=60)
+
+    def hold(p: LockstepPeer) -> None:
+        p.m.mav.set_position_target_local_ned_send(int(p.t_s * 1000), p.target, 1, 1, 2552,
+                                                   0, 0, -2.0, 0, 0, 0, 0, 0, 0, 0, 0)
+
     try:
-        hold = _offboard_position_hold(peer)
-        t_end = peer.t_s + 2.0
-        peer.run(lambda p: p.t_s >= t_end, on_tick=hold)
+        peer.connect()
+        at(0.2)
+        peer.command(400, 1)
+        at(0.3)
+        peer.command(22, 0, 0, 0, math.nan, math.nan, math.nan, 2.0)
+        at(6.0)
+        assert peer.heartbeat_mode() == HOLD
+        at(6.5, hold)
+        peer.command(176, 1, 6, 0)
+        at(9.0, hold)
+        assert peer.heartbeat_mode() == OFFBOARD
         return peer.sim_state, peer.latest["LOCAL_POSITION_NED"].z
     finally:
         peer.close()
@@ -178,3 +196,5 @@ def test_lockstep_runs_with_one_seed_are_identical(vehicle_factory):
     assert len(a) > 200
     assert a == b
     assert za == zb  # the noisy telemetry too (same seed, same inputs)
+    c, zc = _scripted_run(vehicle_factory, seed=8)
+    assert zc != za  # another seed: other noise (the comparison above can fail)
