@@ -348,6 +348,8 @@ class VehicleRunner:
         v = self.vehicle
         while not self._stop.is_set():
             await self._sleep_or_stop(0.5)
+            if isinstance(self.clock, LockstepClock) and self.clock.peer_active:
+                continue  # a peer drives time: its ticks carry the heartbeats, and a run stays repeatable
             if time.monotonic() - self.server.last_heartbeat_wall >= 1.0:
                 self.server.send_all_links(lambda c: heartbeat(v, c))
                 self.flush()
