@@ -380,3 +380,20 @@ def test_corrupting_truth_changes_scores_and_nothing_in_the_flight(vehicle_facto
     for key in ("control", "estimator", "plan"):
         assert r1[key] == r2[key], key
     assert math.isfinite(r1["tracking_rmse"]["x"])
+
+
+def test_lockstep_flights_with_one_seed_repeat_exactly(vehicle_factory, offboard_factory):
+    """The vehicle's lockstep contract, end to end with our own offboard: same seed, same inputs -> the same
+    tracking error to the last bit, and the same number of setpoints."""
+    noise = ("--lockstep", "--noise-var", "0.005", "--seed", "11")
+    reports = []
+    for k in range(2):
+        vp = vehicle_factory(*noise, instance=instance())
+        ob = offboard_factory(f"rep{k}", "--connect", _connect(vp), "--trajectory", "circle", "--duration", "2",
+                              "--quiet")
+        assert ob.wait() == 0, ob.log()[-3000:]
+        reports.append(ob.report())
+    a, b = reports
+    assert a["tracking_rmse"] == b["tracking_rmse"]
+    assert a["estimate_rmse"] == b["estimate_rmse"]
+    assert a["control"]["setpoints_sent"] == b["control"]["setpoints_sent"]
