@@ -219,6 +219,13 @@ class OffboardRuntime:
             if self.newest_stamp_s is not None:
                 self._run_tick(self.newest_stamp_s, max(0.0, lateness))
 
+    async def _poll_loop(self) -> None:
+        """In lockstep, keep the event loop polling instead of sleeping between ticks: waking a sleeping
+        process costs ~100 us on a VM, twice per 4 ms tick. A lockstep run trades this core's idle time for
+        speed (real-time runs do not do this)."""
+        while not self._done.is_set():
+            await asyncio.sleep(0)
+
     async def _heartbeat_loop(self) -> None:
         while not self._done.is_set():
             self.link.send(msgs.heartbeat(self.codec.mav))
@@ -386,6 +393,7 @@ class OffboardRuntime:
                     logger.warning("lockstep registration refused (result %s): flying in real time", res)
                 else:
                     logger.info("lockstep peer registered, tick %d us", tick_us)
+                    tasks.append(asyncio.ensure_future(self._poll_loop()))
             if not self.lockstep:
                 logger.info("real-time control loop at %.0f Hz", opt.rate_hz)
                 tasks.append(asyncio.ensure_future(self._realtime_loop()))

@@ -90,11 +90,13 @@ class LockstepClock:
         fallback_after_s: wall seconds without a grant after which the clock paces in real time.
         initial_wait_s: wall seconds to hold at the start for a first grant.
         wall: wall-clock source (s).
+        spin_s: wall seconds to poll for a grant before sleeping on it (0: sleep at once).
     """
 
     def __init__(self, fallback_after_s: float = 1.0, initial_wait_s: float = 0.0,
-                 wall: Callable[[], float] = time.monotonic) -> None:
+                 wall: Callable[[], float] = time.monotonic, spin_s: float = 0.0) -> None:
         self.fallback_after_s = fallback_after_s
+        self.spin_s = spin_s
         self.wall = wall
         self.granted_until_s = 0.0
         self._hold_until_wall = wall() + initial_wait_s
@@ -149,7 +151,13 @@ class LockstepClock:
                 continue
             if self.peer_active:
                 self._in_fallback = False
-                await self._wait_grant(self.fallback_after_s - (now - self._last_grant_wall))
+                # Poll for the grant for a short while (the event loop still serves every socket) before
+                # sleeping on it: waking a sleeping process costs ~100 us on a VM, several times a tick.
+                spin_until = now + self.spin_s
+                while t_sim_s > self.granted_until_s + 1e-9 and self.wall() < spin_until:
+                    await asyncio.sleep(0)
+                if t_sim_s > self.granted_until_s + 1e-9:
+                    await self._wait_grant(self.fallback_after_s - (self.wall() - self._last_grant_wall))
                 continue
             if not self._in_fallback:
                 self._in_fallback = True

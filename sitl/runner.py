@@ -35,8 +35,9 @@ from sitl.vehicle import Vehicle
 
 log = logging.getLogger(__name__)
 
-LOCKSTEP_WAIT_S = 3.0
+LOCKSTEP_WAIT_S = 10.0
 LOCKSTEP_TIMEOUT_S = 1.0
+LOCKSTEP_SPIN_S = 0.002  # poll this long for the peer's reply before sleeping (a lockstep run trades CPU for speed)
 TIMESYNC_ID = 111
 _TIMESYNC = struct.Struct("<qq")  # tc1, ts1 (pymavlink's MAVLink_timesync_message layout)
 _TIMESYNC_CRC_EXTRA = bytes([34])
@@ -304,8 +305,8 @@ class VehicleRunner:
 
     async def _loop(self, duration_s: float | None) -> None:
         v = self.vehicle
-        self.clock = clock = (LockstepClock(LOCKSTEP_TIMEOUT_S, LOCKSTEP_WAIT_S) if self.lockstep
-                              else RealTimeClock(self.speedup))
+        self.clock = clock = (LockstepClock(LOCKSTEP_TIMEOUT_S, LOCKSTEP_WAIT_S, spin_s=LOCKSTEP_SPIN_S)
+                              if self.lockstep else RealTimeClock(self.speedup))
         self.server.tick()  # t = 0 telemetry
         self.flush()
         was_fallback = False
