@@ -565,14 +565,11 @@ class QuadEkf:
             self._guard(x_prev, P_prev)
         return ok
 
-    def _gate(self, kind: str, z: list[float]) -> bool:
-        """Innovation + chi-square gate of one 3-vector block at the filter time; an accepted block is queued
-        for :meth:`_flush` (one joint Joseph update of everything measured at this stamp). False if gated."""
+    def _innovation(self, kind: str, z: list[float]) -> tuple[list[float], list[list[float]] | None, float]:
+        """Innovation y (yaw wrapped) of one 3-vector block at the filter time, S^-1 (None if singular) and
+        the NIS (inf if singular); H selects states i0..i0+2, so S = P_block + R."""
         kf = self._kf
         i0 = BLOCKS[kind]
-        pend = self._pending
-        if pend and i0 in pend:  # (cannot happen: duplicates are dropped) keep the first
-            return False
         hx = kf.x[i0:i0 + 3, 0].tolist()
         y = [z[0] - hx[0], z[1] - hx[1], z[2] - hx[2]]
         if kind == "attitude":
@@ -584,29 +581,45 @@ class QuadEkf:
         S[2][2] += r[2]
         Si = _inv3_floats(S)
         if Si is None:
-            nis = math.inf
-        else:
-            w0 = Si[0][0] * y[0] + Si[0][1] * y[1] + Si[0][2] * y[2]
-            w1 = Si[1][0] * y[0] + Si[1][1] * y[1] + Si[1][2] * y[2]
-            w2 = Si[2][0] * y[0] + Si[2][1] * y[1] + Si[2][2] * y[2]
-            nis = y[0] * w0 + y[1] * w1 + y[2] * w2
-        st = self.stats
-        if not nis <= self._gate_value:
-            st.gated += 1
-            st.gated_by[kind] += 1
-            self._consecutive_gated[kind] += 1
-            if self._consecutive_gated[kind] >= MAX_CONSECUTIVE_GATED:
-                logger.warning("EKF: %d consecutive %s measurements gated; re-opening covariance",
-                               MAX_CONSECUTIVE_GATED, kind)  # fmt: skip
-                self._flush()
-                P = kf.P.copy()
-                P[i0:i0 + 3, i0:i0 + 3] += self._P0[i0:i0 + 3, i0:i0 + 3]
-                kf.P = P
-                self._consecutive_gated[kind] = 0
+            return y, None, math.inf
+        w0 = Si[0][0] * y[0] + Si[0][1] * y[1] + Si[0][2] * y[2]
+        w1 = Si[1][0] * y[0] + Si[1][1] * y[1] + Si[1][2] * y[2]
+        w2 = Si[2][0] * y[0] + Si[2][1] * y[1] + Si[2][2] * y[2]
+        return y, Si, y[0] * w0 + y[1] * w1 + y[2] * w2
+
+    def _gated(self, kind: str, nis: float) -> bool:
+        """Count a gated block; after MAX_CONSECUTIVE_GATED in a row, re-open that block's covariance so the
+        filter can accept the measurements again. True when ``nis`` fails the gate."""
+        if nis <= self._gate_value:
+            self._consecutive_gated[kind] = 0
             return False
-        self._consecutive_gated[kind] = 0
-        st.accepted[kind] += 1
-        st.nis_sum[kind] += nis
+        st = self.stats
+        st.gated += 1
+        st.gated_by[kind] += 1
+        self._consecutive_gated[kind] += 1
+        if self._consecutive_gated[kind] >= MAX_CONSECUTIVE_GATED:
+            logger.warning("EKF: %d consecutive %s measurements gated; re-opening covariance",
+                           MAX_CONSECUTIVE_GATED, kind)  # fmt: skip
+            self._flush()
+            i0 = BLOCKS[kind]
+            P = self._kf.P.copy()
+            P[i0:i0 + 3, i0:i0 + 3] += self._P0[i0:i0 + 3, i0:i0 + 3]
+            self._kf.P = P
+            self._consecutive_gated[kind] = 0
+        return True
+
+    def _gate(self, kind: str, z: list[float]) -> bool:
+        """Innovation + chi-square gate of one 3-vector block at the filter time; an accepted block is queued
+        for :meth:`_flush` (one joint Joseph update of everything measured at this stamp). False if gated."""
+        i0 = BLOCKS[kind]
+        pend = self._pending
+        if pend and i0 in pend:  # (cannot happen: duplicates are dropped) keep the first
+            return False
+        y, _, nis = self._innovation(kind, z)
+        if self._gated(kind, nis):
+            return False
+        self.stats.accepted[kind] += 1
+        self.stats.nis_sum[kind] += nis
         pend[i0] = y
         return True
 
@@ -657,35 +670,11 @@ class QuadEkf:
         kf = self._kf
         i0 = BLOCKS[kind]
         sl = slice(i0, i0 + 3)
-        x, P = kf.x, kf.P
-        hx = x[sl, 0].tolist()
-        y = [z[0] - hx[0], z[1] - hx[1], z[2] - hx[2]]
-        if kind == "attitude":
-            y[2] = (y[2] + math.pi) % _TWO_PI - math.pi
-        r = self._R[kind]
-        S = P[sl, sl].tolist()
-        S[0][0] += r[0]
-        S[1][1] += r[1]
-        S[2][2] += r[2]
-        Si = _inv3_floats(S)
-        if Si is None:
-            nis = math.inf
-        else:
-            w = [Si[i][0] * y[0] + Si[i][1] * y[1] + Si[i][2] * y[2] for i in range(3)]
-            nis = y[0] * w[0] + y[1] * w[1] + y[2] * w[2]
-        if not nis <= self._gate_value:
-            self.stats.gated += 1
-            self.stats.gated_by[kind] += 1
-            self._consecutive_gated[kind] += 1
-            if self._consecutive_gated[kind] >= MAX_CONSECUTIVE_GATED:
-                logger.warning("EKF: %d consecutive %s measurements gated; re-opening covariance",
-                               MAX_CONSECUTIVE_GATED, kind)  # fmt: skip
-                P = P.copy()
-                P[sl, sl] += self._P0[sl, sl]
-                kf.P = P
-                self._consecutive_gated[kind] = 0
+        y, Si, nis = self._innovation(kind, z)
+        if self._gated(kind, nis):
             return False
-        self._consecutive_gated[kind] = 0
+        x, P = kf.x, kf.P
+        r = self._R[kind]
         self.stats.accepted[kind] += 1
         self.stats.nis_sum[kind] += nis
         if self._use_filterpy_update:

@@ -454,24 +454,11 @@ class UdpLink(asyncio.DatagramProtocol):
 
     def send(self, msg: mavlink.MAVLink_message) -> bool:
         """Encode and send one message to the vehicle; False if there is no remote yet or sending failed."""
-        if self.transport is None or self.remote is None:
-            return False
-        data = self.codec.encode(msg)
-        try:
-            self.transport.sendto(data, self.remote)
-        except OSError as exc:
-            self.codec.stats.send_errors += 1
-            logger.debug("send failed: %s", exc)
-            return False
-        self.codec.stats.datagrams_out += 1
-        self.codec.stats.bytes_out += len(data)
-        return True
+        return self.send_many([msg])
 
     def send_many(self, msgs: list[mavlink.MAVLink_message]) -> bool:
         """Encode several messages and send them in ONE datagram, in order (one syscall and one wake-up of
         the vehicle instead of one per message); False if there is no remote yet or sending failed."""
-        if len(msgs) == 1:
-            return self.send(msgs[0])
         if self.transport is None or self.remote is None:
             return False
         data = b"".join([self.codec.encode(m) for m in msgs])
