@@ -57,6 +57,12 @@ TARGETS: dict[str, tuple[float, str, str, str]] = {
 }
 
 
+#: The keys ``--json`` writes at the top level (quad-bench's contract).
+JSON_KEYS = ("plant_step_us", "physics_rtf", "telemetry_encode_us", "offboard_cycle_us", "lockstep_rtf",
+             "rt_cycle_p50_ms", "rt_cycle_p99_ms", "missed_deadline_pct", "rtt_p50_ms", "rtt_p99_ms",
+             "parse_msgs_per_s", "vehicle_cpu_pct", "rotorpy_step_ratio", "rotorpy_env_rtf")
+
+
 def _median_us(fn: Callable[[], object], n: int) -> tuple[float, float]:
     ts = []
     pc = time.perf_counter
@@ -503,7 +509,9 @@ def main(argv: list[str] | None = None) -> int:
             log.error("%s failed: %s", name, exc)
     _print(metrics)
     if args.json:
-        doc = {k: metrics[k] for k in TARGETS if k in metrics}
+        # The keys at the top level; everything else measured (breakdowns, extra figures) in "details".
+        doc: dict = {k: metrics[k] for k in JSON_KEYS if k in metrics}
+        doc["details"] = {k: metrics[k] for k in TARGETS if k in metrics and k not in JSON_KEYS}
         doc["machine"] = {"python": platform.python_version(), "implementation": platform.python_implementation(),
                           "system": platform.platform(), "processor": platform.processor() or platform.machine(),
                           "cpus": os.cpu_count()}
