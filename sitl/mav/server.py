@@ -17,9 +17,9 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl.autopilot import ActuatorTarget, AttitudeTarget, PositionTarget
 from sitl.mav import streams as ids
 from sitl.mav.codec import DatagramParser, new_codec, protocol_version_frame
+from sitl.mav.setpoints import MAX_POSITION_M, SETPOINT_PARSERS
 from sitl.mav.streams import DEFAULT_RATES_HZ, StreamTable
 from sitl.mav.telemetry import BUILDERS
 from sitl.params import MAV_PARAM_TYPE_INT32, MAV_PARAM_TYPE_REAL32, ParamError, decode_bytewise
@@ -55,12 +55,7 @@ CAPABILITIES = (
     | 8192  # MAVLINK2
 )
 
-FRAME_LOCAL_NED, FRAME_BODY_NED, FRAME_LOCAL_OFFSET_NED, FRAME_BODY_OFFSET_NED = 1, 8, 7, 9
 FRAME_GLOBAL, FRAME_GLOBAL_RELATIVE_ALT, FRAME_GLOBAL_INT, FRAME_GLOBAL_RELATIVE_ALT_INT = 0, 3, 5, 6
-MAX_POSITION_M = 1e5
-MAX_VELOCITY_M_S = 100.0
-MAX_ACCEL_M_S2 = 100.0
-MAX_RATE_RAD_S = 50.0
 
 
 @dataclass
@@ -147,9 +142,9 @@ class MavServer:
             "MISSION_REQUEST_LIST": self._on_mission_request_list,
             "MISSION_COUNT": self._on_mission_count,
             "MISSION_CLEAR_ALL": self._on_mission_clear_all,
-            "SET_POSITION_TARGET_LOCAL_NED": self._on_set_position_target,
-            "SET_ATTITUDE_TARGET": self._on_set_attitude_target,
-            "SET_ACTUATOR_CONTROL_TARGET": self._on_set_actuator_control_target,
+            "SET_POSITION_TARGET_LOCAL_NED": self._on_setpoint,
+            "SET_ATTITUDE_TARGET": self._on_setpoint,
+            "SET_ACTUATOR_CONTROL_TARGET": self._on_setpoint,
             "FILE_TRANSFER_PROTOCOL": self._on_ftp,
         }
         self.last_heartbeat_wall = -1e9
@@ -556,87 +551,12 @@ class MavServer:
         self.send(link, link.codec.mission_ack_encode(peer.sysid or 0, peer.compid or 0, 0, mtype), peer.addr)
 
     # ------------------------------------------------------------------ offboard setpoints
-    def _on_set_position_target(self, link: Link, peer: Peer, msg: mavlink.MAVLink_message) -> None:
-        v = self.vehicle
-        frame = msg.coordinate_frame
-        if frame not in (FRAME_LOCAL_NED, FRAME_BODY_NED, FRAME_LOCAL_OFFSET_NED, FRAME_BODY_OFFSET_NED):
-            v.reject_setpoint(f"unsupported frame {frame}")
-            return
-        mask = msg.type_mask
-        groups = [("position", (msg.x, msg.y, msg.z), 0b111, MAX_POSITION_M),
-                  ("velocity", (msg.vx, msg.vy, msg.vz), 0b111 << 3, MAX_VELOCITY_M_S),
-                  ("acceleration", (msg.afx, msg.afy, msg.afz), 0b111 << 6, MAX_ACCEL_M_S2)]
-        vals: list[tuple[float, float, float]] = []
-        for name, vec, bits, limit in groups:
-            if mask & bits == bits:
-                vals.append((math.nan, math.nan, math.nan))
-                continue
-            if mask & bits:
-                v.reject_setpoint(f"{name} must be used or ignored as a whole (type_mask {mask})")
-                return
-            if not all(math.isfinite(x) and abs(x) <= limit for x in vec):
-                v.reject_setpoint(f"{name} not finite or beyond {limit:g}")
-                return
-            vals.append(vec)
-        if mask & (1 << 9):
-            v.reject_setpoint("force setpoints are not supported")
-            return
-        yaw = math.nan if mask & (1 << 10) else msg.yaw
-        yaw_rate = math.nan if mask & (1 << 11) else msg.yaw_rate
-        if not (mask & (1 << 10)) and not (math.isfinite(yaw) and abs(yaw) <= 4 * math.pi):
-            v.reject_setpoint("yaw not finite")
-            return
-        if not (mask & (1 << 11)) and not (math.isfinite(yaw_rate) and abs(yaw_rate) <= MAX_RATE_RAD_S):
-            v.reject_setpoint("yaw rate not finite or too large")
-            return
-        if all(math.isnan(x[0]) for x in vals) and math.isnan(yaw) and math.isnan(yaw_rate):
-            v.reject_setpoint("type_mask ignores everything")
-            return
-        v.offboard_setpoint(PositionTarget(frame=frame, pos_ned_m=vals[0], vel_ned_m_s=vals[1],
-                                           acc_ned_m_s2=vals[2], yaw_rad=yaw, yaw_rate_rad_s=yaw_rate))
-
-    def _on_set_attitude_target(self, link: Link, peer: Peer, msg: mavlink.MAVLink_message) -> None:
-        v = self.vehicle
-        mask = msg.type_mask
-        use_rates = (mask & 0b111) != 0b111
-        use_att = not mask & (1 << 7)
-        use_thrust = not mask & (1 << 6)
-        q = tuple(msg.q)
-        rates = (msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate)
-        if not use_thrust or not (math.isfinite(msg.thrust) and 0.0 <= msg.thrust <= 1.0):
-            v.reject_setpoint("thrust must be given, finite and in [0, 1]")
-            return
-        if use_att:
-            n = math.sqrt(sum(x * x for x in q)) if all(math.isfinite(x) for x in q) else math.nan
-            if not (0.9 <= n <= 1.1):
-                v.reject_setpoint("attitude quaternion not finite or not unit")
-                return
-            q = tuple(x / n for x in q)
-        if use_rates and not all(math.isfinite(x) and abs(x) <= MAX_RATE_RAD_S for x in rates):
-            v.reject_setpoint("body rates not finite or too large")
-            return
-        if not use_att and not use_rates:
-            v.reject_setpoint("type_mask ignores attitude and rates")
-            return
-        nan3 = (math.nan, math.nan, math.nan)
-        v.offboard_setpoint(AttitudeTarget(
-            quat_wxyz=q if use_att else (math.nan,) * 4,  # type: ignore[arg-type]
-            rate_frd_rad_s=rates if use_rates else nan3,
-            thrust_norm=msg.thrust))
-
-    def _on_set_actuator_control_target(self, link: Link, peer: Peer, msg: mavlink.MAVLink_message) -> None:
-        v = self.vehicle
-        if msg.group_mlx != 0:
-            v.reject_setpoint(f"actuator group {msg.group_mlx} not supported (only 0)")
-            return
-        c = tuple(msg.controls[:4])
-        if not all(math.isfinite(x) for x in c):
-            v.reject_setpoint("actuator controls not finite")
-            return
-        if not (all(-1.0 <= x <= 1.0 for x in c[:3]) and 0.0 <= c[3] <= 1.0):
-            v.reject_setpoint("actuator controls out of range (roll/pitch/yaw -1..1, thrust 0..1)")
-            return
-        v.offboard_setpoint(ActuatorTarget(roll=c[0], pitch=c[1], yaw=c[2], thrust=c[3]))
+    def _on_setpoint(self, link: Link, peer: Peer, msg: mavlink.MAVLink_message) -> None:
+        target = SETPOINT_PARSERS[msg.get_type()](msg)
+        if isinstance(target, str):
+            self.vehicle.reject_setpoint(target)
+        else:
+            self.vehicle.offboard_setpoint(target)
 
 
 class _AlreadyAcked(CommandResult):
