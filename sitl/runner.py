@@ -27,9 +27,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from fastcrc.crc16 import mcrf4xx as _crc16
-
 from sitl.clock import LockstepClock, RealTimeClock
+from sitl.mav.codec import crc16
 from sitl.mav.server import Addr, MavServer
 from sitl.vehicle import Vehicle
 
@@ -256,7 +255,7 @@ class VehicleRunner:
                 or data[0] != 0xFD or data[7] != TIMESYNC_ID or data[8] or data[9] or data[2] & 1
                 or len(data) != 12 + data[1] or data[1] > 16):
             return False
-        if _crc16(data[1:-2] + _TIMESYNC_CRC_EXTRA, 0xFFFF) != int.from_bytes(data[-2:], "little"):
+        if crc16(data[1:-2] + _TIMESYNC_CRC_EXTRA) != int.from_bytes(data[-2:], "little"):
             return False
         tc1, ts1 = _TIMESYNC.unpack(data[10:-2] + bytes(16 - data[1]))  # MAVLink 2 trims trailing zeros
         if tc1 == 0 or ts1 != self._awaited_ns or not isinstance(self.clock, LockstepClock):

@@ -8,6 +8,7 @@ frame never swallows the next good one. Garbage, bad CRCs and unknown message id
 from __future__ import annotations
 
 import logging
+import struct
 from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -15,6 +16,21 @@ from pymavlink.dialects.v20 import common as mavlink
 log = logging.getLogger(__name__)
 
 MAV = mavlink  # the dialect module: enums and message classes
+
+
+try:  # pymavlink's own dependency; pure-Python fallback below
+    from fastcrc.crc16 import mcrf4xx as _mcrf4xx
+except ImportError:  # pragma: no cover - fastcrc ships with pymavlink
+    _mcrf4xx = None
+
+
+def crc16(data: bytes) -> int:
+    """MAVLink's CRC-16/MCRF4XX of ``data`` (initial value 0xFFFF)."""
+    if _mcrf4xx is not None:
+        return _mcrf4xx(data, 0xFFFF)
+    from pymavlink.generator.mavcrc import x25crc
+
+    return x25crc(data).crc
 
 
 def new_codec(sysid: int = 0, compid: int = 0) -> mavlink.MAVLink:
@@ -80,23 +96,16 @@ def pack_raw(codec: mavlink.MAVLink, msg_id: int, crc_extra: int, payload: bytes
     Uses and advances ``codec``'s sequence number and identity; trailing zero bytes are trimmed as
     MAVLink 2 requires.
     """
-    import struct
-
-    from pymavlink.generator.mavcrc import x25crc
-
     body = payload.rstrip(b"\x00") or payload[:1]
     header = struct.pack("<BBBBBBBHB", 0xFD, len(body), 0, 0, codec.seq, codec.srcSystem, codec.srcComponent,
                          msg_id & 0xFFFF, msg_id >> 16)
-    crc = x25crc(header[1:] + body)
-    crc.accumulate(bytes([crc_extra]))
+    crc = crc16(header[1:] + body + bytes([crc_extra]))
     codec.seq = (codec.seq + 1) % 256
-    return header + body + struct.pack("<H", crc.crc)
+    return header + body + struct.pack("<H", crc)
 
 
 def protocol_version_frame(codec: mavlink.MAVLink) -> bytes:
     """PROTOCOL_VERSION (300): MAVLink 2.0 supported (version 200, min 100, max 200), no hashes."""
-    import struct
-
     return pack_raw(codec, 300, 217, struct.pack("<HHH8s8s", 200, 100, 200, b"\x00" * 8, b"\x00" * 8))
 
 
@@ -110,12 +119,9 @@ class FastFrame:
         msg_cls: the pymavlink message class (scalar fields only, no arrays).
     """
 
-    _HEADER = __import__("struct").Struct("<BBBBBBBHB")
+    _HEADER = struct.Struct("<BBBBBBBHB")
 
     def __init__(self, msg_cls: type) -> None:
-        from fastcrc import crc16
-
-        self._crc = crc16.mcrf4xx
         names = list(msg_cls.fieldnames)
         self.order = [names.index(n) for n in msg_cls.ordered_fieldnames]
         self.struct = msg_cls.unpacker
@@ -133,6 +139,6 @@ class FastFrame:
         msg_id = self.msg_id
         frame = self._HEADER.pack(0xFD, plen, 0, 0, codec.seq, codec.srcSystem, codec.srcComponent,
                                   msg_id & 0xFFFF, msg_id >> 16) + payload[:plen]
-        crc = self._crc(frame[1:] + self.crc_extra, 0xFFFF)
+        crc = crc16(frame[1:] + self.crc_extra)
         codec.seq = (codec.seq + 1) % 256
         return frame + crc.to_bytes(2, "little")
