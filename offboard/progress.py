@@ -69,8 +69,8 @@ class ProgressWriter:
             except Exception:
                 ref = None
         rec["ref_pos_ned_m"] = _vec(ref.pos_ned_m) if ref is not None else None
-        truth_t, truth = session.scorer.truth_arrays()
-        rec["truth_pos_ned_m"] = _vec(truth[-1][:3]) if len(truth_t) else None
+        latest = session.scorer.latest_truth()
+        rec["truth_pos_ned_m"] = _vec(latest[1][:3]) if latest is not None else None
         if rec["ref_pos_ned_m"] and rec["truth_pos_ned_m"]:
             rec["track_err_m"] = math.dist(rec["ref_pos_ned_m"], rec["truth_pos_ned_m"])
         stats = session.estimator.stats_dict()

@@ -114,6 +114,12 @@ class Scorer:
         """Truth samples collected (ODOMETRY)."""
         return len(self._truth_t)
 
+    def latest_truth(self) -> tuple[float, list[float]] | None:
+        """The newest ODOMETRY truth sample (t_s, [x, y, z, roll, pitch, yaw]), or None: O(1), for live views."""
+        if not self._truth_t:
+            return None
+        return self._truth_t[-1], list(self._truth[-1])
+
     # ------------------------------------------------------------------ results
     def truth_arrays(self) -> tuple[FloatArray, FloatArray]:
         """(t (N,), truth (N, 6)); ODOMETRY if any came, else SIM_STATE attitude with NaN position."""
