@@ -21,18 +21,29 @@ ROOT = Path(__file__).resolve().parent.parent
 
 _rng = random.Random(os.getpid() ^ int(time.time()))
 _used: set[int] = set()
+_alive: set[int] = set()
+
+#: Instances this far apart share a port: N streams its offboard link to 14540 + N, the GCS link of N - 10
+#: streams to 14550 + (N - 10), the same port, and 14540 + N is also the offboard bind port of N - 40.
+_CLASHING_OFFSETS = (0, 10, 40)
 
 
 def free_instance() -> int:
-    """An instance number whose four ports are free now.
+    """An instance number whose four ports are free now and that shares no port with a running test vehicle.
 
-    PX4's port scheme makes instance N stream to 14540 + N, which is the offboard bind port of instance
-    N - 40: instances must stay within a window of 40 to coexist. Tests use 20..59 (tools use 120..159).
+    Tests use 20..59 (tools use 60..159).
     """
     start = _rng.randrange(20, 60)
     for k in range(40):
         n = 20 + (start - 20 + k) % 40
-        if n not in _used and ports_free(n):
+        if n in _used or any(abs(n - m) in _CLASHING_OFFSETS for m in _alive):
+            continue
+        if ports_free(n):
+            _used.add(n)
+            return n
+    _used.clear()  # a long session: allow reuse of instances whose vehicles have stopped
+    for n in range(20, 60):
+        if not any(abs(n - m) in _CLASHING_OFFSETS for m in _alive) and ports_free(n):
             _used.add(n)
             return n
     raise RuntimeError("no free vehicle instance")
@@ -62,6 +73,7 @@ class VehicleProcess:
         return self.log_path.read_text(errors="replace")
 
     def stop(self, timeout: float = 10.0) -> int:
+        _alive.discard(self.instance)
         if self.proc.poll() is None:
             self.proc.send_signal(signal.SIGINT)
             try:
@@ -80,6 +92,7 @@ def start_vehicle(tmp_path: Path, *args: str, instance: int | None = None) -> Ve
     proc = subprocess.Popen([sys.executable, "-m", "sitl.cli", "--instance", str(n), *args],
                             stdout=f, stderr=subprocess.STDOUT, cwd=tmp_path)
     vp = VehicleProcess(n, proc, log_path)
+    _alive.add(n)
     deadline = time.monotonic() + 20
     while time.monotonic() < deadline:
         if "offboard link: bound" in vp.log():

@@ -24,8 +24,9 @@ def ports_free(n: int) -> bool:
 def free_instance(lo: int, hi: int) -> int:
     """The first instance in ``[lo, hi)`` whose ports are free.
 
-    PX4's scheme makes instance N stream to 14540 + N, the offboard bind port of instance N - 40: keep
-    concurrently running instances within one window of 40 (``hi - lo <= 40``).
+    The "+N on every port" scheme makes instance N stream its offboard link to 14540 + N, which is both the
+    offboard bind port of instance N - 40 and where instance N - 10 streams its GCS link: keep concurrently
+    running instances fewer than 10 apart (or use ``hi - lo <= 10``) when they all stream.
     """
     for n in range(lo, hi):
         if ports_free(n):

@@ -107,10 +107,11 @@ def _port_free(port: int) -> bool:
 
 def instance() -> int:
     """A vehicle instance whose ports are free and that cannot collide with the other instances of this
-    module: instance N streams to 14540+N, which is instance N-40's bind port 14580+(N-40) (PX4's scheme)."""
+    module: instance N streams to 14540+N, which is instance N-40's bind port 14580+(N-40) and the port
+    instance N-10's GCS link streams to (14550+(N-10))."""
     for _ in range(500):
         n = _rng.randrange(20, 200)
-        if n in _mine or n + 40 in _mine or n - 40 in _mine:
+        if any(abs(n - m) in (0, 10, 40) for m in _mine):  # N's offboard link streams to N-10's GCS port too
             continue
         if all(_port_free(p) for p in (18570 + n, 14550 + n, 14580 + n, 14540 + n)):
             _mine.add(n)

@@ -106,12 +106,14 @@ def test_quad_fly_ctrl_c_lands_first_and_keeps_the_logs(tmp_path):
     stdout, stderr = proc.communicate(timeout=60)
     assert proc.returncode == 130, stderr[-2000:]
     records = [json.loads(line) for line in prog.read_text().splitlines() if line.strip()]
-    assert records[-1]["phase"] in ("land", "done")
-    assert "interrupted: landed and disarmed" in (out / "offboard.log").read_text()
+    offboard_log = (out / "offboard.log").read_text()
+    assert records[-1]["phase"] in ("land", "done"), records[-1]
+    assert "interrupted: landed and disarmed" in offboard_log, offboard_log[-2000:]
     (truth,) = out.glob("truth-*.csv")
     last = truth.read_text().strip().splitlines()[-1].split(",")
-    assert last[-3:] == ["0", "AUTO.LOITER", "1"]  # the vehicle ended disarmed, on the ground
-    assert "landing the vehicle first" in stderr
-    assert list(out.glob("vehicle-*.tlog")) and (out / "offboard.log").exists()
+    assert last[-3:] == ["0", "AUTO.LOITER", "1"], last  # the vehicle ended disarmed, on the ground
+    assert "landing the vehicle first" in stderr, stderr[-2000:]
+    assert list(out.glob("vehicle-*.tlog"))
+    time.sleep(0.5)
     left = subprocess.run(["pgrep", "-f", f"--out {out}"], capture_output=True, text=True).stdout.split()
-    assert not [p for p in left if int(p) != proc.pid]
+    assert not [p for p in left if int(p) != proc.pid], left
