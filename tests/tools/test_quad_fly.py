@@ -115,5 +115,6 @@ def test_quad_fly_ctrl_c_lands_first_and_keeps_the_logs(tmp_path):
     assert "landing the vehicle first" in stderr, stderr[-2000:]
     assert list(out.glob("vehicle-*.tlog"))
     time.sleep(0.5)
-    left = subprocess.run(["pgrep", "-f", f"--out {out}"], capture_output=True, text=True).stdout.split()
+    # The run folder is on every child's command line (--log, --report, --csv): none may be left.
+    left = subprocess.run(["pgrep", "-f", "--", str(out)], capture_output=True, text=True).stdout.split()
     assert not [p for p in left if int(p) != proc.pid], left
