@@ -6,6 +6,7 @@ import asyncio
 import math
 
 import pytest
+from async_helpers import first
 
 mavsdk = pytest.importorskip("mavsdk.asyncio")
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
@@ -15,16 +16,6 @@ from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryA
 pytestmark = pytest.mark.integration
 
 
-async def first(gen, cond=lambda x: True, timeout: float = 20.0):
-    """The first item of an async generator satisfying ``cond``."""
-
-    async def take():
-        async for item in gen:
-            if cond(item):
-                return item
-        return None
-
-    return await asyncio.wait_for(take(), timeout)
 
 
 def test_mavsdk_connects_arms_takes_off_reads_telemetry_and_lands(vehicle_factory):

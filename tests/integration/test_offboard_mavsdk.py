@@ -6,6 +6,7 @@ import asyncio
 import math
 
 import pytest
+from async_helpers import first
 
 pytest.importorskip("mavsdk.asyncio")
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
@@ -22,14 +23,6 @@ from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync  # noqa:
 pytestmark = pytest.mark.integration
 
 
-async def first(gen, cond=lambda x: True, timeout: float = 20.0):
-    async def take():
-        async for item in gen:
-            if cond(item):
-                return item
-        return None
-
-    return await asyncio.wait_for(take(), timeout)
 
 
 async def connect(port: int):
