@@ -21,7 +21,7 @@ import numpy as np
 from sitl.airframe import Airframe
 from sitl.autopilot import ActuatorTarget, AttitudeTarget, Autopilot, PositionTarget
 from sitl.battery import Battery, BatteryReading
-from sitl.dynamics import PlantState, Quadrotor, euler_from_quat
+from sitl.dynamics import PlantState, Quadrotor
 from sitl.params import ParamTable
 from sitl.sensors import SensorConfig, SensorSpec, SensorSuite
 
@@ -160,15 +160,12 @@ class Vehicle:
         self.landed_state = LANDED_ON_GROUND
         self.counters = Counters()
         self.statustext: deque[tuple[int, str]] = deque(maxlen=64)
-        self.mode_changes = 0
         self._control_every = max(1, round(1.0 / (self.config.control_rate_hz * self.config.physics_dt_s)))
         self._step_count = 0
         self._last_setpoint_t_s = -math.inf
-        self._offboard_kind: str | None = None
         self._armed_t_s = 0.0
         self._landed_since_s: float | None = 0.0
         self._takeoff_alt_m: float | None = None
-        self._failsafe_active = False
         self.apply_sim_params()
         self.autopilot.hold(self.plant.snapshot())
 
@@ -344,10 +341,8 @@ class Vehicle:
 
     def _set_mode(self, mode: Mode, hold: bool = True) -> None:
         if mode != self.mode:
-            self.mode_changes += 1
             log.info("mode %s -> %s", self.mode.label, mode.label)
         self.mode = mode
-        self._failsafe_active = False
         state = self.plant.snapshot()
         if mode in (Mode.LOITER, Mode.POSCTL) and hold:
             self.autopilot.hold(state)
@@ -464,12 +459,7 @@ class Vehicle:
             target, name = Mode.LOITER, "Hold"
         self.say(SEV_CRITICAL, f"Failsafe: offboard lost {loss_t:.1f} s, switching to {name}")
         self._set_mode(target)
-        self._failsafe_active = True
 
-    # ------------------------------------------------------------------ views
-    def euler_true_rad(self) -> tuple[float, float, float]:
-        """True attitude (phi, theta, psi), rad."""
-        return euler_from_quat(self.plant.x[6:10])
 
 
 _READING_FIELDS = ("pos_ned_m", "vel_ned_m_s", "euler_rad", "rate_frd_rad_s", "accel_frd_m_s2", "gyro_frd_rad_s")
