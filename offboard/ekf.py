@@ -24,13 +24,13 @@ Measurements are taken as they arrive, each stamped (s, from time_boot_ms): posi
 (LOCAL_POSITION_NED), Euler angles and body rates (ATTITUDE). Which of velocity / rates are fused is the
 caller's choice ([ekf] fuse_velocity / fuse_rates; the paper fuses position and angles only). Stamps older than
 the filter time, duplicated stamps and non-finite values are dropped; every 3-vector block is chi-square gated
-on its own innovation covariance the moment it arrives (so ``update_*`` return at once whether it was used);
-the yaw residual is wrapped. The accepted blocks of one stamp are then applied together, before anything reads
-the state or the filter moves on, as ONE Joseph-form update ``P = (I - K H) P (I - K H)^T + K R K^T`` (then
-symmetrised): with a block-diagonal R this is exactly the sequential 3-vector updates (``use_filterpy_update``
-runs those one by one through ``ExtendedKalmanFilter.update``; a test checks both give the same x and P), and
-with all four blocks H = I, so every product is a dense 12x12 one. Reported NIS per block = the block's own
-(marginal) innovation against its S, chi-square with 3 dof when the filter is consistent.
+on its own innovation covariance the moment it arrives (so ``update_*`` return at once whether it was used); the
+roll and yaw residuals (and states) are wrapped. The accepted blocks of one stamp are then applied together,
+before anything reads the state or the filter moves on, as ONE Joseph-form update ``P = (I - K H) P (I - K H)^T
++ K R K^T`` (then symmetrised): with a block-diagonal R this is exactly the sequential 3-vector updates
+(``use_filterpy_update`` runs those one by one through ``ExtendedKalmanFilter.update``; a test checks both give
+the same x and P), and with all four blocks H = I, so every product is a dense 12x12 one. Reported NIS per block
+= the block's own (marginal) innovation against its S, chi-square with 3 dof when the filter is consistent.
 
 Hot path: one predict is a plain-float derivative + analytic Jacobian written into a preallocated F, and
 filterpy's ``predict`` (``F P F^T + Q``); one stamp's update is four plain-float 3x3 gates and one 12x12
@@ -62,6 +62,8 @@ _TWO_PI = 2.0 * math.pi
 MAX_CONSECUTIVE_GATED = 50
 #: no variance may exceed this multiple of its initial value (P is scaled back symmetrically: QuadEkf._guard)
 VARIANCE_CAP_FACTOR = 100.0
+#: where the cap acts, P's eigenvalues are floored at this fraction of its largest variance (see _condition)
+EIGEN_FLOOR_REL = 1e-9
 #: the 3-vector measurement blocks: name -> first state index (H selects states i0 .. i0+2)
 BLOCKS = {"position": 0, "velocity": 3, "attitude": 6, "rate": 9}
 _ALL_BLOCKS = (0, 3, 6, 9)
@@ -280,6 +282,27 @@ def _inv3(S: FloatArray) -> FloatArray:
     return np.full((3, 3), math.nan) if inv is None else np.array(inv)
 
 
+def _wrap_angles(x: FloatArray) -> None:
+    """Roll and yaw of a state column (12, 1) wrapped to [-pi, pi) in place."""
+    x[6, 0] = (x[6, 0] + math.pi) % _TWO_PI - math.pi
+    x[8, 0] = (x[8, 0] + math.pi) % _TWO_PI - math.pi
+
+
+def _condition(P: FloatArray) -> FloatArray:
+    """P (12, 12) symmetrised with its eigenvalues floored at EIGEN_FLOOR_REL x its largest variance.
+
+    Used only where the variance cap acts (the filter is in a degenerate regime, e.g. pitch at +-90 deg where
+    the Euler kinematics are singular): there P gets condition numbers ~1e16 and rounding makes it indefinite.
+    """
+    P = 0.5 * (P + P.T)
+    lam, V = np.linalg.eigh(P)
+    floor = EIGEN_FLOOR_REL * float(P.diagonal().max())
+    if lam.min() >= floor:
+        return P
+    P = (V * np.maximum(lam, floor)) @ V.T
+    return 0.5 * (P + P.T)
+
+
 def _kinds() -> dict[str, int]:
     return dict.fromkeys(BLOCKS, 0)
 
@@ -424,14 +447,15 @@ class QuadEkf:
         n = max(1, math.ceil(dt / self._cfg.max_step_s - 1e-9))
         if n > 1:
             x_next, F = discrete_step(kf.x[:, 0], u, dt, self._dm, self._h_z, self._cfg.max_step_s)
-            kf.x = x_next[:, None]
+            xn = x_next.tolist()
             kf.F = F
-            return
-        xn, vals = _discrete(kf.x[:, 0].tolist(), u, dt, self._h_z, self._dm)
-        self._F_flat[_F_FLAT] = vals
+        else:
+            xn, vals = _discrete(kf.x[:, 0].tolist(), u, dt, self._h_z, self._dm)
+            self._F_flat[_F_FLAT] = vals
+            kf.F = self._F
+        xn[6] = (xn[6] + math.pi) % _TWO_PI - math.pi  # roll and yaw kept in [-pi, pi)
         xn[8] = (xn[8] + math.pi) % _TWO_PI - math.pi
-        kf.x = np.array(xn).reshape(N_STATES, 1)
-        kf.F = self._F
+        kf.x = np.array(xn)[:, None]
 
     def set_input_model(self, thrust_known: bool = True, torques_known: bool = True) -> None:
         """Whether the commanded U1 / U2..U4 given to :meth:`predict_to` are what the vehicle applies.
@@ -572,7 +596,8 @@ class QuadEkf:
         i0 = BLOCKS[kind]
         hx = kf.x[i0:i0 + 3, 0].tolist()
         y = [z[0] - hx[0], z[1] - hx[1], z[2] - hx[2]]
-        if kind == "attitude":
+        if kind == "attitude":  # roll and yaw residuals wrapped
+            y[0] = (y[0] + math.pi) % _TWO_PI - math.pi
             y[2] = (y[2] + math.pi) % _TWO_PI - math.pi
         r = self._R[kind]
         S = kf.P[i0:i0 + 3, i0:i0 + 3].tolist()
@@ -652,7 +677,7 @@ class QuadEkf:
             kf.x = x_prev + X.T @ y
             Pn = P - X.T @ HP  # (I - K H) P, = the Joseph form for the optimal K
         if 6 in keys:
-            kf.x[8, 0] = (kf.x[8, 0] + math.pi) % _TWO_PI - math.pi
+            _wrap_angles(kf.x)
         Pn += Pn.T  # symmetrise (numpy buffers the overlapping transpose)
         Pn *= 0.5
         kf.P = Pn
@@ -696,7 +721,7 @@ class QuadEkf:
             # Joseph: A (I - K H)^T + K R K^T = A - A H^T K^T + K R K^T = A + (K R - A H^T) K^T
             kf.P = A + (K * self._R_arr[kind] - A[:, sl]) @ K.T
         if kind == "attitude":
-            kf.x[8, 0] = (kf.x[8, 0] + math.pi) % _TWO_PI - math.pi
+            _wrap_angles(kf.x)
         return True
 
     def _guard(self, x_prev: FloatArray, P_prev: FloatArray) -> None:
@@ -720,4 +745,4 @@ class QuadEkf:
         if max(d) > self._var_cap_min and any(di > ci for di, ci in zip(d, cap, strict=True)):
             self.stats.covariance_capped += 1
             sc = np.array([min(1.0, math.sqrt(ci / di)) for di, ci in zip(d, cap, strict=True)])
-            kf.P = P * np.outer(sc, sc)
+            kf.P = _condition(P * np.outer(sc, sc))

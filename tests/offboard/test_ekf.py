@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from scipy.stats import chi2
 
@@ -251,6 +251,9 @@ def test_unknown_input_phase_does_not_bias_position() -> None:
 @settings(max_examples=25, deadline=None)
 @given(seed=st.integers(0, 2**31 - 1), thrust_scale=st.floats(0.0, 3.0), torque_scale=st.floats(0.0, 5.0),
        fuse=st.booleans())  # fmt: skip
+# found by hypothesis: free fall with random torques drives pitch through -90 deg, where P reached a condition
+# number of ~1e16 and rounding made it indefinite (fixed by conditioning P where the variance cap acts)
+@example(seed=18789048, thrust_scale=0.0, torque_scale=1.305742552472189, fuse=False)
 def test_covariance_stays_symmetric_pd_under_a_bad_input_model(seed, thrust_scale, torque_scale, fuse) -> None:
     """The filter is fed an input unrelated to the motion (random thrust up to 3x hover, torques up to 5 N m,
     i.e. angular accelerations ~800 rad/s^2 the plant never has), measurements of a different motion with
