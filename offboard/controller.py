@@ -36,14 +36,17 @@ class Estimate:
 
     def is_finite(self) -> bool:
         """True if every component is a finite number and every vector has shape (3,)."""
-        try:
-            vals = [
-                np.asarray(v, dtype=float).reshape(3).tolist()
-                for v in (self.pos_ned_m, self.vel_ned_m_s, self.euler_rad, self.rate_frd_rad_s)
-            ]
-        except (TypeError, ValueError):
-            return False
-        return all(math.isfinite(x) for v in vals for x in v)
+        total = 0.0
+        for v in (self.pos_ned_m, self.vel_ned_m_s, self.euler_rad, self.rate_frd_rad_s):
+            if isinstance(v, np.ndarray) and v.shape == (3,) and v.dtype == np.float64:
+                a, b, c = v.tolist()
+            else:
+                try:
+                    a, b, c = np.asarray(v, dtype=float).reshape(3).tolist()
+                except (TypeError, ValueError):
+                    return False
+            total += a + b + c  # nan / inf propagate (and inf - inf is nan)
+        return math.isfinite(total)
 
 
 @dataclass(frozen=True)
@@ -66,6 +69,7 @@ class Command:
     tilt_clamped: bool = False  # desired acceleration exceeded the tilt / vertical-thrust limits
     fallback: bool = False  # invalid input: safe hover-ish command
     dt_s: float = 0.0  # step used (clamped), s
+    reference_flat: FloatArray | None = None  # (4, 4) flat outputs of the reference at t_s the step tracked
 
     @property
     def u(self) -> FloatArray:
@@ -172,4 +176,5 @@ class NlqtController:
             saturated=saturated,
             tilt_clamped=out.clamped,
             dt_s=dt,
+            reference_flat=out.reference_flat,
         )

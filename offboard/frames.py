@@ -42,7 +42,9 @@ def rotation_body_to_ned(euler_rad: ArrayLike) -> FloatArray:
 
 def euler_to_quat(euler_rad: ArrayLike) -> FloatArray:
     """ZYX Euler [phi, theta, psi] (rad) -> unit quaternion [w, x, y, z] with w >= 0."""
-    phi, theta, psi = (0.5 * float(v) for v in np.asarray(euler_rad, dtype=float))
+    if isinstance(euler_rad, np.ndarray):
+        euler_rad = euler_rad.tolist()
+    phi, theta, psi = (0.5 * float(v) for v in euler_rad)
     cf, sf = math.cos(phi), math.sin(phi)
     ct, st = math.cos(theta), math.sin(theta)
     cp, sp = math.cos(psi), math.sin(psi)

@@ -74,12 +74,14 @@ def rotor_speeds_from_wrench(
 def _max_scale(base: list[float], d: list[float], lo: float, hi: float) -> float:
     """Largest s in [0, 1] with lo <= base_i + s d_i <= hi for every i (base already inside)."""
     s = 1.0
-    for b, di in zip(base, d, strict=True):
-        if di > 0.0 and b + di > hi:
-            s = min(s, (hi - b) / di)
-        elif di < 0.0 and b + di < lo:
-            s = min(s, (lo - b) / di)
-    return max(0.0, s)
+    for i in range(len(base)):
+        b, di = base[i], d[i]
+        if di > 0.0:
+            if b + di > hi and (hi - b) / di < s:
+                s = (hi - b) / di
+        elif di < 0.0 and b + di < lo and (lo - b) / di < s:
+            s = (lo - b) / di
+    return s if s > 0.0 else 0.0
 
 
 def desaturate_wrench(
@@ -117,13 +119,16 @@ def desaturate_floats(
         T = b0 / M[0][0]
         base = [M[i][0] * T for i in range(4)]
         saturated = True
-    d_rp = [M[0][1] * t1 + M[0][2] * t2, M[1][1] * t1 + M[1][2] * t2, M[2][1] * t1 + M[2][2] * t2,
-            M[3][1] * t1 + M[3][2] * t2]  # fmt: skip
+    m0, m1, m2, m3 = M
+    d_rp = [m0[1] * t1 + m0[2] * t2, m1[1] * t1 + m1[2] * t2, m2[1] * t1 + m2[2] * t2, m3[1] * t1 + m3[2] * t2]
     s_rp = _max_scale(base, d_rp, lo, hi)
     base = [base[0] + s_rp * d_rp[0], base[1] + s_rp * d_rp[1], base[2] + s_rp * d_rp[2], base[3] + s_rp * d_rp[3]]
-    d_y = [M[0][3] * t3, M[1][3] * t3, M[2][3] * t3, M[3][3] * t3]
+    d_y = [m0[3] * t3, m1[3] * t3, m2[3] * t3, m3[3] * t3]
     s_y = _max_scale(base, d_y, lo, hi)
-    w2 = [min(max(b + s_y * d, lo), hi) for b, d in zip(base, d_y, strict=True)]
+    w2 = []
+    for b, d in zip(base, d_y, strict=True):  # (clamped for rounding only: the scales keep every rotor inside)
+        w = b + s_y * d
+        w2.append(lo if w < lo else hi if w > hi else w)
     saturated = saturated or s_rp < 1.0 or s_y < 1.0
     return T, [s_rp * t1, s_rp * t2, s_y * t3], w2, saturated
 

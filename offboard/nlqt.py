@@ -193,6 +193,7 @@ class NlqtOutput:
     euler_acc_d_rad_s2: FloatArray  # (3,) its second derivative
     b_z: float  # state-dependent z input gain used this step, 1/kg
     clamped: bool  # tilt or vertical-thrust clamp active
+    reference_flat: FloatArray | None = None  # (4, 4) the reference's flat outputs at t (orders x [x, y, z, psi])
 
 
 class NlqtTranslation:
@@ -314,4 +315,5 @@ class NlqtTranslation:
             ),
             b_z=b_z,
             clamped=clamped,
+            reference_flat=flat[:, 0, :],
         )

@@ -195,7 +195,10 @@ class FlightPlan:
     def sample_flat_outputs(self, t_s: ArrayLike) -> FloatArray:
         """Flat outputs (4, N, 4) at absolute times t_s (N,)."""
         t = np.atleast_1d(np.asarray(t_s, dtype=float))
-        lo, hi = float(t.min()), float(t.max())
+        tl = t.tolist() if t.ndim == 1 else t.ravel().tolist()
+        if not tl:
+            return np.zeros((4, 0, 4))
+        lo, hi = min(tl), max(tl)
         # fast paths: every time in one segment (the NLQT's horizon almost always is)
         if self.t_track_start_s <= lo and hi <= self.t_track_end_s:
             return self._track_flat(t)

@@ -104,10 +104,10 @@ class Scorer:
     def add_tick(self, t_s: float, reference_row: ArrayLike, estimate_row: ArrayLike | None) -> None:
         """One control tick: reference [x, y, z, roll_d, pitch_d, yaw] and the estimate (same layout)."""
         self._ref_t.append(float(t_s))
-        self._ref.append(list(np.asarray(reference_row, dtype=float)))
+        self._ref.append([float(v) for v in reference_row])
         if estimate_row is not None:
             self._est_t.append(float(t_s))
-            self._est.append(list(np.asarray(estimate_row, dtype=float)))
+            self._est.append([float(v) for v in estimate_row])
 
     @property
     def n_truth(self) -> int:

@@ -31,6 +31,7 @@ from offboard import messages as msgs
 from offboard.config import OffboardConfig
 from offboard.controller import Command, NlqtController
 from offboard.estimation import Estimator
+from offboard.frames import wrap_pi
 from offboard.link import AUTOPILOT_COMPID
 from offboard.plan import FlightPlan, HoldReference
 from offboard.scoring import ControlStats, Scorer
@@ -462,9 +463,14 @@ class FlightSession:
                 self.control.add(cmd.thrust_n, cmd.torque_frd_n_m, cmd.saturated, clamped, cmd.tilt_clamped,
                                  cmd.fallback)  # fmt: skip
         if self.plan is not None:
-            r = ref_traj.sample(t_s)
-            ref_row = [*r.pos_ned_m, *self.reference_attitude(r.acc_ned_m_s2, r.yaw_rad)]
-            est_row = [*est.pos_ned_m, *est.euler_rad]
+            d = self._last_cmd.reference_flat if s.controller != "px4" and self._last_cmd is not None else None
+            if d is not None:  # the reference the NLQT previewed at t_s: no second sampling
+                pos, acc, yaw = d[0, :3].tolist(), d[2, :3].tolist(), wrap_pi(float(d[0, 3]))
+            else:
+                r = ref_traj.sample(t_s)
+                pos, acc, yaw = r.pos_ned_m.tolist(), r.acc_ned_m_s2.tolist(), r.yaw_rad
+            ref_row = [*pos, *self.reference_attitude(acc, yaw)]
+            est_row = [*est.pos_ned_m.tolist(), *est.euler_rad.tolist()]
             self.scorer.add_tick(t_s, ref_row, est_row)
         self.setpoints_sent += 1
         self.last_setpoint = msg

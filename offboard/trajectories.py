@@ -85,7 +85,8 @@ class _Base:
 
     def sample_flat_outputs(self, t_s: ArrayLike) -> FloatArray:
         t = np.atleast_1d(np.asarray(t_s, dtype=float))
-        if t.min() >= 0.0 and t.max() <= self.duration_s:
+        tl = t.tolist() if t.ndim == 1 else t.ravel().tolist()  # (plain min/max: a third of numpy's on ~30 values)
+        if tl and min(tl) >= 0.0 and max(tl) <= self.duration_s:
             return self._flat(t)
         out = self._flat(np.clip(t, 0.0, self.duration_s))
         outside = (t < 0.0) | (t > self.duration_s)
@@ -154,22 +155,24 @@ class CircleTrajectory(_Base):
             [[1, 0], [0, 1], [0, -w], [w, 0], [-w * w, 0], [0, -w * w], [0, w**3], [-(w**3), 0]], dtype=float
         )
         object.__setattr__(self, "_M", M)
-        object.__setattr__(self, "_MT", np.ascontiguousarray(M.T))
-        object.__setattr__(self, "_offset", np.array([self.center_ne_m[0], self.center_ne_m[1], -self.altitude_m]))
+        # the same as (order, output, [cos, sin]) (4, 4, 2): z and yaw rows are zero
+        m4 = np.zeros((4, 4, 2))
+        m4[:, :2, :] = M.reshape(4, 2, 2)
+        object.__setattr__(self, "_M4", m4)
+        const = np.zeros((4, 1, 4))  # (order, -, output): the centre, altitude and yaw
+        const[0, 0, :3] = (self.center_ne_m[0], self.center_ne_m[1], -self.altitude_m)
+        const[0, 0, 3] = self.yaw_rad
+        object.__setattr__(self, "_const", const)
 
     def _flat(self, t: FloatArray) -> FloatArray:
         wt = (2.0 * math.pi / self.period_s) * t
-        cs = np.empty((t.size, 2))
-        np.cos(wt, out=cs[:, 0])
-        np.sin(wt, out=cs[:, 1])
-        xy = cs @ self._MT  # (N, 8): columns (order, axis)
-        out = np.zeros((4, t.size, 4))
-        out[:, :, 0:2] = xy.reshape(t.size, 4, 2).transpose(1, 0, 2)
-        out[0, :, 0:3] += self._offset
+        cs = np.empty((2, t.size))
+        np.cos(wt, out=cs[0])
+        np.sin(wt, out=cs[1])
+        out = (self._M4 @ cs).transpose(0, 2, 1) + self._const  # (4, N, 4), a new array
         if self.climb_rate_m_s != 0.0:
             out[0, :, 2] -= self.climb_rate_m_s * t
             out[1, :, 2] = -self.climb_rate_m_s
-        out[0, :, 3] = self.yaw_rad
         return out
 
 
