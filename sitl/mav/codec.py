@@ -8,6 +8,7 @@ frame never swallows the next good one. Garbage, bad CRCs and unknown message id
 from __future__ import annotations
 
 import logging
+import operator
 import struct
 from dataclasses import dataclass, field
 
@@ -110,35 +111,62 @@ def protocol_version_frame(codec: mavlink.MAVLink) -> bytes:
 
 
 class FastFrame:
-    """Packs one scalar-field message type straight from values, byte-identical to pymavlink's ``pack``.
+    """Packs one message type straight from values, byte-identical to pymavlink's ``*_encode(...).pack()``.
 
-    pymavlink builds a message object, a header object and a bytearray per frame; the telemetry hot path
-    (ATTITUDE and LOCAL_POSITION_NED at 250 Hz) packs with one precompiled struct instead.
+    pymavlink builds a message object, a header object and a bytearray per frame; the telemetry hot path packs
+    with one precompiled struct instead. Values come in the order of the dialect's ``*_encode`` arguments (the
+    message definition order): an array field takes a sequence of exactly its length, a ``char[]`` field bytes.
+    Trailing extension fields may be left out; they take the encoder's defaults (zeros). MAVLink 2 trims the
+    payload's trailing zero bytes, as pymavlink does.
 
     Args:
-        msg_cls: the pymavlink message class (scalar fields only, no arrays).
+        msg_cls: the pymavlink message class.
     """
 
-    _HEADER = struct.Struct("<BBBBBBBHB")
+    _HEAD = struct.Struct("<BBBBBB")  # after the 0xFD magic: len, incompat, compat, seq, sysid, compid
+    _CRC = struct.Struct("<H")
 
     def __init__(self, msg_cls: type) -> None:
         names = list(msg_cls.fieldnames)
-        self.order = [names.index(n) for n in msg_cls.ordered_fieldnames]
+        types = dict(zip(names, msg_cls.fieldtypes, strict=True))
+        wire = [(names.index(n), 0 if types[n].startswith("char") else length)
+                for n, length in zip(msg_cls.ordered_fieldnames, msg_cls.array_lengths, strict=True)]
         self.struct = msg_cls.unpacker
-        if any(c.isdigit() for c in self.struct.format):
-            raise ValueError(f"{msg_cls.__name__} has array fields: use pymavlink's encoder")
+        self.n_fields = len(names)
+        self.defaults: tuple = tuple(msg_cls.__init__.__defaults__ or ())  # the trailing (extension) fields
+        self.has_arrays = any(length for _, length in wire)
+        self._wire = wire
+        self._scalars = operator.itemgetter(*[i for i, _ in wire]) if len(wire) > 1 else (lambda v: (v[0],))
         self.crc_extra = bytes([msg_cls.crc_extra])
         self.msg_id = msg_cls.id
+        self._id = struct.pack("<HB", msg_cls.id & 0xFFFF, msg_cls.id >> 16)
 
-    def pack(self, codec: mavlink.MAVLink, *values: float) -> bytes:
+    def payload(self, *values: object) -> bytes:
+        """The untrimmed payload of ``values`` (definition order)."""
+        if len(values) != self.n_fields:
+            missing = self.n_fields - len(values)
+            if not 0 < missing <= len(self.defaults):
+                raise TypeError(f"{self.n_fields} values expected (extensions optional), got {len(values)}")
+            values = values + self.defaults[len(self.defaults) - missing:]
+        if not self.has_arrays:
+            return self.struct.pack(*self._scalars(values))
+        args: list = []
+        for i, length in self._wire:
+            if length:
+                args.extend(values[i])
+            else:
+                args.append(values[i])
+        return self.struct.pack(*args)
+
+    def pack(self, codec: mavlink.MAVLink, *values: object) -> bytes:
         """A MAVLink 2 frame of ``values`` (definition order), using and advancing ``codec``'s sequence."""
-        payload = self.struct.pack(*[values[i] for i in self.order])
-        plen = len(payload)
-        while plen > 1 and payload[plen - 1] == 0:
-            plen -= 1
-        msg_id = self.msg_id
-        frame = self._HEADER.pack(0xFD, plen, 0, 0, codec.seq, codec.srcSystem, codec.srcComponent,
-                                  msg_id & 0xFFFF, msg_id >> 16) + payload[:plen]
-        crc = crc16(frame[1:] + self.crc_extra)
-        codec.seq = (codec.seq + 1) % 256
-        return frame + crc.to_bytes(2, "little")
+        return self.frame(codec, self.payload(*values))
+
+    def frame(self, codec: mavlink.MAVLink, payload: bytes) -> bytes:
+        """A MAVLink 2 frame around an untrimmed ``payload`` of this message, using and advancing ``codec``'s
+        sequence."""
+        body = payload.rstrip(b"\x00") or payload[:1]
+        seq = codec.seq
+        head = self._HEAD.pack(len(body), 0, 0, seq, codec.srcSystem, codec.srcComponent) + self._id + body
+        codec.seq = (seq + 1) % 256
+        return b"\xfd" + head + self._CRC.pack(crc16(head + self.crc_extra))

@@ -203,24 +203,22 @@ class MavServer:
         return ts in (0, self.sysid) and tc in (0, self.compid)
 
     def send(self, link: Link, msg: mavlink.MAVLink_message | bytes, addr: Addr | None = None) -> None:
-        """Pack ``msg`` (or send a packed frame) on ``link`` to ``addr`` (None: all peers + default dest)."""
+        """Pack ``msg`` (or send a packed MAVLink 2 frame) on ``link`` to ``addr`` (None: all peers + default
+        dest)."""
         if isinstance(msg, bytes):
-            self._send_raw(link, msg, addr)
-            return
-        codec = link.codec
-        data = msg.pack(codec)
-        codec.seq = (codec.seq + 1) % 256  # pymavlink advances the sequence in send(), not in pack()
-        if msg.get_msgId() == 0:
+            data = msg
+        else:
+            codec = link.codec
+            data = msg.pack(codec)
+            codec.seq = (codec.seq + 1) % 256  # pymavlink advances the sequence in send(), not in pack()
+        if data[7] == 0 and data[8] == 0 and data[9] == 0:  # message id 0: HEARTBEAT
             self.last_heartbeat_wall = self.wall()
-        link.stats.messages_out += 1
-        link.stats.bytes_out += len(data)
-        if self.tap is not None:
-            self.tap(data)
-        self.transmit(link.name, data, addr)
+        self._send_raw(link, data, addr)
 
     def _send_raw(self, link: Link, data: bytes, addr: Addr | None) -> None:
-        link.stats.messages_out += 1
-        link.stats.bytes_out += len(data)
+        stats = link.stats
+        stats.messages_out += 1
+        stats.bytes_out += len(data)
         if self.tap is not None:
             self.tap(data)
         self.transmit(link.name, data, addr)

@@ -1,7 +1,9 @@
 """The fast telemetry packer is byte-identical to pymavlink's encoder."""
 
 import math
+import struct
 
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
@@ -32,11 +34,51 @@ def test_sim_state_with_zero_tail_matches():
     assert FastFrame(mavlink.MAVLink_sim_state_message).pack(a, *vals) == b.sim_state_encode(*vals).pack(b)
 
 
-def test_array_messages_are_refused():
-    try:
-        FastFrame(mavlink.MAVLink_odometry_message)
-    except ValueError as exc:
-        assert "array" in str(exc)
-    else:
-        raise AssertionError("expected ValueError")
-    assert math.isfinite(1.0)
+def _reference(cls: type, codec: mavlink.MAVLink, values: tuple) -> bytes:
+    """pymavlink's own frame of ``values`` with ``codec``'s identity and sequence (which it leaves alone)."""
+    ref = mavlink.MAVLink(None, srcSystem=codec.srcSystem, srcComponent=codec.srcComponent)
+    ref.seq = codec.seq
+    return cls(*values).pack(ref)
+
+
+def test_array_fields_extensions_and_trailing_zeros_match_pymavlink():
+    nan21 = (math.nan,) + (0.0,) * 20
+    cases = [
+        (mavlink.MAVLink_odometry_message, (123456789, 1, 12, 0.5, -1.0, -2.0, [0.9, 0.1, -0.2, 0.3], 0.1, 0.2, 0.3,
+                                            0.01, 0.02, 0.03, nan21, nan21, 0, 6, 100)),
+        (mavlink.MAVLink_actuator_output_status_message, (42, 0b1111, [0.5, 0.25, 0.0, 1.0] + [0.0] * 28)),
+        (mavlink.MAVLink_actuator_output_status_message, (0, 0, [0.0] * 32)),  # all zero: one byte is kept
+        (mavlink.MAVLink_battery_status_message, (0, 1, 1, 32767, [4100] * 4 + [65535] * 6, 150, 20, -1, 80)),
+        (mavlink.MAVLink_battery_status_message, (0, 1, 1, 32767, [4100] * 10, 150, 20, -1, 80, 60, 1, (1, 2, 3, 4),
+                                                  2, 7)),  # extensions given
+        (mavlink.MAVLink_attitude_quaternion_message, (7, 1.0, 0.0, 0.0, 0.0, 0.1, 0.2, 0.3)),  # default extension
+        (mavlink.MAVLink_servo_output_raw_message, (1000, 0, 900, 900, 900, 900, 0, 0, 0, 0)),
+        (mavlink.MAVLink_servo_output_raw_message, (1000, 0, *range(1100, 1116))),
+        (mavlink.MAVLink_statustext_message, (6, b"hello", 0, 0)),  # a char[] field takes bytes
+        (mavlink.MAVLink_heartbeat_message, (2, 12, 29, 3 << 16, 4, 3)),
+        (mavlink.MAVLink_timesync_message, (0, 4_000_000)),
+    ]
+    for seq, (cls, values) in enumerate(cases):
+        codec = new_codec(2, 1)
+        codec.seq = (250 + seq) % 256
+        expected = _reference(cls, codec, values)
+        assert FastFrame(cls).pack(codec, *values) == expected, cls.msgname
+        assert codec.seq == (251 + seq) % 256
+        (decoded,) = new_codec().parse_buffer(expected)
+        assert decoded.get_type() == cls.msgname
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.sampled_from([0.0, 0.0, 1.0, -2.5, 1e-30]), min_size=32, max_size=32), st.integers(0, 2**64 - 1))
+def test_trailing_zero_truncation_matches_pymavlink(outputs, t_us):
+    cls = mavlink.MAVLink_actuator_output_status_message
+    codec = new_codec(1, 1)
+    assert FastFrame(cls).pack(codec, t_us, 0, outputs) == _reference(cls, new_codec(1, 1), (t_us, 0, outputs))
+
+
+def test_wrong_value_count_or_array_length_is_refused():
+    frame = FastFrame(mavlink.MAVLink_odometry_message)
+    with pytest.raises(TypeError):
+        frame.pack(new_codec(), 1, 2, 3)
+    with pytest.raises(struct.error):
+        FastFrame(mavlink.MAVLink_actuator_output_status_message).pack(new_codec(), 0, 0, [0.0] * 31)
