@@ -28,7 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from sitl.clock import LockstepClock, RealTimeClock
-from sitl.mav.codec import crc16
+from sitl.mav.codec import MAV, FastFrame, crc16
 from sitl.mav.server import Addr, MavServer
 from sitl.vehicle import Vehicle
 
@@ -40,6 +40,7 @@ LOCKSTEP_SPIN_S = 0.002  # poll this long for the peer's reply before sleeping (
 TIMESYNC_ID = 111
 _TIMESYNC = struct.Struct("<qq")  # tc1, ts1 (pymavlink's MAVLink_timesync_message layout)
 _TIMESYNC_CRC_EXTRA = bytes([34])
+_TIMESYNC_FRAME = FastFrame(MAV.MAVLink_timesync_message)
 BATCH_S = 0.004  # real-time mode: physics steps per wake-up (sim seconds)
 MAX_DATAGRAM = 1400  # bytes of MAVLink frames per UDP datagram (below a 1500-byte MTU)
 
@@ -174,11 +175,13 @@ class VehicleRunner:
     def _transmit(self, link: str, data: bytes, addr: Addr | None) -> None:
         """Queue a frame; :meth:`flush` packs the queued frames of each destination into few datagrams
         (as PX4 does), which saves a system call per message."""
-        if addr is not None:
-            self._outbox.setdefault((link, addr), []).append(data)
-        else:
-            for dest in self.server.destinations(link):
-                self._outbox.setdefault((link, dest), []).append(data)
+        outbox = self._outbox
+        for dest in (addr,) if addr is not None else self.server.links[link].destinations:
+            frames = outbox.get((link, dest))
+            if frames is None:
+                outbox[(link, dest)] = [data]
+            else:
+                frames.append(data)
 
     def flush(self) -> None:
         """Send everything queued, at most ``MAX_DATAGRAM`` bytes per datagram."""
@@ -189,8 +192,11 @@ class VehicleRunner:
             tr = self._transports.get(link)
             if tr is None:
                 continue
-            buf = bytearray()
             try:
+                if len(frames) == 1 or sum(map(len, frames)) <= MAX_DATAGRAM:
+                    tr.sendto(b"".join(frames), addr)
+                    continue
+                buf = bytearray()
                 for f in frames:
                     if buf and len(buf) + len(f) > MAX_DATAGRAM:
                         tr.sendto(bytes(buf), addr)
@@ -266,6 +272,16 @@ class VehicleRunner:
         self.clock.grant(ts1 * 1e-9 + self.tick_s)
         return True
 
+    def _request_tick(self) -> float:
+        """Queue one tick's TIMESYNC request to the peer (tc1 = 0, ts1 = now in ns); the simulated time the tick
+        advances to once the peer replies."""
+        v = self.vehicle
+        target = v.t_s + self.tick_s
+        self._awaited_ns = int(round(v.t_s * 1e9))
+        link = self.server.links["offboard"]
+        self.server.send(link, _TIMESYNC_FRAME.pack(link.codec, 0, self._awaited_ns), self.peer_addr)
+        return target
+
     def register_peer(self, addr: Addr, interval_us: float) -> bool:
         """A SET_MESSAGE_INTERVAL(TIMESYNC) arrived: make ``addr`` the lockstep peer."""
         if not self.lockstep or not (1000 <= interval_us <= 100000):
@@ -316,11 +332,7 @@ class VehicleRunner:
                 await self._sleep_or_stop(0.005)  # wait at t = 0 for a peer to register
                 continue
             if self.lockstep and self.peer_addr is not None:
-                # One tick: ask the peer (TIMESYNC request stamped with now), advance once it replies.
-                target = v.t_s + self.tick_s
-                self._awaited_ns = int(round(v.t_s * 1e9))
-                link = self.server.links["offboard"]
-                self.server.send(link, link.codec.timesync_encode(0, self._awaited_ns), self.peer_addr)
+                target = self._request_tick()
                 self.flush()
             else:
                 target = v.t_s + BATCH_S

@@ -92,6 +92,15 @@ class Link:
     peers: dict[Addr, Peer] = field(default_factory=dict)
     stats: LinkStats = field(default_factory=LinkStats)
     param_queue: deque[tuple[int, Addr]] = field(default_factory=deque)
+    #: Where a broadcast goes: the default destination, then every peer (kept up to date with ``peers``).
+    destinations: tuple[Addr, ...] = ()
+
+    def __post_init__(self) -> None:
+        self.peers_changed()
+
+    def peers_changed(self) -> None:
+        """Recompute :attr:`destinations` after ``peers`` changed."""
+        self.destinations = (self.default_dest, *(a for a in self.peers if a != self.default_dest))
 
 
 @dataclass
@@ -163,6 +172,7 @@ class MavServer:
         if peer is None:
             peer = Peer(addr, now)
             link.peers[addr] = peer
+            link.peers_changed()
             log.info("%s link: new peer %s:%d", link_name, *addr)
         peer.last_heard_wall_s = now
         for msg in peer.parser.parse(data):
@@ -243,16 +253,24 @@ class MavServer:
                 severity, text = v.statustext.popleft()
                 self._statustext_all(severity, text)
             t = v.t_s
-            if t + 1e-9 < self._next_due_s and not self._params_pending:
+            if t + 1e-9 < self._next_due_s:  # -inf while a parameter list is being paced out
                 return
             nxt = math.inf
             for link in self.links.values():
-                if t + 1e-9 >= link.streams.next_due_s:
-                    for msg_id in link.streams.due(t):
-                        self.send(link, BUILDERS[msg_id](v, link.codec))
+                streams = link.streams
+                if t + 1e-9 >= streams.next_due_s:
+                    codec = link.codec
+                    for msg_id in streams.due(t):
+                        frame = BUILDERS[msg_id](v, codec)
+                        if msg_id == ids.HEARTBEAT:
+                            self.last_heartbeat_wall = self.wall()
+                        self._send_raw(link, frame, None)
                 if link.param_queue:
                     self._pace_params(link)
-                nxt = min(nxt, link.streams.next_due_s)
+                    if link.param_queue:
+                        nxt = -math.inf  # more to pace at the next tick
+                if streams.next_due_s < nxt:
+                    nxt = streams.next_due_s
             self._next_due_s = nxt
         except Exception:
             log.exception("telemetry tick failed")
@@ -263,13 +281,11 @@ class MavServer:
             for addr in [a for a, p in link.peers.items() if now_wall - p.last_heard_wall_s > PEER_TIMEOUT_S]:
                 log.info("%s link: peer %s:%d timed out", link.name, *addr)
                 del link.peers[addr]
+                link.peers_changed()
 
-    def destinations(self, link_name: str) -> list[Addr]:
+    def destinations(self, link_name: str) -> tuple[Addr, ...]:
         """Where a broadcast on ``link_name`` goes: its default destination and every recent peer."""
-        link = self.links[link_name]
-        out = [link.default_dest]
-        out.extend(a for a in link.peers if a != link.default_dest)
-        return out
+        return self.links[link_name].destinations
 
     def _statustext_all(self, severity: int, text: str) -> None:
         raw = text.encode("utf-8", "replace")
@@ -287,10 +303,6 @@ class MavServer:
         value, ptype, count, index = self.vehicle.params.encoded(name)
         self.send(link, link.codec.param_value_encode(name.encode(), value, ptype, count, index), addr)
 
-    @property
-    def _params_pending(self) -> bool:
-        return any(link.param_queue for link in self.links.values())
-
     def _pace_params(self, link: Link) -> None:
         names = self.vehicle.params.names
         for _ in range(min(PARAMS_PER_TICK, len(link.param_queue))):
@@ -300,6 +312,7 @@ class MavServer:
     def _on_param_request_list(self, link: Link, peer: Peer, msg: mavlink.MAVLink_message) -> None:
         queued = {i for i, a in link.param_queue if a == peer.addr}
         link.param_queue.extend((i, peer.addr) for i in range(len(self.vehicle.params)) if i not in queued)
+        self._next_due_s = -math.inf  # tick paces the list out
 
     def _param_name(self, msg: mavlink.MAVLink_message) -> str:
         pid = msg.param_id
