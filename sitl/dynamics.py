@@ -235,17 +235,15 @@ class Quadrotor:
         x = self.x
         w0 = self.rotor_speed_rad_s
         cmd = self.rotor_cmd_rad_s
-        if self._tau > 0.0:
-            lh, lf = self._lag_half, self._lag_full
+        lag = self._tau > 0.0
+        if lag:
+            lf = self._lag_full
             c1, c2, c3, c4 = cmd
             o1, o2, o3, o4 = w0
-            w_half = (c1 + (o1 - c1) * lh, c2 + (o2 - c2) * lh, c3 + (o3 - c3) * lh, c4 + (o4 - c4) * lh)
             w_end = [c1 + (o1 - c1) * lf, c2 + (o2 - c2) * lf, c3 + (o3 - c3) * lf, c4 + (o4 - c4) * lf]
-            wr = self.wrench
-            u0, uh, ue = wr(w0), wr(w_half), wr(w_end)
         else:
             w_end = list(cmd)
-            u0 = uh = ue = self.wrench(w_end)
+        ue = self.wrench(w_end)
 
         if self.on_ground and not self._lifts_off(ue):
             self._rest_on_ground()
@@ -253,6 +251,12 @@ class Quadrotor:
             self.t_s += h
             return
         self.on_ground = False
+        if lag:  # the wrench at the start and (for the two middle stages) half-way through the step
+            lh = self._lag_half
+            w_half = (c1 + (o1 - c1) * lh, c2 + (o2 - c2) * lh, c3 + (o3 - c3) * lh, c4 + (o4 - c4) * lh)
+            u0, uh = self.wrench(w0), self.wrench(w_half)
+        else:
+            u0 = uh = ue
 
         # RK4 on the 10 states that feed the derivative (vel, quat, rates); position integrates the stage
         # velocities. Unrolled over plain floats: this is the simulator's hot path.

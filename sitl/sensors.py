@@ -52,9 +52,8 @@ class NoisySensor:
             raise ValueError(f"variance has {len(var)} values for a {dim}-axis sensor")
         self.spec = spec
         self.dim = dim
-        self.sigma = np.sqrt(np.asarray(var, dtype=float))
-        self._noisy = bool(np.any(self.sigma > 0.0))
         self.rng = rng
+        self._set_sigma(var)
         self.period_s = 1.0 / spec.rate_hz if spec.rate_hz > 0 else math.inf
         self.next_t_s = 0.0
 
@@ -63,7 +62,11 @@ class NoisySensor:
         var = (variance,) * self.dim if isinstance(variance, int | float) else tuple(variance)
         if len(var) != self.dim or not all(math.isfinite(v) and v >= 0 for v in var):
             raise ValueError(f"bad variance {variance!r}")
+        self._set_sigma(var)
+
+    def _set_sigma(self, var: Sequence[float]) -> None:
         self.sigma = np.sqrt(np.asarray(var, dtype=float))
+        self._sigma = tuple(self.sigma.tolist())  # the same values as Python floats (cheaper per sample)
         self._noisy = bool(np.any(self.sigma > 0.0))
 
     def due(self, t_s: float) -> bool:
@@ -79,8 +82,9 @@ class NoisySensor:
         """Truth plus noise, as a new tuple (the truth is not modified)."""
         if not self._noisy:
             return tuple(truth)
-        noise = self.rng.standard_normal(self.dim) * self.sigma
-        return tuple(float(v + n) for v, n in zip(truth, noise, strict=True))
+        # One standard-normal draw per axis, scaled by sigma: the same float64 arithmetic as numpy's, in floats.
+        noise = self.rng.standard_normal(self.dim).tolist()
+        return tuple(v + n * s for v, n, s in zip(truth, noise, self._sigma, strict=True))
 
 
 @dataclass(frozen=True)
@@ -112,6 +116,8 @@ class SensorSuite:
     """All sensors of the vehicle, each with its own noise, rate and (shared, seeded) generator."""
 
     NAMES = ("position", "velocity", "attitude", "rates", "accel", "gyro")
+    #: The :class:`Readings` field of each sensor, in :attr:`NAMES` order.
+    READINGS = ("pos_ned_m", "vel_ned_m_s", "euler_rad", "rate_frd_rad_s", "accel_frd_m_s2", "gyro_frd_rad_s")
 
     def __init__(self, config: SensorConfig, rng: np.random.Generator) -> None:
         self.config = config
@@ -123,23 +129,30 @@ class SensorSuite:
 
     def sample(self, plant: Quadrotor) -> Readings:
         """Readings due at the plant's current time, from its true state (left untouched)."""
+        out: dict[str, tuple[float, tuple[float, ...]]] = {}
+        self.sample_into(plant, out)
+        return Readings(t_s=plant.t_s, **{name: values for name, (_, values) in out.items()})
+
+    def sample_into(self, plant: Quadrotor, latest: dict[str, tuple[float, tuple[float, ...]]]) -> None:
+        """Store each reading due at the plant's current time in ``latest`` (a :class:`Readings` field name ->
+        (sample time s, values)); readings not due are left as they are. The sensors sample (and draw their
+        noise) in :attr:`NAMES` order."""
         t = plant.t_s
-        s = self.sensors
         if t + 1e-9 < self.next_due_s:
-            return Readings(t_s=t)
+            return
+        pos, vel, att, rates, accel, gyro = self.sensors.values()  # NAMES order
         x = plant.x
-        out: dict[str, tuple[float, ...]] = {}
-        if s["position"].due(t):
-            out["pos_ned_m"] = s["position"].measure(x[0:3])
-        if s["velocity"].due(t):
-            out["vel_ned_m_s"] = s["velocity"].measure(x[3:6])
-        if s["attitude"].due(t):
-            out["euler_rad"] = s["attitude"].measure(euler_from_quat(x[6:10]))
-        if s["rates"].due(t):
-            out["rate_frd_rad_s"] = s["rates"].measure(x[10:13])
-        if s["accel"].due(t):
-            out["accel_frd_m_s2"] = s["accel"].measure(plant.specific_force_frd_m_s2())
-        if s["gyro"].due(t):
-            out["gyro_frd_rad_s"] = s["gyro"].measure(x[10:13])
-        self.next_due_s = min(sn.next_t_s for sn in s.values())
-        return Readings(t_s=t, **out)
+        if pos.due(t):
+            latest["pos_ned_m"] = (t, pos.measure(x[0:3]))
+        if vel.due(t):
+            latest["vel_ned_m_s"] = (t, vel.measure(x[3:6]))
+        if att.due(t):
+            latest["euler_rad"] = (t, att.measure(euler_from_quat(x[6:10])))
+        if rates.due(t):
+            latest["rate_frd_rad_s"] = (t, rates.measure(x[10:13]))
+        if accel.due(t):
+            latest["accel_frd_m_s2"] = (t, accel.measure(plant.specific_force_frd_m_s2()))
+        if gyro.due(t):
+            latest["gyro_frd_rad_s"] = (t, gyro.measure(x[10:13]))
+        self.next_due_s = min(pos.next_t_s, vel.next_t_s, att.next_t_s, rates.next_t_s, accel.next_t_s,
+                              gyro.next_t_s)

@@ -378,20 +378,12 @@ class Vehicle:
             self._control(dt * self._control_every)
         self.plant.step()
         if self.plant.t_s + 1e-9 >= self.sensors.next_due_s:
-            self._sample_sensors()
+            self.sensors.sample_into(self.plant, self.meas)
         if self._step_count % 10 == 0:
             w = self.plant.rotor_speed_rad_s
             d = self.airframe.rotor.drag_coeff_n_m_s2
             power = d * sum(x * x * x for x in w)
             self.battery_reading = self.battery.update(dt * 10, power)
-
-    def _sample_sensors(self) -> None:
-        r = self.sensors.sample(self.plant)
-        meas = self.meas
-        for name in _READING_FIELDS:
-            v = getattr(r, name)
-            if v is not None:
-                meas[name] = (r.t_s, v)
 
     def _control(self, dt_s: float) -> None:
         state = self.plant.snapshot()
@@ -460,6 +452,3 @@ class Vehicle:
         self.say(SEV_CRITICAL, f"Failsafe: offboard lost {loss_t:.1f} s, switching to {name}")
         self._set_mode(target)
 
-
-
-_READING_FIELDS = ("pos_ned_m", "vel_ned_m_s", "euler_rad", "rate_frd_rad_s", "accel_frd_m_s2", "gyro_frd_rad_s")

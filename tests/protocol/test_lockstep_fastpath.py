@@ -45,3 +45,20 @@ def test_wrong_stamp_sender_link_request_or_crc_is_left_to_the_general_path():
     assert not r.fast_lockstep_reply("offboard", PEER, bytes(bad))
     assert not r.fast_lockstep_reply("offboard", PEER, _reply(8_000_001, 8_000_000) * 2)  # two frames
     assert r.clock.granted_until_s == 0.0 and r._awaited_ns == 8_000_000
+
+
+def test_tick_request_is_pymavlinks_timesync_frame():
+    r = _runner()
+    for _ in range(300):  # past a sequence wrap
+        r.vehicle.step()
+    codec = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    link = r.server.links["offboard"]
+    for _ in range(300):
+        codec.seq = link.codec.seq
+        target = r._request_tick()
+        assert r._awaited_ns == round(r.vehicle.t_s * 1e9) and target == r.vehicle.t_s + r.tick_s
+        ((key, frames),) = r._outbox.items()
+        assert key == ("offboard", PEER)
+        assert frames == [codec.timesync_encode(0, r._awaited_ns).pack(codec)]
+        r._outbox.clear()
+        r.vehicle.step()
