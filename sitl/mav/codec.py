@@ -123,9 +123,6 @@ class FastFrame:
         msg_cls: the pymavlink message class.
     """
 
-    _HEAD = struct.Struct("<BBBBBB")  # after the 0xFD magic: len, incompat, compat, seq, sysid, compid
-    _CRC = struct.Struct("<H")
-
     def __init__(self, msg_cls: type) -> None:
         names = list(msg_cls.fieldnames)
         types = dict(zip(names, msg_cls.fieldtypes, strict=True))
@@ -160,13 +157,33 @@ class FastFrame:
 
     def pack(self, codec: mavlink.MAVLink, *values: object) -> bytes:
         """A MAVLink 2 frame of ``values`` (definition order), using and advancing ``codec``'s sequence."""
-        return self.frame(codec, self.payload(*values))
+        if self.has_arrays or len(values) != self.n_fields:
+            payload = self.payload(*values)
+        else:  # the common case, inline: scalar fields, all given
+            payload = self.struct.pack(*self._scalars(values))
+        return self.frame(codec, payload)
 
     def frame(self, codec: mavlink.MAVLink, payload: bytes) -> bytes:
         """A MAVLink 2 frame around an untrimmed ``payload`` of this message, using and advancing ``codec``'s
         sequence."""
         body = payload.rstrip(b"\x00") or payload[:1]
         seq = codec.seq
-        head = self._HEAD.pack(len(body), 0, 0, seq, codec.srcSystem, codec.srcComponent) + self._id + body
+        head = _HEAD.pack(len(body), 0, 0, seq, codec.srcSystem, codec.srcComponent) + self._id + body
         codec.seq = (seq + 1) % 256
-        return b"\xfd" + head + self._CRC.pack(crc16(head + self.crc_extra))
+        return b"\xfd" + head + _CRC.pack(crc16(head + self.crc_extra))
+
+
+_HEAD = struct.Struct("<BBBBBB")  # a MAVLink 2 header after the 0xFD magic: len, incompat, compat, seq, sysid, compid
+_CRC = struct.Struct("<H")
+_CRC_EXTRA = {msg_id: bytes([cls.crc_extra]) for msg_id, cls in mavlink.mavlink_map.items()}
+
+
+def resequence(frame: bytes, codec: mavlink.MAVLink) -> bytes:
+    """An unsigned MAVLink 2 ``frame`` of the dialect re-stamped with ``codec``'s sequence number and identity
+    (CRC recomputed), using and advancing its sequence: the same message, as sent on another link."""
+    if frame[0] != 0xFD or frame[2] & 1:
+        raise ValueError("not an unsigned MAVLink 2 frame")
+    seq = codec.seq
+    head = frame[1:4] + bytes((seq, codec.srcSystem, codec.srcComponent)) + frame[7:-2]
+    codec.seq = (seq + 1) % 256
+    return b"\xfd" + head + _CRC.pack(crc16(head + _CRC_EXTRA[frame[7] | frame[8] << 8 | frame[9] << 16]))

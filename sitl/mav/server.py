@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from pymavlink.dialects.v20 import common as mavlink
 
 from sitl.mav import streams as ids
-from sitl.mav.codec import DatagramParser, new_codec, protocol_version_frame
+from sitl.mav.codec import DatagramParser, new_codec, protocol_version_frame, resequence
 from sitl.mav.setpoints import MAX_POSITION_M, SETPOINT_PARSERS
 from sitl.mav.streams import DEFAULT_RATES_HZ, StreamTable
 from sitl.mav.telemetry import BUILDERS
@@ -256,12 +256,17 @@ class MavServer:
             if t + 1e-9 < self._next_due_s:  # -inf while a parameter list is being paced out
                 return
             nxt = math.inf
+            built: dict[int, bytes] = {}  # this tick's frames: a message due on two links is built once
             for link in self.links.values():
                 streams = link.streams
                 if t + 1e-9 >= streams.next_due_s:
                     codec = link.codec
                     for msg_id in streams.due(t):
-                        frame = BUILDERS[msg_id](v, codec)
+                        frame = built.get(msg_id)
+                        if frame is None:
+                            frame = built[msg_id] = BUILDERS[msg_id](v, codec)
+                        else:  # same vehicle state, same identity: only this link's sequence number differs
+                            frame = resequence(frame, codec)
                         if msg_id == ids.HEARTBEAT:
                             self.last_heartbeat_wall = self.wall()
                         self._send_raw(link, frame, None)

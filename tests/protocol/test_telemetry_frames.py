@@ -12,7 +12,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from sitl.airframe import load_airframe
 from sitl.autopilot import AttitudeTarget, PositionTarget
 from sitl.mav import telemetry
-from sitl.mav.codec import FastFrame, new_codec
+from sitl.mav.codec import FastFrame, new_codec, resequence
 from sitl.mav.telemetry import BUILDERS
 from sitl.vehicle import Mode, Vehicle, VehicleConfig
 from sitl.vehicle_params import make_param_table
@@ -91,3 +91,55 @@ def test_every_builder_matches_pymavlink(checked, airframe):
             (decoded,) = new_codec().parse_buffer(frame)
             assert decoded.get_msgId() == msg_id
     assert set(checked) == {mavlink.mavlink_map[i].msgname for i in BUILDERS}  # every builder is a FastFrame
+
+
+def test_a_frame_resequenced_for_another_link_is_what_that_link_would_build():
+    """The server builds a message due on both links in one tick once, and re-stamps it for the second link."""
+    first, second, fresh = new_codec(3, 1), new_codec(3, 1), new_codec(3, 1)
+    first.seq = 17
+    for v in _states("paper"):
+        for build in BUILDERS.values():
+            second.seq = fresh.seq = (second.seq + 101) % 256
+            expected = build(v, fresh)
+            assert resequence(build(v, first), second) == expected
+            assert second.seq == fresh.seq
+
+
+def test_resequence_refuses_signed_or_mavlink1_frames():
+    codec = new_codec(1, 1)
+    frame = bytearray(telemetry.attitude(next(_states("paper")), codec))
+    frame[2] |= 1  # signed
+    with pytest.raises(ValueError):
+        resequence(bytes(frame), codec)
+    with pytest.raises(ValueError):
+        resequence(codec.heartbeat_encode(2, 12, 0, 0, 3, 3).pack(codec, force_mavlink1=True), codec)
+
+
+def test_messages_due_on_both_links_carry_the_same_payload_and_each_links_own_sequence():
+    from sitl.mav.server import MavServer
+
+    af = load_airframe("paper")
+    v = Vehicle(af, make_param_table(af), VehicleConfig())
+    sent: list[tuple[str, bytes]] = []
+    server = MavServer(v, 1, {"gcs": ("127.0.0.1", 14550), "offboard": ("127.0.0.1", 14540)},
+                       lambda link, data, addr: sent.append((link, data)), lambda: 0.0)
+    for msg_id in BUILDERS:  # every message on both links at 250 Hz
+        for link in server.links.values():
+            assert link.streams.set_interval(msg_id, 4000, 0.0)
+    server.tick()
+    for _ in range(100):
+        v.step()
+        server.tick()
+    parser = new_codec()
+    frames: dict[str, list] = {"gcs": [], "offboard": []}
+    for link, data in sent:
+        (msg,) = parser.parse_buffer(data)
+        frames[link].append(msg)
+    payloads: dict[str, dict[int, list[bytes]]] = {"gcs": {}, "offboard": {}}
+    for link, msgs in frames.items():
+        for m in msgs:
+            payloads[link].setdefault(m.get_msgId(), []).append(bytes(m.get_payload()))
+    assert len(frames["gcs"]) == len(frames["offboard"]) > 25 * len(BUILDERS)
+    assert payloads["gcs"] == payloads["offboard"]
+    for msgs in frames.values():
+        assert [m.get_seq() for m in msgs] == [k % 256 for k in range(len(msgs))]
