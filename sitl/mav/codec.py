@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import logging
 import operator
+import re
 import struct
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -110,6 +112,35 @@ def protocol_version_frame(codec: mavlink.MAVLink) -> bytes:
     return pack_raw(codec, 300, 217, struct.pack("<HHH8s8s", 200, 100, 200, b"\x00" * 8, b"\x00" * 8))
 
 
+class _Layout:
+    """How the values of one message (definition order) become its struct's arguments (wire order)."""
+
+    def __init__(self, packer: struct.Struct, wire: list[tuple[int, int]]) -> None:
+        self.struct = packer
+        # Runs of scalar fields are fetched by one itemgetter each; array fields are spliced in.
+        self.segments: list[tuple[Callable[[tuple], tuple] | int, bool]] = []
+        run: list[int] = []
+        for i, length in [*wire, (-1, -1)]:  # (-1, -1) ends the last run
+            if length == 0:
+                run.append(i)
+                continue
+            if run:
+                self.segments.append((operator.itemgetter(*run) if len(run) > 1
+                                      else (lambda v, _i=run[0]: (v[_i],)), False))
+                run = []
+            if length > 0:
+                self.segments.append((i, True))
+        self.scalars = self.segments[0][0] if len(self.segments) == 1 and not self.segments[0][1] else None
+
+    def pack(self, values: tuple) -> bytes:
+        if self.scalars is not None:
+            return self.struct.pack(*self.scalars(values))  # type: ignore[operator]
+        args: list = []
+        for get, is_array in self.segments:
+            args += values[get] if is_array else get(values)  # type: ignore[index, operator]
+        return self.struct.pack(*args)
+
+
 class FastFrame:
     """Packs one message type straight from values, byte-identical to pymavlink's ``*_encode(...).pack()``.
 
@@ -128,40 +159,35 @@ class FastFrame:
         types = dict(zip(names, msg_cls.fieldtypes, strict=True))
         wire = [(names.index(n), 0 if types[n].startswith("char") else length)
                 for n, length in zip(msg_cls.ordered_fieldnames, msg_cls.array_lengths, strict=True)]
-        self.struct = msg_cls.unpacker
         self.n_fields = len(names)
         self.defaults: tuple = tuple(msg_cls.__init__.__defaults__ or ())  # the trailing (extension) fields
-        self.has_arrays = any(length for _, length in wire)
-        self._wire = wire
-        self._scalars = operator.itemgetter(*[i for i, _ in wire]) if len(wire) > 1 else (lambda v: (v[0],))
+        self._layouts = {self.n_fields: _Layout(msg_cls.unpacker, wire)}
+        # Extension fields follow every base field on the wire, so zero ones left out are exactly what MAVLink 2
+        # trims: without them a shorter struct packs the same frame.
+        n_base = self.n_fields - len(self.defaults)
+        tokens = re.findall(r"\d*[a-zA-Z?]", msg_cls.unpacker.format[1:])
+        if self.defaults and len(tokens) == len(wire) and not any(_flat(self.defaults)):
+            self._layouts[n_base] = _Layout(struct.Struct("<" + "".join(tokens[:n_base])), wire[:n_base])
         self.crc_extra = bytes([msg_cls.crc_extra])
         self.msg_id = msg_cls.id
         self._id = struct.pack("<HB", msg_cls.id & 0xFFFF, msg_cls.id >> 16)
 
     def payload(self, *values: object) -> bytes:
-        """The untrimmed payload of ``values`` (definition order)."""
-        if len(values) != self.n_fields:
+        """The payload of ``values`` (definition order) before MAVLink 2's trimming (extension fields left out
+        may be missing from it: they would be trimmed)."""
+        layout = self._layouts.get(len(values))
+        if layout is None:
             missing = self.n_fields - len(values)
             if not 0 < missing <= len(self.defaults):
                 raise TypeError(f"{self.n_fields} values expected (extensions optional), got {len(values)}")
             values = values + self.defaults[len(self.defaults) - missing:]
-        if not self.has_arrays:
-            return self.struct.pack(*self._scalars(values))
-        args: list = []
-        for i, length in self._wire:
-            if length:
-                args.extend(values[i])
-            else:
-                args.append(values[i])
-        return self.struct.pack(*args)
+            layout = self._layouts[self.n_fields]
+        return layout.pack(values)
 
     def pack(self, codec: mavlink.MAVLink, *values: object) -> bytes:
         """A MAVLink 2 frame of ``values`` (definition order), using and advancing ``codec``'s sequence."""
-        if self.has_arrays or len(values) != self.n_fields:
-            payload = self.payload(*values)
-        else:  # the common case, inline: scalar fields, all given
-            payload = self.struct.pack(*self._scalars(values))
-        return self.frame(codec, payload)
+        layout = self._layouts.get(len(values))
+        return self.frame(codec, layout.pack(values) if layout is not None else self.payload(*values))
 
     def frame(self, codec: mavlink.MAVLink, payload: bytes) -> bytes:
         """A MAVLink 2 frame around an untrimmed ``payload`` of this message, using and advancing ``codec``'s
@@ -176,6 +202,11 @@ class FastFrame:
 _HEAD = struct.Struct("<BBBBBB")  # a MAVLink 2 header after the 0xFD magic: len, incompat, compat, seq, sysid, compid
 _CRC = struct.Struct("<H")
 _CRC_EXTRA = {msg_id: bytes([cls.crc_extra]) for msg_id, cls in mavlink.mavlink_map.items()}
+
+
+def _flat(values: Iterable) -> list:
+    """``values`` with every array value spliced in."""
+    return [x for v in values for x in (v if isinstance(v, list | tuple) else (v,))]
 
 
 def resequence(frame: bytes, codec: mavlink.MAVLink) -> bytes:

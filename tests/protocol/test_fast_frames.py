@@ -51,6 +51,10 @@ def test_array_fields_extensions_and_trailing_zeros_match_pymavlink():
         (mavlink.MAVLink_battery_status_message, (0, 1, 1, 32767, [4100] * 4 + [65535] * 6, 150, 20, -1, 80)),
         (mavlink.MAVLink_battery_status_message, (0, 1, 1, 32767, [4100] * 10, 150, 20, -1, 80, 60, 1, (1, 2, 3, 4),
                                                   2, 7)),  # extensions given
+        (mavlink.MAVLink_battery_status_message, (0, 1, 1, 32767, [4100] * 10, 150, 20, -1, 80, 60)),  # some of them
+        (mavlink.MAVLink_sys_status_message, (1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13)),
+        (mavlink.MAVLink_sys_status_message, (1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 0, 16)),
+        (mavlink.MAVLink_gps_raw_int_message, (0, 0, 0, 0, 0, 0, 0, 0, 0, 0)),  # all zero, extensions left out
         (mavlink.MAVLink_attitude_quaternion_message, (7, 1.0, 0.0, 0.0, 0.0, 0.1, 0.2, 0.3)),  # default extension
         (mavlink.MAVLink_servo_output_raw_message, (1000, 0, 900, 900, 900, 900, 0, 0, 0, 0)),
         (mavlink.MAVLink_servo_output_raw_message, (1000, 0, *range(1100, 1116))),
