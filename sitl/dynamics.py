@@ -168,6 +168,12 @@ class Quadrotor:
             j[0] * w1 + j[1] * w2 + j[2] * w3 + j[3] * w4,
         )
 
+    def thrust(self, speeds: Sequence[float]) -> float:
+        """Rotor speeds (rad/s) -> collective thrust U1 (N): the first element of :meth:`wrench`."""
+        w1, w2, w3, w4 = speeds
+        m = self._mix[0]
+        return m[0] * (w1 * w1) + m[1] * (w2 * w2) + m[2] * (w3 * w3) + m[3] * (w4 * w4)
+
     def derivative(self, x: Sequence[float], wrench: Sequence[float]) -> list[float]:
         """The rigid-body derivative ``xdot = f(x, u)``.
 
@@ -243,14 +249,14 @@ class Quadrotor:
             w_end = [c1 + (o1 - c1) * lf, c2 + (o2 - c2) * lf, c3 + (o3 - c3) * lf, c4 + (o4 - c4) * lf]
         else:
             w_end = list(cmd)
-        ue = self.wrench(w_end)
 
-        if self.on_ground and not self._lifts_off(ue):
+        if self.on_ground and not self._lifts_off(self.thrust(w_end)):
             self._rest_on_ground()
             self.rotor_speed_rad_s = w_end
             self.t_s += h
             return
         self.on_ground = False
+        ue = self.wrench(w_end)
         if lag:  # the wrench at the start and (for the two middle stages) half-way through the step
             lh = self._lag_half
             w_half = (c1 + (o1 - c1) * lh, c2 + (o2 - c2) * lh, c3 + (o3 - c3) * lh, c4 + (o4 - c4) * lh)
@@ -303,11 +309,11 @@ class Quadrotor:
             self.step()
 
     # ------------------------------------------------------------------ ground contact
-    def _lifts_off(self, wrench: Sequence[float]) -> bool:
-        """True when the thrust's vertical component exceeds the weight."""
+    def _lifts_off(self, u1_n: float) -> bool:
+        """True when the thrust's (``u1_n``) vertical component exceeds the weight."""
         qw, qx, qy, qz = self.x[6:10]
         r33 = 1.0 - 2.0 * (qx * qx + qy * qy)
-        return wrench[0] * r33 > self._m * self._g
+        return u1_n * r33 > self._m * self._g
 
     def _rest_on_ground(self) -> None:
         """Hold the vehicle at rest on the ground: level, no motion (friction), yaw kept."""

@@ -373,14 +373,16 @@ class Vehicle:
     def step(self) -> None:
         """Advance one physics step: control (at its rate), plant, sensors, battery, supervision."""
         self._step_count += 1
-        dt = self.plant.dt_s
-        if self._step_count % self._control_every == 0 or self._step_count == 1:
+        n = self._step_count
+        plant = self.plant
+        dt = plant.dt_s
+        if n % self._control_every == 0 or n == 1:
             self._control(dt * self._control_every)
-        self.plant.step()
-        if self.plant.t_s + 1e-9 >= self.sensors.next_due_s:
-            self.sensors.sample_into(self.plant, self.meas)
-        if self._step_count % 10 == 0:
-            w = self.plant.rotor_speed_rad_s
+        plant.step()
+        if plant.t_s + 1e-9 >= self.sensors.next_due_s:
+            self.sensors.sample_into(plant, self.meas)
+        if n % 10 == 0:
+            w = plant.rotor_speed_rad_s
             d = self.airframe.rotor.drag_coeff_n_m_s2
             power = d * sum(x * x * x for x in w)
             self.battery_reading = self.battery.update(dt * 10, power)

@@ -194,3 +194,10 @@ def test_specific_force_in_hover_is_minus_g_along_body_z():
 def test_bad_dt_is_refused():
     with pytest.raises(ValueError, match="dt_s"):
         Quadrotor(PAPER, dt_s=0.0)
+
+
+def test_thrust_is_exactly_the_wrenchs_first_element():
+    quad = Quadrotor(load_airframe("realistic"))
+    rng = np.random.default_rng(4)
+    for speeds in rng.uniform(0.0, 2000.0, size=(500, 4)).tolist():
+        assert quad.thrust(speeds) == quad.wrench(speeds)[0]
