@@ -131,8 +131,11 @@ class _Layout:
             if length > 0:
                 self.segments.append((i, True))
         self.scalars = self.segments[0][0] if len(self.segments) == 1 and not self.segments[0][1] else None
+        self.in_order = self.scalars is not None and [i for i, _ in wire] == list(range(len(wire)))
 
     def pack(self, values: tuple) -> bytes:
+        if self.in_order:  # scalar fields whose wire order is their definition order
+            return self.struct.pack(*values)
         if self.scalars is not None:
             return self.struct.pack(*self.scalars(values))  # type: ignore[operator]
         args: list = []
