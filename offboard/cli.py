@@ -76,6 +76,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --output attitude: send desired body rates as feedforward (type_mask 0)")
     p.add_argument("--config", type=Path, default=None, help="design-model / gains TOML (offboard/config)")
     p.add_argument("--rate", type=_positive, default=250.0, help="control and telemetry rate (Hz, default 250)")
+    p.add_argument("--spin-us", type=float, default=None,
+                   help="real time: poll the socket for the last SPIN_US of each period instead of sleeping "
+                        "(default: the whole period, which keeps ticks on time but uses one CPU core; 0 sleeps "
+                        "between ticks, the least CPU, more missed deadlines on a VM)")
     p.add_argument("--no-lockstep", action="store_true",
                    help="never register as the lockstep peer (fly in real time even if SIM_LOCKSTEP = 1)")
     p.add_argument("--report", type=Path, default=None, metavar="FILE.json", help="write the JSON report")
@@ -98,6 +102,9 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_USAGE
     if not 1.0 <= args.rate <= 1000.0:
         logger.error("--rate must be in [1, 1000] Hz")
+        return EXIT_USAGE
+    if args.spin_us is not None and not 0.0 <= args.spin_us <= 1e6 / args.rate:
+        logger.error("--spin-us must be in [0, %.0f] (one period at --rate %g Hz)", 1e6 / args.rate, args.rate)
         return EXIT_USAGE
     try:
         endpoint = parse_connect(args.connect or f"udpin://0.0.0.0:{14540 + args.instance}")
@@ -123,7 +130,9 @@ def main(argv: list[str] | None = None) -> int:
             return EXIT_USAGE
         progress = ProgressWriter(stream).update
     options = RunOptions(endpoint=endpoint, config=config, trajectory=traj, session=settings,
-                         estimator=args.estimator, rate_hz=args.rate, timeout_s=args.timeout,
+                         estimator=args.estimator, rate_hz=args.rate,
+                         spin_s=None if args.spin_us is None else args.spin_us * 1e-6,
+                         timeout_s=args.timeout,
                          lockstep="off" if args.no_lockstep else "auto", ekf_noise=args.ekf_noise,
                          ekf_fuse=args.ekf_fuse,
                          progress=progress)  # fmt: skip
@@ -139,7 +148,8 @@ def main(argv: list[str] | None = None) -> int:
         "period_s": args.period, "altitude_m": args.altitude, "duration_s": duration,
         "estimator": args.estimator, "ekf_noise": args.ekf_noise, "ekf_fuse": args.ekf_fuse,
         "controller": args.controller, "output": args.output,
-        "attitude_rates": args.attitude_rates, "rate_hz": args.rate, "config": config.source,
+        "attitude_rates": args.attitude_rates, "rate_hz": args.rate, "spin_us": args.spin_us,
+        "config": config.source,
         "lockstep_requested": not args.no_lockstep, "timeout_s": args.timeout,
         "trajectory_object": repr(traj)[:300],
     }  # fmt: skip

@@ -77,6 +77,7 @@ class RunOptions:
     session: SessionSettings
     estimator: str = "ekf"
     rate_hz: float = 250.0
+    spin_s: float | None = None  # real time: poll instead of sleeping this long before each tick (None: always)
     timeout_s: float = 10.0
     lockstep: str = "auto"  # auto: follow SIM_LOCKSTEP; off: never register
     ekf_noise: str = "vehicle"  # vehicle: EKF R from SIM_POS/VEL/ATT/GYR_NOISE; config: from the TOML
@@ -205,14 +206,27 @@ class OffboardRuntime:
         self.link.send(msgs.timesync_reply(self.codec.mav, ts1_ns, ts1_ns))
 
     async def _realtime_loop(self) -> None:
+        """Tick at ``rate_hz`` on the wall clock.
+
+        By default (``spin_s`` None) the event loop polls the whole time (it still serves the socket) instead of
+        sleeping between ticks, and so costs one CPU core. Sleeping is what makes a real-time loop miss
+        deadlines on a virtual machine: asyncio's sleep wakes up to 1 ms late (epoll's millisecond timeout), a
+        halted virtual CPU sometimes takes several ms to run again, and the first microseconds after every
+        wake-up run on cold caches (a 12x12 solve takes 80 us instead of 7). Measured on a 2-core VM, 250 Hz,
+        three 20 s flights each (README): polling gave p99 0.53-0.63 ms and 0.02-0.07 % missed deadlines,
+        sleeping 0.67-1.1 ms and 0.10-0.54 %. ``spin_s`` = x sleeps until x before each deadline and polls from
+        there (0: sleeps all the way, the least CPU)."""
         loop = asyncio.get_running_loop()
         period = 1.0 / self.opt.rate_hz
+        spin = period if self.opt.spin_s is None else min(max(0.0, self.opt.spin_s), period)
         next_t = loop.time()
         while not self._done.is_set():
             next_t += period
-            delay = next_t - loop.time()
+            delay = next_t - loop.time() - spin
             if delay > 0:
                 await asyncio.sleep(delay)
+            while loop.time() < next_t and not self._done.is_set():
+                await asyncio.sleep(0)
             lateness = loop.time() - next_t
             if lateness > 5 * period:  # far behind (suspended?): re-anchor instead of bursting
                 next_t = loop.time()

@@ -53,6 +53,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--rate", type=float, default=250.0, help="control and telemetry rate (Hz)")
     p.add_argument("--config", default=None, help="offboard design-model TOML")
+    p.add_argument("--spin-us", type=float, default=None,
+                   help="real time: the offboard polls for the last SPIN_US of each period instead of sleeping "
+                        "(default the whole period: one CPU core; 0 sleeps)")
     p.add_argument("--instance", type=int, default=None, help="vehicle instance (default: first free)")
     p.add_argument("--out", type=Path, default=None, help="run folder (default runs/<date>-<trajectory>)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
@@ -88,7 +91,7 @@ class Flight:
                "--output", a.output, "--rate", str(a.rate), "--report", str(self.out / "report.json"),
                "--csv", str(self.out / "samples.csv"), "--progress", "-", "--quiet"]
         for flag, val in (("--radius", a.radius), ("--period", a.period), ("--altitude", a.altitude),
-                          ("--config", a.config)):
+                          ("--config", a.config), ("--spin-us", a.spin_us)):
             if val is not None:
                 cmd += [flag, str(val)]
         return cmd
