@@ -659,7 +659,8 @@ class QuadEkf:
         kf = self._kf
         x_prev, P = kf.x, kf.P
         keys = tuple(sorted(pend))
-        y = np.array([v for k in keys for v in pend[k]]).reshape(-1, 1)
+        y = np.array(pend[0] + pend[3] + pend[6] + pend[9] if keys == _ALL_BLOCKS else
+                     [v for k in keys for v in pend[k]])[:, None]  # fmt: skip
         pend.clear()
         if keys == _ALL_BLOCKS:
             # H = I: K = P S^-1 (S = P + R), and the Joseph form equals (I - K) P = R S^-1 P (I - K = R S^-1)

@@ -266,7 +266,7 @@ class NlqtTranslation:
             t_s: time, s. pos_ned_m, vel_ned_m_s: estimate (3,). euler_rad: estimated [phi, theta, psi] (3,).
             trajectory: the known reference (previewed over the horizon; its yaw is the desired yaw).
         """
-        phi, theta = float(euler_rad[0]), float(euler_rad[1])
+        phi, theta = (euler_rad.tolist() if isinstance(euler_rad, np.ndarray) else [float(v) for v in euler_rad])[:2]
         # eq 25 (z only, NED sign): state-dependent input gain at the current estimate.
         b_z = -math.cos(phi) * math.cos(theta) / self._m
         if b_z > -1e-3 / self._m:
@@ -299,12 +299,11 @@ class NlqtTranslation:
         # attitude-reference derivatives: the inversion along a(t+s) = a + s a' + s^2/2 a'' at s = +-h
         h = 1e-3
         hh = 0.5 * h * h
-        _, phip, thp, _ = _invert(
-            *(a_[i] + h * da_[i] + hh * dda_[i] for i in range(3)), yaw + h * dyaw + hh * ddyaw, m, g, tt, mv
-        )
-        _, phim, thm, _ = _invert(
-            *(a_[i] - h * da_[i] + hh * dda_[i] for i in range(3)), yaw - h * dyaw + hh * ddyaw, m, g, tt, mv
-        )
+        (a0, a1, a2), (d0, d1, d2), (e0, e1, e2) = a_, da_, dda_
+        _, phip, thp, _ = _invert(a0 + h * d0 + hh * e0, a1 + h * d1 + hh * e1, a2 + h * d2 + hh * e2,
+                                  yaw + h * dyaw + hh * ddyaw, m, g, tt, mv)  # fmt: skip
+        _, phim, thm, _ = _invert(a0 - h * d0 + hh * e0, a1 - h * d1 + hh * e1, a2 - h * d2 + hh * e2,
+                                  yaw - h * dyaw + hh * ddyaw, m, g, tt, mv)  # fmt: skip
         return NlqtOutput(
             acc_cmd_ned_m_s2=np.array(a_),
             thrust_n=u1,
