@@ -221,3 +221,12 @@ def test_raw_estimator_holds_last_good_and_drops_bad_stamps():
     est = e.estimate(1.01)
     np.testing.assert_array_equal(est.pos_ned_m, [1, 2, 3])
     assert e.stats.non_finite == 1 and e.stats.duplicate == 1 and e.stats.out_of_order == 1
+
+
+@pytest.mark.parametrize("spin_us", ["-1", "4001", "nan"])
+def test_spin_us_outside_one_period_is_a_usage_error(spin_us, caplog):
+    from offboard.cli import main
+
+    with caplog.at_level("ERROR"):
+        assert main(["--spin-us", spin_us, "--rate", "250", "--timeout", "0.1"]) == 2
+    assert "--spin-us must be in [0, 4000]" in caplog.text
