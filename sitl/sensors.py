@@ -116,8 +116,6 @@ class SensorSuite:
     """All sensors of the vehicle, each with its own noise, rate and (shared, seeded) generator."""
 
     NAMES = ("position", "velocity", "attitude", "rates", "accel", "gyro")
-    #: The :class:`Readings` field of each sensor, in :attr:`NAMES` order.
-    READINGS = ("pos_ned_m", "vel_ned_m_s", "euler_rad", "rate_frd_rad_s", "accel_frd_m_s2", "gyro_frd_rad_s")
 
     def __init__(self, config: SensorConfig, rng: np.random.Generator) -> None:
         self.config = config
