@@ -42,21 +42,13 @@ def rotation_body_to_ned(euler_rad: ArrayLike) -> FloatArray:
 
 def euler_to_quat(euler_rad: ArrayLike) -> FloatArray:
     """ZYX Euler [phi, theta, psi] (rad) -> unit quaternion [w, x, y, z] with w >= 0."""
-    if isinstance(euler_rad, np.ndarray):
-        euler_rad = euler_rad.tolist()
-    phi, theta, psi = (0.5 * float(v) for v in euler_rad)
-    cf, sf = math.cos(phi), math.sin(phi)
-    ct, st = math.cos(theta), math.sin(theta)
-    cp, sp = math.cos(psi), math.sin(psi)
-    q = np.array(
-        [
-            cf * ct * cp + sf * st * sp,
-            sf * ct * cp - cf * st * sp,
-            cf * st * cp + sf * ct * sp,
-            cf * ct * sp - sf * st * cp,
-        ]
-    )
-    return -q if q[0] < 0.0 else q
+    phi, theta, psi = euler_rad.tolist() if isinstance(euler_rad, np.ndarray) else (float(v) for v in euler_rad)
+    cf, sf = math.cos(0.5 * phi), math.sin(0.5 * phi)
+    ct, st = math.cos(0.5 * theta), math.sin(0.5 * theta)
+    cp, sp = math.cos(0.5 * psi), math.sin(0.5 * psi)
+    q = [cf * ct * cp + sf * st * sp, sf * ct * cp - cf * st * sp, cf * st * cp + sf * ct * sp,
+         cf * ct * sp - sf * st * cp]  # fmt: skip
+    return np.array([-v for v in q] if q[0] < 0.0 else q)
 
 
 def quat_to_euler(quat_wxyz: ArrayLike) -> FloatArray:

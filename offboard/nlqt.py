@@ -225,6 +225,10 @@ class NlqtTranslation:
         self._bz_grid = np.linspace(cos_lo / self._m, 1.0 / self._m, nl.z_gain_grid_points)
         wz = [feedforward_weights(nl.q_z, nl.r_z, bz, nl.horizon_s, nl.horizon_nodes) for bz in self._bz_grid]
         self._wz = np.stack([np.stack(w) for w in wz])  # (grid, 2, N+1)
+        self._dwz = np.diff(self._wz, axis=0)  # (grid - 1, 2, N+1): step to the next grid point
+        self._W_z = self._W[4:6]  # view: the z rows, blended in place every step
+        self._bz_lo, self._bz_hi = float(self._bz_grid[0]), float(self._bz_grid[-1])
+        self._bz_steps = self._bz_grid.size - 1
 
     @property
     def horizon_times_s(self) -> FloatArray:
@@ -233,13 +237,12 @@ class NlqtTranslation:
 
     def _set_z_weights(self, abs_b: float) -> None:
         """Blend the z rows of the FIR weight matrix for |b_z| = abs_b (in place)."""
-        grid = self._bz_grid
-        x = min(max(abs_b, grid[0]), grid[-1])
-        f = (x - grid[0]) / (grid[-1] - grid[0]) * (grid.size - 1)
-        i = min(int(f), grid.size - 2)
-        w = f - i
-        np.multiply(self._wz[i], 1.0 - w, out=self._W[4:6])
-        self._W[4:6] += w * self._wz[i + 1]
+        lo, hi = self._bz_lo, self._bz_hi
+        x = lo if abs_b < lo else hi if abs_b > hi else abs_b
+        f = (x - lo) / (hi - lo) * self._bz_steps
+        i = min(int(f), self._bz_steps - 1)
+        np.multiply(self._dwz[i], f - i, out=self._W_z)  # wz[i] + w (wz[i+1] - wz[i])
+        self._W_z += self._wz[i]
 
     def feedforward(self, flat: FloatArray, abs_bz: float) -> FloatArray:
         """``R^-1 B^T v`` (eqs 21-22) and its first two time derivatives: array (3 orders, 3 axes).

@@ -194,7 +194,8 @@ class FlightPlan:
 
     def sample_flat_outputs(self, t_s: ArrayLike) -> FloatArray:
         """Flat outputs (4, N, 4) at absolute times t_s (N,)."""
-        t = np.atleast_1d(np.asarray(t_s, dtype=float))
+        t = t_s if isinstance(t_s, np.ndarray) and t_s.ndim == 1 and t_s.dtype == np.float64 else \
+            np.atleast_1d(np.asarray(t_s, dtype=float))  # fmt: skip
         tl = t.tolist() if t.ndim == 1 else t.ravel().tolist()
         if not tl:
             return np.zeros((4, 0, 4))
@@ -222,7 +223,8 @@ class FlightPlan:
 
     def _track_flat(self, t: FloatArray) -> FloatArray:
         d = self.trajectory.sample_flat_outputs(t - self.t_track_start_s)
-        d[0, :, 3] += self._yaw_offset
+        if self._yaw_offset != 0.0:
+            d[0, :, 3] += self._yaw_offset
         return d
 
     def sample(self, t_s: float) -> Reference:

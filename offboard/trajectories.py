@@ -84,7 +84,8 @@ class _Base:
         raise NotImplementedError
 
     def sample_flat_outputs(self, t_s: ArrayLike) -> FloatArray:
-        t = np.atleast_1d(np.asarray(t_s, dtype=float))
+        t = t_s if isinstance(t_s, np.ndarray) and t_s.ndim == 1 and t_s.dtype == np.float64 else \
+            np.atleast_1d(np.asarray(t_s, dtype=float))  # fmt: skip
         tl = t.tolist() if t.ndim == 1 else t.ravel().tolist()  # (plain min/max: a third of numpy's on ~30 values)
         if tl and min(tl) >= 0.0 and max(tl) <= self.duration_s:
             return self._flat(t)
