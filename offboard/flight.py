@@ -5,7 +5,8 @@ Sequence (wall-clock time-outs until the vehicle's clock drives us):
 1. Open the link (:class:`offboard.link.UdpLink`), send HEARTBEAT at 1 Hz from the start (udpout needs it),
    wait up to ``timeout_s`` for the vehicle's HEARTBEAT (component 1) -> else exit 3.
 2. Adopt the vehicle's system id (we are component 191), read SIM_* params by name (PARAM_REQUEST_READ,
-   bytewise INT32), request ATTITUDE, LOCAL_POSITION_NED, SIM_STATE and ODOMETRY at ``rate_hz`` and
+   bytewise INT32), request ATTITUDE, LOCAL_POSITION_NED and ODOMETRY at ``rate_hz`` (SIM_STATE too if the
+   vehicle has no ODOMETRY, else at 50 Hz) and
    HEARTBEAT at 10 Hz (mode changes seen quickly) with SET_MESSAGE_INTERVAL.
 3. If SIM_LOCKSTEP == 1: register as the lockstep peer (SET_MESSAGE_INTERVAL(TIMESYNC, tick_us)); every
    TIMESYNC request (tc1 == 0, ts1 = vehicle time ns) is one tick: the session runs one control cycle on the
@@ -52,6 +53,7 @@ PARAM_NAMES_INFO = ("SIM_LOCKSTEP", "SIM_POS_NOISE", "SIM_ATT_NOISE", "SIM_VEL_N
                     "SIM_SEED", "SIM_POS_RATE", "SIM_ATT_RATE", "SYS_AUTOSTART", "COM_OF_LOSS_T",
                     "MAV_SYS_ID")  # fmt: skip
 HEARTBEAT_RATE_HZ = 10.0
+SIM_STATE_RATE_HZ = 50.0  # while ODOMETRY carries the truth at the control rate
 #: Streams of the offboard link we never read: stopped (SET_MESSAGE_INTERVAL -1) to lighten the lockstep tick.
 UNUSED_STREAMS = {"ATTITUDE_QUATERNION": 31, "GLOBAL_POSITION_INT": 33, "HIGHRES_IMU": 105,
                   "SERVO_OUTPUT_RAW": 36, "ACTUATOR_OUTPUT_STATUS": 375, "ATTITUDE_TARGET": 83,
@@ -386,8 +388,12 @@ class OffboardRuntime:
             self.session = FlightSession(self.codec.mav, self.vehicle_sysid or 0, opt.config, opt.trajectory,
                                          estimator, scale, opt.session)  # fmt: skip
             for name, mid in (("ATTITUDE", msgs.MSG_ATTITUDE), ("LOCAL_POSITION_NED", msgs.MSG_LOCAL_POSITION_NED),
-                              ("SIM_STATE", msgs.MSG_SIM_STATE), ("ODOMETRY", msgs.MSG_ODOMETRY)):  # fmt: skip
+                              ("ODOMETRY", msgs.MSG_ODOMETRY)):  # fmt: skip
                 await self._set_rate(name, mid, opt.rate_hz)
+            # SIM_STATE is the scorer's truth only without ODOMETRY (its lat/lon cannot resolve millimetres):
+            # at the control rate then, else at SIM_STATE_RATE_HZ (a tick's decoding saved in lockstep)
+            odometry = self.stream_acks.get("ODOMETRY") == msgs.RESULT_ACCEPTED
+            await self._set_rate("SIM_STATE", msgs.MSG_SIM_STATE, SIM_STATE_RATE_HZ if odometry else opt.rate_hz)
             await self._set_rate("HEARTBEAT", 0, HEARTBEAT_RATE_HZ)
             for name, mid in UNUSED_STREAMS.items():
                 await self._set_rate(name, mid, None)
