@@ -123,11 +123,12 @@ try:  # optional C CRC (the vehicle's fast packer uses it too); without it every
 except ImportError:  # pragma: no cover
     _mcrf4xx = None
 
-#: messages sent every control tick (packed by FastPacker)
+#: messages sent every control tick (packed by FastPacker): the setpoints and the lockstep TIMESYNC reply
 FAST_PACKED = (
     mavlink.MAVLink_set_actuator_control_target_message,
     mavlink.MAVLink_set_attitude_target_message,
     mavlink.MAVLink_set_position_target_local_ned_message,
+    mavlink.MAVLink_timesync_message,
 )
 
 
