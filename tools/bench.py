@@ -36,10 +36,11 @@ TARGETS: dict[str, tuple[float, str, str, str]] = {
     "physics_rtf": (60.0, ">=", "x", "physics-only real-time factor at 1 kHz"),
     "vehicle_rtf": (20.0, ">=", "x", "vehicle in-process: physics + control + sensors + both links' telemetry"),
     "telemetry_encode_us": (math.nan, "", "us", "build + pack one 4 ms tick of default streams, both links"),
-    "offboard_cycle_us": (150.0, "<=", "us", "EKF predict + 2 updates + NLQT + LQT + encode (median)"),
-    "offboard_ekf_us": (math.nan, "", "us", "  of which EKF predict + position + attitude updates"),
-    "offboard_control_us": (math.nan, "", "us", "  of which NLQT + LQT"),
-    "offboard_encode_us": (math.nan, "", "us", "  of which SET_ACTUATOR_CONTROL_TARGET encode + pack"),
+    "offboard_cycle_us": (150.0, "<=", "us", "EKF predict + updates + NLQT + LQT + encode (median; bench_cycle)"),
+    "offboard_cycle_p99_us": (math.nan, "", "us", "  same, p99"),
+    "offboard_ekf_us": (math.nan, "", "us", "  of which EKF predict + position/velocity + attitude/rate updates"),
+    "offboard_control_us": (math.nan, "", "us", "  of which NLQT + LQT (and the EKF's input)"),
+    "offboard_encode_us": (math.nan, "", "us", "  of which normalisation + SET_ACTUATOR_CONTROL_TARGET pack"),
     "lockstep_peer_rtf": (30.0, ">=", "x", "quad-sitl --lockstep, minimal pymavlink peer polling its socket"),
     "lockstep_peer_blocking_rtf": (math.nan, "", "x", "same, the peer sleeping in recv() between ticks"),
     "lockstep_rtf": (10.0, ">=", "x", "quad-sitl --lockstep + quad-offboard closed loop over UDP, first to last tick"),
@@ -129,61 +130,15 @@ def bench_vehicle(quick: bool) -> dict[str, float]:
 
 # ---------------------------------------------------------------------------------------------- offboard
 def bench_offboard_cycle(quick: bool) -> dict[str, float]:
-    from pymavlink.dialects.v20 import common as mavlink
+    """One control cycle as the flight runs it (:mod:`offboard.bench_cycle`, the one definition): EKF predict +
+    position/velocity + attitude/rate updates, NLQT + attitude LQT on the flight plan, actuator normalisation +
+    SET_ACTUATOR_CONTROL_TARGET pack; closed loop on the design model with noisy S2 measurements."""
+    from offboard import bench_cycle
 
-    from offboard.config import load_config
-    from offboard.controller import Estimate, NlqtController
-    from offboard.ekf import QuadEkf
-    from offboard.trajectories import make_trajectory
-
-    cfg = load_config()
-    traj = make_trajectory("circle")
-    ctl = NlqtController(cfg)
-    ekf = QuadEkf(cfg)
-    codec = mavlink.MAVLink(None, srcSystem=1, srcComponent=191)
-    dt_s = 0.004
-    state = {"t": 0.0, "u": None}
-    ref0 = traj.sample(0.0)
-    pos = list(ref0.pos_ned_m)
-
-    def ekf_part() -> Estimate:
-        t = state["t"]
-        ekf.predict_to(t, state["u"])
-        ekf.update_position(t, pos)
-        ekf.update_attitude(t, [0.0, 0.0, 0.0])
-        return ekf.estimate()
-
-    def control_part(est: Estimate):
-        return ctl.update(state["t"], est, traj)
-
-    def encode_part(cmd) -> bytes:
-        u = cmd.u
-        return codec.set_actuator_control_target_encode(
-            int(state["t"] * 1e6), 0, 1, 1, [u[1] / 0.75, u[2] / 0.75, u[3] / 0.44, u[0] / 12.9, 0, 0, 0, 0]
-        ).pack(codec)
-
-    n = 2000 if quick else 10000
-    ts_e, ts_c, ts_x, ts_all = [], [], [], []
-    pc = time.perf_counter
-    for k in range(n):
-        state["t"] = k * dt_s
-        r = traj.sample(state["t"])
-        pos[:] = r.pos_ned_m
-        a = pc()
-        est = ekf_part()
-        b = pc()
-        cmd = control_part(est)
-        c = pc()
-        encode_part(cmd)
-        d = pc()
-        state["u"] = cmd.u
-        ts_e.append(b - a)
-        ts_c.append(c - b)
-        ts_x.append(d - c)
-        ts_all.append(d - a)
-    med = lambda xs: statistics.median(xs) * 1e6  # noqa: E731
-    return {"offboard_cycle_us": med(ts_all), "offboard_ekf_us": med(ts_e), "offboard_control_us": med(ts_c),
-            "offboard_encode_us": med(ts_x)}
+    r = bench_cycle.run(2000 if quick else 10000)
+    return {"offboard_cycle_us": r["median_us"], "offboard_cycle_p99_us": r["p99_us"],
+            "offboard_ekf_us": r["ekf_median_us"], "offboard_control_us": r["control_median_us"],
+            "offboard_encode_us": r["encode_median_us"]}
 
 
 # ---------------------------------------------------------------------------------------------- processes
