@@ -3,6 +3,9 @@
 One :class:`Encoder` per link (its own sequence numbers) and one :class:`DatagramParser` per peer. A UDP
 datagram carries whole frames, so the parser discards whatever a datagram leaves unfinished: a truncated
 frame never swallows the next good one. Garbage, bad CRCs and unknown message ids are counted, never raised.
+A datagram made only of intact unsigned MAVLink 2 frames of the few types an offboard peer sends every tick
+(:data:`FAST_DECODED`) is decoded by :class:`FastDecoder` (the same message objects, without pymavlink's
+byte-wise state machine); any other datagram takes pymavlink's parser whole.
 """
 
 from __future__ import annotations
@@ -36,6 +39,14 @@ def crc16(data: bytes) -> int:
     return x25crc(data).crc
 
 
+def _crc16_from_ffff(data: bytes, _initial: int) -> int:  # pragma: no cover - fastcrc ships with pymavlink
+    return crc16(data)
+
+
+#: ``_crc16(data, 0xFFFF)``: the C CRC called directly on hot paths (one Python call fewer than :func:`crc16`).
+_crc16: Callable[[bytes, int], int] = _mcrf4xx if _mcrf4xx is not None else _crc16_from_ffff
+
+
 def new_codec(sysid: int = 0, compid: int = 0) -> mavlink.MAVLink:
     """A MAVLink 2 codec object with robust parsing (bad data becomes MAVLink_bad_data)."""
     codec = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
@@ -54,6 +65,90 @@ class ParseStats:
     truncated: int = 0
 
 
+class FastDecoder:
+    """Decodes one message type from an intact, unsigned MAVLink 2 frame into the object pymavlink's
+    ``MAVLink.decode`` builds (same class and field values, arrays as lists; same ``_header``, ``_msgbuf``,
+    ``_payload``, ``_crc``), with one precompiled struct and the C CRC.
+
+    Args:
+        msg_cls: the pymavlink message class (numeric fields only: ``char[]`` fields are not supported).
+    """
+
+    def __init__(self, msg_cls: type) -> None:
+        unpacker: struct.Struct = msg_cls.unpacker
+        if "s" in unpacker.format:
+            raise ValueError(f"{msg_cls.msgname}: char[] fields are not supported")
+        self.cls = msg_cls
+        self.msg_id: int = msg_cls.id
+        self.crc_extra = bytes([msg_cls.crc_extra])
+        self.size = unpacker.size
+        self._unpack = unpacker.unpack
+        lengths = msg_cls.lengths  # wire order
+        # Per field in definition order: where its value(s) start in the unpacked tuple, and how many.
+        fields = [(sum(lengths[:order]), lengths[order]) for order in msg_cls.orders]
+        self._args: Callable[[tuple], tuple] | None = None
+        if all(n == 1 for _, n in fields):
+            get = operator.itemgetter(*(tip for tip, _ in fields))
+            self._args = get if len(fields) > 1 else (lambda t: (get(t),))
+        self._fields = fields
+
+    def __call__(self, data: bytes, start: int, end: int) -> mavlink.MAVLink_message | None:
+        """The message of the frame ``data[start:end]`` (its header checked by the caller: magic 0xFD,
+        incompat_flags 0, this message id, ``end - start`` = 12 + payload length), or None if its CRC is bad."""
+        crc = data[end - 2] | data[end - 1] << 8
+        if _crc16(data[start + 1:end - 2] + self.crc_extra, 0xFFFF) != crc:
+            return None
+        payload = data[start + 10:end - 2]
+        size = self.size
+        if len(payload) != size:  # MAVLink 2 trims trailing zeros; pymavlink ignores bytes beyond the struct
+            payload = payload[:size] if len(payload) > size else payload + bytes(size - len(payload))
+        t = self._unpack(payload)
+        if self._args is not None:
+            args = self._args(t)
+        else:
+            args = tuple(t[tip] if n == 1 else list(t[tip:tip + n]) for tip, n in self._fields)
+        msg = self.cls(*args)
+        msgbuf = bytearray(data[start:end])
+        msg._signed = False
+        msg._msgbuf = msgbuf
+        msg._payload = msgbuf[6:-2]  # what pymavlink stores (from the sequence byte on)
+        msg._crc = crc
+        msg._header = mavlink.MAVLink_header(self.msg_id, 0, msgbuf[3], msgbuf[1], msgbuf[4], msgbuf[5], msgbuf[6])
+        return msg
+
+
+#: Message types an offboard peer sends every lockstep tick: its setpoint, then its TIMESYNC reply.
+FAST_DECODED: dict[int, FastDecoder] = {
+    cls.id: FastDecoder(cls) for cls in (
+        mavlink.MAVLink_set_actuator_control_target_message,
+        mavlink.MAVLink_set_attitude_target_message,
+        mavlink.MAVLink_set_position_target_local_ned_message,
+        mavlink.MAVLink_timesync_message,
+    )
+}
+
+
+def fast_decode(data: bytes, decoders: dict[int, FastDecoder] = FAST_DECODED) -> list[mavlink.MAVLink_message] | None:
+    """The messages of ``data`` if it is nothing but intact unsigned MAVLink 2 frames of types in ``decoders``
+    (then pymavlink's parser would return exactly these), else None: the datagram needs the general parser."""
+    n = len(data)
+    if n == 0:
+        return None
+    out: list[mavlink.MAVLink_message] = []
+    i = 0
+    while i < n:
+        end = i + 12 + data[i + 1] if i + 1 < n else n + 1
+        if end > n or data[i] != 0xFD or data[i + 2]:
+            return None
+        decode = decoders.get(data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16)
+        msg = None if decode is None else decode(data, i, end)
+        if msg is None:
+            return None
+        out.append(msg)
+        i = end
+    return out
+
+
 @dataclass
 class DatagramParser:
     """Turns datagrams into messages; never raises."""
@@ -64,6 +159,13 @@ class DatagramParser:
     def parse(self, data: bytes) -> list[mavlink.MAVLink_message]:
         """Messages decoded from one datagram (bad frames counted and dropped)."""
         self.stats.datagrams += 1
+        fast = fast_decode(data)
+        if fast is not None:  # what the general path below returns for this datagram, decoded directly
+            codec = self.codec
+            codec.total_bytes_received += len(data)
+            codec.total_packets_received += len(fast)
+            self.stats.messages += len(fast)
+            return fast
         out: list[mavlink.MAVLink_message] = []
         try:
             msgs = self.codec.parse_buffer(data) or []
