@@ -149,14 +149,17 @@ class Autopilot:
         return isinstance(self.task, RtlTask) and self.task.phase in ("descend", "land")
 
     # ------------------------------------------------------------------ offboard
-    def set_offboard_target(self, target: OffboardTarget, state: PlantState) -> None:
-        """Convert a validated offboard target to a controller setpoint (frames resolved now)."""
+    def set_offboard_target(self, target: OffboardTarget, state: PlantState | None) -> None:
+        """Convert a validated offboard target to a controller setpoint (frames resolved now: a
+        :class:`PositionTarget` needs the current ``state``, the other targets ignore it)."""
         if isinstance(target, ActuatorTarget):
             self.offboard_sp = TorqueSetpoint.from_normalised(self.scale, target.thrust, target.roll,
                                                               target.pitch, target.yaw)
         elif isinstance(target, AttitudeTarget):
             self.offboard_sp = AttitudeSetpoint(target.thrust_norm, target.quat_wxyz, target.rate_frd_rad_s)
         else:
+            if state is None:
+                raise ValueError("a position target needs the vehicle state")
             self.offboard_sp = _position_setpoint(target, state)
 
     # ------------------------------------------------------------------ control step

@@ -359,7 +359,9 @@ class Vehicle:
         """Accept a validated offboard setpoint (the server has checked frames and finiteness)."""
         self._last_setpoint_t_s = self.t_s
         self.counters.setpoints_accepted += 1
-        self.autopilot.set_offboard_target(target, self.plant.snapshot())
+        # Only a position target needs the state (its frame is resolved now); the others are taken as they are.
+        self.autopilot.set_offboard_target(target, self.plant.snapshot() if isinstance(target, PositionTarget)
+                                           else None)
         return True
 
     def reject_setpoint(self, why: str) -> None:

@@ -196,19 +196,21 @@ class MavServer:
             self.tap(data)
 
     def _dispatch(self, link: Link, peer: Peer, msg: mavlink.MAVLink_message) -> None:
-        if not self._for_us(msg):
+        mtype = msg.get_type()
+        if not self._for_us(msg, mtype):
             link.stats.wrong_target += 1
             return
-        if self.on_lockstep is not None and msg.get_type() in ("TIMESYNC", "SYSTEM_TIME"):
+        if self.on_lockstep is not None and (mtype == "TIMESYNC" or mtype == "SYSTEM_TIME"):
             self.on_lockstep(link.name, peer.addr, msg)
-        handler = self._handlers.get(msg.get_type())
+        handler = self._handlers.get(mtype)
         if handler is not None:
             handler(link, peer, msg)
 
-    def _for_us(self, msg: mavlink.MAVLink_message) -> bool:
+    def _for_us(self, msg: mavlink.MAVLink_message, mtype: str) -> bool:
+        """``msg`` (of type ``mtype``) targets this vehicle, or everyone."""
         ts = getattr(msg, "target_system", 0)
         tc = getattr(msg, "target_component", 0)
-        if msg.get_type() == "SET_ACTUATOR_CONTROL_TARGET" or msg.get_type() == "SET_MODE":
+        if mtype == "SET_ACTUATOR_CONTROL_TARGET" or mtype == "SET_MODE":
             tc = 0  # these carry no (or a meaningless) target component
         return ts in (0, self.sysid) and tc in (0, self.compid)
 

@@ -4,7 +4,11 @@ from __future__ import annotations
 
 import math
 
+import pytest
+
 from sitl.airframe import load_airframe
+from sitl.autopilot import ActuatorTarget, AttitudeTarget, PositionTarget
+from sitl.control.cascade import AttitudeSetpoint, Setpoint, TorqueSetpoint
 from sitl.dynamics import quat_from_euler
 from sitl.vehicle import Mode, Vehicle
 from sitl.vehicle_params import make_param_table
@@ -58,3 +62,18 @@ def test_auto_disarm_when_armed_without_takeoff():
     assert v.arm().ok
     assert _run(v, 12, lambda v: not v.armed)
     assert math.isclose(v.t_s, 10.0, abs_tol=0.1)
+
+
+def test_only_a_position_target_needs_the_state():
+    v = _vehicle()
+    v.plant.x[0] = 3.0
+    ap = v.autopilot
+    ap.set_offboard_target(ActuatorTarget(0.1, 0.0, 0.0, 0.4), None)
+    assert isinstance(ap.offboard_sp, TorqueSetpoint)
+    ap.set_offboard_target(AttitudeTarget((1.0, 0.0, 0.0, 0.0), (math.nan,) * 3, 0.4), None)
+    assert isinstance(ap.offboard_sp, AttitudeSetpoint)
+    offset = PositionTarget(7, (1.0, 0.0, 0.0), (math.nan,) * 3, (math.nan,) * 3, math.nan, math.nan)
+    with pytest.raises(ValueError, match="state"):
+        ap.set_offboard_target(offset, None)
+    v.offboard_setpoint(offset)  # the vehicle passes its state: LOCAL_OFFSET_NED resolved from x = 3 m
+    assert isinstance(ap.offboard_sp, Setpoint) and ap.offboard_sp.pos_ned_m[0] == 4.0
