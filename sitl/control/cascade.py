@@ -172,7 +172,7 @@ class ControlOutput:
 
 
 def _finite(v: tuple[float, ...]) -> bool:
-    return all(math.isfinite(x) for x in v)
+    return all(map(math.isfinite, v))
 
 
 def _wrap_pi(a: float) -> float:
@@ -236,15 +236,14 @@ class Cascade:
         dt = float(dt_s) if isinstance(dt_s, int | float) and math.isfinite(dt_s) else self._dt
         dt = min(DT_MAX_S, max(DT_MIN_S, dt))
         self._dt = dt
-        q = tuple(float(v) for v in state.quat_wxyz)
-        rates = tuple(float(v) for v in state.rate_frd_rad_s)
+        q = tuple(map(float, state.quat_wxyz))
+        rates = tuple(map(float, state.rate_frd_rad_s))
         if (len(q) != 4 or len(rates) != 3 or not _finite(q + rates)
-                or not 0.5 < math.fsum(v * v for v in q) < 2.0):
+                or not 0.5 < math.fsum((q[0] * q[0], q[1] * q[1], q[2] * q[2], q[3] * q[3])) < 2.0):
             return self._safe_output("attitude or rate estimate not finite")
         q = qnormalize(q)  # type: ignore[arg-type]
-        pos = tuple(float(v) for v in state.pos_ned_m)
-        vel = tuple(float(v) for v in state.vel_ned_m_s)
-        nav_ok = len(pos) == 3 and len(vel) == 3 and _finite(pos + vel)
+        pos = tuple(map(float, state.pos_ned_m))
+        vel = tuple(map(float, state.vel_ned_m_s))
         if landed:
             self.pos.reset()
             self.rate.reset()
@@ -286,7 +285,7 @@ class Cascade:
             return self._rates_to_output(dt, q, rates, rate_sp, thrust, landed, mode, reason, q_sp=q_sp)
 
         # ---- trajectory setpoint
-        if not nav_ok:
+        if not (len(pos) == 3 and len(vel) == 3 and _finite(pos + vel)):
             self.pos.reset()
             q_sp = quat_from_yaw(self._yaw_hold)
             rate_sp = self.att.update(q, q_sp)
@@ -307,8 +306,8 @@ class Cascade:
         q_sp, thrust = thrust_to_attitude(thr, yaw_sp)
         rate_sp = self.att.update(q, q_sp, yaw_rate)
         return self._rates_to_output(dt, q, rates, rate_sp, thrust, landed, "position", reason, q_sp=q_sp,
-                                     pos_sp=tuple(pos_sp), vel_sp=vel_used, acc_sp=acc_used, yaw_sp=yaw_sp,
-                                     yaw_rate_sp=yaw_rate)
+                                     pos_sp_ned_m=tuple(pos_sp), vel_sp_ned_m_s=vel_used, acc_sp_ned_m_s2=acc_used,
+                                     yaw_sp_rad=yaw_sp, yaw_rate_sp_rad_s=yaw_rate)
 
     def _rates_to_output(self, dt: float, q: Quat, rates: tuple[float, ...], rate_sp: Vec3,
                          thrust_norm: float, landed: bool, mode: str, reason: str, q_sp: Quat = NAN4,
@@ -323,11 +322,11 @@ class Cascade:
                             rate_sp_frd_rad_s=rate_sp, failsafe=failsafe or bool(reason), **extra)
 
     def _output(self, alloc: Allocation, mode: str, reason: str, **kw: object) -> ControlOutput:
+        """The :class:`ControlOutput` of ``alloc``; ``kw`` are its optional fields (``failsafe`` defaults to
+        whether there is a ``reason``)."""
         a = alloc.mix.achieved
-        names = {"pos_sp": "pos_sp_ned_m", "vel_sp": "vel_sp_ned_m_s", "acc_sp": "acc_sp_ned_m_s2",
-                 "yaw_sp": "yaw_sp_rad", "yaw_rate_sp": "yaw_rate_sp_rad_s"}
-        kw = {names.get(k, k): v for k, v in kw.items()}
-        kw.setdefault("failsafe", bool(reason))
+        if "failsafe" not in kw:
+            kw["failsafe"] = bool(reason)
         if reason != self._failsafe_reason:
             if reason:
                 log.warning("controller: %s", reason)

@@ -32,6 +32,7 @@ from sitl.mixer import Mixer, MixResult
 
 Vec3 = tuple[float, float, float]
 _NO_SAT = (False, False, False, False)
+_NO_SAT3 = (False, False, False)
 
 
 @dataclass(frozen=True)
@@ -154,13 +155,13 @@ class Allocator:
         if not self._uniform_thrust:  # not a symmetric frame: plain clamping by the mixer
             mix = self.mixer.inverse(u1, u2, u3, u4)
             return self._result(mix, (u1, u2, u3, u4), mix.achieved, False, mix.saturated)
-        c = inv[0][0] * u1
-        rp = [inv[i][1] * u2 + inv[i][2] * u3 for i in range(4)]
-        yw = [inv[i][3] * u4 for i in range(4)]
-        s = [c + rp[i] + yw[i] for i in range(4)]
+        i1, i2, i3, i4 = inv
+        c = i1[0] * u1
+        rp = [i1[1] * u2 + i1[2] * u3, i2[1] * u2 + i2[2] * u3, i3[1] * u2 + i3[2] * u3, i4[1] * u2 + i4[2] * u3]
+        yw = [i1[3] * u4, i2[3] * u4, i3[3] * u4, i4[3] * u4]
+        s = [c + rp[0] + yw[0], c + rp[1] + yw[1], c + rp[2] + yw[2], c + rp[3] + yw[3]]
         if min(s) >= lo and max(s) <= hi:
-            mix = self.mixer.inverse(u1, u2, u3, u4)
-            return Allocation(mix, (False, False, False), (False, False, False), False, _NO_SAT)
+            return Allocation(self.mixer.inverse(u1, u2, u3, u4), _NO_SAT3, _NO_SAT3, False, _NO_SAT)
         rmin, rmax = min(rp), max(rp)
         span = rmax - rmin
         if span > hi - lo:
