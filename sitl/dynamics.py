@@ -29,7 +29,7 @@ no globals; the hot path uses plain floats and :mod:`math`, which beat numpy for
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from sitl.airframe import Airframe
@@ -93,6 +93,75 @@ def euler_from_quat(q: Sequence[float]) -> tuple[float, float, float]:
     return phi, theta, psi
 
 
+def _rigid_body_derivative(mass_kg: float, gravity_m_s2: float, ixx: float, iyy: float, izz: float,
+                           drag_per_mass: tuple[float, float, float] | None) -> Callable[..., tuple[float, ...]]:
+    """The derivative of (vel, quat, rates) for one airframe, shape (10,): the plant's hot path.
+
+    ``f(vn, ve, vd, qw, qx, qy, qz, p, q, r, wrench)`` with ``wrench`` = (U1, U2, U3, U4, h_z). The airframe's
+    constants are bound in a closure (no attribute look-ups per call) and the drag branch is chosen once
+    (``drag_per_mass`` = -c/m per body axis, None without drag); the arithmetic is the same either way.
+    """
+    m, g = mass_kg, gravity_m_s2
+    iyy_izz, izz_ixx, ixx_iyy = iyy - izz, izz - ixx, ixx - iyy
+
+    def f(vn: float, ve: float, vd: float, qw: float, qx: float, qy: float, qz: float,
+          p: float, q: float, r: float, wrench: Sequence[float]) -> tuple[float, ...]:
+        u1, u2, u3, u4, hz = wrench
+        # Third column of R(q) (body z axis in NED), and thrust acceleration along -z body.
+        a = -u1 / m
+        return (
+            a * 2.0 * (qx * qz + qw * qy),
+            a * 2.0 * (qy * qz - qw * qx),
+            a * (1.0 - 2.0 * (qx * qx + qy * qy)) + g,
+            0.5 * (-qx * p - qy * q - qz * r),
+            0.5 * (qw * p + qy * r - qz * q),
+            0.5 * (qw * q - qx * r + qz * p),
+            0.5 * (qw * r + qx * q - qy * p),
+            (iyy_izz * q * r - q * hz + u2) / ixx,
+            (izz_ixx * p * r + p * hz + u3) / iyy,
+            (ixx_iyy * p * q + u4) / izz,
+        )
+
+    if drag_per_mass is None:
+        return f
+    kx, ky, kz = drag_per_mass
+
+    def f_drag(vn: float, ve: float, vd: float, qw: float, qx: float, qy: float, qz: float,
+               p: float, q: float, r: float, wrench: Sequence[float]) -> tuple[float, ...]:
+        u1, u2, u3, u4, hz = wrench
+        a = -u1 / m
+        an = a * 2.0 * (qx * qz + qw * qy)
+        ae = a * 2.0 * (qy * qz - qw * qx)
+        ad = a * (1.0 - 2.0 * (qx * qx + qy * qy)) + g
+        # Linear body-frame drag: a += R diag(-c/m) R^T v.
+        r11 = 1.0 - 2.0 * (qy * qy + qz * qz)
+        r12 = 2.0 * (qx * qy - qw * qz)
+        r13 = 2.0 * (qx * qz + qw * qy)
+        r21 = 2.0 * (qx * qy + qw * qz)
+        r22 = 1.0 - 2.0 * (qx * qx + qz * qz)
+        r23 = 2.0 * (qy * qz - qw * qx)
+        r31 = 2.0 * (qx * qz - qw * qy)
+        r32 = 2.0 * (qy * qz + qw * qx)
+        r33 = 1.0 - 2.0 * (qx * qx + qy * qy)
+        fx = kx * (r11 * vn + r21 * ve + r31 * vd)
+        fy = ky * (r12 * vn + r22 * ve + r32 * vd)
+        fz = kz * (r13 * vn + r23 * ve + r33 * vd)
+        return (
+            an + (r11 * fx + r12 * fy + r13 * fz),
+            ae + (r21 * fx + r22 * fy + r23 * fz),
+            ad + (r31 * fx + r32 * fy + r33 * fz),
+            0.5 * (-qx * p - qy * q - qz * r),
+            0.5 * (qw * p + qy * r - qz * q),
+            0.5 * (qw * q - qx * r + qz * p),
+            0.5 * (qw * r + qx * q - qy * p),
+            (iyy_izz * q * r - q * hz + u2) / ixx,
+            (izz_ixx * p * r + p * hz + u3) / iyy,
+            (ixx_iyy * p * q + u4) / izz,
+        )
+
+    return f_drag
+
+
 class Quadrotor:
     """The plant: integrates the rigid body with fixed-step RK4 (default 1 kHz).
 
@@ -138,6 +207,8 @@ class Quadrotor:
         self._drag = tuple(airframe.drag.linear_n_s_m)
         self._has_drag = any(c != 0.0 for c in self._drag)
         self._drag_per_mass = tuple(-c / body.mass_kg for c in self._drag)
+        self._f = _rigid_body_derivative(self._m, self._g, self._ixx, self._iyy, self._izz,
+                                         self._drag_per_mass if self._has_drag else None)  # type: ignore[arg-type]
         self._tau = rotor.time_constant_s
         self._w_lo, self._w_hi = rotor.speed_min_rad_s, rotor.speed_max_rad_s
         self.on_ground = ground and self.x[2] >= 0.0
@@ -185,45 +256,6 @@ class Quadrotor:
         """
         d = self._f(*x[3:13], wrench)
         return [x[3], x[4], x[5], *d]
-
-    def _f(self, vn: float, ve: float, vd: float, qw: float, qx: float, qy: float, qz: float,
-           p: float, q: float, r: float, wrench: Sequence[float]) -> tuple[float, ...]:
-        """Derivative of (vel, quat, rates), shape (10,): the hot path of :meth:`derivative`."""
-        u1, u2, u3, u4, hz = wrench
-        # Third column of R(q) (body z axis in NED), and thrust acceleration along -z body.
-        a = -u1 / self._m
-        an = a * 2.0 * (qx * qz + qw * qy)
-        ae = a * 2.0 * (qy * qz - qw * qx)
-        ad = a * (1.0 - 2.0 * (qx * qx + qy * qy)) + self._g
-        if self._has_drag:
-            # Linear body-frame drag: a += R diag(-c/m) R^T v.
-            r11 = 1.0 - 2.0 * (qy * qy + qz * qz)
-            r12 = 2.0 * (qx * qy - qw * qz)
-            r13 = 2.0 * (qx * qz + qw * qy)
-            r21 = 2.0 * (qx * qy + qw * qz)
-            r22 = 1.0 - 2.0 * (qx * qx + qz * qz)
-            r23 = 2.0 * (qy * qz - qw * qx)
-            r31 = 2.0 * (qx * qz - qw * qy)
-            r32 = 2.0 * (qy * qz + qw * qx)
-            r33 = 1.0 - 2.0 * (qx * qx + qy * qy)
-            kx, ky, kz = self._drag_per_mass
-            fx = kx * (r11 * vn + r21 * ve + r31 * vd)
-            fy = ky * (r12 * vn + r22 * ve + r32 * vd)
-            fz = kz * (r13 * vn + r23 * ve + r33 * vd)
-            an += r11 * fx + r12 * fy + r13 * fz
-            ae += r21 * fx + r22 * fy + r23 * fz
-            ad += r31 * fx + r32 * fy + r33 * fz
-        ixx, iyy, izz = self._ixx, self._iyy, self._izz
-        return (
-            an, ae, ad,
-            0.5 * (-qx * p - qy * q - qz * r),
-            0.5 * (qw * p + qy * r - qz * q),
-            0.5 * (qw * q - qx * r + qz * p),
-            0.5 * (qw * r + qx * q - qy * p),
-            ((iyy - izz) * q * r - q * hz + u2) / ixx,
-            ((izz - ixx) * p * r + p * hz + u3) / iyy,
-            ((ixx - iyy) * p * q + u4) / izz,
-        )
 
     # ------------------------------------------------------------------ stepping
     def command_speeds(self, speeds_rad_s: Sequence[float]) -> None:
@@ -283,21 +315,24 @@ class Quadrotor:
         an = (a1[0] + 2.0 * (a2[0] + a3[0]) + a4[0]) / 6.0
         ae = (a1[1] + 2.0 * (a2[1] + a3[1]) + a4[1]) / 6.0
         ad = (a1[2] + 2.0 * (a2[2] + a3[2]) + a4[2]) / 6.0
+        qw1 = qw + h6 * (a1[3] + 2.0 * (a2[3] + a3[3]) + a4[3])
+        qx1 = qx + h6 * (a1[4] + 2.0 * (a2[4] + a3[4]) + a4[4])
+        qy1 = qy + h6 * (a1[5] + 2.0 * (a2[5] + a3[5]) + a4[5])
+        qz1 = qz + h6 * (a1[6] + 2.0 * (a2[6] + a3[6]) + a4[6])
+        n = math.sqrt(qw1 * qw1 + qx1 * qx1 + qy1 * qy1 + qz1 * qz1)  # renormalise (as _normalise does)
+        if n > 0.0:
+            qw1, qx1, qy1, qz1 = qw1 / n, qx1 / n, qy1 / n, qz1 / n
         self.x = [
             pn + h6 * (vn + 2.0 * (s2[0] + s3[0]) + s4[0]),
             pe + h6 * (ve + 2.0 * (s2[1] + s3[1]) + s4[1]),
             pd + h6 * (vd + 2.0 * (s2[2] + s3[2]) + s4[2]),
             vn + h * an, ve + h * ae, vd + h * ad,
-            qw + h6 * (a1[3] + 2.0 * (a2[3] + a3[3]) + a4[3]),
-            qx + h6 * (a1[4] + 2.0 * (a2[4] + a3[4]) + a4[4]),
-            qy + h6 * (a1[5] + 2.0 * (a2[5] + a3[5]) + a4[5]),
-            qz + h6 * (a1[6] + 2.0 * (a2[6] + a3[6]) + a4[6]),
+            qw1, qx1, qy1, qz1,
             p + h6 * (a1[7] + 2.0 * (a2[7] + a3[7]) + a4[7]),
             q + h6 * (a1[8] + 2.0 * (a2[8] + a3[8]) + a4[8]),
             r + h6 * (a1[9] + 2.0 * (a2[9] + a3[9]) + a4[9]),
         ]
         self.accel_ned_m_s2 = (an, ae, ad)
-        self._normalise()
         self.rotor_speed_rad_s = w_end
         self.t_s += h
         if self.ground and self.x[2] >= 0.0 and self.x[5] >= 0.0:
