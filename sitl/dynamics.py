@@ -276,9 +276,9 @@ class Quadrotor:
         lag = self._tau > 0.0
         if lag:
             lf = self._lag_full
-            c1, c2, c3, c4 = cmd
-            o1, o2, o3, o4 = w0
-            w_end = [c1 + (o1 - c1) * lf, c2 + (o2 - c2) * lf, c3 + (o3 - c3) * lf, c4 + (o4 - c4) * lf]
+            cw1, cw2, cw3, cw4 = cmd
+            ow1, ow2, ow3, ow4 = w0
+            w_end = [cw1 + (ow1 - cw1) * lf, cw2 + (ow2 - cw2) * lf, cw3 + (ow3 - cw3) * lf, cw4 + (ow4 - cw4) * lf]
         else:
             w_end = list(cmd)
 
@@ -291,46 +291,47 @@ class Quadrotor:
         ue = self.wrench(w_end)
         if lag:  # the wrench at the start and (for the two middle stages) half-way through the step
             lh = self._lag_half
-            w_half = (c1 + (o1 - c1) * lh, c2 + (o2 - c2) * lh, c3 + (o3 - c3) * lh, c4 + (o4 - c4) * lh)
+            w_half = (cw1 + (ow1 - cw1) * lh, cw2 + (ow2 - cw2) * lh, cw3 + (ow3 - cw3) * lh, cw4 + (ow4 - cw4) * lh)
             u0, uh = self.wrench(w0), self.wrench(w_half)
         else:
             u0 = uh = ue
 
         # RK4 on the 10 states that feed the derivative (vel, quat, rates); position integrates the stage
-        # velocities. Unrolled over plain floats: this is the simulator's hot path.
+        # velocities. Unrolled over plain floats (this is the simulator's hot path): aI, bI, cI, dI are element I
+        # of the four stage derivatives (0..2 velocity NED, 3..6 quaternion, 7..9 body rates).
         f = self._f
         pn, pe, pd, vn, ve, vd, qw, qx, qy, qz, p, q, r = x
         h2 = 0.5 * h
-        a1 = f(vn, ve, vd, qw, qx, qy, qz, p, q, r, u0)
-        s2 = (vn + h2 * a1[0], ve + h2 * a1[1], vd + h2 * a1[2], qw + h2 * a1[3], qx + h2 * a1[4],
-              qy + h2 * a1[5], qz + h2 * a1[6], p + h2 * a1[7], q + h2 * a1[8], r + h2 * a1[9])
-        a2 = f(*s2, uh)
-        s3 = (vn + h2 * a2[0], ve + h2 * a2[1], vd + h2 * a2[2], qw + h2 * a2[3], qx + h2 * a2[4],
-              qy + h2 * a2[5], qz + h2 * a2[6], p + h2 * a2[7], q + h2 * a2[8], r + h2 * a2[9])
-        a3 = f(*s3, uh)
-        s4 = (vn + h * a3[0], ve + h * a3[1], vd + h * a3[2], qw + h * a3[3], qx + h * a3[4],
-              qy + h * a3[5], qz + h * a3[6], p + h * a3[7], q + h * a3[8], r + h * a3[9])
-        a4 = f(*s4, ue)
+        a0, a1, a2, a3, a4, a5, a6, a7, a8, a9 = f(vn, ve, vd, qw, qx, qy, qz, p, q, r, u0)
+        vn2, ve2, vd2 = vn + h2 * a0, ve + h2 * a1, vd + h2 * a2
+        b0, b1, b2, b3, b4, b5, b6, b7, b8, b9 = f(vn2, ve2, vd2, qw + h2 * a3, qx + h2 * a4, qy + h2 * a5,
+                                                   qz + h2 * a6, p + h2 * a7, q + h2 * a8, r + h2 * a9, uh)
+        vn3, ve3, vd3 = vn + h2 * b0, ve + h2 * b1, vd + h2 * b2
+        c0, c1, c2, c3, c4, c5, c6, c7, c8, c9 = f(vn3, ve3, vd3, qw + h2 * b3, qx + h2 * b4, qy + h2 * b5,
+                                                   qz + h2 * b6, p + h2 * b7, q + h2 * b8, r + h2 * b9, uh)
+        vn4, ve4, vd4 = vn + h * c0, ve + h * c1, vd + h * c2
+        d0, d1, d2, d3, d4, d5, d6, d7, d8, d9 = f(vn4, ve4, vd4, qw + h * c3, qx + h * c4, qy + h * c5,
+                                                   qz + h * c6, p + h * c7, q + h * c8, r + h * c9, ue)
         h6 = h / 6.0
-        an = (a1[0] + 2.0 * (a2[0] + a3[0]) + a4[0]) / 6.0
-        ae = (a1[1] + 2.0 * (a2[1] + a3[1]) + a4[1]) / 6.0
-        ad = (a1[2] + 2.0 * (a2[2] + a3[2]) + a4[2]) / 6.0
-        qw1 = qw + h6 * (a1[3] + 2.0 * (a2[3] + a3[3]) + a4[3])
-        qx1 = qx + h6 * (a1[4] + 2.0 * (a2[4] + a3[4]) + a4[4])
-        qy1 = qy + h6 * (a1[5] + 2.0 * (a2[5] + a3[5]) + a4[5])
-        qz1 = qz + h6 * (a1[6] + 2.0 * (a2[6] + a3[6]) + a4[6])
+        an = (a0 + 2.0 * (b0 + c0) + d0) / 6.0
+        ae = (a1 + 2.0 * (b1 + c1) + d1) / 6.0
+        ad = (a2 + 2.0 * (b2 + c2) + d2) / 6.0
+        qw1 = qw + h6 * (a3 + 2.0 * (b3 + c3) + d3)
+        qx1 = qx + h6 * (a4 + 2.0 * (b4 + c4) + d4)
+        qy1 = qy + h6 * (a5 + 2.0 * (b5 + c5) + d5)
+        qz1 = qz + h6 * (a6 + 2.0 * (b6 + c6) + d6)
         n = math.sqrt(qw1 * qw1 + qx1 * qx1 + qy1 * qy1 + qz1 * qz1)  # renormalise (as _normalise does)
         if n > 0.0:
             qw1, qx1, qy1, qz1 = qw1 / n, qx1 / n, qy1 / n, qz1 / n
         self.x = [
-            pn + h6 * (vn + 2.0 * (s2[0] + s3[0]) + s4[0]),
-            pe + h6 * (ve + 2.0 * (s2[1] + s3[1]) + s4[1]),
-            pd + h6 * (vd + 2.0 * (s2[2] + s3[2]) + s4[2]),
+            pn + h6 * (vn + 2.0 * (vn2 + vn3) + vn4),
+            pe + h6 * (ve + 2.0 * (ve2 + ve3) + ve4),
+            pd + h6 * (vd + 2.0 * (vd2 + vd3) + vd4),
             vn + h * an, ve + h * ae, vd + h * ad,
             qw1, qx1, qy1, qz1,
-            p + h6 * (a1[7] + 2.0 * (a2[7] + a3[7]) + a4[7]),
-            q + h6 * (a1[8] + 2.0 * (a2[8] + a3[8]) + a4[8]),
-            r + h6 * (a1[9] + 2.0 * (a2[9] + a3[9]) + a4[9]),
+            p + h6 * (a7 + 2.0 * (b7 + c7) + d7),
+            q + h6 * (a8 + 2.0 * (b8 + c8) + d8),
+            r + h6 * (a9 + 2.0 * (b9 + c9) + d9),
         ]
         self.accel_ned_m_s2 = (an, ae, ad)
         self.rotor_speed_rad_s = w_end
