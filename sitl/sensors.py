@@ -84,6 +84,11 @@ class NoisySensor:
             return tuple(truth)
         # One standard-normal draw per axis, scaled by sigma: the same float64 arithmetic as numpy's, in floats.
         noise = self.rng.standard_normal(self.dim).tolist()
+        if self.dim == 3:  # every sensor of the vehicle: unrolled
+            t0, t1, t2 = truth
+            n0, n1, n2 = noise
+            s0, s1, s2 = self._sigma
+            return (t0 + n0 * s0, t1 + n1 * s1, t2 + n2 * s2)
         return tuple(v + n * s for v, n, s in zip(truth, noise, self._sigma, strict=True))
 
 

@@ -11,6 +11,7 @@ AUTO.MISSION, AUTO.RTL, AUTO.LAND, OFFBOARD. Without an RC link, POSCTL holds po
 from __future__ import annotations
 
 import enum
+import functools
 import logging
 import math
 from collections import deque
@@ -77,12 +78,17 @@ class Home:
     lon_deg: float = 8.545594
     alt_amsl_m: float = 488.0
 
+    @functools.cached_property
+    def _parallel_radius_m(self) -> float:
+        """Radius of the circle of latitude through home (m): metres east per radian of longitude."""
+        return 6378137.0 * math.cos(math.radians(self.lat_deg))
+
     def to_geodetic(self, pos_ned_m: tuple[float, float, float]) -> tuple[float, float, float]:
         """Local NED (m) -> (lat deg, lon deg, alt AMSL m), local tangent plane (flat earth)."""
         r_earth = 6378137.0
         n, e, d = pos_ned_m
         lat = self.lat_deg + math.degrees(n / r_earth)
-        lon = self.lon_deg + math.degrees(e / (r_earth * math.cos(math.radians(self.lat_deg))))
+        lon = self.lon_deg + math.degrees(e / self._parallel_radius_m)
         return lat, lon, self.alt_amsl_m - d
 
     def to_local(self, lat_deg: float, lon_deg: float, alt_amsl_m: float) -> tuple[float, float, float]:
