@@ -33,6 +33,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from sitl.airframe import Airframe
+from sitl.fastinit import frozen_constructor
 from sitl.mixer import ROTORS, Mixer
 
 N_RIGID = 13
@@ -50,6 +51,9 @@ class PlantState:
     rotor_speed_rad_s: tuple[float, float, float, float]
     accel_ned_m_s2: tuple[float, float, float]
     on_ground: bool
+
+
+_new_plant_state = frozen_constructor(PlantState)
 
 
 def quat_from_euler(phi: float, theta: float, psi: float) -> tuple[float, float, float, float]:
@@ -380,16 +384,8 @@ class Quadrotor:
         """The true state as an immutable :class:`PlantState`."""
         x = self.x
         w = self.rotor_speed_rad_s
-        return PlantState(
-            t_s=self.t_s,
-            pos_ned_m=(x[0], x[1], x[2]),
-            vel_ned_m_s=(x[3], x[4], x[5]),
-            quat_wxyz=(x[6], x[7], x[8], x[9]),
-            rate_frd_rad_s=(x[10], x[11], x[12]),
-            rotor_speed_rad_s=(w[0], w[1], w[2], w[3]),
-            accel_ned_m_s2=self.accel_ned_m_s2,
-            on_ground=self.on_ground,
-        )
+        return _new_plant_state(self.t_s, (x[0], x[1], x[2]), (x[3], x[4], x[5]), (x[6], x[7], x[8], x[9]),
+                                (x[10], x[11], x[12]), (w[0], w[1], w[2], w[3]), self.accel_ned_m_s2, self.on_ground)
 
     def euler_rad(self) -> tuple[float, float, float]:
         """Current (phi, theta, psi) in rad."""

@@ -34,6 +34,7 @@ from sitl.control.attitude import AttitudeControl, qnormalize, quat_from_yaw, th
 from sitl.control.params import ControlParams
 from sitl.control.position import PositionControl
 from sitl.control.rate import ActuatorScale, Allocation, Allocator, RateControl
+from sitl.fastinit import frozen_constructor
 from sitl.mixer import Mixer
 
 log = logging.getLogger(__name__)
@@ -169,6 +170,9 @@ class ControlOutput:
     def saturated(self) -> bool:
         """True when any rotor or torque axis saturated."""
         return any(self.rotor_saturated) or any(self.torque_sat_pos) or any(self.torque_sat_neg)
+
+
+_new_output = frozen_constructor(ControlOutput)  # all fields positionally, definition order
 
 
 def _finite(v: tuple[float, ...]) -> bool:
@@ -321,20 +325,21 @@ class Cascade:
         return self._output(alloc, mode, reason, q_sp_wxyz=q_sp, thrust_norm_sp=thrust_norm,
                             rate_sp_frd_rad_s=rate_sp, failsafe=failsafe or bool(reason), **extra)
 
-    def _output(self, alloc: Allocation, mode: str, reason: str, **kw: object) -> ControlOutput:
-        """The :class:`ControlOutput` of ``alloc``; ``kw`` are its optional fields (``failsafe`` defaults to
-        whether there is a ``reason``)."""
+    def _output(self, alloc: Allocation, mode: str, reason: str, q_sp_wxyz: Quat = NAN4, thrust_norm_sp: float = NAN,
+                rate_sp_frd_rad_s: Vec3 = NAN3, pos_sp_ned_m: Vec3 = NAN3, vel_sp_ned_m_s: Vec3 = NAN3,
+                acc_sp_ned_m_s2: Vec3 = NAN3, yaw_sp_rad: float = NAN, yaw_rate_sp_rad_s: float = NAN,
+                failsafe: bool | None = None) -> ControlOutput:
+        """The :class:`ControlOutput` of ``alloc`` (its optional fields as given, ``failsafe`` by default whether
+        there is a ``reason``)."""
         a = alloc.mix.achieved
-        if "failsafe" not in kw:
-            kw["failsafe"] = bool(reason)
         if reason != self._failsafe_reason:
             if reason:
                 log.warning("controller: %s", reason)
             self._failsafe_reason = reason
-        return ControlOutput(u1_n=a[0], torque_frd_n_m=(a[1], a[2], a[3]),
-                             rotor_speed_cmd_rad_s=alloc.mix.speeds_rad_s,
-                             rotor_saturated=alloc.rotor_saturated, torque_sat_pos=alloc.sat_pos,
-                             torque_sat_neg=alloc.sat_neg, mode=mode, reason=reason, **kw)  # type: ignore[arg-type]
+        return _new_output(a[0], (a[1], a[2], a[3]), alloc.mix.speeds_rad_s, alloc.rotor_saturated, alloc.sat_pos,
+                           alloc.sat_neg, mode, q_sp_wxyz, thrust_norm_sp, rate_sp_frd_rad_s, pos_sp_ned_m,
+                           vel_sp_ned_m_s, acc_sp_ned_m_s2, yaw_sp_rad, yaw_rate_sp_rad_s,
+                           bool(reason) if failsafe is None else failsafe, reason)
 
     def _safe_output(self, reason: str) -> ControlOutput:
         """Hover thrust, zero torque: the best blind command."""
