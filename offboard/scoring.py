@@ -58,6 +58,11 @@ def percentile(values: list[float] | FloatArray, q: float) -> float | None:
     return float(np.percentile(v, q)) if v.size else None
 
 
+def _truth_row(raw: list[float]) -> list[float]:
+    """[x, y, z, roll, pitch, yaw] of a stored ODOMETRY row [x, y, z, qw, qx, qy, qz]."""
+    return [*raw[:3], *quat_to_euler(raw[3:]).tolist()]
+
+
 @dataclass
 class Scorer:
     """Collects truth (only here), the reference and the estimate; scores after the flight."""
@@ -65,7 +70,7 @@ class Scorer:
     pair_tolerance_s: float = 0.0025
     truth_source: str = "none"
     _truth_t: list[float] = field(default_factory=list)
-    _truth: list[list[float]] = field(default_factory=list)  # [x, y, z, roll, pitch, yaw]
+    _truth: list[list[float]] = field(default_factory=list)  # [x, y, z, qw, qx, qy, qz] (converted when scored)
     _ss_t: list[float] = field(default_factory=list)
     _ss: list[list[float]] = field(default_factory=list)
     _est_t: list[float] = field(default_factory=list)
@@ -76,16 +81,19 @@ class Scorer:
 
     # ------------------------------------------------------------------ inputs
     def add_odometry(self, t_s: float, pos_ned_m: ArrayLike, quat_wxyz: ArrayLike) -> None:
-        """Truth from ODOMETRY (local NED position, body->NED quaternion)."""
+        """Truth from ODOMETRY (local NED position, body->NED quaternion). Kept as received (checked: finite, a
+        non-zero quaternion); the attitude is converted to Euler angles when read (once a tick is ~6 us)."""
         try:
-            eul = quat_to_euler(quat_wxyz)
-            row = [*np.asarray(pos_ned_m, dtype=float).reshape(3).tolist(), *eul.tolist()]
+            x, y, z = (float(v) for v in pos_ned_m)
+            qw, qx, qy, qz = (float(v) for v in quat_wxyz)
         except (ValueError, TypeError):
             self.rejected_truth += 1
             return
-        if not (math.isfinite(t_s) and all(map(math.isfinite, row))):
+        n2 = qw * qw + qx * qx + qy * qy + qz * qz
+        if not (math.isfinite(t_s) and math.isfinite(x + y + z + n2) and n2 > 0.0):
             self.rejected_truth += 1
             return
+        row = [x, y, z, qw, qx, qy, qz]
         if self._truth_t and t_s <= self._truth_t[-1]:
             self.rejected_truth += 1
             return
@@ -118,13 +126,13 @@ class Scorer:
         """The newest ODOMETRY truth sample (t_s, [x, y, z, roll, pitch, yaw]), or None: O(1), for live views."""
         if not self._truth_t:
             return None
-        return self._truth_t[-1], list(self._truth[-1])
+        return self._truth_t[-1], _truth_row(self._truth[-1])
 
     # ------------------------------------------------------------------ results
     def truth_arrays(self) -> tuple[FloatArray, FloatArray]:
         """(t (N,), truth (N, 6)); ODOMETRY if any came, else SIM_STATE attitude with NaN position."""
         if self._truth_t:
-            return np.asarray(self._truth_t), np.asarray(self._truth)
+            return np.asarray(self._truth_t), np.array([_truth_row(r) for r in self._truth]).reshape(-1, 6)
         if self._ss_t:
             arr = np.full((len(self._ss_t), 6), math.nan)
             arr[:, 3:6] = np.asarray(self._ss)
