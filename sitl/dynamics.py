@@ -82,8 +82,13 @@ def rotation_matrix(q: Sequence[float]) -> tuple[float, ...]:
 
 def ned_to_body(q: Sequence[float], v_ned: Sequence[float]) -> tuple[float, float, float]:
     """``R(q)^T v``: a NED vector in body FRD axes."""
-    r11, r12, r13, r21, r22, r23, r31, r32, r33 = rotation_matrix(q)
-    a, b, c = v_ned
+    return _transpose_times(rotation_matrix(q), v_ned)
+
+
+def _transpose_times(r: Sequence[float], v: Sequence[float]) -> tuple[float, float, float]:
+    """``R^T v`` for ``r`` = R row-major (as :func:`rotation_matrix` returns it)."""
+    r11, r12, r13, r21, r22, r23, r31, r32, r33 = r
+    a, b, c = v
     return (r11 * a + r21 * b + r31 * c, r12 * a + r22 * b + r32 * c, r13 * a + r23 * b + r33 * c)
 
 
@@ -216,6 +221,10 @@ class Quadrotor:
         self._tau = rotor.time_constant_s
         self._w_lo, self._w_hi = rotor.speed_min_rad_s, rotor.speed_max_rad_s
         self.on_ground = ground and self.x[2] >= 0.0
+        # Views of the current attitude computed once however many readers (sensors, telemetry) ask within a step:
+        # (qw, qx, qy, qz, value), keyed on the identity of the quaternion's float objects (see _memo_valid).
+        self._r_memo: tuple | None = None
+        self._euler_memo: tuple | None = None
         self.set_dt(dt_s)
 
     # ------------------------------------------------------------------ configuration
@@ -387,11 +396,41 @@ class Quadrotor:
         return _new_plant_state(self.t_s, (x[0], x[1], x[2]), (x[3], x[4], x[5]), (x[6], x[7], x[8], x[9]),
                                 (x[10], x[11], x[12]), (w[0], w[1], w[2], w[3]), self.accel_ned_m_s2, self.on_ground)
 
+    def _memo_valid(self, memo: tuple | None) -> bool:
+        """``memo`` was computed from the current quaternion: its four float objects are the ones in :attr:`x`.
+
+        Identity, not equality: objects alive in the memo cannot be reused for other values, so the same objects
+        mean the same bits, whereas ``0.0 == -0.0`` would let a view keep the other sign of zero. Any new state
+        (a step, a touch-down, a test writing ``x``) brings new objects.
+        """
+        x = self.x
+        return memo is not None and x[6] is memo[0] and x[7] is memo[1] and x[8] is memo[2] and x[9] is memo[3]
+
+    def body_to_ned(self) -> tuple[float, ...]:
+        """``R(q)`` of the current attitude, row-major (:func:`rotation_matrix`), memoised."""
+        memo = self._r_memo
+        if self._memo_valid(memo):
+            return memo[4]  # type: ignore[index]
+        x = self.x
+        r = rotation_matrix(x[6:10])
+        self._r_memo = (x[6], x[7], x[8], x[9], r)
+        return r
+
+    def to_body(self, v_ned: Sequence[float]) -> tuple[float, float, float]:
+        """``R(q)^T v``: a NED vector in body FRD axes at the current attitude (as :func:`ned_to_body`)."""
+        return _transpose_times(self.body_to_ned(), v_ned)
+
     def euler_rad(self) -> tuple[float, float, float]:
-        """Current (phi, theta, psi) in rad."""
-        return euler_from_quat(self.x[6:10])
+        """Current (phi, theta, psi) in rad (:func:`euler_from_quat`), memoised."""
+        memo = self._euler_memo
+        if self._memo_valid(memo):
+            return memo[4]  # type: ignore[index]
+        x = self.x
+        e = euler_from_quat(x[6:10])
+        self._euler_memo = (x[6], x[7], x[8], x[9], e)
+        return e
 
     def specific_force_frd_m_s2(self) -> tuple[float, float, float]:
         """What an ideal accelerometer reads: ``R^T (a - g)`` in body FRD (m/s^2)."""
         an, ae, ad = self.accel_ned_m_s2
-        return ned_to_body(self.x[6:10], (an, ae, ad - self._g))
+        return self.to_body((an, ae, ad - self._g))

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from sitl.dynamics import Quadrotor, euler_from_quat
+from sitl.dynamics import Quadrotor
 
 
 @dataclass(frozen=True)
@@ -150,7 +150,7 @@ class SensorSuite:
         if vel.due(t):
             latest["vel_ned_m_s"] = (t, vel.measure(x[3:6]))
         if att.due(t):
-            latest["euler_rad"] = (t, att.measure(euler_from_quat(x[6:10])))
+            latest["euler_rad"] = (t, att.measure(plant.euler_rad()))
         if rates.due(t):
             latest["rate_frd_rad_s"] = (t, rates.measure(x[10:13]))
         if accel.due(t):

@@ -13,7 +13,7 @@ from collections.abc import Callable
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl.dynamics import euler_from_quat, ned_to_body, quat_from_euler
+from sitl.dynamics import quat_from_euler
 from sitl.mav import streams as ids
 from sitl.mav.codec import FastFrame
 from sitl.vehicle import Mode, Vehicle
@@ -189,11 +189,12 @@ def highres_imu(v: Vehicle, c: mavlink.MAVLink) -> bytes:
 
 
 def sim_state(v: Vehicle, c: mavlink.MAVLink) -> bytes:
-    x = v.plant.x
+    plant = v.plant
+    x = plant.x
     q = x[6:10]
-    phi, th, psi = euler_from_quat(q)
+    phi, th, psi = plant.euler_rad()
     lat, lon, alt = v.home.to_geodetic((x[0], x[1], x[2]))
-    f = v.plant.specific_force_frd_m_s2()
+    f = plant.specific_force_frd_m_s2()
     return _SIM_STATE.pack(c, q[0], q[1], q[2], q[3], phi, th, psi, f[0], f[1], f[2], x[10], x[11], x[12],
                            lat, lon, alt, 0.0, 0.0, x[3], x[4], x[5], int(round(lat * 1e7)), int(round(lon * 1e7)))
 
@@ -205,7 +206,7 @@ def odometry_truth(v: Vehicle, c: mavlink.MAVLink) -> bytes:
     """Ground truth as ODOMETRY: frame LOCAL_NED, child BODY_FRD, estimator_type MOCAP (6)."""
     x = v.plant.x
     q = x[6:10]
-    vb = ned_to_body(q, x[3:6])  # ODOMETRY's velocity is in the child frame (body FRD)
+    vb = v.plant.to_body(x[3:6])  # ODOMETRY's velocity is in the child frame (body FRD)
     return _ODOMETRY.pack(c, int(round(v.t_s * 1e6)), 1, 12, x[0], x[1], x[2], q,
                           vb[0], vb[1], vb[2], x[10], x[11], x[12], _NAN21, _NAN21, 0, 6, 100)
 

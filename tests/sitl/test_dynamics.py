@@ -8,7 +8,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from sitl.airframe import load_airframe
-from sitl.dynamics import Quadrotor, euler_from_quat, quat_from_euler
+from sitl.dynamics import Quadrotor, euler_from_quat, ned_to_body, quat_from_euler
 
 PAPER = load_airframe("paper")
 REAL = load_airframe("realistic")
@@ -201,3 +201,17 @@ def test_thrust_is_exactly_the_wrenchs_first_element():
     rng = np.random.default_rng(4)
     for speeds in rng.uniform(0.0, 2000.0, size=(500, 4)).tolist():
         assert quad.thrust(speeds) == quad.wrench(speeds)[0]
+
+
+def test_attitude_views_are_recomputed_for_every_new_state():
+    quad = Quadrotor(PAPER, pos_ned_m=(0.0, 0.0, -5.0), quat_wxyz=quat_from_euler(0.1, -0.2, 0.3),
+                     rate_frd_rad_s=(0.5, -0.3, 0.2))
+    for _ in range(5):
+        assert quad.euler_rad() == euler_from_quat(quad.x[6:10])
+        assert quad.euler_rad() is quad.euler_rad()  # one computation per state
+        assert quad.to_body((1.0, 2.0, 3.0)) == ned_to_body(quad.x[6:10], (1.0, 2.0, 3.0))
+        quad.step()
+    quad.x[6:10] = [1.0, -0.0, 0.0, -0.0]  # written in place, equal values of another sign: recomputed
+    assert math.copysign(1.0, quad.euler_rad()[0]) == math.copysign(1.0, euler_from_quat(quad.x[6:10])[0]) == -1.0
+    quad.x[7] = 0.0
+    assert math.copysign(1.0, quad.euler_rad()[0]) == 1.0
