@@ -22,6 +22,13 @@ MAX_RATE_RAD_S = 50.0
 Parsed = PositionTarget | AttitudeTarget | ActuatorTarget | str
 
 
+def _within(v: tuple[float, float, float], limit: float) -> bool:
+    """All three of ``v`` finite and at most ``limit`` in magnitude."""
+    isfinite = math.isfinite
+    return (isfinite(v[0]) and abs(v[0]) <= limit and isfinite(v[1]) and abs(v[1]) <= limit
+            and isfinite(v[2]) and abs(v[2]) <= limit)
+
+
 def position_target(msg: mavlink.MAVLink_message) -> Parsed:
     """SET_POSITION_TARGET_LOCAL_NED (frames LOCAL_NED, LOCAL_OFFSET_NED, BODY_NED, BODY_OFFSET_NED)."""
     frame = msg.coordinate_frame
@@ -38,7 +45,7 @@ def position_target(msg: mavlink.MAVLink_message) -> Parsed:
             continue
         if mask & bits:
             return f"{name} must be used or ignored as a whole (type_mask {mask})"
-        if not all(math.isfinite(x) and abs(x) <= limit for x in vec):
+        if not _within(vec, limit):
             return f"{name} not finite or beyond {limit:g}"
         vals.append(vec)
     if mask & (1 << 9):
@@ -66,11 +73,12 @@ def attitude_target(msg: mavlink.MAVLink_message) -> Parsed:
     if not use_thrust or not (math.isfinite(msg.thrust) and 0.0 <= msg.thrust <= 1.0):
         return "thrust must be given, finite and in [0, 1]"
     if use_att:
-        n = math.sqrt(sum(x * x for x in q)) if all(math.isfinite(x) for x in q) else math.nan
+        qw, qx, qy, qz = q
+        n = math.sqrt(sum((qw * qw, qx * qx, qy * qy, qz * qz))) if all(map(math.isfinite, q)) else math.nan
         if not (0.9 <= n <= 1.1):
             return "attitude quaternion not finite or not unit"
-        q = tuple(x / n for x in q)
-    if use_rates and not all(math.isfinite(x) and abs(x) <= MAX_RATE_RAD_S for x in rates):
+        q = (qw / n, qx / n, qy / n, qz / n)
+    if use_rates and not _within(rates, MAX_RATE_RAD_S):
         return "body rates not finite or too large"
     if not use_att and not use_rates:
         return "type_mask ignores attitude and rates"
@@ -84,11 +92,12 @@ def actuator_target(msg: mavlink.MAVLink_message) -> Parsed:
     if msg.group_mlx != 0:
         return f"actuator group {msg.group_mlx} not supported (only 0)"
     c = tuple(msg.controls[:4])
-    if not all(math.isfinite(x) for x in c):
+    if not all(map(math.isfinite, c)):
         return "actuator controls not finite"
-    if not (all(-1.0 <= x <= 1.0 for x in c[:3]) and 0.0 <= c[3] <= 1.0):
+    roll, pitch, yaw, thrust = c
+    if not (-1.0 <= roll <= 1.0 and -1.0 <= pitch <= 1.0 and -1.0 <= yaw <= 1.0 and 0.0 <= thrust <= 1.0):
         return "actuator controls out of range (roll/pitch/yaw -1..1, thrust 0..1)"
-    return ActuatorTarget(roll=c[0], pitch=c[1], yaw=c[2], thrust=c[3])
+    return ActuatorTarget(roll, pitch, yaw, thrust)
 
 
 SETPOINT_PARSERS: dict[str, Callable[[mavlink.MAVLink_message], Parsed]] = {
