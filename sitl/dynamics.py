@@ -225,6 +225,7 @@ class Quadrotor:
         # (qw, qx, qy, qz, value), keyed on the identity of the quaternion's float objects (see _memo_valid).
         self._r_memo: tuple | None = None
         self._euler_memo: tuple | None = None
+        self._wrench_memo: tuple | None = None  # (w1, w2, w3, w4, wrench), keyed on the speeds' float objects
         self.set_dt(dt_s)
 
     # ------------------------------------------------------------------ configuration
@@ -301,7 +302,13 @@ class Quadrotor:
             self.t_s += h
             return
         self.on_ground = False
-        ue = self.wrench(w_end)
+        memo = self._wrench_memo  # the end-of-step wrench: without lag the same commands for a whole control period
+        if (memo is not None and w_end[0] is memo[0] and w_end[1] is memo[1] and w_end[2] is memo[2]
+                and w_end[3] is memo[3]):
+            ue = memo[4]
+        else:
+            ue = self.wrench(w_end)
+            self._wrench_memo = (w_end[0], w_end[1], w_end[2], w_end[3], ue)
         if lag:  # the wrench at the start and (for the two middle stages) half-way through the step
             lh = self._lag_half
             w_half = (cw1 + (ow1 - cw1) * lh, cw2 + (ow2 - cw2) * lh, cw3 + (ow3 - cw3) * lh, cw4 + (ow4 - cw4) * lh)
