@@ -355,9 +355,9 @@ class Cascade:
         """Setpoint sanity: no inf anywhere, something set, thrust a finite number."""
         if isinstance(sp, Setpoint):
             vals = (*sp.pos_ned_m, *sp.vel_ned_m_s, *sp.acc_ned_m_s2, sp.yaw_rad, sp.yaw_rate_rad_s)
-            if len(vals) != 11 or any(math.isinf(v) for v in vals):
+            if len(vals) != 11 or any(map(math.isinf, vals)):
                 return False
-            return any(v == v for v in vals[:9])
+            return not all(map(math.isnan, vals[:9]))  # something set (NaN: unset)
         if isinstance(sp, AttitudeSetpoint):
             if not math.isfinite(sp.thrust_norm) or not -0.01 <= sp.thrust_norm <= 1.01:
                 return False
