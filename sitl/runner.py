@@ -294,9 +294,10 @@ class VehicleRunner:
     # ------------------------------------------------------------------ simulation loop
     def _advance_to(self, t_target_s: float, flush: bool = True) -> None:
         v = self.vehicle
+        plant = v.plant  # plant.t_s is v.t_s without the property call
         server = self.server
         truth = self._truth
-        while v.t_s < t_target_s - 1e-9:
+        while plant.t_s < t_target_s - 1e-9:
             v.step()
             server.tick()
             if truth is not None:

@@ -301,7 +301,7 @@ class FastFrame:
         seq = codec.seq
         head = _HEAD.pack(len(body), 0, 0, seq, codec.srcSystem, codec.srcComponent) + self._id + body
         codec.seq = (seq + 1) % 256
-        return b"\xfd" + head + _CRC.pack(crc16(head + self.crc_extra))
+        return b"\xfd" + head + _CRC.pack(_crc16(head + self.crc_extra, 0xFFFF))
 
 
 _HEAD = struct.Struct("<BBBBBB")  # a MAVLink 2 header after the 0xFD magic: len, incompat, compat, seq, sysid, compid
@@ -322,4 +322,4 @@ def resequence(frame: bytes, codec: mavlink.MAVLink) -> bytes:
     seq = codec.seq
     head = frame[1:4] + bytes((seq, codec.srcSystem, codec.srcComponent)) + frame[7:-2]
     codec.seq = (seq + 1) % 256
-    return b"\xfd" + head + _CRC.pack(crc16(head + _CRC_EXTRA[frame[7] | frame[8] << 8 | frame[9] << 16]))
+    return b"\xfd" + head + _CRC.pack(_crc16(head + _CRC_EXTRA[frame[7] | frame[8] << 8 | frame[9] << 16], 0xFFFF))

@@ -254,7 +254,7 @@ class MavServer:
             while v.statustext:
                 severity, text = v.statustext.popleft()
                 self._statustext_all(severity, text)
-            t = v.t_s
+            t = v.plant.t_s  # v.t_s without the property call: this runs after every physics step
             if t + 1e-9 < self._next_due_s:  # -inf while a parameter list is being paced out
                 return
             nxt = math.inf
