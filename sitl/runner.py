@@ -156,6 +156,7 @@ class VehicleRunner:
         self.server = MavServer(vehicle, sysid,
                                 {"gcs": (host, ports.gcs_dest), "offboard": (host, ports.offboard_dest)},
                                 self._transmit, time.monotonic)
+        self.server.transmit_many = self._transmit_many
         self.server.on_lockstep = self._on_lockstep_msg
         self.server.on_timesync_interval = lambda link, addr, us: link == "offboard" and self.register_peer(addr, us)
         self._stop = asyncio.Event()
@@ -182,6 +183,16 @@ class VehicleRunner:
                 outbox[(link, dest)] = [data]
             else:
                 frames.append(data)
+
+    def _transmit_many(self, link: str, frames: list[bytes], addr: Addr | None) -> None:
+        """:meth:`_transmit` of each of ``frames``, in order."""
+        outbox = self._outbox
+        for dest in (addr,) if addr is not None else self.server.links[link].destinations:
+            queued = outbox.get((link, dest))
+            if queued is None:
+                outbox[(link, dest)] = list(frames)
+            else:
+                queued.extend(frames)
 
     def flush(self) -> None:
         """Send everything queued, at most ``MAX_DATAGRAM`` bytes per datagram."""

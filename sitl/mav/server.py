@@ -38,6 +38,7 @@ log = logging.getLogger(__name__)
 
 Addr = tuple[str, int]
 Transmit = Callable[[str, bytes, Addr | None], None]
+TransmitMany = Callable[[str, list[bytes], Addr | None], None]
 
 PEER_TIMEOUT_S = 10.0
 PARAMS_PER_TICK = 25
@@ -135,6 +136,9 @@ class MavServer:
                                     new_codec(sysid, self.compid))
         self._acks: dict[tuple[int, int, int], _CachedAck] = {}
         self.tap: Callable[[bytes], None] | None = None  # sees every datagram in and out (tlog)
+        #: Optional ``transmit_many(link, frames, addr)``: several frames at once, as ``transmit`` would queue them
+        #: one by one (the runner's outbox); the streams of one tick go out through it.
+        self.transmit_many: TransmitMany | None = None
         self.on_lockstep: Callable[[str, Addr, mavlink.MAVLink_message], None] | None = None
         #: ``register(link, addr, interval_us) -> bool``: a SET_MESSAGE_INTERVAL for TIMESYNC (lockstep).
         self.on_timesync_interval: Callable[[str, Addr, float], bool] | None = None
@@ -235,6 +239,23 @@ class MavServer:
             self.tap(data)
         self.transmit(link.name, data, addr)
 
+    def _send_raw_many(self, link: Link, frames: list[bytes]) -> None:
+        """:meth:`_send_raw` of each of ``frames`` (broadcast), in order, with one transmit call if the I/O edge
+        offers ``transmit_many``."""
+        many = self.transmit_many
+        if many is None:
+            for frame in frames:
+                self._send_raw(link, frame, None)
+            return
+        stats = link.stats
+        stats.messages_out += len(frames)
+        stats.bytes_out += sum(map(len, frames))
+        tap = self.tap
+        if tap is not None:
+            for frame in frames:
+                tap(frame)
+        many(link.name, frames, None)
+
     def send_all_links(self, build: Callable[[mavlink.MAVLink], mavlink.MAVLink_message | bytes]) -> None:
         """Build and send one message on every link."""
         for link in self.links.values():
@@ -263,6 +284,7 @@ class MavServer:
                 streams = link.streams
                 if t + 1e-9 >= streams.next_due_s:
                     codec = link.codec
+                    frames = []
                     for msg_id in streams.due(t):
                         frame = built.get(msg_id)
                         if frame is None:
@@ -271,7 +293,9 @@ class MavServer:
                             frame = resequence(frame, codec)
                         if msg_id == ids.HEARTBEAT:
                             self.last_heartbeat_wall = self.wall()
-                        self._send_raw(link, frame, None)
+                        frames.append(frame)
+                    if frames:
+                        self._send_raw_many(link, frames)
                 if link.param_queue:
                     self._pace_params(link)
                     if link.param_queue:
