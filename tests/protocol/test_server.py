@@ -243,3 +243,17 @@ def test_qgc_connect_sequence_is_answered_without_hanging(h):
         assert ack.result == mavlink.MAV_RESULT_UNSUPPORTED
     (mc,) = h.send(h.client.mission_request_list_encode(1, 1, 0))
     assert mc.count == 0
+
+
+def test_streams_queued_at_once_are_what_one_by_one_queues():
+    """transmit_many (the runner's batched outbox) sees the frames, tap and counters of per-frame transmit."""
+    runs = []
+    for batched in (False, True):
+        h = Harness()
+        tapped: list[bytes] = []
+        h.server.tap = tapped.append
+        if batched:
+            h.server.transmit_many = lambda link, frames, addr, out=h.sent: out.extend((link, f, addr) for f in frames)
+        h.step(2.0)
+        runs.append((list(h.sent), tapped, {n: link.stats for n, link in h.server.links.items()}))
+    assert runs[0] == runs[1] and len(runs[0][0]) > 500
