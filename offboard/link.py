@@ -361,14 +361,7 @@ class MavCodec:
         return out
 
     def _count_gap(self, msg: mavlink.MAVLink_message) -> None:
-        key = (msg.get_srcSystem(), msg.get_srcComponent())
-        seq = msg.get_seq()
-        last = self._last_seq.get(key)
-        if last is not None:
-            missing = (seq - last - 1) % 256
-            if missing < 128:  # larger jumps are duplicates / reordering, not loss
-                self.stats.gaps += missing
-        self._last_seq[key] = seq
+        self._gap(msg.get_srcSystem(), msg.get_srcComponent(), msg.get_seq())
 
 
 Receiver = Callable[[list[mavlink.MAVLink_message], Addr, float], None]
