@@ -41,7 +41,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from offboard.config import OffboardConfig
-from offboard.trajectories import Trajectory
+from offboard.trajectories import HarmonicForm, Trajectory, harmonic_window
 
 FloatArray = NDArray[np.float64]
 
@@ -214,6 +214,8 @@ class NlqtTranslation:
         self._kx = lqt_gain_2x2(nl.q_x, nl.r_x, 1.0)
         self._ky = lqt_gain_2x2(nl.q_y, nl.r_y, 1.0)
         self._taus = np.linspace(0.0, nl.horizon_s, nl.horizon_nodes + 1)
+        self._horizon_s = float(self._taus[-1])
+        self._cf_cache: tuple[HarmonicForm, FloatArray, FloatArray, FloatArray] | None = None
         ax, bx = feedforward_weights(nl.q_x, nl.r_x, 1.0, nl.horizon_s, nl.horizon_nodes)
         ay, by = feedforward_weights(nl.q_y, nl.r_y, 1.0, nl.horizon_s, nl.horizon_nodes)
         self._W = np.zeros(
@@ -235,14 +237,82 @@ class NlqtTranslation:
         """Horizon node offsets tau_j (N+1,), s."""
         return self._taus.copy()
 
-    def _set_z_weights(self, abs_b: float) -> None:
-        """Blend the z rows of the FIR weight matrix for |b_z| = abs_b (in place)."""
+    def _z_blend(self, abs_b: float) -> tuple[int, float]:
+        """(grid interval i, fraction w in [0, 1]) of |b_z| = abs_b: the z weights are wz[i] + w dwz[i]."""
         lo, hi = self._bz_lo, self._bz_hi
         x = lo if abs_b < lo else hi if abs_b > hi else abs_b
         f = (x - lo) / (hi - lo) * self._bz_steps
         i = min(int(f), self._bz_steps - 1)
-        np.multiply(self._dwz[i], f - i, out=self._W_z)  # wz[i] + w (wz[i+1] - wz[i])
+        return i, f - i
+
+    def _set_z_weights(self, abs_b: float) -> None:
+        """Blend the z rows of the FIR weight matrix for |b_z| = abs_b (in place)."""
+        i, w = self._z_blend(abs_b)
+        np.multiply(self._dwz[i], w, out=self._W_z)  # wz[i] + w (wz[i+1] - wz[i])
         self._W_z += self._wz[i]
+
+    def _closed_form_gains(self, form: HarmonicForm) -> tuple[HarmonicForm, FloatArray, FloatArray, FloatArray]:
+        """Precompute the feedforward of :meth:`update` on a closed-form reference (cached per form).
+
+        The form is linear in the basis ``beta(s) = [1, s, cos(w_h s), sin(w_h s), ...]`` (s = t - t0), and so
+        is the FIR: ``sum_j W_rj cos(w (s + tau_j)) = cos(w s) Mc_r - sin(w s) Ms_r`` with the moments
+        ``Mc_r = sum_j W_rj cos(w tau_j)``, ``Ms_r = sum_j W_rj sin(w tau_j)`` (and ``M0_r = sum_j W_rj``,
+        ``M1_r = sum_j W_rj tau_j`` for the constant and linear parts). So the nine feedforward values
+        (3 orders x 3 axes, as :meth:`feedforward` picks them) are ``G beta(s)`` with G (9, nb) built once per
+        |b_z| grid point (z blended like its weights), and the reference at t is ``C16 beta(s)``.
+        Returns (form, G (grid, 9, nb), dG (grid - 1, 9, nb), C16 (16, nb)).
+        """
+        taus = self._taus
+        H = len(form.freqs_rad_s)
+        nb = 2 + 2 * H
+        basis = np.empty((taus.size, nb))
+        basis[:, 0], basis[:, 1] = 1.0, taus
+        for h, w in enumerate(form.freqs_rad_s):
+            basis[:, 2 + 2 * h], basis[:, 3 + 2 * h] = np.cos(w * taus), np.sin(w * taus)
+        # C[c, o, k]: coefficient of basis component c in flat output k, order o
+        C = np.empty((nb, 4, 4))
+        C[0], C[1] = form.const, form.slope
+        C[2::2], C[3::2] = form.cos_coef, form.sin_coef
+
+        def response(m: FloatArray) -> FloatArray:
+            """(nb comps, nb beta): FIR (moments m (nb,)) of each basis component, in terms of beta(s)."""
+            R = np.zeros((nb, nb))
+            R[0, 0] = m[0]
+            R[1, 0], R[1, 1] = m[1], m[0]
+            for h in range(H):
+                c, d = 2 + 2 * h, 3 + 2 * h
+                R[c, c], R[c, d] = m[c], -m[d]
+                R[d, c], R[d, d] = m[d], m[c]
+            return R
+
+        mom_xy = self._W[0:4] @ basis  # rows alpha_x, beta_x, alpha_y, beta_y
+        G = np.empty((self._wz.shape[0], 9, nb))
+        for g, wz in enumerate(self._wz):
+            mom = np.vstack([mom_xy, wz @ basis])  # (6 rows, nb)
+            Rs = [response(m) for m in mom]
+            for o in range(3):
+                for k in range(3):
+                    G[g, 3 * o + k] = C[:, o, k] @ Rs[2 * k] + C[:, o + 1, k] @ Rs[2 * k + 1]
+        return form, G, np.diff(G, axis=0), C.reshape(nb, 16).T.copy()
+
+    def _closed_form(self, form: HarmonicForm, t_s: float, abs_bz: float) -> tuple[list[list[float]], FloatArray]:
+        """Feedforward [order][axis] (as :meth:`update` uses it) and the reference's flat outputs (4, 4) at
+        t_s, from the closed form (:meth:`_closed_form_gains`)."""
+        cache = self._cf_cache
+        if cache is None or cache[0] is not form:
+            cache = self._cf_cache = self._closed_form_gains(form)
+        _, G, dG, C16 = cache
+        s = t_s - form.t0_s
+        b = [1.0, s]
+        for w in form.freqs_rad_s:
+            b.append(math.cos(w * s))
+            b.append(math.sin(w * s))
+        beta = np.array(b)
+        i, f = self._z_blend(abs_bz)
+        A = dG[i] * f
+        A += G[i]
+        v = (A @ beta).tolist()
+        return [v[0:3], v[3:6], v[6:9]], (C16 @ beta).reshape(4, 4)
 
     def feedforward(self, flat: FloatArray, abs_bz: float) -> FloatArray:
         """``R^-1 B^T v`` (eqs 21-22) and its first two time derivatives: array (3 orders, 3 axes).
@@ -274,12 +344,17 @@ class NlqtTranslation:
         b_z = -math.cos(phi) * math.cos(theta) / self._m
         if b_z > -1e-3 / self._m:
             b_z = -1e-3 / self._m
-        flat = trajectory.sample_flat_outputs(t_s + self._taus)
-        self._set_z_weights(-b_z)
-        R = (self._W @ flat).tolist()  # (4 orders, 6 rows, 4 outputs); feedforward() picked out on floats
-        ff = [[R[o][0][0] + R[o + 1][1][0], R[o][2][1] + R[o + 1][3][1], R[o][4][2] + R[o + 1][5][2]]
-              for o in range(3)]  # fmt: skip
-        f0 = flat[:, 0, 3].tolist()
+        form = harmonic_window(trajectory, t_s, t_s + self._horizon_s)
+        if form is not None:  # closed form: the same FIR, without sampling the horizon
+            ff, ref0 = self._closed_form(form, t_s, -b_z)
+        else:
+            flat = trajectory.sample_flat_outputs(t_s + self._taus)
+            self._set_z_weights(-b_z)
+            R = (self._W @ flat).tolist()  # (4 orders, 6 rows, 4 outputs); feedforward() picked out on floats
+            ff = [[R[o][0][0] + R[o + 1][1][0], R[o][2][1] + R[o + 1][3][1], R[o][4][2] + R[o + 1][5][2]]
+                  for o in range(3)]  # fmt: skip
+            ref0 = flat[:, 0, :]
+        f0 = ref0[:, 3].tolist()
         yaw, dyaw, ddyaw = f0[0], f0[1], f0[2]
         px, py, pz = pos_ned_m.tolist() if isinstance(pos_ned_m, np.ndarray) else (float(v) for v in pos_ned_m)
         vx, vy, vz = vel_ned_m_s.tolist() if isinstance(vel_ned_m_s, np.ndarray) else (float(v) for v in vel_ned_m_s)
@@ -317,5 +392,5 @@ class NlqtTranslation:
             ),
             b_z=b_z,
             clamped=clamped,
-            reference_flat=flat[:, 0, :],
+            reference_flat=ref0,
         )

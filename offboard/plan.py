@@ -24,7 +24,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from offboard.frames import wrap_pi
-from offboard.trajectories import Reference, Trajectory, _reference_from_flat
+from offboard.trajectories import HarmonicForm, Reference, Trajectory, _reference_from_flat, harmonic_window
 
 FloatArray = NDArray[np.float64]
 
@@ -174,6 +174,7 @@ class FlightPlan:
         self.stop = _fit(end, stop, self.t_track_end_s, v_lim, a_lim, t_stop)
         self.t_end_s = self.t_track_end_s + self.stop.duration_s
         self.stop_point_ned_m = stop[0, :3].copy()
+        self._harmonic: tuple[HarmonicForm, HarmonicForm] | None = None  # (trajectory's form, shifted)
 
     @property
     def duration_s(self) -> float:
@@ -221,6 +222,21 @@ class FlightPlan:
                 out[:, mask, :] = fn(t[mask])
         return out
 
+    def harmonic_window(self, t_lo_s: float, t_hi_s: float) -> HarmonicForm | None:
+        """The tracked trajectory's closed form (shifted to the tracking phase, yaw offset applied) if
+        [t_lo_s, t_hi_s] lies in the tracking phase and the trajectory has one there; else None."""
+        ts = self.t_track_start_s
+        if not (ts <= t_lo_s and t_hi_s <= self.t_track_end_s):
+            return None
+        inner = harmonic_window(self.trajectory, t_lo_s - ts, t_hi_s - ts)
+        if inner is None:
+            return None
+        cached = self._harmonic
+        if cached is None or cached[0] is not inner:
+            form = inner.shifted(ts + inner.t0_s, self.t_track_end_s, self._yaw_offset)
+            self._harmonic = cached = (inner, form)
+        return cached[1] if cached[1].covers(t_lo_s, t_hi_s) else None
+
     def _track_flat(self, t: FloatArray) -> FloatArray:
         d = self.trajectory.sample_flat_outputs(t - self.t_track_start_s)
         if self._yaw_offset != 0.0:
@@ -254,6 +270,14 @@ class HoldReference:
         self.pos_ned_m = np.asarray(pos_ned_m, dtype=float).reshape(3)
         self.yaw_rad = float(yaw_rad)
         self.duration_s = math.inf
+        const = np.zeros((4, 4))
+        const[0, :3] = self.pos_ned_m
+        const[0, 3] = self.yaw_rad
+        self._form = HarmonicForm(0.0, math.inf, const, np.zeros((4, 4)))
+
+    def harmonic_window(self, t_lo_s: float, t_hi_s: float) -> HarmonicForm:
+        """The held point as a (constant) closed form, valid at all times."""
+        return self._form
 
     def sample_flat_outputs(self, t_s: ArrayLike) -> FloatArray:
         """(4, N, 4): the point, zero derivatives."""

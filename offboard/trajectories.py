@@ -40,9 +40,61 @@ class Reference:
     jerk_ned_m_s3: FloatArray | None = None
 
 
+@dataclass(frozen=True)
+class HarmonicForm:
+    """Closed form of a reference's flat outputs on a window of absolute time [t0_s, t_end_s] (s).
+
+    ``flat(t) = const + slope s + sum_h cos_coef[h] cos(w_h s) + sin_coef[h] sin(w_h s)``, ``s = t - t0_s``.
+    Every coefficient array is (4 derivative orders, 4 outputs [x, y, z NED m, psi rad]) (per s^order);
+    ``cos_coef`` / ``sin_coef`` are (H, 4, 4) for the H angular frequencies ``freqs_rad_s``. The NLQT applies
+    its feedforward FIR to this form exactly instead of sampling the horizon
+    (:meth:`offboard.nlqt.NlqtTranslation.update`).
+    """
+
+    t0_s: float
+    t_end_s: float
+    const: FloatArray
+    slope: FloatArray
+    freqs_rad_s: tuple[float, ...] = ()
+    cos_coef: FloatArray = field(default_factory=lambda: np.zeros((0, 4, 4)))
+    sin_coef: FloatArray = field(default_factory=lambda: np.zeros((0, 4, 4)))
+
+    def flat(self, t_s: ArrayLike) -> FloatArray:
+        """Flat outputs (4, N, 4) at absolute times t_s (N,) (no clamping to the window)."""
+        s = np.atleast_1d(np.asarray(t_s, dtype=float)) - self.t0_s
+        out = self.const[:, None, :] + self.slope[:, None, :] * s[None, :, None]
+        for w, c, d in zip(self.freqs_rad_s, self.cos_coef, self.sin_coef, strict=True):
+            out = out + c[:, None, :] * np.cos(w * s)[None, :, None] + d[:, None, :] * np.sin(w * s)[None, :, None]
+        return out
+
+    def covers(self, t_lo_s: float, t_hi_s: float) -> bool:
+        """True if [t_lo_s, t_hi_s] lies in the window."""
+        return self.t0_s <= t_lo_s and t_hi_s <= self.t_end_s
+
+    def shifted(self, t0_s: float, t_end_s: float, yaw_offset_rad: float = 0.0) -> HarmonicForm:
+        """The same reference started at absolute time t0_s (window [t0_s, t_end_s] intersected with this one's
+        length), its yaw offset by ``yaw_offset_rad``."""
+        const = self.const.copy()
+        const[0, 3] += yaw_offset_rad
+        end = min(t_end_s, t0_s + (self.t_end_s - self.t0_s))
+        return HarmonicForm(t0_s, end, const, self.slope, self.freqs_rad_s, self.cos_coef, self.sin_coef)
+
+
+def harmonic_window(trajectory: object, t_lo_s: float, t_hi_s: float) -> HarmonicForm | None:
+    """The trajectory's :class:`HarmonicForm` valid on all of [t_lo_s, t_hi_s], or None (no closed form
+    there: the caller samples :meth:`Trajectory.sample_flat_outputs` instead)."""
+    fn = getattr(trajectory, "harmonic_window", None)
+    return fn(t_lo_s, t_hi_s) if fn is not None else None
+
+
 @runtime_checkable
 class Trajectory(Protocol):
-    """A reference known in advance (the LQT feedforward previews it)."""
+    """A reference known in advance (the LQT feedforward previews it).
+
+    Optionally also ``harmonic_window(t_lo_s, t_hi_s) -> HarmonicForm | None``: the reference in closed form
+    where it is a sum of a line and sinusoids (circle, helix, figure eight, hover), which lets the NLQT apply
+    its feedforward without sampling (:func:`harmonic_window`).
+    """
 
     @property
     def duration_s(self) -> float:
@@ -97,6 +149,27 @@ class _Base:
     def sample(self, t_s: float) -> Reference:
         return _reference_from_flat(t_s, self.sample_flat_outputs(np.array([t_s]))[:, 0, :])
 
+    def harmonic_form(self) -> HarmonicForm | None:
+        """The closed form on [0, duration_s] (None: there is none, e.g. a step)."""
+        return None
+
+    def harmonic_window(self, t_lo_s: float, t_hi_s: float) -> HarmonicForm | None:
+        """:meth:`harmonic_form` if [t_lo_s, t_hi_s] lies in [0, duration_s] (the reference holds outside)."""
+        form = self.__dict__.get("_harmonic")
+        if form is None:
+            form = self.harmonic_form()
+            if form is None:
+                return None
+            object.__setattr__(self, "_harmonic", form)
+        return form if form.covers(t_lo_s, t_hi_s) else None
+
+
+def _constant_form(pos_ned_m: ArrayLike, yaw_rad: float, t_end_s: float) -> HarmonicForm:
+    const = np.zeros((4, 4))
+    const[0, :3] = pos_ned_m
+    const[0, 3] = yaw_rad
+    return HarmonicForm(0.0, t_end_s, const, np.zeros((4, 4)))
+
 
 @dataclass(frozen=True)
 class HoverTrajectory(_Base):
@@ -111,6 +184,9 @@ class HoverTrajectory(_Base):
         out[0, :, :3] = self.pos_ned_m
         out[0, :, 3] = self.yaw_rad
         return out
+
+    def harmonic_form(self) -> HarmonicForm:
+        return _constant_form(self.pos_ned_m, self.yaw_rad, self.duration_s)
 
 
 @dataclass(frozen=True)
@@ -176,6 +252,14 @@ class CircleTrajectory(_Base):
             out[1, :, 2] = -self.climb_rate_m_s
         return out
 
+    def harmonic_form(self) -> HarmonicForm:
+        const = self._const[:, 0, :].copy()
+        slope = np.zeros((4, 4))
+        const[1, 2] = slope[0, 2] = -self.climb_rate_m_s
+        w = 2.0 * math.pi / self.period_s
+        return HarmonicForm(0.0, self.duration_s, const, slope, (w,), self._M4[None, :, :, 0].copy(),
+                            self._M4[None, :, :, 1].copy())  # fmt: skip
+
 
 @dataclass(frozen=True)
 class FigureEightTrajectory(_Base):
@@ -203,6 +287,15 @@ class FigureEightTrajectory(_Base):
         out[3, :, 0], out[3, :, 1] = -a * w**3 * c1, -8 * b * w**3 * c2
         out[0, :, 3] = self.yaw_rad
         return out
+
+    def harmonic_form(self) -> HarmonicForm:
+        w = 2.0 * math.pi / self.period_s
+        a, b = self.amplitude_m, 0.5 * self.amplitude_m
+        base = _constant_form((0.0, 0.0, -self.altitude_m), self.yaw_rad, self.duration_s)
+        cos_c, sin_c = np.zeros((2, 4, 4)), np.zeros((2, 4, 4))
+        sin_c[0, 0, 0], cos_c[0, 1, 0], sin_c[0, 2, 0], cos_c[0, 3, 0] = a, a * w, -a * w * w, -a * w**3
+        sin_c[1, 0, 1], cos_c[1, 1, 1], sin_c[1, 2, 1], cos_c[1, 3, 1] = b, 2 * b * w, -4 * b * w * w, -8 * b * w**3
+        return HarmonicForm(0.0, self.duration_s, base.const, base.slope, (w, 2.0 * w), cos_c, sin_c)
 
 
 @dataclass(frozen=True)

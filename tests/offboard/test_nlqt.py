@@ -164,3 +164,56 @@ def test_hover_on_reference_gives_hover_thrust_level_attitude() -> None:
     assert math.isclose(out.thrust_n, m * g, rel_tol=1e-9)
     np.testing.assert_allclose(out.euler_d_rad, 0.0, atol=1e-12)
     np.testing.assert_allclose(out.euler_rate_d_rad_s, 0.0, atol=1e-6)
+
+
+class _SampledOnly:
+    """A reference seen only through sample_flat_outputs: forces the NLQT's sampled (FIR) path."""
+
+    def __init__(self, inner) -> None:
+        self.inner = inner
+        self.duration_s = inner.duration_s
+
+    def sample_flat_outputs(self, t):
+        return self.inner.sample_flat_outputs(t)
+
+
+def test_closed_form_feedforward_equals_the_sampled_fir() -> None:
+    """The closed-form path (circle, helix, fast circle, figure eight, hover, a flight plan over each, the hold)
+    gives the same step as sampling the horizon and applying the FIR, across segment joins where the plan
+    falls back to sampling, and at tilted attitudes (the z filter blends its |b_z| grid)."""
+    from offboard.plan import FlightPlan, HoldReference
+    from offboard.trajectories import harmonic_window, make_trajectory
+
+    used_closed_form = 0
+    for name in ("circle", "helix", "S5", "figure8", "hover"):
+        traj = make_trajectory(name)
+        plan = FlightPlan(traj, 0.3, traj.sample(0.0).pos_ned_m + 0.1, 0.2, 10.0)
+        for ref in (traj, plan, HoldReference([1.0, 2.0, -3.0], 0.4)):
+            fast, sampled = NlqtTranslation(CFG), NlqtTranslation(CFG)
+            for t in np.linspace(0.0, 17.0, 137):
+                eul = np.array([0.3 * math.sin(t), 0.2 * math.cos(1.3 * t), 0.3])
+                pos, vel = np.array([0.1, 0.2, -1.0]), np.array([0.3, 0.1, -0.2])
+                used_closed_form += harmonic_window(ref, t, t + fast.horizon_times_s[-1]) is not None
+                a = fast.update(t, pos, vel, eul, ref)
+                b = sampled.update(t, pos, vel, eul, _SampledOnly(ref))
+                assert math.isclose(a.thrust_n, b.thrust_n, rel_tol=1e-12, abs_tol=1e-12)
+                np.testing.assert_allclose(a.acc_cmd_ned_m_s2, b.acc_cmd_ned_m_s2, rtol=1e-12, atol=1e-12)
+                np.testing.assert_allclose(a.euler_d_rad, b.euler_d_rad, rtol=1e-12, atol=1e-12)
+                np.testing.assert_allclose(a.euler_rate_d_rad_s, b.euler_rate_d_rad_s, atol=1e-8)
+                # (a central second difference with h = 1e-3: rounding of 1e-16 becomes ~1e-10)
+                np.testing.assert_allclose(a.euler_acc_d_rad_s2, b.euler_acc_d_rad_s2, atol=1e-8)
+                np.testing.assert_allclose(a.reference_flat, b.reference_flat, rtol=1e-12, atol=1e-12)
+    assert used_closed_form > 1000  # most steps took the closed form (the rest: joins, ends, the step)
+
+
+def test_harmonic_forms_reproduce_their_trajectories() -> None:
+    from offboard.trajectories import make_trajectory
+
+    t = np.linspace(0.0, 15.0, 301)
+    for name in ("circle", "helix", "S5", "figure8", "hover"):
+        traj = make_trajectory(name)
+        form = traj.harmonic_form()
+        np.testing.assert_allclose(form.flat(t), traj.sample_flat_outputs(t), rtol=1e-12, atol=1e-12)
+    assert make_trajectory("step").harmonic_window(0.0, 1.0) is None
+    circle = make_trajectory("circle")
+    assert circle.harmonic_window(14.0, 15.5) is None  # past the end the reference holds: not the closed form
