@@ -59,7 +59,7 @@ def run(cycles: int = 5000, fuse_rates: bool = True, seed: int = 0) -> dict[str,
         e = est.estimate(t)
         c1 = time.perf_counter()
         cmd = ctl.update(t, e, plan)
-        est.set_input(t, cmd.u)
+        est.set_input(t, cmd.u_list)
         c2 = time.perf_counter()
         controls, _ = scale.normalise(cmd.thrust_n, cmd.torque_frd_n_m)
         codec.encode(msgs.actuator_target(codec.mav, 1, t, controls))

@@ -36,17 +36,24 @@ class Estimate:
 
     def is_finite(self) -> bool:
         """True if every component is a finite number and every vector has shape (3,)."""
+        return self.floats() is not None
+
+    def floats(self) -> list[list[float]] | None:
+        """[pos, vel, euler, rate] as four 3-lists of Python floats; None unless every component is a finite
+        number and every vector has shape (3,)."""
+        out = []
         total = 0.0
         for v in (self.pos_ned_m, self.vel_ned_m_s, self.euler_rad, self.rate_frd_rad_s):
             if isinstance(v, np.ndarray) and v.shape == (3,) and v.dtype == np.float64:
-                a, b, c = v.tolist()
+                f = v.tolist()
             else:
                 try:
-                    a, b, c = np.asarray(v, dtype=float).reshape(3).tolist()
+                    f = np.asarray(v, dtype=float).reshape(3).tolist()
                 except (TypeError, ValueError):
-                    return False
-            total += a + b + c  # nan / inf propagate (and inf - inf is nan)
-        return math.isfinite(total)
+                    return None
+            total += f[0] + f[1] + f[2]  # nan / inf propagate (and inf - inf is nan)
+            out.append(f)
+        return out if math.isfinite(total) else None
 
 
 @dataclass(frozen=True)
@@ -62,7 +69,6 @@ class Command:
     t_s: float
     thrust_n: float
     torque_frd_n_m: FloatArray
-    attitude_d_wxyz: FloatArray
     euler_d_rad: FloatArray
     rate_d_frd_rad_s: FloatArray
     saturated: bool = False  # rotor speeds (hence U1..U4) clamped to the design model's limits
@@ -72,9 +78,19 @@ class Command:
     reference_flat: FloatArray | None = None  # (4, 4) flat outputs of the reference at t_s the step tracked
 
     @property
+    def attitude_d_wxyz(self) -> FloatArray:
+        """Desired attitude (4,), unit quaternion [w, x, y, z] of ``euler_d_rad``."""
+        return euler_to_quat(self.euler_d_rad)
+
+    @property
     def u(self) -> FloatArray:
         """[U1, U2, U3, U4] (4,) as fed to the EKF process model."""
-        return np.array([self.thrust_n, *self.torque_frd_n_m])
+        return np.array(self.u_list)
+
+    @property
+    def u_list(self) -> list[float]:
+        """:attr:`u` as a list of Python floats."""
+        return [self.thrust_n, *self.torque_frd_n_m.tolist()]
 
 
 @runtime_checkable
@@ -120,7 +136,6 @@ class NlqtController:
             t_s=t_s,
             thrust_n=dm.mass_kg * dm.gravity_m_s2,
             torque_frd_n_m=np.zeros(3),
-            attitude_d_wxyz=euler_to_quat(eul),
             euler_d_rad=eul,
             rate_d_frd_rad_s=np.zeros(3),
             fallback=True,
@@ -129,7 +144,7 @@ class NlqtController:
 
     def update(self, t_s: float, estimate: Estimate, reference_trajectory: Trajectory) -> Command:
         """One step. Never raises for bad numbers: returns a fallback command instead (logged)."""
-        t_s = float(t_s) if isinstance(t_s, int | float) else math.nan
+        t_s = float(t_s) if isinstance(t_s, (int, float)) else math.nan
         if not math.isfinite(t_s):
             logger.warning("controller: non-finite time %r, fallback command", t_s)
             return self._fallback(0.0 if self._t_prev is None else self._t_prev, 0.0)
@@ -138,27 +153,25 @@ class NlqtController:
         else:
             dt = min(t_s - self._t_prev, self.config.controller.dt_max_s)
         self._t_prev = t_s
-        if not (isinstance(estimate, Estimate) and estimate.is_finite()):
+        est = estimate.floats() if isinstance(estimate, Estimate) else None
+        if est is None:
             logger.warning("controller: invalid estimate at t=%.3f s, fallback command", t_s)
             return self._fallback(t_s, dt)
+        pos, vel, eul, rate = est
         try:
-            out = self._nlqt.update(
-                t_s, estimate.pos_ned_m, estimate.vel_ned_m_s, estimate.euler_rad, reference_trajectory
+            _, thrust_n, eul_d, rate_d, acc_d, _, tilt_clamped, ref0 = self._nlqt.step_floats(
+                t_s, pos, vel, eul, reference_trajectory
             )
         except (ValueError, ArithmeticError) as exc:
             logger.warning("controller: reference/NLQT failed at t=%.3f s (%s), fallback command", t_s, exc)
             return self._fallback(t_s, dt)
-        acc_d = out.euler_acc_d_rad_s2.tolist()
-        if not math.isfinite(out.thrust_n + acc_d[0] + acc_d[1] + acc_d[2]):
+        if not math.isfinite(thrust_n + acc_d[0] + acc_d[1] + acc_d[2]):
             logger.warning("controller: non-finite NLQT output at t=%.3f s, fallback command", t_s)
             return self._fallback(t_s, dt)
-        eul_d = out.euler_d_rad.tolist()
         self._yaw_hold = eul_d[2]
-        tau, w_d = self._att.torque_floats(
-            estimate.euler_rad, estimate.rate_frd_rad_s, eul_d, out.euler_rate_d_rad_s, acc_d, self._h_z
-        )
+        tau, w_d = self._att.torque_floats(eul, rate, eul_d, rate_d, acc_d, self._h_z)
         # saturation: keep U1 (the altitude loop's), shrink the torques (roll/pitch first, then yaw)
-        thrust, torque, w2, saturated = desaturate_floats(out.thrust_n, tau, self.config.design_model,
+        thrust, torque, w2, saturated = desaturate_floats(thrust_n, tau, self.config.design_model,
                                                           self._inv_mix_rows)  # fmt: skip
         # h_z = Jr sum_i s_i Om_i (rotor_momentum_z on plain floats)
         sq = math.sqrt
@@ -170,11 +183,10 @@ class NlqtController:
             t_s=t_s,
             thrust_n=thrust,
             torque_frd_n_m=np.array(torque),
-            attitude_d_wxyz=euler_to_quat(eul_d),
-            euler_d_rad=out.euler_d_rad,
+            euler_d_rad=np.array(eul_d),
             rate_d_frd_rad_s=np.array(w_d),
             saturated=saturated,
-            tilt_clamped=out.clamped,
+            tilt_clamped=tilt_clamped,
             dt_s=dt,
-            reference_flat=out.reference_flat,
+            reference_flat=ref0,
         )

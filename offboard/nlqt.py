@@ -339,7 +339,27 @@ class NlqtTranslation:
             t_s: time, s. pos_ned_m, vel_ned_m_s: estimate (3,). euler_rad: estimated [phi, theta, psi] (3,).
             trajectory: the known reference (previewed over the horizon; its yaw is the desired yaw).
         """
-        phi, theta = (euler_rad.tolist() if isinstance(euler_rad, np.ndarray) else [float(v) for v in euler_rad])[:2]
+        a_, u1, eul_d, rate_d, acc_d, b_z, clamped, ref0 = self.step_floats(
+            t_s, _floats(pos_ned_m), _floats(vel_ned_m_s), _floats(euler_rad), trajectory
+        )
+        return NlqtOutput(
+            acc_cmd_ned_m_s2=np.array(a_),
+            thrust_n=u1,
+            euler_d_rad=np.array(eul_d),
+            euler_rate_d_rad_s=np.array(rate_d),
+            euler_acc_d_rad_s2=np.array(acc_d),
+            b_z=b_z,
+            clamped=clamped,
+            reference_flat=ref0,
+        )
+
+    def step_floats(
+        self, t_s: float, pos_ned_m: list[float], vel_ned_m_s: list[float], euler_rad: list[float],
+        trajectory: Trajectory,
+    ) -> tuple[list[float], float, list[float], list[float], list[float], float, bool, FloatArray]:
+        """:meth:`update` on plain floats (3-lists in, 3-lists out): (desired acceleration, U1, desired Euler
+        angles, their rates, their accelerations, b_z, clamped, reference flat outputs (4, 4) at t_s)."""
+        phi, theta = euler_rad[0], euler_rad[1]
         # eq 25 (z only, NED sign): state-dependent input gain at the current estimate.
         b_z = -math.cos(phi) * math.cos(theta) / self._m
         if b_z > -1e-3 / self._m:
@@ -356,8 +376,8 @@ class NlqtTranslation:
             ref0 = flat[:, 0, :]
         f0 = ref0[:, 3].tolist()
         yaw, dyaw, ddyaw = f0[0], f0[1], f0[2]
-        px, py, pz = pos_ned_m.tolist() if isinstance(pos_ned_m, np.ndarray) else (float(v) for v in pos_ned_m)
-        vx, vy, vz = vel_ned_m_s.tolist() if isinstance(vel_ned_m_s, np.ndarray) else (float(v) for v in vel_ned_m_s)
+        px, py, pz = pos_ned_m
+        vx, vy, vz = vel_ned_m_s
         a_, da_, dda_ = [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]
         for axis, (k1, k2), p, v in ((0, self._kx, px, vx), (1, self._ky, py, vy)):
             u = -k1 * p - k2 * v + ff[0][axis]  # eq 22 with b = 1: u is the desired acceleration
@@ -382,15 +402,18 @@ class NlqtTranslation:
                                   yaw + h * dyaw + hh * ddyaw, m, g, tt, mv)  # fmt: skip
         _, phim, thm, _ = _invert(a0 - h * d0 + hh * e0, a1 - h * d1 + hh * e1, a2 - h * d2 + hh * e2,
                                   yaw - h * dyaw + hh * ddyaw, m, g, tt, mv)  # fmt: skip
-        return NlqtOutput(
-            acc_cmd_ned_m_s2=np.array(a_),
-            thrust_n=u1,
-            euler_d_rad=np.array([phi0, th0, yaw]),
-            euler_rate_d_rad_s=np.array([(phip - phim) / (2 * h), (thp - thm) / (2 * h), dyaw]),
-            euler_acc_d_rad_s2=np.array(
-                [(phip - 2 * phi0 + phim) / (h * h), (thp - 2 * th0 + thm) / (h * h), ddyaw]
-            ),
-            b_z=b_z,
-            clamped=clamped,
-            reference_flat=ref0,
+        return (
+            a_,
+            u1,
+            [phi0, th0, yaw],
+            [(phip - phim) / (2 * h), (thp - thm) / (2 * h), dyaw],
+            [(phip - 2 * phi0 + phim) / (h * h), (thp - 2 * th0 + thm) / (h * h), ddyaw],
+            b_z,
+            clamped,
+            ref0,
         )
+
+
+def _floats(v) -> list[float]:
+    """A 3-vector (ndarray or sequence) as Python floats."""
+    return v.tolist() if isinstance(v, np.ndarray) else [float(a) for a in v]

@@ -476,14 +476,14 @@ class FlightSession:
         self.last_setpoint = msg
         return [msg]
 
-    def _ekf_input(self, cmd: Command) -> np.ndarray:
+    def _ekf_input(self, cmd: Command) -> np.ndarray | list[float]:
         """The input the vehicle really applies, as far as we know it: our U1..U4 with --output actuators;
         with --output attitude only U1 (the vehicle's own attitude loop makes the torques: modelled as 0,
         feeding our LQT's torques instead made the EKF diverge); hover before OFFBOARD."""
         if not self.offboard_active:
             return self._u_hover
         if self.settings.output == "actuators":
-            return cmd.u
+            return cmd.u_list
         return np.array([cmd.thrust_n, 0.0, 0.0, 0.0])
 
     def _input_known(self) -> tuple[bool, bool]:
