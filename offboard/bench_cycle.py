@@ -4,6 +4,7 @@ One cycle = what a lockstep tick does with --estimator ekf --output actuators: E
 update + attitude(+rate) update (:class:`offboard.estimation.EkfEstimator`), NLQT + attitude LQT
 (:class:`offboard.controller.NlqtController`), actuator normalisation and SET_ACTUATOR_CONTROL_TARGET
 encoding (pack to bytes). The measurements are synthetic (a noisy S2 circle) so the filter does real work.
+The garbage collector is set as ``quad-offboard`` sets it for a flight (:func:`offboard.flight.control_loop_gc`).
 Prints the median / p99 cycle time in microseconds and the split by stage.
 """
 
@@ -20,6 +21,7 @@ from offboard.config import load_config
 from offboard.controller import NlqtController
 from offboard.ekf import discrete_step
 from offboard.estimation import EkfEstimator
+from offboard.flight import control_loop_gc
 from offboard.link import MavCodec
 from offboard.plan import FlightPlan
 from offboard.trajectories import make_trajectory
@@ -27,6 +29,11 @@ from offboard.trajectories import make_trajectory
 
 def run(cycles: int = 5000, fuse_rates: bool = True, seed: int = 0) -> dict[str, float]:
     """Time ``cycles`` control cycles; returns {'median_us', 'p99_us', stage medians...}."""
+    with control_loop_gc():
+        return _run(cycles, fuse_rates, seed)
+
+
+def _run(cycles: int, fuse_rates: bool, seed: int) -> dict[str, float]:
     cfg = load_config()
     traj = make_trajectory("circle", None, None, None)
     plan = FlightPlan(traj, 0.0, traj.sample(0.0).pos_ned_m, 0.0, 15.0, hold_s=0.0)

@@ -379,6 +379,8 @@ class QuadEkf:
             mixing_matrix(self._dm.arm_length_m, self._dm.thrust_coeff_n_s2, self._dm.drag_coeff_n_m_s2)
         )
         self._inv_mix_rows = self._inv_mix.tolist()
+        self._inv_mix_spin = tuple(zip((tuple(r) for r in self._inv_mix_rows), SPIN_DIRECTION, strict=True))
+        self._w2_limits = (self._dm.rotor_speed_min_rad_s**2, self._dm.rotor_speed_max_rad_s**2)
         self._F = np.eye(N_STATES)
         self._F_flat = self._F.reshape(-1)  # view: writing it writes F
         self._last_stamp = {"position": -math.inf, "attitude": -math.inf}
@@ -486,11 +488,12 @@ class QuadEkf:
 
     def _rotor_momentum(self, u: list[float]) -> float:
         """h_z of the rotor speeds the input needs (inverse mixing, clamped), plain floats."""
-        lo, hi = self._dm.rotor_speed_min_rad_s**2, self._dm.rotor_speed_max_rad_s**2
+        lo, hi = self._w2_limits
+        u0, u1, u2, u3 = u
         h = 0.0
-        for row, s_i in zip(self._inv_mix_rows, SPIN_DIRECTION, strict=True):
-            w2 = row[0] * u[0] + row[1] * u[1] + row[2] * u[2] + row[3] * u[3]
-            h += s_i * math.sqrt(min(max(w2, lo), hi))
+        for (r0, r1, r2, r3), s_i in self._inv_mix_spin:
+            w2 = r0 * u0 + r1 * u1 + r2 * u2 + r3 * u3
+            h += s_i * math.sqrt(lo if w2 < lo else hi if w2 > hi else w2)
         return self._dm.rotor_inertia_kg_m2 * h
 
     def predict_to(self, t_s: float, u: ArrayLike | None = None, _guard: bool = True) -> bool:

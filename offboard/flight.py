@@ -25,7 +25,7 @@ import gc
 import logging
 import signal
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -458,20 +458,27 @@ class OffboardRuntime:
             self._done.set()
 
 
-def run(options: RunOptions) -> RunOutcome:
-    """Run a flight in a fresh event loop.
+@contextlib.contextmanager
+def control_loop_gc() -> Iterator[None]:
+    """The cyclic garbage collector tuned for a control loop (restored on exit).
 
-    The cyclic garbage collector is tuned for a control loop during the flight: everything allocated at
-    start-up is frozen out of collection, and full collections (tens of ms once the scorer holds a flight's
-    samples) are deferred to the end; reference counting still frees all acyclic garbage at once.
+    Everything allocated so far is frozen out of collection, young collections run every 20,000 net
+    allocations instead of 700, and full collections (tens of ms once the scorer holds a flight's samples) are
+    deferred to the end; reference counting still frees all acyclic garbage at once.
     """
     old = gc.get_threshold()
     gc.collect()
     gc.freeze()
     gc.set_threshold(20000, 50, 100000)
     try:
-        return asyncio.run(OffboardRuntime(options).run())
+        yield
     finally:
         gc.set_threshold(*old)
         gc.unfreeze()
+
+
+def run(options: RunOptions) -> RunOutcome:
+    """Run a flight in a fresh event loop, with the garbage collector tuned for it (:func:`control_loop_gc`)."""
+    with control_loop_gc():
+        return asyncio.run(OffboardRuntime(options).run())
 

@@ -91,17 +91,16 @@ class ActuatorScale:
             thrust_n: U1, N. torque_frd_n_m: (3,) U2, U3, U4, N m.
         A non-finite component becomes 0 (and counts as clamped); the controller fails safe before this.
         """
-        raw = [float(torque_frd_n_m[i]) / self.torque_max_n_m[i] for i in range(3)]
-        raw.append(float(thrust_n) / self.thrust_max_n)
-        out: list[float] = []
+        t1, t2, t3 = torque_frd_n_m.tolist() if isinstance(torque_frd_n_m, np.ndarray) else torque_frd_n_m
+        m1, m2, m3 = self.torque_max_n_m
+        out = [float(t1) / m1, float(t2) / m2, float(t3) / m3, float(thrust_n) / self.thrust_max_n]
         clamped = False
-        for i, v in enumerate(raw):
+        for i in range(4):
+            v = out[i]
             lo = 0.0 if i == 3 else -1.0
-            if not math.isfinite(v):
-                v, clamped = 0.0, True
-            c = min(1.0, max(lo, v))
-            clamped |= c != v
-            out.append(c)
+            if not lo <= v <= 1.0:  # outside, or nan
+                out[i] = 0.0 if v != v or v in (math.inf, -math.inf) else (lo if v < lo else 1.0)
+                clamped = True
         return out, clamped
 
     def thrust_norm(self, thrust_n: float) -> float:
