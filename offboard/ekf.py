@@ -284,8 +284,11 @@ def _inv3(S: FloatArray) -> FloatArray:
 
 def _wrap_angles(x: FloatArray) -> None:
     """Roll and yaw of a state column (12, 1) wrapped to [-pi, pi) in place."""
-    x[6, 0] = (x[6, 0] + math.pi) % _TWO_PI - math.pi
-    x[8, 0] = (x[8, 0] + math.pi) % _TWO_PI - math.pi
+    phi, psi = float(x[6, 0]), float(x[8, 0])
+    if not (-math.pi <= phi < math.pi):
+        x[6, 0] = (phi + math.pi) % _TWO_PI - math.pi
+    if not (-math.pi <= psi < math.pi):
+        x[8, 0] = (psi + math.pi) % _TWO_PI - math.pi
 
 
 def _condition(P: FloatArray) -> FloatArray:
@@ -737,7 +740,9 @@ class QuadEkf:
         kf = self._kf
         P = kf.P
         d = P.diagonal().tolist()
-        if not (math.isfinite(float(P.sum()) + float(kf.x.sum())) and min(d) > 0.0):
+        # (a non-finite entry of F P F^T + Q or of the update's R S^-1 P reaches the diagonal too: an inf in a
+        # row of F gives F_ik^2 P_kk there, a singular S a nan solve; so the diagonal stands for all of P)
+        if not (math.isfinite(sum(d) + float(kf.x.sum())) and min(d) > 0.0):
             self.stats.covariance_repairs += 1
             logger.warning(
                 "EKF: non-finite or non-PSD result repaired (state restored, covariance re-opened)"
