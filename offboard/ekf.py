@@ -46,6 +46,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 from numpy.typing import ArrayLike, NDArray
+from scipy.linalg.lapack import dposv as _dposv
 from scipy.stats import chi2
 
 from offboard.config import DesignModel, OffboardConfig
@@ -261,6 +262,14 @@ except Exception:  # pragma: no cover - numpy without the private module
     _solve = np.linalg.solve
 
 
+def _solve_spd(s_buf: FloatArray, b_sym: FloatArray) -> FloatArray:
+    """S^-1 B by Cholesky (LAPACK dposv) for symmetric positive definite S = ``s_buf`` (n, n), which is
+    overwritten, and SYMMETRIC B (n, n): both are passed as their transposes, the Fortran-ordered views LAPACK
+    takes without a copy. Returns a new (n, n) array; all nan if S is not positive definite."""
+    _, x, info = _dposv(s_buf.T, b_sym.T, overwrite_a=1)
+    return x if info == 0 else np.full(b_sym.shape, math.nan)
+
+
 def _inv3_floats(s: list[list[float]]) -> list[list[float]] | None:
     """Inverse of a 3x3 (nested lists) by cofactors, None if singular."""
     (a, b, c), (d, e, f), (g, h, i) = s
@@ -460,6 +469,7 @@ class QuadEkf:
             kf.F = self._F
         xn[6] = (xn[6] + math.pi) % _TWO_PI - math.pi  # roll and yaw kept in [-pi, pi)
         xn[8] = (xn[8] + math.pi) % _TWO_PI - math.pi
+        self._x_finite = math.isfinite(sum(xn))  # (for the guard that follows)
         kf.x = np.array(xn)[:, None]
 
     def set_input_model(self, thrust_known: bool = True, torques_known: bool = True) -> None:
@@ -531,7 +541,7 @@ class QuadEkf:
         kf.predict()
         self._t = float(t_s)
         if _guard:
-            self._guard(x_prev, P_prev)
+            self._guard(x_prev, P_prev, self._x_finite)
         return True
 
     # -------------------------------------------------------------------------------------------- update
@@ -646,7 +656,26 @@ class QuadEkf:
         pend = self._pending
         if pend and i0 in pend:  # (cannot happen: duplicates are dropped) keep the first
             return False
-        y, _, nis = self._innovation(kind, z)
+        # :meth:`_innovation` without forming S^-1: NIS = y^T adj(S) y / det(S), S = P_block + R symmetric
+        kf = self._kf
+        x0, x1, x2 = kf.x[i0:i0 + 3, 0].tolist()
+        y = [z[0] - x0, z[1] - x1, z[2] - x2]
+        if i0 == 6:  # attitude: roll and yaw residuals wrapped
+            y[0] = (y[0] + math.pi) % _TWO_PI - math.pi
+            y[2] = (y[2] + math.pi) % _TWO_PI - math.pi
+        (a, b, c), (_, e, f), (_, _, i) = kf.P[i0:i0 + 3, i0:i0 + 3].tolist()
+        r0, r1, r2 = self._R[kind]
+        a += r0
+        e += r1
+        i += r2
+        c00, c01, c02 = e * i - f * f, c * f - b * i, b * f - c * e
+        det = a * c00 + b * c01 + c * c02
+        if det > 0.0:  # (symmetric PD S; a non-positive determinant is a broken covariance)
+            y0, y1, y2 = y
+            nis = (c00 * y0 * y0 + (a * i - c * c) * y1 * y1 + (a * e - b * b) * y2 * y2
+                   + 2.0 * (c01 * y0 * y1 + c02 * y0 * y2 + (b * c - a * f) * y1 * y2)) / det  # fmt: skip
+        else:
+            nis = math.inf
         if self._gated(kind, nis):
             return False
         self.stats.accepted[kind] += 1
@@ -670,10 +699,11 @@ class QuadEkf:
         pend.clear()
         if keys == _ALL_BLOCKS:
             # H = I: K = P S^-1 (S = P + R), and the Joseph form equals (I - K) P = R S^-1 P (I - K = R S^-1)
-            # = (P^-1 + R^-1)^-1; one solve X = S^-1 P gives K = X^T and P+ = R X (R diagonal: a row scaling)
+            # = (P^-1 + R^-1)^-1; one Cholesky solve X = S^-1 P gives K = X^T and P+ = R X (R diagonal: a row
+            # scaling). A non-PD S gives nan, which the guard repairs.
             S = self._S_buf
             np.add(P, self._R12_diag, out=S)
-            X = _solve(S, P)
+            X = _solve_spd(S, P)
             kf.x = x_prev + X.T @ y
             X *= self._R12_col
             Pn = X
@@ -731,18 +761,21 @@ class QuadEkf:
             _wrap_angles(kf.x)
         return True
 
-    def _guard(self, x_prev: FloatArray, P_prev: FloatArray) -> None:
+    def _guard(self, x_prev: FloatArray, P_prev: FloatArray, x_finite: bool | None = None) -> None:
         """Keep x finite and P's diagonal positive (repair and count otherwise), and every variance below
         :data:`VARIANCE_CAP_FACTOR` x its initial value: a state driven far by a wrong input (e.g. pitch near
         90 deg, where the Euler kinematics are singular) would otherwise grow P to ~1e13 and lose positive
         definiteness to rounding. The cap scales rows and columns together (P -> D P D, D diagonal <= 1), which
-        keeps P symmetric positive definite."""
+        keeps P symmetric positive definite. ``x_finite``: whether x is finite, if the caller already knows
+        (None: checked here)."""
         kf = self._kf
         P = kf.P
         d = P.diagonal().tolist()
+        if x_finite is None:
+            x_finite = math.isfinite(float(kf.x.sum()))
         # (a non-finite entry of F P F^T + Q or of the update's R S^-1 P reaches the diagonal too: an inf in a
         # row of F gives F_ik^2 P_kk there, a singular S a nan solve; so the diagonal stands for all of P)
-        if not (math.isfinite(sum(d) + float(kf.x.sum())) and min(d) > 0.0):
+        if not (x_finite and math.isfinite(sum(d)) and min(d) > 0.0):
             self.stats.covariance_repairs += 1
             logger.warning(
                 "EKF: non-finite or non-PSD result repaired (state restored, covariance re-opened)"
