@@ -29,7 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from offboard.config import DesignModel, OffboardConfig
-from offboard.frames import wrap_pi
+from offboard.frames import as_floats, wrap_pi
 from offboard.nlqt import lqt_gain_2x2
 
 FloatArray = NDArray[np.float64]
@@ -121,6 +121,12 @@ def desaturate_floats(
         saturated = True
     m0, m1, m2, m3 = M
     d_rp = [m0[1] * t1 + m0[2] * t2, m1[1] * t1 + m1[2] * t2, m2[1] * t1 + m2[2] * t2, m3[1] * t1 + m3[2] * t2]
+    # the usual case: the whole wrench fits (both scales are 1; the same floats as the general path below)
+    p0, p1, p2, p3 = base[0] + d_rp[0], base[1] + d_rp[1], base[2] + d_rp[2], base[3] + d_rp[3]
+    if lo <= p0 <= hi and lo <= p1 <= hi and lo <= p2 <= hi and lo <= p3 <= hi:
+        w0, w1, w2_, w3 = p0 + m0[3] * t3, p1 + m1[3] * t3, p2 + m2[3] * t3, p3 + m3[3] * t3
+        if lo <= w0 <= hi and lo <= w1 <= hi and lo <= w2_ <= hi and lo <= w3 <= hi:
+            return T, [t1, t2, t3], [w0, w1, w2_, w3], saturated
     s_rp = _max_scale(base, d_rp, lo, hi)
     base = [base[0] + s_rp * d_rp[0], base[1] + s_rp * d_rp[1], base[2] + s_rp * d_rp[2], base[3] + s_rp * d_rp[3]]
     d_y = [m0[3] * t3, m1[3] * t3, m2[3] * t3, m3[3] * t3]
@@ -216,16 +222,16 @@ class AttitudeLqt:
         h_z: float = 0.0,
     ) -> tuple[list[float], tuple[float, float, float]]:
         """:meth:`torque` on plain floats: ([U2, U3, U4] N m, w_d rad/s)."""
-        phi, th, psi = _floats(euler_rad)
-        p, q, r = _floats(rate_frd_rad_s)
-        fd, tdd, psd = _floats(euler_d_rad)
+        phi, th, psi = as_floats(euler_rad)
+        p, q, r = as_floats(rate_frd_rad_s)
+        fd, tdd, psd = as_floats(euler_d_rad)
         # wrapped Euler error, mapped to body axes by W(eta) (Euler rates -> body rates)
         e1, e2, e3 = fd - phi, tdd - th, (psd - psi + math.pi) % (2.0 * math.pi) - math.pi
         cf, sf, ct, st = math.cos(phi), math.sin(phi), math.cos(th), math.sin(th)
         eb = (e1 - st * e3, cf * e2 + sf * ct * e3, -sf * e2 + cf * ct * e3)
         if self._ff_accel:
-            d1, d2, d3 = _floats(euler_rate_d_rad_s)
-            a1, a2, a3 = _floats(euler_acc_d_rad_s2)
+            d1, d2, d3 = as_floats(euler_rate_d_rad_s)
+            a1, a2, a3 = as_floats(euler_acc_d_rad_s2)
             cf, sf, ct, st = math.cos(fd), math.sin(fd), math.cos(tdd), math.sin(tdd)
             wd = (d1 - st * d3, cf * d2 + sf * ct * d3, -sf * d2 + cf * ct * d3)
             # d/dt of W(eta_d) eta'_d, exact
@@ -248,11 +254,6 @@ class AttitudeLqt:
             tau[1] += r * hx - p * hz
             tau[2] += p * hy - q * hx
         return tau, wd
-
-
-def _floats(v) -> list[float]:
-    """A vector (ndarray or sequence) as Python floats."""
-    return v.tolist() if isinstance(v, np.ndarray) else [float(a) for a in v]
 
 
 def yaw_error_rad(psi_d_rad: float, psi_rad: float) -> float:

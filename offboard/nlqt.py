@@ -41,6 +41,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from offboard.config import OffboardConfig
+from offboard.frames import as_floats
 from offboard.trajectories import HarmonicForm, Trajectory, harmonic_window
 
 FloatArray = NDArray[np.float64]
@@ -215,7 +216,8 @@ class NlqtTranslation:
         self._ky = lqt_gain_2x2(nl.q_y, nl.r_y, 1.0)
         self._taus = np.linspace(0.0, nl.horizon_s, nl.horizon_nodes + 1)
         self._horizon_s = float(self._taus[-1])
-        self._cf_cache: tuple[HarmonicForm, FloatArray, FloatArray, FloatArray] | None = None
+        self._cf_cache: tuple[HarmonicForm, FloatArray, FloatArray] | None = None
+        self._cf_last: tuple[Trajectory, HarmonicForm] | None = None
         ax, bx = feedforward_weights(nl.q_x, nl.r_x, 1.0, nl.horizon_s, nl.horizon_nodes)
         ay, by = feedforward_weights(nl.q_y, nl.r_y, 1.0, nl.horizon_s, nl.horizon_nodes)
         self._W = np.zeros(
@@ -251,7 +253,7 @@ class NlqtTranslation:
         np.multiply(self._dwz[i], w, out=self._W_z)  # wz[i] + w (wz[i+1] - wz[i])
         self._W_z += self._wz[i]
 
-    def _closed_form_gains(self, form: HarmonicForm) -> tuple[HarmonicForm, FloatArray, FloatArray, FloatArray]:
+    def _closed_form_gains(self, form: HarmonicForm) -> tuple[HarmonicForm, FloatArray, FloatArray]:
         """Precompute the feedforward of :meth:`update` on a closed-form reference (cached per form).
 
         The form is linear in the basis ``beta(s) = [1, s, cos(w_h s), sin(w_h s), ...]`` (s = t - t0), and so
@@ -260,7 +262,7 @@ class NlqtTranslation:
         ``M1_r = sum_j W_rj tau_j`` for the constant and linear parts). So the nine feedforward values
         (3 orders x 3 axes, as :meth:`feedforward` picks them) are ``G beta(s)`` with G (9, nb) built once per
         |b_z| grid point (z blended like its weights), and the reference at t is ``C16 beta(s)``.
-        Returns (form, G (grid, 9, nb), dG (grid - 1, 9, nb), C16 (16, nb)).
+        Returns (form, fixed (6 + 16, nb): the x, y rows of G and C16, Gz (grid, 3, nb): the z rows of G).
         """
         taus = self._taus
         H = len(form.freqs_rad_s)
@@ -293,7 +295,10 @@ class NlqtTranslation:
             for o in range(3):
                 for k in range(3):
                     G[g, 3 * o + k] = C[:, o, k] @ Rs[2 * k] + C[:, o + 1, k] @ Rs[2 * k + 1]
-        return form, G, np.diff(G, axis=0), C.reshape(nb, 16).T.copy()
+        # fixed rows: the x, y feedforward [o0x, o0y, o1x, o1y, o2x, o2y] (independent of b_z), then the
+        # reference's flat outputs at t (16, row-major (order, output)); the z rows on the |b_z| grid
+        fixed = np.vstack([G[0][[0, 1, 3, 4, 6, 7]], C.reshape(nb, 16).T])
+        return form, fixed, np.ascontiguousarray(G[:, [2, 5, 8]])
 
     def _closed_form(self, form: HarmonicForm, t_s: float, abs_bz: float) -> tuple[list[list[float]], FloatArray]:
         """Feedforward [order][axis] (as :meth:`update` uses it) and the reference's flat outputs (4, 4) at
@@ -301,18 +306,19 @@ class NlqtTranslation:
         cache = self._cf_cache
         if cache is None or cache[0] is not form:
             cache = self._cf_cache = self._closed_form_gains(form)
-        _, G, dG, C16 = cache
+        _, fixed, Gz = cache
         s = t_s - form.t0_s
         b = [1.0, s]
         for w in form.freqs_rad_s:
             b.append(math.cos(w * s))
             b.append(math.sin(w * s))
         beta = np.array(b)
+        out = fixed @ beta
+        v = out[0:6].tolist()
         i, f = self._z_blend(abs_bz)
-        A = dG[i] * f
-        A += G[i]
-        v = (A @ beta).tolist()
-        return [v[0:3], v[3:6], v[6:9]], (C16 @ beta).reshape(4, 4)
+        (z0, z1, z2), (n0, n1, n2) = (Gz[i:i + 2] @ beta).tolist()  # z at grid points i, i + 1: blended
+        return [[v[0], v[1], z0 + f * (n0 - z0)], [v[2], v[3], z1 + f * (n1 - z1)],
+                [v[4], v[5], z2 + f * (n2 - z2)]], out[6:].reshape(4, 4)  # fmt: skip
 
     def feedforward(self, flat: FloatArray, abs_bz: float) -> FloatArray:
         """``R^-1 B^T v`` (eqs 21-22) and its first two time derivatives: array (3 orders, 3 axes).
@@ -340,7 +346,7 @@ class NlqtTranslation:
             trajectory: the known reference (previewed over the horizon; its yaw is the desired yaw).
         """
         a_, u1, eul_d, rate_d, acc_d, b_z, clamped, ref0 = self.step_floats(
-            t_s, _floats(pos_ned_m), _floats(vel_ned_m_s), _floats(euler_rad), trajectory
+            t_s, as_floats(pos_ned_m), as_floats(vel_ned_m_s), as_floats(euler_rad), trajectory
         )
         return NlqtOutput(
             acc_cmd_ned_m_s2=np.array(a_),
@@ -364,7 +370,13 @@ class NlqtTranslation:
         b_z = -math.cos(phi) * math.cos(theta) / self._m
         if b_z > -1e-3 / self._m:
             b_z = -1e-3 / self._m
-        form = harmonic_window(trajectory, t_s, t_s + self._horizon_s)
+        t_hi = t_s + self._horizon_s
+        last = self._cf_last  # (trajectory, form): a form holds on its whole window, so it is asked for once
+        if last is not None and last[0] is trajectory and last[1].covers(t_s, t_hi):
+            form = last[1]
+        else:
+            form = harmonic_window(trajectory, t_s, t_hi)
+            self._cf_last = None if form is None else (trajectory, form)
         if form is not None:  # closed form: the same FIR, without sampling the horizon
             ff, ref0 = self._closed_form(form, t_s, -b_z)
         else:
@@ -413,7 +425,3 @@ class NlqtTranslation:
             ref0,
         )
 
-
-def _floats(v) -> list[float]:
-    """A 3-vector (ndarray or sequence) as Python floats."""
-    return v.tolist() if isinstance(v, np.ndarray) else [float(a) for a in v]

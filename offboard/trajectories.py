@@ -42,7 +42,8 @@ class Reference:
 
 @dataclass(frozen=True)
 class HarmonicForm:
-    """Closed form of a reference's flat outputs on a window of absolute time [t0_s, t_end_s] (s).
+    """Closed form of a reference's flat outputs on a window of absolute time [t0_s, t_end_s] (s): the
+    reference that gave it equals it on the whole window (its users may reuse it for any times there).
 
     ``flat(t) = const + slope s + sum_h cos_coef[h] cos(w_h s) + sin_coef[h] sin(w_h s)``, ``s = t - t0_s``.
     Every coefficient array is (4 derivative orders, 4 outputs [x, y, z NED m, psi rad]) (per s^order);

@@ -208,6 +208,31 @@ def test_desaturation_holds_collective_thrust_and_keeps_the_torque_direction(thr
         assert saturated
 
 
+@settings(max_examples=150, deadline=None)
+@given(
+    thrust=st.floats(0.05, 1.3),
+    torque=st.tuples(*[st.floats(-0.3, 0.3)] * 2, st.floats(-0.05, 0.05)),  # N m: fitting and saturating
+)
+def test_desaturation_shortcut_equals_the_two_stage_scaling(thrust, torque) -> None:
+    """desaturate_floats returns early when the whole wrench fits: the same floats as scaling roll/pitch, then
+    yaw, by the largest factors that keep every rotor inside (written out here)."""
+    from offboard.lqt import _max_scale, desaturate_floats
+
+    inv_rows = np.linalg.inv(mixing_matrix(DM.arm_length_m, DM.thrust_coeff_n_s2, DM.drag_coeff_n_m_s2)).tolist()
+    lo, hi = DM.rotor_speed_min_rad_s**2, DM.rotor_speed_max_rad_s**2
+    T, tau, w2, sat = desaturate_floats(thrust * DM.thrust_max_n, list(torque), DM, inv_rows)
+    t1, t2, t3 = torque
+    base = [row[0] * T for row in inv_rows]
+    d_rp = [row[1] * t1 + row[2] * t2 for row in inv_rows]
+    s_rp = _max_scale(base, d_rp, lo, hi)
+    base = [b + s_rp * d for b, d in zip(base, d_rp, strict=True)]
+    d_y = [row[3] * t3 for row in inv_rows]
+    s_y = _max_scale(base, d_y, lo, hi)
+    assert tau == [s_rp * t1, s_rp * t2, s_y * t3]
+    assert w2 == [min(max(b + s_y * d, lo), hi) for b, d in zip(base, d_y, strict=True)]
+    assert sat == (s_rp < 1.0 or s_y < 1.0 or not lo <= inv_rows[0][0] * thrust * DM.thrust_max_n <= hi)
+
+
 def test_controller_saturation_keeps_nlqt_thrust_under_noisy_attitude() -> None:
     """Raw noisy angles (sigma 95 mrad) saturate the torques; the commanded U1 must stay the NLQT's, where
     per-rotor clamping raised it (the vehicle climbed away with --estimator none)."""
