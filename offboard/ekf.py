@@ -399,6 +399,7 @@ class QuadEkf:
         self._consecutive_gated = _kinds()
         self._gate_value = float(chi2.ppf(e.gate_probability, 3))
         self._Qcache: tuple[tuple[float, bool, bool], FloatArray] = ((-1.0, True, True), np.zeros((12, 12)))
+        self._Qlast: tuple[float, bool, bool, FloatArray] = (-1.0, True, True, self._Qcache[1])
         self._thrust_known = True
         self._torques_known = True
         self._R = {
@@ -443,8 +444,8 @@ class QuadEkf:
     def estimate(self) -> Estimate:
         """Current estimate as the controller's :class:`Estimate`."""
         self._flush()
-        x = self._kf.x[:, 0]
-        return Estimate(x[0:3].copy(), x[3:6].copy(), x[6:9].copy(), x[9:12].copy())
+        x = self._kf.x[:, 0].copy()  # one copy; the four vectors are views of it
+        return Estimate(x[0:3], x[3:6], x[6:9], x[9:12])
 
     # ------------------------------------------------------------------------------------------- predict
     def _predict_x(self, _u: object) -> None:
@@ -484,9 +485,17 @@ class QuadEkf:
         self._thrust_known, self._torques_known = bool(thrust_known), bool(torques_known)
 
     def _process_noise(self, dt: float) -> FloatArray:
+        last = self._Qlast  # (dt, thrust known, torques known, Q): the previous step's, most often this one's
+        if dt == last[0] and self._thrust_known is last[1] and self._torques_known is last[2]:
+            return last[3]
         key = (round(dt, 9), self._thrust_known, self._torques_known)  # stamps jitter in the last bits
-        if self._Qcache[0] == key:
-            return self._Qcache[1]
+        if self._Qcache[0] != key:
+            self._Qcache = (key, self._build_process_noise(dt))
+        Q = self._Qcache[1]
+        self._Qlast = (dt, self._thrust_known, self._torques_known, Q)
+        return Q
+
+    def _build_process_noise(self, dt: float) -> FloatArray:
         e = self._cfg
         qa = e.accel_noise_psd_m2_s3 if self._thrust_known else e.accel_noise_psd_unknown_input_m2_s3
         qw = e.ang_accel_noise_psd_rad2_s3 if self._torques_known else e.ang_accel_noise_psd_unknown_input_rad2_s3
@@ -496,7 +505,6 @@ class QuadEkf:
         Q = np.zeros((N_STATES, N_STATES))
         for i, qq in ((0, qa), (1, qa), (2, qa), (6, qw), (7, qw), (8, qw)):
             Q[i, i], Q[i, i + 3], Q[i + 3, i], Q[i + 3, i + 3] = qq * b11, qq * b12, qq * b12, qq * b22
-        self._Qcache = (key, Q)
         return Q
 
     def _rotor_momentum(self, u: list[float]) -> float:

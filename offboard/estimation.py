@@ -199,10 +199,12 @@ class EkfEstimator:
         # the unknown-input noise densities only where the fused velocity / rates carry the motion; without them
         # (the paper's position + angles) they would let P blow up and the gate reject good data
         self._input_known = (bool(thrust_known) or not self._fuse_vel, bool(torques_known) or not self._fuse_rates)
-        if self._ekf is not None:
-            self._ekf.predict_to(t_s)  # the old input up to now
-            self._ekf.set_input_model(*self._input_known)
-            self._ekf.predict_to(t_s, u)
+        ekf = self._ekf
+        if ekf is not None:
+            if t_s != ekf.t_s:
+                ekf.predict_to(t_s)  # the old input up to now
+            ekf.set_input_model(*self._input_known)
+            ekf.predict_to(t_s, u)
 
     def stats_dict(self) -> dict:
         if self._ekf is None:
