@@ -128,16 +128,22 @@ class EkfEstimator:
 
     Position and angles are always fused (the paper's measurements); the telemetry's velocity and body rates
     too when the config says so ([ekf] fuse_velocity, fuse_rates; both default on) or ``fuse_velocity`` /
-    ``fuse_rates`` override it. Until the EKF starts, samples are kept to initialise it (position, velocity,
-    angles, rates).
+    ``fuse_rates`` override it. ``use_filterpy_update``: fuse block by block through filterpy's
+    ``ExtendedKalmanFilter.update`` (:class:`offboard.ekf.QuadEkf`). Until the EKF starts, samples are kept to
+    initialise it (position, velocity, angles, rates).
     """
 
     name = "ekf"
 
     def __init__(
-        self, config: OffboardConfig, fuse_rates: bool | None = None, fuse_velocity: bool | None = None
+        self,
+        config: OffboardConfig,
+        fuse_rates: bool | None = None,
+        fuse_velocity: bool | None = None,
+        use_filterpy_update: bool = False,
     ) -> None:
         self._cfg = config
+        self._use_filterpy_update = bool(use_filterpy_update)
         self._ekf: QuadEkf | None = None
         self._first_pos: tuple[float, np.ndarray, np.ndarray | None] | None = None
         self._first_att: tuple[float, np.ndarray, np.ndarray | None] | None = None
@@ -162,7 +168,7 @@ class EkfEstimator:
             x0[3:6] = self._first_pos[2]
         if self._fuse_rates and self._first_att[2] is not None:
             x0[9:12] = self._first_att[2]
-        self._ekf = QuadEkf(self._cfg, x0=x0, t0_s=t0)
+        self._ekf = QuadEkf(self._cfg, x0=x0, t0_s=t0, use_filterpy_update=self._use_filterpy_update)
         self._ekf.set_input_model(*self._input_known)
 
     def on_position(self, t_s: float, pos_ned_m: ArrayLike, vel_ned_m_s: ArrayLike) -> bool:
