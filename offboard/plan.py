@@ -275,9 +275,9 @@ class HoldReference:
         const[0, 3] = self.yaw_rad
         self._form = HarmonicForm(0.0, math.inf, const, np.zeros((4, 4)))
 
-    def harmonic_window(self, t_lo_s: float, t_hi_s: float) -> HarmonicForm:
-        """The held point as a (constant) closed form, valid at all times."""
-        return self._form
+    def harmonic_window(self, t_lo_s: float, t_hi_s: float) -> HarmonicForm | None:
+        """The held point as a (constant) closed form, valid at all finite times >= 0."""
+        return self._form if self._form.covers(t_lo_s, t_hi_s) else None
 
     def sample_flat_outputs(self, t_s: ArrayLike) -> FloatArray:
         """(4, N, 4): the point, zero derivatives."""

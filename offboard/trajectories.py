@@ -69,15 +69,18 @@ class HarmonicForm:
         return out
 
     def covers(self, t_lo_s: float, t_hi_s: float) -> bool:
-        """True if [t_lo_s, t_hi_s] lies in the window."""
-        return self.t0_s <= t_lo_s and t_hi_s <= self.t_end_s
+        """True if [t_lo_s, t_hi_s] lies in the window (and is finite)."""
+        return self.t0_s <= t_lo_s and t_hi_s <= self.t_end_s and t_hi_s < math.inf
 
     def shifted(self, t0_s: float, t_end_s: float, yaw_offset_rad: float = 0.0) -> HarmonicForm:
         """The same reference started at absolute time t0_s (window [t0_s, t_end_s] intersected with this one's
         length), its yaw offset by ``yaw_offset_rad``."""
         const = self.const.copy()
         const[0, 3] += yaw_offset_rad
-        end = min(t_end_s, t0_s + (self.t_end_s - self.t0_s))
+        length = self.t_end_s - self.t0_s
+        end = min(t_end_s, t0_s + length)
+        while end - t0_s > length:  # rounded up: then a time covered here could be past this form's own end
+            end = math.nextafter(end, -math.inf)
         return HarmonicForm(t0_s, end, const, self.slope, self.freqs_rad_s, self.cos_coef, self.sin_coef)
 
 

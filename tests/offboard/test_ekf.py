@@ -142,6 +142,23 @@ def test_gate_nis_equals_the_innovation_covariance_form() -> None:
             assert nis > ekf._gate_value
 
 
+def test_joint_update_with_a_non_pd_innovation_covariance_is_repaired() -> None:
+    """Each 3x3 block of P passes its gate, but P (so S = P + R) is indefinite through its cross terms: the
+    Cholesky solve of the joint update fails, and the guard restores the state and re-opens P (counted)."""
+    ekf = QuadEkf(CFG, x0=np.zeros(12))
+    P = 1e-3 * np.eye(12)
+    P[0, 6] = P[6, 0] = 1.0  # position x and roll "correlated" beyond what any covariance can be
+    ekf._kf.P = P
+    x_before = ekf.x
+    assert ekf.update_position(0.0, [0.01, 0.0, 0.0], [0.0, 0.0, 0.0])
+    assert ekf.update_attitude(0.0, [0.01, 0.0, 0.0], [0.0, 0.0, 0.0])
+    x_after = ekf.x  # (reading the state applies the joint update)
+    assert ekf.stats.covariance_repairs == 1
+    np.testing.assert_array_equal(x_after, x_before)
+    P_after = ekf.covariance
+    assert np.all(np.isfinite(P_after)) and np.all(np.diag(P_after) > 0.0)
+
+
 def test_survives_nan_duplicate_out_of_order_and_outliers() -> None:
     ekf = QuadEkf(CFG, x0=np.r_[0, 0, -1, np.zeros(9)])
     rng = np.random.default_rng(7)

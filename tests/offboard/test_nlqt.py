@@ -177,33 +177,82 @@ class _SampledOnly:
         return self.inner.sample_flat_outputs(t)
 
 
+def _assert_same_step(a, b) -> None:
+    assert math.isclose(a.thrust_n, b.thrust_n, rel_tol=1e-12, abs_tol=1e-12)
+    np.testing.assert_allclose(a.acc_cmd_ned_m_s2, b.acc_cmd_ned_m_s2, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(a.euler_d_rad, b.euler_d_rad, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(a.euler_rate_d_rad_s, b.euler_rate_d_rad_s, atol=1e-8)
+    # (a central second difference with h = 1e-3: rounding of 1e-16 becomes ~1e-10)
+    np.testing.assert_allclose(a.euler_acc_d_rad_s2, b.euler_acc_d_rad_s2, atol=1e-8)
+    np.testing.assert_allclose(a.reference_flat, b.reference_flat, rtol=1e-12, atol=1e-12)
+
+
 def test_closed_form_feedforward_equals_the_sampled_fir() -> None:
-    """The closed-form path (circle, helix, fast circle, figure eight, hover, a flight plan over each, the hold)
-    gives the same step as sampling the horizon and applying the FIR, across segment joins where the plan
-    falls back to sampling, and at tilted attitudes (the z filter blends its |b_z| grid)."""
-    from offboard.plan import FlightPlan, HoldReference
+    """The closed-form path (circle, helix, fast circle, figure eight, hover, flight plans over each, with a 2 pi
+    yaw offset and a track longer than the trajectory, the hold) gives the same step as sampling the horizon and
+    applying the FIR, across segment joins and trajectory ends where it falls back to sampling, at tilted
+    attitudes (the z filter blends its |b_z| grid), with ONE controller switching between all the references
+    (its cached forms must follow)."""
+    from offboard.plan import FlightPlan, HoldReference, with_duration
     from offboard.trajectories import harmonic_window, make_trajectory
 
+    fast, sampled = NlqtTranslation(CFG), NlqtTranslation(CFG)
+    horizon = fast.horizon_times_s[-1]
     used_closed_form = 0
     for name in ("circle", "helix", "S5", "figure8", "hover"):
         traj = make_trajectory(name)
-        plan = FlightPlan(traj, 0.3, traj.sample(0.0).pos_ned_m + 0.1, 0.2, 10.0)
-        for ref in (traj, plan, HoldReference([1.0, 2.0, -3.0], 0.4)):
-            fast, sampled = NlqtTranslation(CFG), NlqtTranslation(CFG)
-            for t in np.linspace(0.0, 17.0, 137):
-                eul = np.array([0.3 * math.sin(t), 0.2 * math.cos(1.3 * t), 0.3])
-                pos, vel = np.array([0.1, 0.2, -1.0]), np.array([0.3, 0.1, -0.2])
-                used_closed_form += harmonic_window(ref, t, t + fast.horizon_times_s[-1]) is not None
+        refs = (
+            traj,
+            FlightPlan(traj, 0.3, traj.sample(0.0).pos_ned_m + 0.1, 0.2, 10.0),
+            FlightPlan(with_duration(traj, 6.0), 0.3, traj.sample(0.0).pos_ned_m, 2.0 * math.pi + 0.2, 7.5),
+            HoldReference([1.0, 2.0, -3.0], 0.4),
+        )
+        for t in np.linspace(0.0, 17.0, 137):
+            eul = np.array([0.3 * math.sin(t), 0.2 * math.cos(1.3 * t), 0.3])
+            pos, vel = np.array([0.1, 0.2, -1.0]), np.array([0.3, 0.1, -0.2])
+            for ref in refs:
+                used_closed_form += harmonic_window(ref, t, t + horizon) is not None
                 a = fast.update(t, pos, vel, eul, ref)
-                b = sampled.update(t, pos, vel, eul, _SampledOnly(ref))
-                assert math.isclose(a.thrust_n, b.thrust_n, rel_tol=1e-12, abs_tol=1e-12)
-                np.testing.assert_allclose(a.acc_cmd_ned_m_s2, b.acc_cmd_ned_m_s2, rtol=1e-12, atol=1e-12)
-                np.testing.assert_allclose(a.euler_d_rad, b.euler_d_rad, rtol=1e-12, atol=1e-12)
-                np.testing.assert_allclose(a.euler_rate_d_rad_s, b.euler_rate_d_rad_s, atol=1e-8)
-                # (a central second difference with h = 1e-3: rounding of 1e-16 becomes ~1e-10)
-                np.testing.assert_allclose(a.euler_acc_d_rad_s2, b.euler_acc_d_rad_s2, atol=1e-8)
-                np.testing.assert_allclose(a.reference_flat, b.reference_flat, rtol=1e-12, atol=1e-12)
-    assert used_closed_form > 1000  # most steps took the closed form (the rest: joins, ends, the step)
+                _assert_same_step(a, sampled.update(t, pos, vel, eul, _SampledOnly(ref)))
+    assert used_closed_form > 1500  # most steps took the closed form (the rest: joins, ends, the step)
+
+
+def test_closed_form_stops_exactly_where_the_trajectory_ends() -> None:
+    """A plan whose track starts at an awkward time: t_track_start + duration rounds up past the trajectory's
+    own end. A horizon ending on that rounded time is past the trajectory's end (it holds there), so the
+    closed form must not be used, not even re-used from the step before."""
+    from offboard.plan import FlightPlan, with_duration
+    from offboard.trajectories import make_trajectory
+
+    traj = with_duration(make_trajectory("circle"), 8.0)
+    fast = NlqtTranslation(CFG)
+    horizon = fast.horizon_times_s[-1]
+    for k in range(5000):
+        plan = FlightPlan(traj, 0.3 + k * 0.00731, traj.sample(0.0).pos_ned_m + 0.1, 0.0, 8.0)
+        if plan.t_track_end_s - plan.t_track_start_s > traj.duration_s:
+            break
+    else:
+        raise AssertionError("no start time found whose track end rounds up")
+    t = plan.t_track_end_s - horizon
+    for _ in range(16):  # the step whose horizon ends exactly on the rounded track end
+        if t + horizon == plan.t_track_end_s:
+            break
+        t = math.nextafter(t, math.inf if t + horizon < plan.t_track_end_s else -math.inf)
+    assert t + horizon == plan.t_track_end_s
+    args = (np.array([0.1, 0.2, -1.0]), np.array([0.3, 0.1, -0.2]), np.array([0.1, 0.05, 0.0]))
+    fast.update(t - 0.004, *args, plan)  # the form is cached from the step before
+    _assert_same_step(fast.update(t, *args, plan), NlqtTranslation(CFG).update(t, *args, _SampledOnly(plan)))
+
+
+def test_hold_reference_at_non_finite_times_is_not_taken_in_closed_form() -> None:
+    from offboard.plan import HoldReference
+
+    hold = HoldReference([1.0, 2.0, -3.0], 0.4)
+    for t in (math.nan, math.inf, -1.0):
+        assert hold.harmonic_window(t, t + 1.5) is None
+        out = NlqtTranslation(CFG).update(t, np.zeros(3), np.zeros(3), np.zeros(3), hold)
+        ref = NlqtTranslation(CFG).update(t, np.zeros(3), np.zeros(3), np.zeros(3), _SampledOnly(hold))
+        assert out.thrust_n == ref.thrust_n or (math.isnan(out.thrust_n) and math.isnan(ref.thrust_n))
 
 
 def test_harmonic_forms_reproduce_their_trajectories() -> None:
