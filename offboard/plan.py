@@ -175,6 +175,17 @@ class FlightPlan:
         self.t_end_s = self.t_track_end_s + self.stop.duration_s
         self.stop_point_ned_m = stop[0, :3].copy()
         self._harmonic: tuple[HarmonicForm, HarmonicForm] | None = None  # (trajectory's form, shifted)
+        # the two holds as constant forms: before the transfer (p0 at rest) and after the stop, where the stop
+        # polynomial is evaluated at its end (as sample_flat_outputs clamps it there: the same values)
+        rest = np.zeros((4, 4))
+        rest[0, :3] = self.p0_ned_m
+        rest[0, 3] = self.yaw0_rad
+        self._hold_form = HarmonicForm(0.0, math.nextafter(self.transfer.t_start_s, -math.inf), rest, np.zeros((4, 4)))
+        t_done = self.t_end_s  # first time whose offset into the stop segment is clamped to its end
+        while t_done - self.stop.t_start_s < self.stop.duration_s:
+            t_done = math.nextafter(t_done, math.inf)
+        end = eval_poly(self.stop.coeffs, np.array([self.stop.duration_s]))[:, 0, :]
+        self._done_form = HarmonicForm(t_done, math.inf, end, np.zeros((4, 4)))
 
     @property
     def duration_s(self) -> float:
@@ -224,7 +235,11 @@ class FlightPlan:
 
     def harmonic_window(self, t_lo_s: float, t_hi_s: float) -> HarmonicForm | None:
         """The tracked trajectory's closed form (shifted to the tracking phase, yaw offset applied) if
-        [t_lo_s, t_hi_s] lies in the tracking phase and the trajectory has one there; else None."""
+        [t_lo_s, t_hi_s] lies in the tracking phase and the trajectory has one there; a constant form in the
+        hold before the transfer and after the stop; else None (the transfer and stop polynomials, joins)."""
+        for hold in (self._done_form, self._hold_form):
+            if hold.covers(t_lo_s, t_hi_s):
+                return hold
         ts = self.t_track_start_s
         if not (ts <= t_lo_s and t_hi_s <= self.t_track_end_s):
             return None

@@ -189,7 +189,8 @@ def _assert_same_step(a, b) -> None:
 
 def test_closed_form_feedforward_equals_the_sampled_fir() -> None:
     """The closed-form path (circle, helix, fast circle, figure eight, hover, flight plans over each, with a 2 pi
-    yaw offset and a track longer than the trajectory, the hold) gives the same step as sampling the horizon and
+    yaw offset and a track longer than the trajectory, the plans' holds before the transfer and after the stop,
+    the hold reference) gives the same step as sampling the horizon and
     applying the FIR, across segment joins and trajectory ends where it falls back to sampling, at tilted
     attitudes (the z filter blends its |b_z| grid), with ONE controller switching between all the references
     (its cached forms must follow)."""
@@ -205,16 +206,17 @@ def test_closed_form_feedforward_equals_the_sampled_fir() -> None:
             traj,
             FlightPlan(traj, 0.3, traj.sample(0.0).pos_ned_m + 0.1, 0.2, 10.0),
             FlightPlan(with_duration(traj, 6.0), 0.3, traj.sample(0.0).pos_ned_m, 2.0 * math.pi + 0.2, 7.5),
+            FlightPlan(traj, 0.3, traj.sample(0.0).pos_ned_m - 0.2, -0.3, 4.0, hold_s=3.0),  # long holds
             HoldReference([1.0, 2.0, -3.0], 0.4),
         )
-        for t in np.linspace(0.0, 17.0, 137):
+        for t in np.linspace(0.0, 25.0, 201):
             eul = np.array([0.3 * math.sin(t), 0.2 * math.cos(1.3 * t), 0.3])
             pos, vel = np.array([0.1, 0.2, -1.0]), np.array([0.3, 0.1, -0.2])
             for ref in refs:
                 used_closed_form += harmonic_window(ref, t, t + horizon) is not None
                 a = fast.update(t, pos, vel, eul, ref)
                 _assert_same_step(a, sampled.update(t, pos, vel, eul, _SampledOnly(ref)))
-    assert used_closed_form > 1500  # most steps took the closed form (the rest: joins, ends, the step)
+    assert used_closed_form > 2500  # most steps took the closed form (the rest: joins, ends, the step)
 
 
 def test_closed_form_stops_exactly_where_the_trajectory_ends() -> None:
