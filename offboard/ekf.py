@@ -33,8 +33,9 @@ the same x and P), and with all four blocks H = I, so every product is a dense 1
 = the block's own (marginal) innovation against its S, chi-square with 3 dof when the filter is consistent.
 
 Hot path: one predict is a plain-float derivative + analytic Jacobian written into a preallocated F, and
-filterpy's ``predict`` (``F P F^T + Q``); one stamp's update is four plain-float 3x3 gates and one 12x12
-Joseph update. Variances are capped at VARIANCE_CAP_FACTOR x their initial value (see ``_guard``).
+filterpy's ``predict`` (``F P F^T + Q``); one stamp's update is four plain-float 3x3 gates (NIS from the
+adjugate, no inverse) and one 12x12 Joseph update solved by Cholesky (LAPACK ``dposv``). Variances are capped at
+VARIANCE_CAP_FACTOR x their initial value (see ``_guard``).
 """
 
 from __future__ import annotations

@@ -18,6 +18,11 @@ Per axis the paper uses a linear-quadratic tracker on x_i = [position, velocity]
   on the
   horizon by cubic Hermite pieces (positions and velocities at N+1 nodes), so
   ``R^-1 B^T v = sum_j alpha_j r_j + beta_j rdot_j``: a FIR filter whose weights are precomputed once.
+  Where the reference is a line plus sinusoids over the whole horizon (circle, helix, figure eight, hover and
+  the plan's holds: :class:`offboard.trajectories.HarmonicForm`) the same FIR is applied in closed form,
+  ``sum_j w_j cos(w (t + tau_j)) = cos(w t) sum_j w_j cos(w tau_j) - sin(w t) sum_j w_j sin(w tau_j)``, with the
+  moments precomputed once per reference; elsewhere (segment joins, polynomial transfers, CSV, step) the
+  reference is sampled at the nodes. Both give the same feedforward to rounding (tested).
 
 Consistent realisation of the paper's eqs 25-27 (the paper double-counts U1/m: eq 25 puts U1/m in b_x, b_y and
 eqs 26-27 divide by U1/m again). Chosen here (PAPER.md's recommendation):
