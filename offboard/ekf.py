@@ -271,27 +271,6 @@ def _solve_spd(s_buf: FloatArray, b_sym: FloatArray) -> FloatArray:
     return x if info == 0 else np.full(b_sym.shape, math.nan)
 
 
-def _inv3_floats(s: list[list[float]]) -> list[list[float]] | None:
-    """Inverse of a 3x3 (nested lists) by cofactors, None if singular."""
-    (a, b, c), (d, e, f), (g, h, i) = s
-    A, B, C = e * i - f * h, f * g - d * i, d * h - e * g
-    det = a * A + b * B + c * C
-    if not det > 0.0:  # S is symmetric PD: a non-positive determinant is a broken covariance
-        return None
-    r = 1.0 / det
-    return [
-        [A * r, (c * h - b * i) * r, (b * f - c * e) * r],
-        [B * r, (a * i - c * g) * r, (c * d - a * f) * r],
-        [C * r, (b * g - a * h) * r, (a * e - b * d) * r],
-    ]
-
-
-def _inv3(S: FloatArray) -> FloatArray:
-    """Inverse of a 3x3 matrix by cofactors; nan if singular or not positive definite."""
-    inv = _inv3_floats(np.asarray(S, dtype=float).tolist())
-    return np.full((3, 3), math.nan) if inv is None else np.array(inv)
-
-
 def _wrap_angles(x: FloatArray) -> None:
     """Roll and yaw of a state column (12, 1) wrapped to [-pi, pi) in place."""
     phi, psi = float(x[6, 0]), float(x[8, 0])
@@ -409,7 +388,6 @@ class QuadEkf:
             "attitude": [e.angle_meas_var_rad2] * 3,
             "rate": [e.rate_meas_var_rad2_s2] * 3,
         }
-        self._R_arr = {k: np.array(v) for k, v in self._R.items()}
         self._R12 = np.array(self._R["position"] + self._R["velocity"] + self._R["attitude"] + self._R["rate"])
         self._R12_diag = np.diag(self._R12)
         self._R12_col = self._R12.reshape(N_STATES, 1).copy()
@@ -614,28 +592,29 @@ class QuadEkf:
             self._guard(x_prev, P_prev)
         return ok
 
-    def _innovation(self, kind: str, z: list[float]) -> tuple[list[float], list[list[float]] | None, float]:
-        """Innovation y (yaw wrapped) of one 3-vector block at the filter time, S^-1 (None if singular) and
-        the NIS (inf if singular); H selects states i0..i0+2, so S = P_block + R."""
+    def _innovation(self, kind: str, z: list[float]) -> tuple[list[float], float]:
+        """Innovation y (roll and yaw wrapped) of one 3-vector block at the filter time and its NIS (inf if S
+        is singular or not positive); H selects states i0..i0+2, so S = P_block + R (symmetric), and the NIS
+        y^T S^-1 y is taken as y^T adj(S) y / det(S), without forming S^-1."""
         kf = self._kf
         i0 = BLOCKS[kind]
-        hx = kf.x[i0:i0 + 3, 0].tolist()
-        y = [z[0] - hx[0], z[1] - hx[1], z[2] - hx[2]]
-        if kind == "attitude":  # roll and yaw residuals wrapped
+        x0, x1, x2 = kf.x[i0:i0 + 3, 0].tolist()
+        y = [z[0] - x0, z[1] - x1, z[2] - x2]
+        if i0 == 6:  # attitude: roll and yaw residuals wrapped
             y[0] = (y[0] + math.pi) % _TWO_PI - math.pi
             y[2] = (y[2] + math.pi) % _TWO_PI - math.pi
-        r = self._R[kind]
-        S = kf.P[i0:i0 + 3, i0:i0 + 3].tolist()
-        S[0][0] += r[0]
-        S[1][1] += r[1]
-        S[2][2] += r[2]
-        Si = _inv3_floats(S)
-        if Si is None:
-            return y, None, math.inf
-        w0 = Si[0][0] * y[0] + Si[0][1] * y[1] + Si[0][2] * y[2]
-        w1 = Si[1][0] * y[0] + Si[1][1] * y[1] + Si[1][2] * y[2]
-        w2 = Si[2][0] * y[0] + Si[2][1] * y[1] + Si[2][2] * y[2]
-        return y, Si, y[0] * w0 + y[1] * w1 + y[2] * w2
+        (a, b, c), (_, e, f), (_, _, i) = kf.P[i0:i0 + 3, i0:i0 + 3].tolist()
+        r0, r1, r2 = self._R[kind]
+        a += r0
+        e += r1
+        i += r2
+        c00, c01, c02 = e * i - f * f, c * f - b * i, b * f - c * e
+        det = a * c00 + b * c01 + c * c02
+        if not det > 0.0:  # S is symmetric PD: a non-positive determinant is a broken covariance
+            return y, math.inf
+        y0, y1, y2 = y
+        return y, (c00 * y0 * y0 + (a * i - c * c) * y1 * y1 + (a * e - b * b) * y2 * y2
+                   + 2.0 * (c01 * y0 * y1 + c02 * y0 * y2 + (b * c - a * f) * y1 * y2)) / det  # fmt: skip
 
     def _gated(self, kind: str, nis: float) -> bool:
         """Count a gated block; after MAX_CONSECUTIVE_GATED in a row, re-open that block's covariance so the
@@ -665,26 +644,7 @@ class QuadEkf:
         pend = self._pending
         if pend and i0 in pend:  # (cannot happen: duplicates are dropped) keep the first
             return False
-        # :meth:`_innovation` without forming S^-1: NIS = y^T adj(S) y / det(S), S = P_block + R symmetric
-        kf = self._kf
-        x0, x1, x2 = kf.x[i0:i0 + 3, 0].tolist()
-        y = [z[0] - x0, z[1] - x1, z[2] - x2]
-        if i0 == 6:  # attitude: roll and yaw residuals wrapped
-            y[0] = (y[0] + math.pi) % _TWO_PI - math.pi
-            y[2] = (y[2] + math.pi) % _TWO_PI - math.pi
-        (a, b, c), (_, e, f), (_, _, i) = kf.P[i0:i0 + 3, i0:i0 + 3].tolist()
-        r0, r1, r2 = self._R[kind]
-        a += r0
-        e += r1
-        i += r2
-        c00, c01, c02 = e * i - f * f, c * f - b * i, b * f - c * e
-        det = a * c00 + b * c01 + c * c02
-        if det > 0.0:  # (symmetric PD S; a non-positive determinant is a broken covariance)
-            y0, y1, y2 = y
-            nis = (c00 * y0 * y0 + (a * i - c * c) * y1 * y1 + (a * e - b * b) * y2 * y2
-                   + 2.0 * (c01 * y0 * y1 + c02 * y0 * y2 + (b * c - a * f) * y1 * y2)) / det  # fmt: skip
-        else:
-            nis = math.inf
+        y, nis = self._innovation(kind, z)
         if self._gated(kind, nis):
             return False
         self.stats.accepted[kind] += 1
@@ -737,35 +697,26 @@ class QuadEkf:
         return self._sel_cache[keys]
 
     def _block(self, kind: str, z: list[float]) -> bool:
-        """One 3-vector update of states i0..i0+2 (H = selection), Joseph form. False if gated."""
+        """One 3-vector update of states i0..i0+2 (H = selection) through filterpy's
+        ``ExtendedKalmanFilter.update`` (Joseph form); the ``use_filterpy_update`` path. False if gated."""
         kf = self._kf
         i0 = BLOCKS[kind]
         sl = slice(i0, i0 + 3)
-        y, Si, nis = self._innovation(kind, z)
+        y, nis = self._innovation(kind, z)
         if self._gated(kind, nis):
             return False
-        x, P = kf.x, kf.P
-        r = self._R[kind]
         self.stats.accepted[kind] += 1
         self.stats.nis_sum[kind] += nis
-        if self._use_filterpy_update:
-            H = np.zeros((3, N_STATES))
-            H[(0, 1, 2), (i0, i0 + 1, i0 + 2)] = 1.0
-            yc = np.array(y)[:, None]
-            kf.update(
-                np.array(z)[:, None],  # (m, 1) column: a flat z would broadcast silently
-                HJacobian=lambda _x: H,
-                Hx=lambda xx: xx[sl],
-                R=np.diag(r),
-                residual=lambda _z, _hx: yc,
-            )
-        else:
-            PHt = P[:, sl]  # (12, 3) = P H^T
-            K = PHt @ np.array(Si)  # (12, 3)
-            kf.x = x + K @ np.array(y).reshape(3, 1)
-            A = P - K @ PHt.T  # (I - K H) P   (P symmetric: H P = PHt^T)
-            # Joseph: A (I - K H)^T + K R K^T = A - A H^T K^T + K R K^T = A + (K R - A H^T) K^T
-            kf.P = A + (K * self._R_arr[kind] - A[:, sl]) @ K.T
+        H = np.zeros((3, N_STATES))
+        H[(0, 1, 2), (i0, i0 + 1, i0 + 2)] = 1.0
+        yc = np.array(y)[:, None]
+        kf.update(
+            np.array(z)[:, None],  # (m, 1) column: a flat z would broadcast silently
+            HJacobian=lambda _x: H,
+            Hx=lambda xx: xx[sl],
+            R=np.diag(self._R[kind]),
+            residual=lambda _z, _hx: yc,
+        )
         if kind == "attitude":
             _wrap_angles(kf.x)
         return True

@@ -121,20 +121,23 @@ def test_filterpy_update_path_matches_fast_path() -> None:
     np.testing.assert_allclose(a.covariance, b.covariance, rtol=1e-6, atol=1e-12)
 
 
-def test_gate_nis_equals_the_innovation_covariance_form() -> None:
-    """The gate's NIS (y^T adj(S) y / det S, no inverse formed) equals y^T S^-1 y of :meth:`_innovation` (the
-    filterpy path's), for random covariances, every block, and wrapped attitude residuals."""
+def test_gate_nis_is_the_innovation_chi_square() -> None:
+    """The NIS the gate uses and records (y^T adj(S) y / det S, no inverse formed) equals y^T S^-1 y solved by
+    numpy, S = P_block + R, for random covariances, every block, and wrapped attitude residuals."""
     rng = np.random.default_rng(11)
     for trial in range(200):
         ekf = QuadEkf(CFG, x0=_random_state(rng))
         A = rng.normal(size=(12, 12)) * rng.uniform(1e-3, 0.3)
         ekf._kf.P = A @ A.T + 1e-6 * np.eye(12)
         kind = ("position", "velocity", "attitude", "rate")[trial % 4]
-        z = (ekf.x[{"position": 0, "velocity": 3, "attitude": 6, "rate": 9}[kind]:][:3]
-             + rng.normal(scale=0.5, size=3)).tolist()  # fmt: skip
+        i0 = {"position": 0, "velocity": 3, "attitude": 6, "rate": 9}[kind]
+        z = (ekf.x[i0:i0 + 3] + rng.normal(scale=0.5, size=3)).tolist()
+        y = np.array(z) - ekf.x[i0:i0 + 3]
         if kind == "attitude":
-            z[2] += 2.0 * math.pi * rng.integers(-1, 2)  # a residual the gate must wrap
-        _, _, nis = ekf._innovation(kind, z)
+            z[2] += 2.0 * math.pi * rng.integers(-1, 2)  # a residual the gate must wrap (y is the wrapped one)
+        S = ekf.covariance[i0:i0 + 3, i0:i0 + 3] + np.diag(ekf.measurement_variances[kind])
+        nis = float(y @ np.linalg.solve(S, y))
+        assert math.isclose(ekf._innovation(kind, z)[1], nis, rel_tol=1e-9)
         before = ekf.stats.nis_sum[kind]
         if ekf._gate(kind, z):
             assert math.isclose(ekf.stats.nis_sum[kind] - before, nis, rel_tol=1e-9)
