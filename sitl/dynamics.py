@@ -137,11 +137,7 @@ def _rigid_body_derivative(mass_kg: float, gravity_m_s2: float, ixx: float, iyy:
 
     def f_drag(vn: float, ve: float, vd: float, qw: float, qx: float, qy: float, qz: float,
                p: float, q: float, r: float, wrench: Sequence[float]) -> tuple[float, ...]:
-        u1, u2, u3, u4, hz = wrench
-        a = -u1 / m
-        an = a * 2.0 * (qx * qz + qw * qy)
-        ae = a * 2.0 * (qy * qz - qw * qx)
-        ad = a * (1.0 - 2.0 * (qx * qx + qy * qy)) + g
+        base = f(vn, ve, vd, qw, qx, qy, qz, p, q, r, wrench)
         # Linear body-frame drag: a += R diag(-c/m) R^T v.
         r11 = 1.0 - 2.0 * (qy * qy + qz * qz)
         r12 = 2.0 * (qx * qy - qw * qz)
@@ -156,17 +152,10 @@ def _rigid_body_derivative(mass_kg: float, gravity_m_s2: float, ixx: float, iyy:
         fy = ky * (r12 * vn + r22 * ve + r32 * vd)
         fz = kz * (r13 * vn + r23 * ve + r33 * vd)
         return (
-            an + (r11 * fx + r12 * fy + r13 * fz),
-            ae + (r21 * fx + r22 * fy + r23 * fz),
-            ad + (r31 * fx + r32 * fy + r33 * fz),
-            0.5 * (-qx * p - qy * q - qz * r),
-            0.5 * (qw * p + qy * r - qz * q),
-            0.5 * (qw * q - qx * r + qz * p),
-            0.5 * (qw * r + qx * q - qy * p),
-            (iyy_izz * q * r - q * hz + u2) / ixx,
-            (izz_ixx * p * r + p * hz + u3) / iyy,
-            (ixx_iyy * p * q + u4) / izz,
-        )
+            base[0] + (r11 * fx + r12 * fy + r13 * fz),
+            base[1] + (r21 * fx + r22 * fy + r23 * fz),
+            base[2] + (r31 * fx + r32 * fy + r33 * fz),
+        ) + base[3:]
 
     return f_drag
 
