@@ -1,0 +1,186 @@
+"""One sweep task = one lockstep flight, run where Dask puts it, turned into one results row.
+
+:func:`run_task` is what a Dask worker executes. It never raises: a flight that fails is flown once more
+(``retries``), and if it fails again the row records the error and the tail of its logs. Two links:
+
+* ``udp``: ``quad-sitl --lockstep`` and ``quad-offboard`` as two processes on loopback, as a user runs them;
+* ``memory``: both cores in this process, exchanging the same MAVLink bytes through memory
+  (:mod:`tools.sweep.memory_link`); the same flight, sample for sample, without sockets or process hand-overs.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import json
+import logging
+import os
+import subprocess
+import sys
+import tempfile
+import time
+import traceback
+from collections.abc import Iterator
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+from tools.sweep.spec import OPTIONS, Task
+from tools.sweep.store import metrics_from_report
+
+log = logging.getLogger(__name__)
+
+#: vehicle instances the udp link uses (fewer than 10 apart, so no two share a port under PX4's "+N" layout)
+UDP_INSTANCES = range(160, 170)
+LOCK_DIR = Path(tempfile.gettempdir()) / "quad-sweep-instances"
+FLIGHT_TIMEOUT_S = 900.0
+LOG_TAIL_CHARS = 2000
+
+
+class FlightError(RuntimeError):
+    """A flight did not complete; ``log_tail`` holds the end of its logs."""
+
+    def __init__(self, message: str, log_tail: str = "") -> None:
+        super().__init__(message)
+        self.log_tail = log_tail
+
+
+@cache
+def software_version() -> str:
+    """This project's version, with the git commit when run from a checkout."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        v = version("quad-nlqt-sitl")
+    except PackageNotFoundError:
+        v = "unknown"
+    root = Path(__file__).resolve().parents[2]
+    with contextlib.suppress(OSError, subprocess.SubprocessError):
+        r = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"], capture_output=True,
+                           text=True, timeout=5)
+        if r.returncode == 0 and r.stdout.strip():
+            v += "+" + r.stdout.strip()
+    return v
+
+
+def vehicle_args(task: Task) -> list[str]:
+    """``quad-sitl`` flags for ``task`` (lockstep, seed and the vehicle's options)."""
+    args = ["--lockstep", "--seed", str(task.seed)]
+    for name, opt in OPTIONS.items():
+        value = task.value(name)
+        if opt.side == "vehicle" and value is not None:
+            args += [opt.flag, str(value)]
+    return args
+
+
+def offboard_args(task: Task) -> list[str]:
+    """``quad-offboard`` flags for ``task`` (its options; the report and the link are added by the caller)."""
+    args = ["--quiet"]
+    for name, opt in OPTIONS.items():
+        value = task.value(name)
+        if opt.side == "offboard" and value is not None:
+            args += [opt.flag, str(value)]
+    return args
+
+
+@contextlib.contextmanager
+def _instance() -> Iterator[int]:
+    """A vehicle instance no other sweep flight on this machine holds (a lock file per instance)."""
+    LOCK_DIR.mkdir(parents=True, exist_ok=True)
+    deadline = time.monotonic() + 600
+    while True:
+        for n in UDP_INSTANCES:
+            fh = (LOCK_DIR / f"{n}.lock").open("w")
+            try:
+                fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                fh.close()
+                continue
+            try:
+                yield n
+                return
+            finally:
+                fcntl.flock(fh, fcntl.LOCK_UN)
+                fh.close()
+        if time.monotonic() > deadline:
+            raise FlightError(f"no free vehicle instance in {UDP_INSTANCES.start}..{UDP_INSTANCES.stop - 1}")
+        time.sleep(0.2)
+
+
+def _tail(*paths: Path) -> str:
+    parts = []
+    for p in paths:
+        with contextlib.suppress(OSError):
+            parts.append(f"--- {p.name}\n" + p.read_text(errors="replace")[-LOG_TAIL_CHARS:])
+    return "\n".join(parts)
+
+
+def fly_udp(task: Task, workdir: Path) -> dict[str, Any]:
+    """The flight as two processes over loopback; returns the offboard's report."""
+    tag = task.key
+    vlog, olog, report = workdir / f"{tag}-vehicle.log", workdir / f"{tag}-offboard.log", workdir / f"{tag}.json"
+    with _instance() as n:
+        vcmd = [sys.executable, "-m", "sitl.cli", "--instance", str(n), *vehicle_args(task)]
+        ocmd = [sys.executable, "-m", "offboard.cli", "--instance", str(n), "--report", str(report),
+                *offboard_args(task)]
+        with vlog.open("w") as vf, olog.open("w") as of:
+            vehicle = subprocess.Popen(vcmd, stdout=vf, stderr=subprocess.STDOUT)
+            try:
+                deadline = time.monotonic() + 30
+                while "offboard link: bound" not in vlog.read_text(errors="replace"):
+                    if vehicle.poll() is not None or time.monotonic() > deadline:
+                        raise FlightError("the vehicle did not start", _tail(vlog))
+                    time.sleep(0.05)
+                try:
+                    code = subprocess.run(ocmd, stdout=of, stderr=subprocess.STDOUT,
+                                          timeout=FLIGHT_TIMEOUT_S).returncode
+                except subprocess.TimeoutExpired:
+                    raise FlightError(f"the flight took over {FLIGHT_TIMEOUT_S:g} s", _tail(vlog, olog)) from None
+            finally:
+                vehicle.send_signal(2)
+                try:
+                    vehicle.wait(10)
+                except subprocess.TimeoutExpired:
+                    vehicle.kill()
+                    vehicle.wait(5)
+    if code != 0 or not report.exists():
+        raise FlightError(f"quad-offboard exited with {code}", _tail(olog, vlog))
+    return json.loads(report.read_text())
+
+
+def fly(task: Task, workdir: Path) -> dict[str, Any]:
+    """The flight on its link; returns the offboard's report (raises :class:`FlightError`)."""
+    if task.link == "udp":
+        return fly_udp(task, workdir)
+    from tools.sweep.memory_link import fly_memory
+
+    return fly_memory(task, workdir)
+
+
+def run_task(task: Task, workdir: str, retries: int = 1) -> dict[str, Any]:
+    """One results row for ``task`` (see :mod:`tools.sweep.store`); never raises."""
+    work = Path(workdir)
+    work.mkdir(parents=True, exist_ok=True)
+    row: dict[str, Any] = {"key": task.key, "seed": task.seed, "link": task.link,
+                           **{name: task.value(name) for name in OPTIONS}, "version": software_version()}
+    error, tail = "", ""
+    for attempt in range(1, retries + 2):
+        t0 = time.perf_counter()
+        try:
+            report = fly(task, work)
+        except FlightError as exc:
+            error, tail = str(exc), exc.log_tail
+        except Exception as exc:  # a bug in a flight must not stop the sweep: record it with its traceback
+            error, tail = f"{type(exc).__name__}: {exc}", traceback.format_exc()[-LOG_TAIL_CHARS:]
+        else:
+            ok = bool(report.get("result", {}).get("ok"))
+            row.update(metrics_from_report(report), status="ok" if ok else "failed", attempts=attempt,
+                       wall_s=time.perf_counter() - t0,
+                       error="" if ok else str(report.get("result", {}).get("message", "flight failed")))
+            if ok:
+                return row
+            error, tail = row["error"], ""
+        log.warning("%s (pid %d): attempt %d failed: %s", task.label(), os.getpid(), attempt, error)
+        row.update(status="failed", attempts=attempt, wall_s=time.perf_counter() - t0)
+    row.update(error=error, log_tail=tail)
+    return row
