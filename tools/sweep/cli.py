@@ -27,7 +27,7 @@ import time
 from pathlib import Path
 
 from tools.sweep.flights import run_task, software_version
-from tools.sweep.spec import LINKS, OPTIONS, Sweep, SweepError, Task, build_sweep, load_sweep, parse_assignment
+from tools.sweep.spec import DEFAULT_LINK, LINKS, OPTIONS, Sweep, SweepError, Task, build_sweep, load_sweep, parse_assignment
 from tools.sweep.store import ResultStore
 from tools.sweep.summary import markdown, plot, print_table, summarise, write_csv
 
@@ -47,8 +47,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a fixed option for every flight (repeatable; overrides the file's)")
     p.add_argument("--seeds", default=None, help="seeds per cell: a count (3) or a list (0,4,7)")
     p.add_argument("--link", choices=LINKS, default=None,
-                   help="memory: both cores in one worker process (default, fastest); udp: two processes over "
-                        "loopback, as a user runs them")
+                   help=f"udp: two processes over loopback, as a user runs them; memory: both cores in one worker "
+                        f"process (default {DEFAULT_LINK})")
     p.add_argument("--metrics", default=None, help="comma-separated metrics for the summary (default x,y,z)")
     p.add_argument("--name", default=None, help="sweep name (default the file's stem, or 'sweep')")
     p.add_argument("--out", type=Path, default=None, help="run folder (default runs/sweep-NAME); re-running with "
@@ -81,7 +81,7 @@ def sweep_from_args(args: argparse.Namespace) -> Sweep:
         seeds = list(base.seeds) if base else 1
     metrics = args.metrics.split(",") if args.metrics else (base.metrics if base else ("x", "y", "z"))
     name = args.name or (base.name if base else "sweep")
-    link = args.link or (base.link if base else "memory")
+    link = args.link or (base.link if base else DEFAULT_LINK)
     return build_sweep(axes, fixed, seeds, name=name, link=link, metrics=metrics,
                        source=str(args.file) if args.file else "<command line>")
 

@@ -5,7 +5,7 @@ A sweep file::
     [sweep]
     name = "noise-vs-estimator"     # optional: names the run folder
     seeds = 3                       # 3 -> seeds 0, 1, 2; or a list [0, 5, 9]
-    link = "memory"                 # memory (one process, default) | udp (two processes over loopback)
+    link = "udp"                    # udp (two processes over loopback, default) | memory (one process)
 
     [fixed]                         # options every flight shares
     trajectory = "circle"
@@ -37,6 +37,8 @@ from pathlib import Path
 from typing import Any
 
 LINKS = ("memory", "udp")
+#: the link a sweep uses unless it says otherwise
+DEFAULT_LINK = "udp"
 
 
 class SweepError(ValueError):
@@ -150,7 +152,7 @@ class Sweep:
     axes: dict[str, tuple[Any, ...]]
     fixed: dict[str, Any]
     seeds: tuple[int, ...]
-    link: str = "memory"
+    link: str = DEFAULT_LINK
     metrics: tuple[str, ...] = ("x", "y", "z")
     source: str = "<command line>"
 
@@ -207,7 +209,7 @@ def _seeds(value: Any, where: str) -> tuple[int, ...]:
 
 
 def build_sweep(axes: Mapping[str, Sequence[Any]], fixed: Mapping[str, Any], seeds: Any, *, name: str = "sweep",
-                link: str = "memory", metrics: Sequence[str] = ("x", "y", "z"),
+                link: str = DEFAULT_LINK, metrics: Sequence[str] = ("x", "y", "z"),
                 source: str = "<command line>") -> Sweep:
     """A checked :class:`Sweep` (raises :class:`SweepError` naming ``source`` and the key at fault)."""
     if link not in LINKS:
@@ -252,7 +254,7 @@ def load_sweep(path: Path) -> Sweep:
     if set(summary) - {"metrics"}:
         raise SweepError(f"{path}: [summary] takes only 'metrics'")
     return build_sweep(data.get("axes", {}), data.get("fixed", {}), head.get("seeds", 1),
-                       name=head.get("name", Path(path).stem), link=head.get("link", "memory"),
+                       name=head.get("name", Path(path).stem), link=head.get("link", DEFAULT_LINK),
                        metrics=summary.get("metrics", ("x", "y", "z")), source=str(path))
 
 
