@@ -27,7 +27,17 @@ import time
 from pathlib import Path
 
 from tools.sweep.flights import run_task, software_version
-from tools.sweep.spec import DEFAULT_LINK, LINKS, OPTIONS, Sweep, SweepError, Task, build_sweep, load_sweep, parse_assignment
+from tools.sweep.spec import (
+    DEFAULT_LINK,
+    LINKS,
+    OPTIONS,
+    Sweep,
+    SweepError,
+    Task,
+    build_sweep,
+    load_sweep,
+    parse_assignment,
+)
 from tools.sweep.store import ResultStore
 from tools.sweep.summary import markdown, plot, print_table, summarise, write_csv
 
