@@ -22,7 +22,7 @@ from sitl.control.cascade import (
 )
 from sitl.control.flight_tasks import HoldTask, LandTask, PositionTask, RtlTask, TakeoffTask
 from sitl.control.land_detector import LandDetector
-from sitl.control.params import ControlParams
+from sitl.control.params import PARAM_SPECS, ControlParams
 from sitl.control.rate import ActuatorScale
 from sitl.dynamics import PlantState, euler_from_quat
 
@@ -65,10 +65,9 @@ class ActuatorTarget:
 OffboardTarget = PositionTarget | AttitudeTarget | ActuatorTarget
 
 
-def _control_values(params: Mapping[str, float] | object) -> dict[str, float]:
-    from sitl.control.params import PARAM_SPECS
-
-    return {n: float(params.get(n)) for n in PARAM_SPECS if params.get(n) is not None}  # type: ignore[union-attr]
+def _control_values(params: Mapping[str, float]) -> dict[str, float]:
+    """The controller's parameters (every one declared in ``params``) as ``{name: value}``."""
+    return {n: float(params[n]) for n in PARAM_SPECS}
 
 
 class Autopilot:
@@ -76,10 +75,10 @@ class Autopilot:
 
     Args:
         airframe: the vehicle's airframe (mixer, limits).
-        params: the vehicle's parameter table (anything with ``get(name)``).
+        params: the vehicle's parameter table (every controller parameter declared in it).
     """
 
-    def __init__(self, airframe: Airframe, params: object) -> None:
+    def __init__(self, airframe: Airframe, params: Mapping[str, float]) -> None:
         self.airframe = airframe
         self.params_source = params
         self.cp = ControlParams.for_airframe(airframe, _control_values(params))
@@ -118,8 +117,8 @@ class Autopilot:
         self._task(LandTask(self.cp, state))
 
     def rtl(self, state: PlantState, return_alt_m: float) -> None:
-        """Return to home (the origin) and land."""
-        self._task(RtlTask(self.cp, state, (0.0, 0.0, 0.0)))
+        """Return to home (the origin) at ``return_alt_m`` above it (or higher, if already higher), and land."""
+        self._task(RtlTask(self.cp, state, (0.0, 0.0, 0.0), return_alt_m))
 
     def goto(self, state: PlantState, pos_ned_m: Vec3, yaw_rad: float) -> None:
         """Fly to a position and hold it (DO_REPOSITION)."""
@@ -188,15 +187,18 @@ class Autopilot:
         self.last_output = out
         return out
 
+    def collective_norm(self) -> float:
+        """The latest collective thrust target, 0..1 of the airframe's maximum (the setpoint where the loops
+        produced one, else the thrust the rotor commands give)."""
+        thrust = self.last_output.thrust_norm_sp
+        return thrust if math.isfinite(thrust) else self.last_output.u1_n / self.scale.thrust_max_n
+
     def land_detector_landed(self, state: PlantState, armed: bool) -> bool:
         """Land detector verdict (disarmed: the plant's ground contact)."""
         if not armed:
             self.land_detector.reset(landed=state.on_ground)
             return state.on_ground
-        thrust = self.last_output.thrust_norm_sp
-        if not math.isfinite(thrust):
-            thrust = self.last_output.u1_n / self.scale.thrust_max_n
-        self.land_detector.update(state.t_s, state.vel_ned_m_s, thrust, state.rate_frd_rad_s,
+        self.land_detector.update(state.t_s, state.vel_ned_m_s, self.collective_norm(), state.rate_frd_rad_s,
                                   descent_commanded=self.descending, on_ground=state.on_ground)
         return self.land_detector.landed
 

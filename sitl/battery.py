@@ -1,4 +1,8 @@
-"""A simple battery model for telemetry: coulomb counting, linear open-circuit voltage, resistive sag."""
+"""A simple battery model for telemetry: coulomb counting, linear open-circuit voltage, resistive sag.
+
+The simulation (:mod:`sitl.simulation`) draws the rotors' shaft power from it at 100 Hz; the vehicle's
+status carries the latest :class:`BatteryReading`.
+"""
 
 from __future__ import annotations
 
@@ -15,6 +19,7 @@ class BatteryReading:
     current_a: float
     consumed_mah: float
     remaining_frac: float
+    cells: int
 
 
 class Battery:
@@ -53,4 +58,4 @@ class Battery:
 
     def reading(self) -> BatteryReading:
         """The last computed reading."""
-        return BatteryReading(self.voltage_v, self.current_a, self.consumed_mah, self.remaining_frac)
+        return BatteryReading(self.voltage_v, self.current_a, self.consumed_mah, self.remaining_frac, self.p.cells)

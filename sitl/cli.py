@@ -12,9 +12,10 @@ import time
 from pathlib import Path
 
 from sitl.airframe import AirframeError, load_airframe
+from sitl.geodesy import Home
 from sitl.params import ParamError
 from sitl.runner import LinkPorts, VehicleRunner
-from sitl.vehicle import Home, Vehicle, VehicleConfig
+from sitl.vehicle import Vehicle, VehicleConfig
 from sitl.vehicle_params import make_param_table
 
 log = logging.getLogger("quad-sitl")
@@ -113,14 +114,14 @@ def main(argv: list[str] | None = None) -> int:
             except OSError as exc:
                 log.error("cannot save params: %s", exc)
     wall = time.monotonic() - runner.wall_start
-    behind = runner.clock.behind_s(vehicle.t_s) if runner.clock is not None else 0.0
+    behind = runner.behind_s()
     log.info("vehicle stopped at t = %.3f s simulated after %.3f s wall (%.2fx real time; %.1f ms behind "
              "the pacing schedule)", vehicle.t_s, wall, vehicle.t_s / wall if wall > 0 else 0.0, behind * 1e3)
     if args.lockstep:
         n = max(1, runner.lockstep_ticks)
-        log.info("lockstep: %d ticks driven by the peer (%d replies on the fast path); simulating a tick took "
-                 "%.0f us on average, the rest of the wall time was the round trip and the peer",
-                 runner.lockstep_ticks, runner.fast_replies, runner.lockstep_busy_s / n * 1e6)
+        log.info("lockstep: %d ticks driven by the peer; simulating a tick took %.0f us on average, the rest of "
+                 "the wall time was the round trip and the peer", runner.lockstep_ticks,
+                 runner.lockstep_busy_s / n * 1e6)
     return 0
 
 

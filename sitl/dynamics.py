@@ -1,4 +1,4 @@
-"""The quadrotor plant: Bresciani's rigid-body model (PAPER.md), full rotation, fixed-step RK4.
+"""The quadrotor plant: Bresciani's rigid-body model (docs/paper.md), full rotation, fixed-step RK4.
 
 State (world NED, body FRD, SI):
 
@@ -14,7 +14,7 @@ index      name    meaning
 plus the four rotor speeds (rad/s), which follow their commands through a first-order lag solved exactly
 over each step (``time_constant_s = 0`` makes them follow instantly).
 
-Equations (PAPER.md, paper eqs 1-6 converted to NED/FRD, no small-angle shortcut):
+Equations (docs/paper.md, paper eqs 1-6 converted to NED/FRD, no small-angle shortcut):
 
 * ``m a = [0, 0, m g] + R(q) [0, 0, -U1] + R(q) F_drag_body``
 * ``I w' = tau - w x (I w) - w x (0, 0, h_z)``, ``tau = (U2, U3, U4)``, ``h_z = Jr sum(s_i Om_i)``
@@ -33,7 +33,6 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from sitl.airframe import Airframe
-from sitl.fastinit import frozen_constructor
 from sitl.mixer import ROTORS, Mixer
 
 N_RIGID = 13
@@ -53,7 +52,21 @@ class PlantState:
     on_ground: bool
 
 
-_new_plant_state = frozen_constructor(PlantState)
+@dataclass(frozen=True)
+class TrueState:
+    """The true state at one instant with the views its readers need (sensors, telemetry), each computed once.
+
+    Attributes:
+        state: the state itself.
+        euler_rad: ZYX Euler angles (phi, theta, psi) of ``state.quat_wxyz`` (rad).
+        specific_force_frd_m_s2: what an ideal accelerometer reads, ``R^T (a - g)`` (m/s^2, body FRD).
+        vel_frd_m_s: the velocity in body FRD axes, ``R^T v`` (m/s).
+    """
+
+    state: PlantState
+    euler_rad: tuple[float, float, float]
+    specific_force_frd_m_s2: tuple[float, float, float]
+    vel_frd_m_s: tuple[float, float, float]
 
 
 def quat_from_euler(phi: float, theta: float, psi: float) -> tuple[float, float, float, float]:
@@ -210,11 +223,6 @@ class Quadrotor:
         self._tau = rotor.time_constant_s
         self._w_lo, self._w_hi = rotor.speed_min_rad_s, rotor.speed_max_rad_s
         self.on_ground = ground and self.x[2] >= 0.0
-        # Views of the current attitude computed once however many readers (sensors, telemetry) ask within a step:
-        # (qw, qx, qy, qz, value), keyed on the identity of the quaternion's float objects (see _memo_valid).
-        self._r_memo: tuple | None = None
-        self._euler_memo: tuple | None = None
-        self._wrench_memo: tuple | None = None  # (w1, w2, w3, w4, wrench), keyed on the speeds' float objects
         self.set_dt(dt_s)
 
     # ------------------------------------------------------------------ configuration
@@ -291,13 +299,7 @@ class Quadrotor:
             self.t_s += h
             return
         self.on_ground = False
-        memo = self._wrench_memo  # the end-of-step wrench: without lag the same commands for a whole control period
-        if (memo is not None and w_end[0] is memo[0] and w_end[1] is memo[1] and w_end[2] is memo[2]
-                and w_end[3] is memo[3]):
-            ue = memo[4]
-        else:
-            ue = self.wrench(w_end)
-            self._wrench_memo = (w_end[0], w_end[1], w_end[2], w_end[3], ue)
+        ue = self.wrench(w_end)
         if lag:  # the wrench at the start and (for the two middle stages) half-way through the step
             lh = self._lag_half
             w_half = (cw1 + (ow1 - cw1) * lh, cw2 + (ow2 - cw2) * lh, cw3 + (ow3 - cw3) * lh, cw4 + (ow4 - cw4) * lh)
@@ -389,44 +391,38 @@ class Quadrotor:
         """The true state as an immutable :class:`PlantState`."""
         x = self.x
         w = self.rotor_speed_rad_s
-        return _new_plant_state(self.t_s, (x[0], x[1], x[2]), (x[3], x[4], x[5]), (x[6], x[7], x[8], x[9]),
-                                (x[10], x[11], x[12]), (w[0], w[1], w[2], w[3]), self.accel_ned_m_s2, self.on_ground)
+        return PlantState(t_s=self.t_s, pos_ned_m=(x[0], x[1], x[2]), vel_ned_m_s=(x[3], x[4], x[5]),
+                          quat_wxyz=(x[6], x[7], x[8], x[9]), rate_frd_rad_s=(x[10], x[11], x[12]),
+                          rotor_speed_rad_s=(w[0], w[1], w[2], w[3]), accel_ned_m_s2=self.accel_ned_m_s2,
+                          on_ground=self.on_ground)
 
-    def _memo_valid(self, memo: tuple | None) -> bool:
-        """``memo`` was computed from the current quaternion: its four float objects are the ones in :attr:`x`.
-
-        Identity, not equality: objects alive in the memo cannot be reused for other values, so the same objects
-        mean the same bits, whereas ``0.0 == -0.0`` would let a view keep the other sign of zero. Any new state
-        (a step, a touch-down, a test writing ``x``) brings new objects.
-        """
-        x = self.x
-        return memo is not None and x[6] is memo[0] and x[7] is memo[1] and x[8] is memo[2] and x[9] is memo[3]
-
-    def body_to_ned(self) -> tuple[float, ...]:
-        """``R(q)`` of the current attitude, row-major (:func:`rotation_matrix`), memoised."""
-        memo = self._r_memo
-        if self._memo_valid(memo):
-            return memo[4]  # type: ignore[index]
+    def true_state(self) -> TrueState:
+        """The current :class:`TrueState` (``R(q)`` computed once for both body-frame views)."""
         x = self.x
         r = rotation_matrix(x[6:10])
-        self._r_memo = (x[6], x[7], x[8], x[9], r)
-        return r
+        an, ae, ad = self.accel_ned_m_s2
+        return TrueState(state=self.snapshot(), euler_rad=euler_from_quat(x[6:10]),
+                         specific_force_frd_m_s2=_transpose_times(r, (an, ae, ad - self._g)),
+                         vel_frd_m_s=_transpose_times(r, x[3:6]))
+
+    def body_to_ned(self) -> tuple[float, ...]:
+        """``R(q)`` of the current attitude, row-major (:func:`rotation_matrix`)."""
+        return rotation_matrix(self.x[6:10])
 
     def to_body(self, v_ned: Sequence[float]) -> tuple[float, float, float]:
         """``R(q)^T v``: a NED vector in body FRD axes at the current attitude (as :func:`ned_to_body`)."""
         return _transpose_times(self.body_to_ned(), v_ned)
 
     def euler_rad(self) -> tuple[float, float, float]:
-        """Current (phi, theta, psi) in rad (:func:`euler_from_quat`), memoised."""
-        memo = self._euler_memo
-        if self._memo_valid(memo):
-            return memo[4]  # type: ignore[index]
-        x = self.x
-        e = euler_from_quat(x[6:10])
-        self._euler_memo = (x[6], x[7], x[8], x[9], e)
-        return e
+        """Current (phi, theta, psi) in rad (:func:`euler_from_quat`)."""
+        return euler_from_quat(self.x[6:10])
 
     def specific_force_frd_m_s2(self) -> tuple[float, float, float]:
         """What an ideal accelerometer reads: ``R^T (a - g)`` in body FRD (m/s^2)."""
         an, ae, ad = self.accel_ned_m_s2
         return self.to_body((an, ae, ad - self._g))
+
+    def shaft_power_w(self) -> float:
+        """Mechanical power the four rotors draw, ``sum(d Om_i^3)`` (W)."""
+        d = self.airframe.rotor.drag_coeff_n_m_s2
+        return d * sum(w * w * w for w in self.rotor_speed_rad_s)

@@ -1,11 +1,10 @@
-"""The vehicle's parameter table: PX4-style names, INT32/REAL32 types, bytewise MAVLink encoding.
+"""The vehicle's parameter table: PX4-style names, INT32/REAL32 types (MAV_PARAM_TYPE 6 and 9).
 
 A :class:`ParamTable` is built from :class:`ParamSpec` declarations. Index order is the
 sorted name order, as PX4 lists its parameters. Values persist for the life of the process and can be
 loaded from / saved to a QGroundControl-format ``.params`` file (``sysid compid NAME VALUE TYPE``).
-
-Bytewise encoding (PX4, MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE): the bits of an INT32 travel in the
-float field of PARAM_VALUE / PARAM_SET, so ``1`` is sent as the float whose bit pattern is 0x00000001.
+Every declared parameter always has a value: read it as ``table[name]``. The MAVLink parameter protocol
+(bytewise encoding, pacing) is :mod:`sitl.mav.parameters`.
 """
 
 from __future__ import annotations
@@ -73,20 +72,6 @@ class ParamSpec:
         return v
 
 
-def encode_bytewise(value: float, kind: str) -> float:
-    """Value -> the float that goes into PARAM_VALUE.param_value."""
-    if kind == "INT32":
-        return struct.unpack("<f", struct.pack("<i", int(value)))[0]
-    return float(value)
-
-
-def decode_bytewise(param_value: float, mav_type: int) -> float:
-    """PARAM_SET.param_value -> the value, given the type the sender declared."""
-    if mav_type == MAV_PARAM_TYPE_INT32:
-        return float(struct.unpack("<i", struct.pack("<f", param_value))[0])
-    return float(param_value)
-
-
 class ParamTable:
     """Parameter values with checked sets.
 
@@ -111,10 +96,6 @@ class ParamTable:
 
     def __getitem__(self, name: str) -> float:
         return self.values[name]
-
-    def get(self, name: str, default: float | None = None) -> float | None:
-        """Value of ``name`` or ``default`` when unknown."""
-        return self.values.get(name, default)
 
     def mav_type(self, name: str) -> int:
         """MAV_PARAM_TYPE of ``name``."""
@@ -145,12 +126,6 @@ class ParamTable:
     def force(self, name: str, value: float) -> None:
         """Set a (possibly read-only) value from inside the vehicle, without range checks."""
         self.values[name] = float(value)
-
-    def encoded(self, name: str) -> tuple[float, int, int, int]:
-        """(param_value bytewise, param_type, param_count, param_index) for PARAM_VALUE."""
-        spec = self.specs[name]
-        return (encode_bytewise(self.values[name], spec.kind), _TYPE_OF_KIND[spec.kind], len(self.names),
-                self.index_of[name])
 
     # ------------------------------------------------------------------ files
     def save(self, path: Path, sysid: int = 1, compid: int = 1) -> None:

@@ -11,10 +11,11 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
-from sitl.dynamics import Quadrotor
+from sitl.dynamics import TrueState
 
 
 @dataclass(frozen=True)
@@ -65,9 +66,8 @@ class NoisySensor:
         self._set_sigma(var)
 
     def _set_sigma(self, var: Sequence[float]) -> None:
-        self.sigma = np.sqrt(np.asarray(var, dtype=float))
-        self._sigma = tuple(self.sigma.tolist())  # the same values as Python floats (cheaper per sample)
-        self._noisy = bool(np.any(self.sigma > 0.0))
+        self.sigma: tuple[float, ...] = tuple(math.sqrt(v) for v in var)  # standard deviation per axis
+        self._noisy = any(s > 0.0 for s in self.sigma)
 
     def due(self, t_s: float) -> bool:
         """True when a sample is due at simulated time ``t_s``; advances the schedule."""
@@ -82,14 +82,8 @@ class NoisySensor:
         """Truth plus noise, as a new tuple (the truth is not modified)."""
         if not self._noisy:
             return tuple(truth)
-        # One standard-normal draw per axis, scaled by sigma: the same float64 arithmetic as numpy's, in floats.
-        noise = self.rng.standard_normal(self.dim).tolist()
-        if self.dim == 3:  # every sensor of the vehicle: unrolled
-            t0, t1, t2 = truth
-            n0, n1, n2 = noise
-            s0, s1, s2 = self._sigma
-            return (t0 + n0 * s0, t1 + n1 * s1, t2 + n2 * s2)
-        return tuple(v + n * s for v, n, s in zip(truth, noise, self._sigma, strict=True))
+        noise = self.rng.standard_normal(self.dim).tolist()  # one standard-normal draw per axis
+        return tuple(v + n * s for v, n, s in zip(truth, noise, self.sigma, strict=True))
 
 
 @dataclass(frozen=True)
@@ -104,17 +98,31 @@ class SensorConfig:
     gyro: SensorSpec = field(default_factory=lambda: SensorSpec(0.0, 250.0))
 
 
-@dataclass(frozen=True)
-class Readings:
-    """The sensor readings due at one instant (None: that sensor is not due)."""
+class Reading(NamedTuple):
+    """One sensor's reading: its sample time (s) and values (the sensor's unit, shape (3,))."""
 
     t_s: float
-    pos_ned_m: tuple[float, ...] | None = None
-    vel_ned_m_s: tuple[float, ...] | None = None
-    euler_rad: tuple[float, ...] | None = None
-    rate_frd_rad_s: tuple[float, ...] | None = None
-    accel_frd_m_s2: tuple[float, ...] | None = None
-    gyro_frd_rad_s: tuple[float, ...] | None = None
+    values: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class SensorReadings:
+    """The latest reading of every sensor, each stamped with its own sample time (telemetry sends them so: a
+    stream faster than its sensor repeats a stamp)."""
+
+    pos_ned_m: Reading
+    vel_ned_m_s: Reading
+    euler_rad: Reading
+    rate_frd_rad_s: Reading
+    accel_frd_m_s2: Reading
+    gyro_frd_rad_s: Reading
+
+    @classmethod
+    def at_rest(cls, gravity_m_s2: float) -> SensorReadings:
+        """What the sensors of a vehicle at rest at the origin read before their first sample (t = 0)."""
+        zero = Reading(0.0, (0.0, 0.0, 0.0))
+        return cls(pos_ned_m=zero, vel_ned_m_s=zero, euler_rad=zero, rate_frd_rad_s=zero,
+                   accel_frd_m_s2=Reading(0.0, (0.0, 0.0, -gravity_m_s2)), gyro_frd_rad_s=zero)
 
 
 class SensorSuite:
@@ -130,32 +138,27 @@ class SensorSuite:
         #: Earliest time any sensor is due (s): lets the caller skip :meth:`sample` cheaply.
         self.next_due_s = 0.0
 
-    def sample(self, plant: Quadrotor) -> Readings:
-        """Readings due at the plant's current time, from its true state (left untouched)."""
-        out: dict[str, tuple[float, tuple[float, ...]]] = {}
-        self.sample_into(plant, out)
-        return Readings(t_s=plant.t_s, **{name: values for name, (_, values) in out.items()})
+    def due(self, t_s: float) -> bool:
+        """True when some sensor is due at ``t_s``."""
+        return t_s + 1e-9 >= self.next_due_s
 
-    def sample_into(self, plant: Quadrotor, latest: dict[str, tuple[float, tuple[float, ...]]]) -> None:
-        """Store each reading due at the plant's current time in ``latest`` (a :class:`Readings` field name ->
-        (sample time s, values)); readings not due are left as they are. The sensors sample (and draw their
-        noise) in :attr:`NAMES` order."""
-        t = plant.t_s
-        if t + 1e-9 < self.next_due_s:
-            return
+    def sample(self, truth: TrueState, latest: SensorReadings) -> SensorReadings:
+        """``latest`` with the reading of every sensor due at ``truth``'s time replaced by a new one, taken from
+        the true state (left untouched). The sensors sample (and draw their noise) in :attr:`NAMES` order."""
+        t = truth.state.t_s
+        if not self.due(t):
+            return latest
         pos, vel, att, rates, accel, gyro = self.sensors.values()  # NAMES order
-        x = plant.x
-        if pos.due(t):
-            latest["pos_ned_m"] = (t, pos.measure(x[0:3]))
-        if vel.due(t):
-            latest["vel_ned_m_s"] = (t, vel.measure(x[3:6]))
-        if att.due(t):
-            latest["euler_rad"] = (t, att.measure(plant.euler_rad()))
-        if rates.due(t):
-            latest["rate_frd_rad_s"] = (t, rates.measure(x[10:13]))
-        if accel.due(t):
-            latest["accel_frd_m_s2"] = (t, accel.measure(plant.specific_force_frd_m_s2()))
-        if gyro.due(t):
-            latest["gyro_frd_rad_s"] = (t, gyro.measure(x[10:13]))
+        s = truth.state
+        out = SensorReadings(
+            pos_ned_m=Reading(t, pos.measure(s.pos_ned_m)) if pos.due(t) else latest.pos_ned_m,
+            vel_ned_m_s=Reading(t, vel.measure(s.vel_ned_m_s)) if vel.due(t) else latest.vel_ned_m_s,
+            euler_rad=Reading(t, att.measure(truth.euler_rad)) if att.due(t) else latest.euler_rad,
+            rate_frd_rad_s=Reading(t, rates.measure(s.rate_frd_rad_s)) if rates.due(t) else latest.rate_frd_rad_s,
+            accel_frd_m_s2=(Reading(t, accel.measure(truth.specific_force_frd_m_s2)) if accel.due(t)
+                            else latest.accel_frd_m_s2),
+            gyro_frd_rad_s=Reading(t, gyro.measure(s.rate_frd_rad_s)) if gyro.due(t) else latest.gyro_frd_rad_s,
+        )
         self.next_due_s = min(pos.next_t_s, vel.next_t_s, att.next_t_s, rates.next_t_s, accel.next_t_s,
                               gyro.next_t_s)
+        return out

@@ -34,7 +34,6 @@ from sitl.control.attitude import AttitudeControl, qnormalize, quat_from_yaw, th
 from sitl.control.params import ControlParams
 from sitl.control.position import PositionControl
 from sitl.control.rate import ActuatorScale, Allocation, Allocator, RateControl
-from sitl.fastinit import frozen_constructor
 from sitl.mixer import Mixer
 
 log = logging.getLogger(__name__)
@@ -171,8 +170,6 @@ class ControlOutput:
         """True when any rotor or torque axis saturated."""
         return any(self.rotor_saturated) or any(self.torque_sat_pos) or any(self.torque_sat_neg)
 
-
-_new_output = frozen_constructor(ControlOutput)  # all fields positionally, definition order
 
 
 def _finite(v: tuple[float, ...]) -> bool:
@@ -336,10 +333,13 @@ class Cascade:
             if reason:
                 log.warning("controller: %s", reason)
             self._failsafe_reason = reason
-        return _new_output(a[0], (a[1], a[2], a[3]), alloc.mix.speeds_rad_s, alloc.rotor_saturated, alloc.sat_pos,
-                           alloc.sat_neg, mode, q_sp_wxyz, thrust_norm_sp, rate_sp_frd_rad_s, pos_sp_ned_m,
-                           vel_sp_ned_m_s, acc_sp_ned_m_s2, yaw_sp_rad, yaw_rate_sp_rad_s,
-                           bool(reason) if failsafe is None else failsafe, reason)
+        return ControlOutput(
+            u1_n=a[0], torque_frd_n_m=(a[1], a[2], a[3]), rotor_speed_cmd_rad_s=alloc.mix.speeds_rad_s,
+            rotor_saturated=alloc.rotor_saturated, torque_sat_pos=alloc.sat_pos, torque_sat_neg=alloc.sat_neg,
+            mode=mode, q_sp_wxyz=q_sp_wxyz, thrust_norm_sp=thrust_norm_sp, rate_sp_frd_rad_s=rate_sp_frd_rad_s,
+            pos_sp_ned_m=pos_sp_ned_m, vel_sp_ned_m_s=vel_sp_ned_m_s, acc_sp_ned_m_s2=acc_sp_ned_m_s2,
+            yaw_sp_rad=yaw_sp_rad, yaw_rate_sp_rad_s=yaw_rate_sp_rad_s,
+            failsafe=bool(reason) if failsafe is None else failsafe, reason=reason)
 
     def _safe_output(self, reason: str) -> ControlOutput:
         """Hover thrust, zero torque: the best blind command."""

@@ -275,13 +275,19 @@ class VelocityTask(_Task):
 
 
 class RtlTask(_Task):
-    """Return to launch: climb, return, descend, land. ``phase`` is one of climb/return/descend/land."""
+    """Return to launch (PX4's RTL): climb to ``return_alt_m`` above home unless already higher, fly home at that
+    altitude, descend to ``RTL_DESCEND_ALT`` (or stay, if lower), land. ``phase`` is climb/return/descend/land.
 
-    def __init__(self, params: ControlParams, state: StateLike, home_ned_m: Vec3) -> None:
+    Args:
+        return_alt_m: the return altitude above home (m); NaN takes ``RTL_RETURN_ALT`` from ``params``.
+    """
+
+    def __init__(self, params: ControlParams, state: StateLike, home_ned_m: Vec3, return_alt_m: float = NAN) -> None:
         super().__init__(params, state)
         self.home = home_ned_m
         alt = home_ned_m[2] - state.pos_ned_m[2]
-        self.return_alt_m = max(alt, params.rtl_return_alt)
+        wanted = return_alt_m if math.isfinite(return_alt_m) else params.rtl_return_alt
+        self.return_alt_m = max(alt, wanted)
         x, y = state.pos_ned_m[0], state.pos_ned_m[1]
         self._climb = (x, y, home_ned_m[2] - self.return_alt_m)
         self._return = (home_ned_m[0], home_ned_m[1], self._climb[2])

@@ -80,6 +80,7 @@ class RateControl:
         self.integral: list[float] = [0.0, 0.0, 0.0]
         self.rate_dot: list[float] = [0.0, 0.0, 0.0]
         self._rate_prev: Vec3 | None = None
+        self._err: Vec3 = (0.0, 0.0, 0.0)  # the rate error of the last update (rad/s), integrated afterwards
 
     def update(self, dt_s: float, rate: Vec3, rate_sp: Vec3) -> Vec3:
         """Normalised torque command (roll, pitch, yaw) for body rates ``rate`` -> ``rate_sp`` (rad/s).
@@ -104,7 +105,7 @@ class RateControl:
     def update_integral(self, dt_s: float, sat_pos: tuple[bool, bool, bool],
                         sat_neg: tuple[bool, bool, bool]) -> None:
         """Integrate the last error, except in directions in which the output saturated."""
-        e_all = getattr(self, "_err", (0.0, 0.0, 0.0))
+        e_all = self._err
         for i in range(3):
             e = e_all[i]
             if (sat_pos[i] and e > 0.0) or (sat_neg[i] and e < 0.0):

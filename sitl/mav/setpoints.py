@@ -1,7 +1,10 @@
-"""Offboard setpoint messages -> validated targets (pure: no vehicle, no I/O).
+"""The offboard setpoint microservice: SET_POSITION_TARGET_LOCAL_NED, SET_ATTITUDE_TARGET,
+SET_ACTUATOR_CONTROL_TARGET -> validated targets for the vehicle.
 
-Each parser returns the target the autopilot tracks, or a string saying why the message is rejected
-(NaN/inf where the type_mask says "use", values beyond sane limits, unsupported frames or groups).
+Each parser is pure: it returns the target the autopilot tracks, or a string saying why the message is
+rejected (NaN/inf where the type_mask says "use", values beyond sane limits, unsupported frames or groups).
+:class:`SetpointService` hands the target to the vehicle, or the reason (counted, said once a second);
+the vehicle keeps its last good command.
 """
 
 from __future__ import annotations
@@ -12,6 +15,8 @@ from collections.abc import Callable
 from pymavlink.dialects.v20 import common as mavlink
 
 from sitl.autopilot import ActuatorTarget, AttitudeTarget, PositionTarget
+from sitl.mav.links import Handler, Link, Peer, Send
+from sitl.vehicle import Vehicle
 
 FRAME_LOCAL_NED, FRAME_BODY_NED, FRAME_LOCAL_OFFSET_NED, FRAME_BODY_OFFSET_NED = 1, 8, 7, 9
 MAX_POSITION_M = 1e5
@@ -23,10 +28,8 @@ Parsed = PositionTarget | AttitudeTarget | ActuatorTarget | str
 
 
 def _within(v: tuple[float, float, float], limit: float) -> bool:
-    """All three of ``v`` finite and at most ``limit`` in magnitude."""
-    isfinite = math.isfinite
-    return (isfinite(v[0]) and abs(v[0]) <= limit and isfinite(v[1]) and abs(v[1]) <= limit
-            and isfinite(v[2]) and abs(v[2]) <= limit)
+    """All of ``v`` finite and at most ``limit`` in magnitude."""
+    return all(math.isfinite(x) and abs(x) <= limit for x in v)
 
 
 def position_target(msg: mavlink.MAVLink_message) -> Parsed:
@@ -105,3 +108,19 @@ SETPOINT_PARSERS: dict[str, Callable[[mavlink.MAVLink_message], Parsed]] = {
     "SET_ATTITUDE_TARGET": attitude_target,
     "SET_ACTUATOR_CONTROL_TARGET": actuator_target,
 }
+
+
+class SetpointService:
+    """Offboard setpoints for one vehicle."""
+
+    def __init__(self, vehicle: Vehicle) -> None:
+        self.vehicle = vehicle
+        self.handlers: dict[str, Handler] = {name: self.on_setpoint for name in SETPOINT_PARSERS}
+
+    def on_setpoint(self, link: Link, peer: Peer, msg: mavlink.MAVLink_message) -> list[Send]:
+        target = SETPOINT_PARSERS[msg.get_type()](msg)
+        if isinstance(target, str):
+            self.vehicle.reject_setpoint(target)
+        else:
+            self.vehicle.offboard_setpoint(target)
+        return []

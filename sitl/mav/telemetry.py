@@ -1,31 +1,22 @@
-"""Telemetry builders: one function per streamed message, from the vehicle's state.
+"""Telemetry builders: one function per streamed message, from the vehicle's frozen status alone.
 
-Noisy channels (ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED, GLOBAL_POSITION_INT, HIGHRES_IMU) use
-the latest sensor readings, stamped with their sample time. SIM_STATE and ODOMETRY (estimator_type MOCAP)
-carry the ground truth, never noised: ODOMETRY's float32 local position resolves sub-millimetre errors,
-which SIM_STATE's lat/lon cannot.
+Noisy channels (ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED, GLOBAL_POSITION_INT, HIGHRES_IMU) use the
+latest sensor readings, stamped with their sample time. SIM_STATE and ODOMETRY (estimator_type MOCAP) carry
+the ground truth, never noised: ODOMETRY's float32 local position resolves sub-millimetre errors, which
+SIM_STATE's lat/lon cannot. Every message is built with keyword fields; the link's encoder packs it.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
-
-from pymavlink.dialects.v20 import common as mavlink
+from collections.abc import Mapping
 
 from sitl.dynamics import quat_from_euler
 from sitl.mav import streams as ids
-from sitl.mav.codec import FastFrame
-from sitl.vehicle import Mode, Vehicle
-
-MAV_TYPE_QUADROTOR = 2
-MAV_AUTOPILOT_PX4 = 12
-MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
-MAV_MODE_FLAG_STABILIZE_ENABLED = 16
-MAV_MODE_FLAG_GUIDED_ENABLED = 8
-MAV_MODE_FLAG_AUTO_ENABLED = 4
-MAV_MODE_FLAG_SAFETY_ARMED = 128
-MAV_STATE_STANDBY, MAV_STATE_ACTIVE, MAV_STATE_CRITICAL = 3, 4, 5
+from sitl.mav.codec import MAV, Message
+from sitl.mav.identity import heartbeat
+from sitl.mav.streams import Builder
+from sitl.status import VehicleStatus
 
 # SYS_STATUS sensor bits (MAV_SYS_STATUS_SENSOR).
 _GYRO, _ACCEL, _MAG, _BARO, _GPS = 1, 2, 4, 8, 32
@@ -34,185 +25,153 @@ _Z_ALTITUDE_CONTROL, _XY_POSITION_CONTROL, _MOTOR_OUTPUTS = 1 << 13, 1 << 14, 1 
 _AHRS, _BATTERY, _PREARM_CHECK = 1 << 21, 1 << 25, 1 << 28
 SENSORS_PRESENT = (_GYRO | _ACCEL | _MAG | _BARO | _GPS | _ANGULAR_RATE_CONTROL | _ATTITUDE_STAB | _YAW_POSITION
                    | _Z_ALTITUDE_CONTROL | _XY_POSITION_CONTROL | _MOTOR_OUTPUTS | _AHRS | _BATTERY | _PREARM_CHECK)
-
-#: ``build(vehicle, codec) -> frame``: a packed MAVLink 2 frame, using and advancing the codec's sequence.
-Builder = Callable[[Vehicle, mavlink.MAVLink], bytes]
-
-# Every streamed message is packed by a precompiled FastFrame (byte-identical to pymavlink's encoders).
-_HEARTBEAT = FastFrame(mavlink.MAVLink_heartbeat_message)
-_SYS_STATUS = FastFrame(mavlink.MAVLink_sys_status_message)
-_ATTITUDE = FastFrame(mavlink.MAVLink_attitude_message)
-_ATTITUDE_QUATERNION = FastFrame(mavlink.MAVLink_attitude_quaternion_message)
-_LOCAL_POSITION_NED = FastFrame(mavlink.MAVLink_local_position_ned_message)
-_GLOBAL_POSITION_INT = FastFrame(mavlink.MAVLink_global_position_int_message)
-_GPS_RAW_INT = FastFrame(mavlink.MAVLink_gps_raw_int_message)
-_VFR_HUD = FastFrame(mavlink.MAVLink_vfr_hud_message)
-_ALTITUDE = FastFrame(mavlink.MAVLink_altitude_message)
-_EXTENDED_SYS_STATE = FastFrame(mavlink.MAVLink_extended_sys_state_message)
-_BATTERY_STATUS = FastFrame(mavlink.MAVLink_battery_status_message)
-_HOME_POSITION = FastFrame(mavlink.MAVLink_home_position_message)
-_HIGHRES_IMU = FastFrame(mavlink.MAVLink_highres_imu_message)
-_SIM_STATE = FastFrame(mavlink.MAVLink_sim_state_message)
-_ODOMETRY = FastFrame(mavlink.MAVLink_odometry_message)
-_ATTITUDE_TARGET = FastFrame(mavlink.MAVLink_attitude_target_message)
-_POSITION_TARGET_LOCAL_NED = FastFrame(mavlink.MAVLink_position_target_local_ned_message)
-_SERVO_OUTPUT_RAW = FastFrame(mavlink.MAVLink_servo_output_raw_message)
-_ACTUATOR_OUTPUT_STATUS = FastFrame(mavlink.MAVLink_actuator_output_status_message)
+_NAN21 = (math.nan,) + (0.0,) * 20  # a covariance that is not known
+GPS_FIX_3D, GPS_EPH_CM, GPS_EPV_CM, GPS_SATELLITES = 3, 70, 90, 12
 
 
-def base_mode(v: Vehicle) -> int:
-    """HEARTBEAT base_mode: custom mode enabled, PX4's stabilize/guided/auto flags, armed."""
-    flags = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | MAV_MODE_FLAG_STABILIZE_ENABLED | MAV_MODE_FLAG_GUIDED_ENABLED
-    if v.mode not in (Mode.POSCTL,):
-        flags |= MAV_MODE_FLAG_AUTO_ENABLED if v.mode != Mode.OFFBOARD else 0
-    if v.armed:
-        flags |= MAV_MODE_FLAG_SAFETY_ARMED
-    return flags
-
-
-def heartbeat(v: Vehicle, c: mavlink.MAVLink) -> bytes:
-    status = MAV_STATE_ACTIVE if v.armed else MAV_STATE_STANDBY
-    if v.battery_reading.remaining_frac <= (v.params.get("BAT_CRIT_THR", 0.07) or 0.0):
-        status = MAV_STATE_CRITICAL
-    return _HEARTBEAT.pack(c, MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4, base_mode(v), v.mode.custom_mode, status, 3)
-
-
-def sys_status(v: Vehicle, c: mavlink.MAVLink) -> bytes:
-    health = SENSORS_PRESENT
-    if v.prearm_failure() and v.landed and not v.armed:
-        health &= ~_PREARM_CHECK
-    b = v.battery_reading
-    if b.remaining_frac <= (v.params.get("BAT_LOW_THR", 0.15) or 0.0):
-        health &= ~_BATTERY
-    return _SYS_STATUS.pack(c, SENSORS_PRESENT, SENSORS_PRESENT, health, 100, int(b.voltage_v * 1000),
-                            int(b.current_a * 100), int(round(b.remaining_frac * 100)), 0, 0, 0, 0, 0, 0)
-
-
-def _euler(v: Vehicle) -> tuple[int, tuple[float, ...]]:
-    t, e = v.meas["euler_rad"]
-    return int(t * 1000 + 1e-6), e
-
-
-def attitude(v: Vehicle, c: mavlink.MAVLink) -> bytes:
-    t_ms, e = _euler(v)
-    _, w = v.meas["rate_frd_rad_s"]
-    return _ATTITUDE.pack(c, t_ms, e[0], e[1], e[2], w[0], w[1], w[2])
-
-
-def attitude_quaternion(v: Vehicle, c: mavlink.MAVLink) -> bytes:
-    t_ms, e = _euler(v)
-    _, w = v.meas["rate_frd_rad_s"]
-    q = quat_from_euler(*e)
-    return _ATTITUDE_QUATERNION.pack(c, t_ms, q[0], q[1], q[2], q[3], w[0], w[1], w[2])
-
-
-def local_position_ned(v: Vehicle, c: mavlink.MAVLink) -> bytes:
-    t, p = v.meas["pos_ned_m"]
-    _, vel = v.meas["vel_ned_m_s"]
-    return _LOCAL_POSITION_NED.pack(c, int(t * 1000 + 1e-6), p[0], p[1], p[2], vel[0], vel[1], vel[2])
-
-
-def _geodetic(v: Vehicle) -> tuple[float, float, float]:
-    _, p = v.meas["pos_ned_m"]
-    return v.home.to_geodetic((p[0], p[1], p[2]))
-
-
-def global_position_int(v: Vehicle, c: mavlink.MAVLink) -> bytes:
-    t, p = v.meas["pos_ned_m"]
-    _, vel = v.meas["vel_ned_m_s"]
-    lat, lon, alt = v.home.to_geodetic((p[0], p[1], p[2]))
-    _, e = v.meas["euler_rad"]
-    hdg = int(round(math.degrees(e[2]) % 360.0 * 100)) % 36000
-    return _GLOBAL_POSITION_INT.pack(c, int(t * 1000 + 1e-6), int(round(lat * 1e7)), int(round(lon * 1e7)),
-                                     int(round(alt * 1000)), int(round(-p[2] * 1000)),
-                                     _cm(vel[0]), _cm(vel[1]), _cm(vel[2]), hdg)
+def _ms(t_s: float) -> int:
+    """A sample time (s) as MAVLink's time_boot_ms."""
+    return int(t_s * 1000 + 1e-6)
 
 
 def _cm(x: float) -> int:
+    """A speed (m/s) in int16 cm/s, saturated."""
     return max(-32768, min(32767, int(round(x * 100))))
 
 
-def gps_raw_int(v: Vehicle, c: mavlink.MAVLink) -> bytes:
-    lat, lon, alt = _geodetic(v)
-    _, vel = v.meas["vel_ned_m_s"]
-    gs = math.hypot(vel[0], vel[1])
-    cog = int(round(math.degrees(math.atan2(vel[1], vel[0])) % 360 * 100)) % 36000 if gs > 0.1 else 65535
-    return _GPS_RAW_INT.pack(c, int(v.t_s * 1e6), 3, int(round(lat * 1e7)), int(round(lon * 1e7)),
-                             int(round(alt * 1000)), 70, 90, int(gs * 100), cog, 12)
+def sys_status(s: VehicleStatus) -> Message:
+    health = SENSORS_PRESENT
+    if s.prearm_failure and s.landed and not s.armed:
+        health &= ~_PREARM_CHECK
+    if s.battery_low:
+        health &= ~_BATTERY
+    b = s.battery
+    return MAV.MAVLink_sys_status_message(
+        onboard_control_sensors_present=SENSORS_PRESENT, onboard_control_sensors_enabled=SENSORS_PRESENT,
+        onboard_control_sensors_health=health, load=100, voltage_battery=int(b.voltage_v * 1000),
+        current_battery=int(b.current_a * 100), battery_remaining=int(round(b.remaining_frac * 100)),
+        drop_rate_comm=0, errors_comm=0, errors_count1=0, errors_count2=0, errors_count3=0, errors_count4=0)
 
 
-def vfr_hud(v: Vehicle, c: mavlink.MAVLink) -> bytes:
-    _, p = v.meas["pos_ned_m"]
-    _, vel = v.meas["vel_ned_m_s"]
-    _, e = v.meas["euler_rad"]
-    gs = math.hypot(vel[0], vel[1])
-    w = v.plant.rotor_speed_rad_s
-    thr = sum(x * x for x in w) / (4 * v.airframe.rotor.speed_max_rad_s ** 2)
-    return _VFR_HUD.pack(c, gs, gs, int(math.degrees(e[2]) % 360), int(round(100 * thr)),
-                         v.home.alt_amsl_m - p[2], -vel[2])
+def attitude(s: VehicleStatus) -> Message:
+    t, e = s.readings.euler_rad
+    w = s.readings.rate_frd_rad_s.values
+    return MAV.MAVLink_attitude_message(time_boot_ms=_ms(t), roll=e[0], pitch=e[1], yaw=e[2], rollspeed=w[0],
+                                        pitchspeed=w[1], yawspeed=w[2])
 
 
-def altitude(v: Vehicle, c: mavlink.MAVLink) -> bytes:
-    _, p = v.meas["pos_ned_m"]
-    amsl = v.home.alt_amsl_m - p[2]
-    return _ALTITUDE.pack(c, int(v.t_s * 1e6), amsl, amsl, -p[2], -p[2], math.nan, -p[2])
+def attitude_quaternion(s: VehicleStatus) -> Message:
+    t, e = s.readings.euler_rad
+    w = s.readings.rate_frd_rad_s.values
+    q = quat_from_euler(*e)
+    return MAV.MAVLink_attitude_quaternion_message(time_boot_ms=_ms(t), q1=q[0], q2=q[1], q3=q[2], q4=q[3],
+                                                   rollspeed=w[0], pitchspeed=w[1], yawspeed=w[2])
 
 
-def extended_sys_state(v: Vehicle, c: mavlink.MAVLink) -> bytes:
-    return _EXTENDED_SYS_STATE.pack(c, 0, v.landed_state)
+def local_position_ned(s: VehicleStatus) -> Message:
+    t, p = s.readings.pos_ned_m
+    v = s.readings.vel_ned_m_s.values
+    return MAV.MAVLink_local_position_ned_message(time_boot_ms=_ms(t), x=p[0], y=p[1], z=p[2], vx=v[0], vy=v[1],
+                                                  vz=v[2])
 
 
-def battery_status(v: Vehicle, c: mavlink.MAVLink) -> bytes:
-    b = v.battery_reading
-    cells = v.airframe.battery.cells
-    cell_mv = int(b.voltage_v / cells * 1000)
-    voltages = [cell_mv] * cells + [65535] * (10 - cells)
-    return _BATTERY_STATUS.pack(c, 0, 1, 1, 32767, voltages[:10], int(b.current_a * 100), int(b.consumed_mah),
-                                -1, int(round(b.remaining_frac * 100)))
+def global_position_int(s: VehicleStatus) -> Message:
+    t, p = s.readings.pos_ned_m
+    v = s.readings.vel_ned_m_s.values
+    lat, lon, alt = s.home.to_geodetic(p)  # type: ignore[arg-type]
+    yaw = s.readings.euler_rad.values[2]
+    return MAV.MAVLink_global_position_int_message(
+        time_boot_ms=_ms(t), lat=int(round(lat * 1e7)), lon=int(round(lon * 1e7)), alt=int(round(alt * 1000)),
+        relative_alt=int(round(-p[2] * 1000)), vx=_cm(v[0]), vy=_cm(v[1]), vz=_cm(v[2]),
+        hdg=int(round(math.degrees(yaw) % 360.0 * 100)) % 36000)
 
 
-def home_position(v: Vehicle, c: mavlink.MAVLink) -> bytes:
-    h = v.home
-    return _HOME_POSITION.pack(c, int(round(h.lat_deg * 1e7)), int(round(h.lon_deg * 1e7)),
-                               int(round(h.alt_amsl_m * 1000)), 0.0, 0.0, 0.0, (1.0, 0.0, 0.0, 0.0),
-                               0.0, 0.0, 0.0, int(v.t_s * 1e6))
+def gps_raw_int(s: VehicleStatus) -> Message:
+    lat, lon, alt = s.home.to_geodetic(s.readings.pos_ned_m.values)  # type: ignore[arg-type]
+    v = s.readings.vel_ned_m_s.values
+    gs = math.hypot(v[0], v[1])
+    cog = int(round(math.degrees(math.atan2(v[1], v[0])) % 360 * 100)) % 36000 if gs > 0.1 else 65535
+    return MAV.MAVLink_gps_raw_int_message(
+        time_usec=int(s.t_s * 1e6), fix_type=GPS_FIX_3D, lat=int(round(lat * 1e7)), lon=int(round(lon * 1e7)),
+        alt=int(round(alt * 1000)), eph=GPS_EPH_CM, epv=GPS_EPV_CM, vel=int(gs * 100), cog=cog,
+        satellites_visible=GPS_SATELLITES)
 
 
-def highres_imu(v: Vehicle, c: mavlink.MAVLink) -> bytes:
-    t, a = v.meas["accel_frd_m_s2"]
-    _, g = v.meas["gyro_frd_rad_s"]
-    _, p = v.meas["pos_ned_m"]
-    alt = v.home.alt_amsl_m - p[2]
+def vfr_hud(s: VehicleStatus) -> Message:
+    p = s.readings.pos_ned_m.values
+    v = s.readings.vel_ned_m_s.values
+    yaw = s.readings.euler_rad.values[2]
+    gs = math.hypot(v[0], v[1])
+    throttle = sum(w * w for w in s.truth.state.rotor_speed_rad_s) / (4 * s.rotor_speed_max_rad_s ** 2)
+    return MAV.MAVLink_vfr_hud_message(airspeed=gs, groundspeed=gs, heading=int(math.degrees(yaw) % 360),
+                                       throttle=int(round(100 * throttle)), alt=s.home.alt_amsl_m - p[2], climb=-v[2])
+
+
+def altitude(s: VehicleStatus) -> Message:
+    down = s.readings.pos_ned_m.values[2]
+    amsl = s.home.alt_amsl_m - down
+    return MAV.MAVLink_altitude_message(time_usec=int(s.t_s * 1e6), altitude_monotonic=amsl, altitude_amsl=amsl,
+                                        altitude_local=-down, altitude_relative=-down, altitude_terrain=math.nan,
+                                        bottom_clearance=-down)
+
+
+def extended_sys_state(s: VehicleStatus) -> Message:
+    return MAV.MAVLink_extended_sys_state_message(vtol_state=0, landed_state=s.landed_state)
+
+
+def battery_status(s: VehicleStatus) -> Message:
+    b = s.battery
+    cell_mv = int(b.voltage_v / b.cells * 1000)
+    voltages = ([cell_mv] * b.cells + [65535] * (10 - b.cells))[:10]  # 65535: no such cell
+    return MAV.MAVLink_battery_status_message(
+        id=0, battery_function=1, type=1, temperature=32767, voltages=voltages, current_battery=int(b.current_a * 100),
+        current_consumed=int(b.consumed_mah), energy_consumed=-1, battery_remaining=int(round(b.remaining_frac * 100)))
+
+
+def home_position(s: VehicleStatus) -> Message:
+    h = s.home
+    return MAV.MAVLink_home_position_message(
+        latitude=int(round(h.lat_deg * 1e7)), longitude=int(round(h.lon_deg * 1e7)),
+        altitude=int(round(h.alt_amsl_m * 1000)), x=0.0, y=0.0, z=0.0, q=(1.0, 0.0, 0.0, 0.0), approach_x=0.0,
+        approach_y=0.0, approach_z=0.0, time_usec=int(s.t_s * 1e6))
+
+
+def highres_imu(s: VehicleStatus) -> Message:
+    t, a = s.readings.accel_frd_m_s2
+    g = s.readings.gyro_frd_rad_s.values
+    alt = s.home.alt_amsl_m - s.readings.pos_ned_m.values[2]
     pressure_hpa = 1013.25 * (1.0 - 2.25577e-5 * alt) ** 5.25588
-    return _HIGHRES_IMU.pack(c, int(t * 1e6), a[0], a[1], a[2], g[0], g[1], g[2], 0.21, 0.0, 0.42,
-                             pressure_hpa, 0.0, alt, 25.0, 0x1FFF, 0)
+    return MAV.MAVLink_highres_imu_message(
+        time_usec=int(t * 1e6), xacc=a[0], yacc=a[1], zacc=a[2], xgyro=g[0], ygyro=g[1], zgyro=g[2], xmag=0.21,
+        ymag=0.0, zmag=0.42, abs_pressure=pressure_hpa, diff_pressure=0.0, pressure_alt=alt, temperature=25.0,
+        fields_updated=0x1FFF, id=0)
 
 
-def sim_state(v: Vehicle, c: mavlink.MAVLink) -> bytes:
-    plant = v.plant
-    x = plant.x
-    q = x[6:10]
-    phi, th, psi = plant.euler_rad()
-    lat, lon, alt = v.home.to_geodetic((x[0], x[1], x[2]))
-    f = plant.specific_force_frd_m_s2()
-    return _SIM_STATE.pack(c, q[0], q[1], q[2], q[3], phi, th, psi, f[0], f[1], f[2], x[10], x[11], x[12],
-                           lat, lon, alt, 0.0, 0.0, x[3], x[4], x[5], int(round(lat * 1e7)), int(round(lon * 1e7)))
+def sim_state(s: VehicleStatus) -> Message:
+    st = s.truth.state
+    q, w, v = st.quat_wxyz, st.rate_frd_rad_s, st.vel_ned_m_s
+    phi, theta, psi = s.truth.euler_rad
+    f = s.truth.specific_force_frd_m_s2
+    lat, lon, alt = s.home.to_geodetic(st.pos_ned_m)
+    return MAV.MAVLink_sim_state_message(
+        q1=q[0], q2=q[1], q3=q[2], q4=q[3], roll=phi, pitch=theta, yaw=psi, xacc=f[0], yacc=f[1], zacc=f[2],
+        xgyro=w[0], ygyro=w[1], zgyro=w[2], lat=lat, lon=lon, alt=alt, std_dev_horz=0.0, std_dev_vert=0.0, vn=v[0],
+        ve=v[1], vd=v[2], lat_int=int(round(lat * 1e7)), lon_int=int(round(lon * 1e7)))
 
 
-_NAN21 = (math.nan,) + (0.0,) * 20  # covariance unknown
+def odometry_truth(s: VehicleStatus) -> Message:
+    """Ground truth as ODOMETRY: frame LOCAL_NED, child BODY_FRD (its velocity in body axes), estimator MOCAP."""
+    st = s.truth.state
+    p, w = st.pos_ned_m, st.rate_frd_rad_s
+    vb = s.truth.vel_frd_m_s
+    return MAV.MAVLink_odometry_message(
+        time_usec=int(round(s.t_s * 1e6)), frame_id=1, child_frame_id=12, x=p[0], y=p[1], z=p[2], q=st.quat_wxyz,
+        vx=vb[0], vy=vb[1], vz=vb[2], rollspeed=w[0], pitchspeed=w[1], yawspeed=w[2], pose_covariance=_NAN21,
+        velocity_covariance=_NAN21, reset_counter=0, estimator_type=6, quality=100)
 
 
-def odometry_truth(v: Vehicle, c: mavlink.MAVLink) -> bytes:
-    """Ground truth as ODOMETRY: frame LOCAL_NED, child BODY_FRD, estimator_type MOCAP (6)."""
-    x = v.plant.x
-    q = x[6:10]
-    vb = v.plant.to_body(x[3:6])  # ODOMETRY's velocity is in the child frame (body FRD)
-    return _ODOMETRY.pack(c, int(round(v.t_s * 1e6)), 1, 12, x[0], x[1], x[2], q,
-                          vb[0], vb[1], vb[2], x[10], x[11], x[12], _NAN21, _NAN21, 0, 6, 100)
-
-
-def attitude_target(v: Vehicle, c: mavlink.MAVLink) -> bytes:
-    o = v.autopilot.last_output
+def attitude_target(s: VehicleStatus) -> Message:
+    o = s.control
     mask = 0
     q = o.q_sp_wxyz
     if not all(math.isfinite(a) for a in q):
@@ -220,51 +179,50 @@ def attitude_target(v: Vehicle, c: mavlink.MAVLink) -> bytes:
     r = o.rate_sp_frd_rad_s
     if not all(math.isfinite(a) for a in r):
         r, mask = (0.0, 0.0, 0.0), mask | 0b111
-    thrust = o.thrust_norm_sp if math.isfinite(o.thrust_norm_sp) else o.u1_n / v.autopilot.scale.thrust_max_n
-    return _ATTITUDE_TARGET.pack(c, v.time_boot_ms, mask, q, r[0], r[1], r[2], thrust)
+    return MAV.MAVLink_attitude_target_message(time_boot_ms=s.time_boot_ms, type_mask=mask, q=q, body_roll_rate=r[0],
+                                               body_pitch_rate=r[1], body_yaw_rate=r[2], thrust=s.collective_norm)
 
 
-def position_target_local_ned(v: Vehicle, c: mavlink.MAVLink) -> bytes:
-    sp = v.autopilot.last_position_sp
+def position_target_local_ned(s: VehicleStatus) -> Message:
+    sp = s.position_target
     mask = 0
-    vals = []
-    for i, arr in enumerate((sp.pos_ned_m, sp.vel_ned_m_s, sp.acc_ned_m_s2)):
-        if not all(math.isfinite(a) for a in arr):
+    vals: list[float] = []
+    for i, vec in enumerate((sp.pos_ned_m, sp.vel_ned_m_s, sp.acc_ned_m_s2)):
+        if all(math.isfinite(a) for a in vec):
+            vals.extend(vec)
+        else:
             mask |= 0b111 << (3 * i)
             vals.extend((0.0, 0.0, 0.0))
-        else:
-            vals.extend(arr)
-    yaw = sp.yaw_rad if math.isfinite(sp.yaw_rad) else 0.0
     if not math.isfinite(sp.yaw_rad):
         mask |= 1 << 10
-    yaw_rate = sp.yaw_rate_rad_s if math.isfinite(sp.yaw_rate_rad_s) else 0.0
     if not math.isfinite(sp.yaw_rate_rad_s):
         mask |= 1 << 11
-    return _POSITION_TARGET_LOCAL_NED.pack(c, v.time_boot_ms, 1, mask, *vals, yaw, yaw_rate)
+    return MAV.MAVLink_position_target_local_ned_message(
+        time_boot_ms=s.time_boot_ms, coordinate_frame=1, type_mask=mask, x=vals[0], y=vals[1], z=vals[2],
+        vx=vals[3], vy=vals[4], vz=vals[5], afx=vals[6], afy=vals[7], afz=vals[8],
+        yaw=sp.yaw_rad if math.isfinite(sp.yaw_rad) else 0.0,
+        yaw_rate=sp.yaw_rate_rad_s if math.isfinite(sp.yaw_rate_rad_s) else 0.0)
 
 
-def _pwm(v: Vehicle) -> list[int]:
-    wmax = v.airframe.rotor.speed_max_rad_s
-    if not v.armed:
-        return [900] * 4
-    return [int(round(1000 + 1000 * min(1.0, w / wmax))) for w in v.plant.rotor_speed_rad_s]
+def servo_output_raw(s: VehicleStatus) -> Message:
+    """PWM 1000..2000 for 0..full rotor speed; 900 (motors off) while disarmed."""
+    wmax = s.rotor_speed_max_rad_s
+    pwm = ([int(round(1000 + 1000 * min(1.0, w / wmax))) for w in s.truth.state.rotor_speed_rad_s] if s.armed
+           else [900] * 4)
+    return MAV.MAVLink_servo_output_raw_message(
+        time_usec=int(s.t_s * 1e6) & 0xFFFFFFFF, port=0, servo1_raw=pwm[0], servo2_raw=pwm[1], servo3_raw=pwm[2],
+        servo4_raw=pwm[3], servo5_raw=0, servo6_raw=0, servo7_raw=0, servo8_raw=0)
 
 
-def servo_output_raw(v: Vehicle, c: mavlink.MAVLink) -> bytes:
-    pwm = _pwm(v)
-    return _SERVO_OUTPUT_RAW.pack(c, int(v.t_s * 1e6) & 0xFFFFFFFF, 0, *pwm, 0, 0, 0, 0)
+def actuator_output_status(s: VehicleStatus) -> Message:
+    """The four rotor speeds as fractions of the maximum, the 28 unused outputs 0."""
+    wmax = s.rotor_speed_max_rad_s
+    out = [w / wmax for w in s.truth.state.rotor_speed_rad_s] + [0.0] * 28
+    return MAV.MAVLink_actuator_output_status_message(time_usec=int(s.t_s * 1e6), active=0b1111, actuator=out)
 
 
-def actuator_output_status(v: Vehicle, c: mavlink.MAVLink) -> bytes:
-    wmax = v.airframe.rotor.speed_max_rad_s
-    out = [w / wmax for w in v.plant.rotor_speed_rad_s] + _ZERO28
-    return _ACTUATOR_OUTPUT_STATUS.pack(c, int(v.t_s * 1e6), 0b1111, out)
-
-
-_ZERO28 = [0.0] * 28  # the unused actuator outputs
-
-
-BUILDERS: dict[int, Builder] = {
+#: message id -> builder, for every message the vehicle streams.
+BUILDERS: Mapping[int, Builder] = {
     ids.HEARTBEAT: heartbeat,
     ids.SYS_STATUS: sys_status,
     ids.ATTITUDE: attitude,

@@ -258,6 +258,7 @@ def current_driver(airframe: str) -> Driver:
     """The driver for the vehicle code in this tree."""
     from sitl.airframe import load_airframe
     from sitl.core import VehicleCore
+    from sitl.mav.lockstep import WaitKind
     from sitl.vehicle import Vehicle
     from sitl.vehicle_params import make_param_table
 
@@ -267,8 +268,8 @@ def current_driver(airframe: str) -> Driver:
             params = make_param_table(af, sysid=SYSID, seed=3, lockstep=True)
             self.vehicle = Vehicle(af, params)
             params.on_change = self.vehicle.on_param_change
-            self.wall_s = 0.0
-            self.core = VehicleCore(self.vehicle, SYSID, DESTS, lockstep=True, wall_s=0.0)
+            self.core = VehicleCore(self.vehicle, SYSID, DESTS, lockstep=True, wall=lambda: self.vehicle.t_s)
+            self.sent: list[tuple[str, Addr, bytes]] = []
 
         def t_s(self) -> float:
             return self.vehicle.t_s
@@ -277,20 +278,23 @@ def current_driver(airframe: str) -> Driver:
             self.core.start()
 
         def receive(self, link: str, addr: Addr, data: bytes) -> None:
-            self.core.receive(link, addr, data, self.vehicle.t_s)
+            self.core.receive(link, addr, data)
+            self.sent += self.core.datagrams()  # as the runner does: a datagram's answers leave at once
 
         def request_tick(self) -> float:
-            target = self.core.request_tick(self.vehicle.t_s)
+            target = self.core.request_tick()
             assert target is not None, "no lockstep peer"
             return target
 
         def advance_to(self, t_s: float, lockstep: bool) -> None:
             if lockstep:
-                assert self.core.lockstep.granted_until_s >= t_s - 1e-9, "tick not granted by the reply"
+                assert self.core.lockstep.next_wait(t_s).kind is WaitKind.ADVANCE, "tick not granted by the reply"
+                self.core.lockstep.advanced(t_s)
             self.core.advance_to(t_s)
 
         def take_datagrams(self) -> list[tuple[str, Addr, bytes]]:
-            return self.core.datagrams()
+            out, self.sent = self.sent + self.core.datagrams(), []
+            return out
 
         def state(self) -> list[float]:
             p = self.vehicle.plant
