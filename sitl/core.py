@@ -88,14 +88,14 @@ class VehicleCore:
         if self.wall() - self.server.last_heartbeat_wall >= HEARTBEAT_FLOOR_S:
             self.server.send_all_links(heartbeat(self.vehicle.status()))
 
-    def _queue(self, link: str, frame: bytes, addr: Addr | None) -> None:
+    def _queue(self, link: str, frames: list[bytes], addr: Addr | None) -> None:
         outbox = self._outbox
         for dest in (addr,) if addr is not None else self.server.links[link].destinations:
-            frames = outbox.get((link, dest))
-            if frames is None:
-                outbox[(link, dest)] = [frame]
+            queued = outbox.get((link, dest))
+            if queued is None:
+                outbox[(link, dest)] = list(frames)
             else:
-                frames.append(frame)
+                queued.extend(frames)
 
     def datagrams(self) -> list[tuple[str, Addr, bytes]]:
         """Everything queued since the last call, as (link, destination, datagram), at most :data:`MAX_DATAGRAM`

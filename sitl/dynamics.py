@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from sitl.airframe import Airframe
 from sitl.mixer import ROTORS, Mixer
@@ -38,9 +38,8 @@ from sitl.mixer import ROTORS, Mixer
 N_RIGID = 13
 
 
-@dataclass(frozen=True)
-class PlantState:
-    """A snapshot of the true state (never noised)."""
+class PlantState(NamedTuple):
+    """A snapshot of the true state (never noised). A NamedTuple: the vehicle takes several a tick."""
 
     t_s: float
     pos_ned_m: tuple[float, float, float]
@@ -52,8 +51,7 @@ class PlantState:
     on_ground: bool
 
 
-@dataclass(frozen=True)
-class TrueState:
+class TrueState(NamedTuple):
     """The true state at one instant with the views its readers need (sensors, telemetry), each computed once.
 
     Attributes:

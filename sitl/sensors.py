@@ -105,10 +105,9 @@ class Reading(NamedTuple):
     values: tuple[float, ...]
 
 
-@dataclass(frozen=True)
-class SensorReadings:
+class SensorReadings(NamedTuple):
     """The latest reading of every sensor, each stamped with its own sample time (telemetry sends them so: a
-    stream faster than its sensor repeats a stamp)."""
+    stream faster than its sensor repeats a stamp). A NamedTuple: a new one every sample."""
 
     pos_ned_m: Reading
     vel_ned_m_s: Reading

@@ -66,7 +66,7 @@ class Simulation:
         self.steps += 1
         plant = self.plant
         plant.step()
-        if self.sensors.due(plant.t_s):
+        if plant.t_s + 1e-9 >= self.sensors.next_due_s:
             self.readings = self.sensors.sample(self.truth(), self.readings)
         if self.steps % BATTERY_EVERY == 0:
             self.battery_reading = self.battery.update(plant.dt_s * BATTERY_EVERY, plant.shaft_power_w())

@@ -84,9 +84,8 @@ class Counters(NamedTuple):
     saturations: int = 0
 
 
-@dataclass(frozen=True)
-class VehicleStatus:
-    """The vehicle at one instant, as the outside world may see it.
+class VehicleStatus(NamedTuple):
+    """The vehicle at one instant, as the outside world may see it (a NamedTuple: one is built every tick).
 
     Attributes:
         truth: the true (never noised) state and its views, at ``truth.state.t_s``.

@@ -117,6 +117,7 @@ class FastPacker:
     """
 
     _HEAD = struct.Struct("<BBBBBB")  # after the 0xFD magic: length, incompat, compat, seq, sysid, compid
+    _CRC = struct.Struct("<H")
 
     def __init__(self, msg_cls: type) -> None:
         types = dict(zip(msg_cls.fieldnames, msg_cls.fieldtypes, strict=True))
@@ -131,7 +132,7 @@ class FastPacker:
         self._crc_extra = bytes([msg_cls.crc_extra])
 
     def payload(self, msg: Message) -> bytes:
-        """The untrimmed payload of ``msg``."""
+        """The untrimmed payload of ``msg``: its field values in wire order, arrays spliced, packed."""
         values = self._get(msg)
         if self._single:
             values = (values,)
@@ -151,8 +152,7 @@ class FastPacker:
         payload = self.payload(msg)
         body = payload.rstrip(b"\x00") or payload[:1]  # MAVLink 2 trims trailing zeros, keeping one byte
         head = self._HEAD.pack(len(body), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent) + self._id + body
-        crc = crc16(head + self._crc_extra)
-        return b"\xfd" + head + bytes((crc & 0xFF, crc >> 8))
+        return b"\xfd" + head + self._CRC.pack(crc16(head + self._crc_extra))
 
 
 #: message class -> its packer, for every message of the dialect and PROTOCOL_VERSION.

@@ -56,6 +56,7 @@ class ParameterService:
         self.params = params
         self.say = say
         self._queues: dict[str, deque[tuple[int, Addr]]] = {}  # link -> (index, peer) still to send
+        self._queued = 0  # their total
         self.handlers: dict[str, Handler] = {
             "PARAM_REQUEST_LIST": self.on_request_list,
             "PARAM_REQUEST_READ": self.on_request_read,
@@ -65,7 +66,7 @@ class ParameterService:
     @property
     def pacing(self) -> bool:
         """Some link still has parameters to pace out."""
-        return any(self._queues.values())
+        return self._queued > 0
 
     def value(self, name: str) -> Message:
         """PARAM_VALUE of ``name``."""
@@ -78,7 +79,9 @@ class ParameterService:
         """Queue every parameter for ``peer`` (those already queued for it keep their place)."""
         queue = self._queues.setdefault(link.name, deque())
         queued = {i for i, a in queue if a == peer.addr}
+        before = len(queue)
         queue.extend((i, peer.addr) for i in range(len(self.params)) if i not in queued)
+        self._queued += len(queue) - before
         return []
 
     def pace(self, link: Link) -> list[Send]:
@@ -87,8 +90,9 @@ class ParameterService:
         if not queue:
             return []
         names = self.params.names
-        return [Send(self.value(names[i]), addr)
-                for i, addr in (queue.popleft() for _ in range(min(PARAMS_PER_TICK, len(queue))))]
+        n = min(PARAMS_PER_TICK, len(queue))
+        self._queued -= n
+        return [Send(self.value(names[i]), addr) for i, addr in (queue.popleft() for _ in range(n))]
 
     def on_request_read(self, link: Link, peer: Peer, msg: Message) -> list[Send]:
         """By index (>= 0) or by name; unknown ones are said, not answered."""

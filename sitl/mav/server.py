@@ -1,7 +1,7 @@
 """The vehicle's MAVLink protocol core, sans-IO: routes datagrams to the microservices, frames what they return.
 
 :class:`MavServer` takes datagrams (``receive(link, addr, data)``) and produces frames through the
-``transmit(link, frame, addr)`` callback (``addr`` None: every peer of the link plus its default destination).
+``transmit(link, frames, addr)`` callback (``addr`` None: every peer of the link plus its default destination).
 It never touches a socket or a clock of its own: wall time comes from the ``wall`` callable, simulated time
 from the vehicle, and the caller runs :meth:`MavServer.tick` after each physics step.
 
@@ -19,11 +19,11 @@ import logging
 from collections.abc import Callable, Mapping
 
 from sitl.mav import streams as ids
-from sitl.mav.codec import Encoder, Message
+from sitl.mav.codec import MAV, Encoder, Message
 from sitl.mav.commands import CommandService, VehicleCommands
 from sitl.mav.ftp import FtpService
 from sitl.mav.identity import Identity, autopilot_version_builder, protocol_version
-from sitl.mav.links import Addr, Handler, Link
+from sitl.mav.links import Addr, Handler, Link, Send
 from sitl.mav.lockstep import Lockstep
 from sitl.mav.missions import MissionService
 from sitl.mav.parameters import ParameterService
@@ -34,9 +34,10 @@ from sitl.vehicle import Vehicle
 
 log = logging.getLogger(__name__)
 
-Transmit = Callable[[str, bytes, Addr | None], None]
+Transmit = Callable[[str, list[bytes], Addr | None], None]
 COMPID = 1  # MAV_COMP_ID_AUTOPILOT1
 HOUSEKEEPING_EVERY = 100  # ticks between peer time-out checks
+_HEARTBEAT = MAV.MAVLink_heartbeat_message
 
 
 class MavServer:
@@ -46,7 +47,7 @@ class MavServer:
         vehicle: the vehicle it fronts.
         sysid: MAVLink system id (instance + 1); component id is 1 (autopilot).
         dests: link name -> default destination (the address the link streams to first).
-        transmit: ``transmit(link, frame, addr)``.
+        transmit: ``transmit(link, frames, addr)``: frames (in order) for ``addr`` on ``link``.
         wall: wall clock (s), for peer time-outs and the heartbeat floor.
         lockstep: the lockstep state (default: lockstep disabled; TIMESYNC requests are still answered).
     """
@@ -99,8 +100,7 @@ class MavServer:
                     continue
                 handler = self.handlers.get(mtype)
                 if handler is not None:
-                    for out in handler(link, peer, msg):
-                        self.send(link, out.msg, out.to)
+                    self._send_replies(link, handler(link, peer, msg))
             except Exception:  # a handler bug must not take the vehicle down
                 link.stats.handler_errors += 1
                 log.exception("error handling %s from %s", msg.get_type(), addr)
@@ -116,15 +116,33 @@ class MavServer:
     # ------------------------------------------------------------------ out
     def send(self, link: Link, msg: Message, addr: Addr | None = None) -> None:
         """Encode ``msg`` on ``link`` and send it to ``addr`` (None: every peer and the default destination)."""
-        frame = link.encoder.encode(msg)
-        if msg.get_msgId() == ids.HEARTBEAT:
+        self._send(link, [msg], addr)
+
+    def _send(self, link: Link, msgs: list[Message], addr: Addr | None) -> None:
+        """Encode ``msgs`` on ``link`` and hand them to ``transmit`` at once, in order."""
+        encode = link.encoder.encode
+        frames = [encode(m) for m in msgs]
+        if any(type(m) is _HEARTBEAT for m in msgs):
             self.last_heartbeat_wall = self.wall()
         stats = link.stats
-        stats.messages_out += 1
-        stats.bytes_out += len(frame)
-        if self.tap is not None:
-            self.tap(frame)
-        self.transmit(link.name, frame, addr)
+        stats.messages_out += len(frames)
+        stats.bytes_out += sum(map(len, frames))
+        tap = self.tap
+        if tap is not None:
+            for frame in frames:
+                tap(frame)
+        self.transmit(link.name, frames, addr)
+
+    def _send_replies(self, link: Link, replies: list[Send]) -> None:
+        """A handler's replies, each run of them for one destination at once (their order kept)."""
+        i, n = 0, len(replies)
+        while i < n:
+            to = replies[i].to
+            j = i + 1
+            while j < n and replies[j].to == to:
+                j += 1
+            self._send(link, [r.msg for r in replies[i:j]], to)
+            i = j
 
     def send_all_links(self, msg: Message) -> None:
         """Send ``msg`` on every link (to every destination)."""
@@ -150,26 +168,31 @@ class MavServer:
                 severity, text = v.statustext.popleft()
                 for msg in self.identity.statustext(severity, text):
                     self.send_all_links(msg)
-            t = v.plant.t_s
-            links = self._links
+            now = v.plant.t_s
+            t = now + 1e-9
             pacing = self.parameters.pacing
-            if not pacing and all(t + 1e-9 < link.streams.next_due_s for link in links):
-                return
+            for link in self._links:
+                if t >= link.streams.next_due_s:
+                    break
+            else:  # the common case: nothing due anywhere
+                if not pacing:
+                    return
             status = None
             built: dict[int, Message] = {}  # this tick's messages: one due on two links is built once
-            for link in links:
-                due = link.streams.due(t)
-                if due:
-                    if status is None:
-                        status = v.status()
-                    for msg_id in due:
+            for link in self._links:
+                if t >= link.streams.next_due_s:
+                    msgs = []
+                    for msg_id in link.streams.due(now):
                         msg = built.get(msg_id)
                         if msg is None:
+                            if status is None:
+                                status = v.status()
                             msg = built[msg_id] = BUILDERS[msg_id](status)
-                        self.send(link, msg)
+                        msgs.append(msg)
+                    if msgs:
+                        self._send(link, msgs, None)
                 if pacing:
-                    for out in self.parameters.pace(link):
-                        self.send(link, out.msg, out.to)
+                    self._send_replies(link, self.parameters.pace(link))
         except Exception:
             log.exception("telemetry tick failed")
 

@@ -21,8 +21,9 @@ pytestmark = pytest.mark.integration
 MAVPROXY = shutil.which("mavproxy.py")
 
 
-@pytest.mark.skipif(MAVPROXY is None, reason="MAVProxy not installed (pip install -e '.[test]')")
 def test_mavproxy_gets_every_param_and_takes_off_to_3_m(vehicle_factory, tmp_path):
+    # MAVProxy is part of the test extra: without it this test fails, it is not skipped.
+    assert MAVPROXY is not None, "MAVProxy is missing: install the test extra, pip install -e '.[test]'"
     vp = vehicle_factory()
     proc = subprocess.Popen([sys.executable, MAVPROXY, f"--master=udpin:127.0.0.1:{vp.gcs_port}", "--no-state"],
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,

@@ -8,14 +8,14 @@ import math
 import pytest
 from async_helpers import first
 
-mavsdk = pytest.importorskip("mavsdk.asyncio")
-from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
-from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
-from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync  # noqa: E402
+try:  # MAVSDK is part of the test extra: without it this test fails, it is not skipped
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.action import ActionAsync
+    from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync
+except ImportError as exc:
+    raise ImportError(f"MAVSDK-Python 4.x is missing ({exc}): pip install -e '.[test]'") from exc
 
 pytestmark = pytest.mark.integration
-
-
 
 
 def test_mavsdk_connects_arms_takes_off_reads_telemetry_and_lands(vehicle_factory):

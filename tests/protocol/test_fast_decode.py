@@ -1,4 +1,5 @@
-"""The per-tick fast decoder gives exactly what pymavlink's parser gives, and leaves everything else to it."""
+"""The per-tick fast decoder (sitl.mav.codec) gives exactly what pymavlink's parser gives, and leaves everything
+else to it."""
 
 from __future__ import annotations
 
@@ -144,8 +145,8 @@ def test_parser_results_and_counters_are_the_general_paths(monkeypatch):
     assert fast.stats.bad_data > 0 and fast.stats.truncated > 0 and fast.stats.unknown_ids > 0
     for a, b in zip(fast_out, general_out, strict=True):
         assert len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b, strict=True))
-    assert fast.codec.total_packets_received == general.codec.total_packets_received
-    assert fast.codec.total_bytes_received == general.codec.total_bytes_received
+    assert fast.mav.total_packets_received == general.mav.total_packets_received
+    assert fast.mav.total_bytes_received == general.mav.total_bytes_received
 
 
 def test_char_fields_are_not_supported():
@@ -157,11 +158,12 @@ PEER = ("127.0.0.1", 14541)
 
 
 def _flight(fast: bool, monkeypatch: pytest.MonkeyPatch) -> tuple:
-    """Lockstep ticks through VehicleRunner, each with the peer's datagram (setpoint + TIMESYNC reply, with bad
-    setpoints, wrong targets and broken frames mixed in): everything the vehicle sent and logged, its states."""
+    """Lockstep ticks of the whole vehicle (sitl.core, in memory), each with the peer's datagram (setpoint +
+    TIMESYNC reply, with bad setpoints, wrong targets and broken frames mixed in): everything the vehicle sent
+    and logged, its states, counters and link statistics."""
     from sitl.airframe import load_airframe
-    from sitl.clock import LockstepClock
-    from sitl.runner import LinkPorts, VehicleRunner
+    from sitl.core import VehicleCore
+    from sitl.mav.lockstep import WaitKind
     from sitl.vehicle import Vehicle
     from sitl.vehicle_params import make_param_table
 
@@ -178,19 +180,17 @@ def _flight(fast: bool, monkeypatch: pytest.MonkeyPatch) -> tuple:
         params = make_param_table(af, sysid=2, lockstep=True)
         params.set("SIM_POS_NOISE", 0.009)
         vehicle = Vehicle(af, params)
-        r = VehicleRunner(vehicle, 2, LinkPorts.for_instance(1), lockstep=True)
-        r.server.wall = lambda: 0.0
-        r.clock = LockstepClock(1.0)
+        core = VehicleCore(vehicle, 2, {"gcs": ("127.0.0.1", 14551), "offboard": PEER}, lockstep=True,
+                           wall=lambda: 0.0)
         log: list[bytes] = []
-        r.server.tap = log.append
-        r._transports = {"gcs": _Sink(log), "offboard": _Sink(log)}  # type: ignore[dict-item]
+        core.server.tap = log.append
         c = mavlink.MAVLink(None, srcSystem=1, srcComponent=191)
 
         def deliver(data: bytes) -> None:
-            if not r.fast_lockstep_reply("offboard", PEER, data):
-                r.server.receive("offboard", PEER, data)
-                r.flush()
+            core.receive("offboard", PEER, data)
+            log.extend(b"sent" + d for _, _, d in core.datagrams())
 
+        core.start()
         deliver(c.command_long_encode(2, 1, 511, 0, 111, 4000, 0, 0, 0, 0, 0).pack(c))
         deliver(c.set_actuator_control_target_encode(0, 0, 2, 1, [0, 0, 0, 0.5, 0, 0, 0, 0]).pack(c))
         deliver(c.command_long_encode(2, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(c))
@@ -198,9 +198,10 @@ def _flight(fast: bool, monkeypatch: pytest.MonkeyPatch) -> tuple:
         zoo = _zoo()
         states = []
         for k in range(600):
-            target = r._request_tick()
-            r.flush()
+            target = core.request_tick()
+            log.extend(b"sent" + d for _, _, d in core.datagrams())
             t = vehicle.t_s
+            awaited = core.lockstep.awaited_ns
             phase = k // 200
             if phase == 0:
                 sp = c.set_actuator_control_target_encode(int(t * 1e6), k % 7 == 3, 2 if k % 11 else 9, 1,
@@ -214,23 +215,18 @@ def _flight(fast: bool, monkeypatch: pytest.MonkeyPatch) -> tuple:
                 frame = 6 if k % 19 == 2 else (1, 7, 8, 9)[k % 4]
                 sp = c.set_position_target_local_ned_encode(int(t * 1e3), 2, 1, frame, 3576, math.sin(t), 0, -2,
                                                             0, 0, 0, 0, 0, 0, 0.1, 0)
-            data = sp.pack(c) + c.timesync_encode(max(1, r._awaited_ns), r._awaited_ns).pack(c)
+            data = sp.pack(c) + c.timesync_encode(max(1, awaited), awaited).pack(c)
             if k % 5 == 0:
                 deliver(zoo[k // 5 % len(zoo)])
             deliver(data)
-            r._advance_to(target)
+            assert core.lockstep.next_wait(target).kind is WaitKind.ADVANCE
+            core.lockstep.advanced(target)
+            core.advance_to(target)
             states.append((vehicle.t_s, tuple(vehicle.plant.x), vehicle.mode.name))
-        stats = {n: (link.stats, [p.parser.stats for p in link.peers.values()]) for n, link in r.server.links.items()}
+        stats = {n: (link.stats, [p.parser.stats for p in link.peers.values()])
+                 for n, link in core.server.links.items()}
         assert decoded[0] >= (550 if fast else 0)
-        return log, states, vehicle.counters, stats, r.lockstep_ticks, r.fast_replies
-
-
-class _Sink:
-    def __init__(self, log: list[bytes]) -> None:
-        self.log = log
-
-    def sendto(self, data: bytes, addr: object) -> None:
-        self.log.append(b"sent" + data)
+        return log, states, vehicle.counters, stats
 
 
 def test_a_lockstep_flight_is_byte_for_byte_the_general_paths(monkeypatch):

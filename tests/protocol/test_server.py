@@ -27,7 +27,8 @@ class Harness:
         self.wall = 0.0
         self.sent: list[tuple[str, bytes, object]] = []
         self.server = MavServer(self.vehicle, sysid, {"gcs": ("127.0.0.1", 14550), "offboard": ("127.0.0.1", 14540)},
-                                lambda link, data, addr: self.sent.append((link, data, addr)), lambda: self.wall)
+                                lambda link, frames, addr: self.sent.extend((link, f, addr) for f in frames),
+                                lambda: self.wall)
         self.client = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
         self.parser = mavlink.MAVLink(None)
         self.parser.robust_parsing = True
@@ -188,7 +189,15 @@ def test_ping_and_timesync_answer_the_sender(h):
     (ping,) = h.send(h.client.ping_encode(123, 7, 0, 0))
     assert (ping.target_system, ping.target_component, ping.seq, ping.time_usec) == (255, 190, 7, 123)
     (ts,) = h.send(h.client.timesync_encode(0, 555))
-    assert ts.ts1 == 555 and ts.tc1 > 0 or h.vehicle.t_s == 0
+    assert (ts.tc1, ts.ts1) == (0, 555)  # at boot the vehicle's clock reads 0 ns
+    h.step(0.25)
+    h.sent.clear()
+    h.server.receive("gcs", CLIENT, h.client.timesync_encode(0, 556).pack(h.client))
+    assert [(link, addr) for link, _, addr in h.sent] == [("gcs", CLIENT)]  # to the sender alone
+    (ts,) = of(h.replies(), "TIMESYNC")
+    assert (ts.tc1, ts.ts1) == (250_000_000, 556)  # simulated time in ns, the request's stamp echoed
+    h.server.receive("gcs", CLIENT, h.client.timesync_encode(7, 556).pack(h.client))
+    assert of(h.replies(), "TIMESYNC") == []  # a reply (tc1 != 0) is not answered
 
 
 def test_missions_count_zero_for_every_type(h):
@@ -208,13 +217,18 @@ def test_ftp_is_nakked_so_clients_fall_back(h):
 
 def test_garbage_truncated_and_unknown_ids_are_counted_not_raised(h):
     hb = h.client.heartbeat_encode(6, 8, 0, 0, 0, 3).pack(h.client)
-    h.server.receive("gcs", CLIENT, b"\x00\xff garbage \xfd\x01")
-    h.server.receive("gcs", CLIENT, hb[:7])
-    unknown = bytearray(hb)
-    unknown[7] = 0xEE
-    h.server.receive("gcs", CLIENT, bytes(unknown))
+    h.server.receive("gcs", CLIENT, hb)
     stats = h.server.links["gcs"].peers[CLIENT].parser.stats
-    assert stats.bad_data + stats.unknown_ids >= 1 and stats.truncated >= 1
+    assert (stats.bad_data, stats.unknown_ids, stats.truncated, stats.messages) == (0, 0, 0, 1)
+    h.server.receive("gcs", CLIENT, b"\x00\xff garbage")
+    assert stats.bad_data >= 1 and stats.unknown_ids == 0 and stats.truncated == 0
+    bad = stats.bad_data
+    h.server.receive("gcs", CLIENT, hb[:7])
+    assert stats.truncated == 1 and stats.bad_data == bad and stats.unknown_ids == 0
+    unknown = bytearray(hb)
+    unknown[7:10] = (0x3039).to_bytes(3, "little")  # message id 12345: not in the dialect (CRC cannot be checked)
+    h.server.receive("gcs", CLIENT, bytes(unknown))
+    assert stats.unknown_ids == 1 and stats.bad_data == bad and stats.messages == 1
     (ack,) = h.command(400, 1)  # still answering
     assert ack.result == 0
 
@@ -243,17 +257,3 @@ def test_qgc_connect_sequence_is_answered_without_hanging(h):
         assert ack.result == mavlink.MAV_RESULT_UNSUPPORTED
     (mc,) = h.send(h.client.mission_request_list_encode(1, 1, 0))
     assert mc.count == 0
-
-
-def test_streams_queued_at_once_are_what_one_by_one_queues():
-    """transmit_many (the runner's batched outbox) sees the frames, tap and counters of per-frame transmit."""
-    runs = []
-    for batched in (False, True):
-        h = Harness()
-        tapped: list[bytes] = []
-        h.server.tap = tapped.append
-        if batched:
-            h.server.transmit_many = lambda link, frames, addr, out=h.sent: out.extend((link, f, addr) for f in frames)
-        h.step(2.0)
-        runs.append((list(h.sent), tapped, {n: link.stats for n, link in h.server.links.items()}))
-    assert runs[0] == runs[1] and len(runs[0][0]) > 500

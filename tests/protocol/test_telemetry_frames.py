@@ -1,5 +1,6 @@
-"""Every telemetry builder packs exactly what pymavlink's encoder packs for the same values, in many vehicle
-states (idle, climbing, noisy, offboard with unset setpoint fields, disarmed in the air)."""
+"""Telemetry builders, in many vehicle states (idle, climbing, noisy, offboard with unset setpoint fields,
+disarmed in the air): each builds its message from the frozen status alone, and the link's encoder packs it
+exactly as pymavlink's encoder does."""
 
 from __future__ import annotations
 
@@ -12,33 +13,12 @@ from pymavlink.dialects.v20 import common as mavlink
 from sitl.airframe import load_airframe
 from sitl.autopilot import AttitudeTarget, PositionTarget
 from sitl.mav import telemetry
-from sitl.mav.codec import FastFrame, new_codec, resequence
+from sitl.mav.codec import DatagramParser, Encoder
 from sitl.mav.telemetry import BUILDERS
 from sitl.vehicle import Mode, Vehicle, VehicleConfig
 from sitl.vehicle_params import make_param_table
 
 NAN3 = (math.nan, math.nan, math.nan)
-
-
-@pytest.fixture
-def checked(monkeypatch) -> Counter:
-    """Make every FastFrame of the telemetry module also pack with pymavlink and compare; counts the checks."""
-    counts: Counter = Counter()
-    frames = [f for f in vars(telemetry).values() if isinstance(f, FastFrame)]
-    for frame in frames:
-        cls = mavlink.mavlink_map[frame.msg_id]
-
-        def pack(codec: mavlink.MAVLink, *values: object, _frame=frame, _cls=cls) -> bytes:
-            ref = mavlink.MAVLink(None, srcSystem=codec.srcSystem, srcComponent=codec.srcComponent)
-            ref.seq = codec.seq
-            expected = _cls(*values).pack(ref)
-            ours = FastFrame.pack(_frame, codec, *values)
-            assert ours == expected, _cls.msgname
-            counts[_cls.msgname] += 1
-            return ours
-
-        monkeypatch.setattr(frame, "pack", pack)
-    return counts
 
 
 def _states(airframe: str):
@@ -80,39 +60,52 @@ def _states(airframe: str):
 
 
 @pytest.mark.parametrize("airframe", ["paper", "realistic"])
-def test_every_builder_matches_pymavlink(checked, airframe):
-    codec = new_codec(3, 1)
-    codec.seq = 200
+def test_every_builder_is_packed_as_pymavlink_packs_it(airframe):
+    enc = Encoder(3, 1)
+    enc.mav.seq = 200
+    seen = Counter()
     for v in _states(airframe):
+        status = v.status()
         for msg_id, build in BUILDERS.items():
-            seq = codec.seq
-            frame = build(v, codec)
-            assert codec.seq == (seq + 1) % 256
-            (decoded,) = new_codec().parse_buffer(frame)
+            msg = build(status)
+            ref = mavlink.MAVLink(None, srcSystem=3, srcComponent=1)
+            ref.seq = enc.seq
+            frame = enc.encode(msg)
+            assert frame == msg.pack(ref), msg.get_type()
+            (decoded,) = DatagramParser().parse(frame)
             assert decoded.get_msgId() == msg_id
-    assert set(checked) == {mavlink.mavlink_map[i].msgname for i in BUILDERS}  # every builder is a FastFrame
+            seen[msg_id] += 1
+    assert set(seen) == set(BUILDERS) and len(set(seen.values())) == 1
 
 
-def test_a_frame_resequenced_for_another_link_is_what_that_link_would_build():
-    """The server builds a message due on both links in one tick once, and re-stamps it for the second link."""
-    first, second, fresh = new_codec(3, 1), new_codec(3, 1), new_codec(3, 1)
-    first.seq = 17
-    for v in _states("paper"):
-        for build in BUILDERS.values():
-            second.seq = fresh.seq = (second.seq + 101) % 256
-            expected = build(v, fresh)
-            assert resequence(build(v, first), second) == expected
-            assert second.seq == fresh.seq
+def test_builders_read_the_status_and_nothing_else():
+    """A status taken earlier still builds the same messages after the vehicle has moved on."""
+    states = _states("paper")
+    for _ in range(3):
+        v = next(states)
+    status = v.status()
+    before = {i: Encoder(3, 1).encode(b(status)) for i, b in BUILDERS.items()}
+    next(states)  # the vehicle flies on: offboard, new setpoints, new readings
+    assert {i: Encoder(3, 1).encode(b(status)) for i, b in BUILDERS.items()} == before
+    now = v.status()
+    assert Encoder(3, 1).encode(telemetry.sim_state(now)) != before[108]
 
 
-def test_resequence_refuses_signed_or_mavlink1_frames():
-    codec = new_codec(1, 1)
-    frame = bytearray(telemetry.attitude(next(_states("paper")), codec))
-    frame[2] |= 1  # signed
-    with pytest.raises(ValueError):
-        resequence(bytes(frame), codec)
-    with pytest.raises(ValueError):
-        resequence(codec.heartbeat_encode(2, 12, 0, 0, 3, 3).pack(codec, force_mavlink1=True), codec)
+def test_telemetry_reports_the_status_it_was_built_from():
+    states = _states("paper")
+    for _ in range(4):
+        v = next(states)  # holding after the takeoff, noisy
+    s = v.status()
+    lp = telemetry.local_position_ned(s)
+    assert (lp.x, lp.y, lp.z) == s.readings.pos_ned_m.values
+    assert lp.time_boot_ms == int(s.readings.pos_ned_m.t_s * 1e3 + 1e-6)
+    truth = telemetry.odometry_truth(s)
+    assert (truth.x, truth.y, truth.z) == s.truth.state.pos_ned_m  # ground truth, never noised
+    gp = telemetry.global_position_int(s)
+    lat = s.home.lat_deg + math.degrees(s.readings.pos_ned_m.values[0] / 6378137.0)
+    assert gp.lat == round(lat * 1e7) and gp.relative_alt == round(-s.readings.pos_ned_m.values[2] * 1000)
+    hb = telemetry.heartbeat(s)
+    assert hb.custom_mode == Mode.LOITER.custom_mode and hb.base_mode & 128 and hb.system_status == 4
 
 
 def test_messages_due_on_both_links_carry_the_same_payload_and_each_links_own_sequence():
@@ -122,7 +115,7 @@ def test_messages_due_on_both_links_carry_the_same_payload_and_each_links_own_se
     v = Vehicle(af, make_param_table(af), VehicleConfig())
     sent: list[tuple[str, bytes]] = []
     server = MavServer(v, 1, {"gcs": ("127.0.0.1", 14550), "offboard": ("127.0.0.1", 14540)},
-                       lambda link, data, addr: sent.append((link, data)), lambda: 0.0)
+                       lambda link, frames, addr: sent.extend((link, f) for f in frames), lambda: 0.0)
     for msg_id in BUILDERS:  # every message on both links at 250 Hz
         for link in server.links.values():
             assert link.streams.set_interval(msg_id, 4000, 0.0)
@@ -130,10 +123,10 @@ def test_messages_due_on_both_links_carry_the_same_payload_and_each_links_own_se
     for _ in range(100):
         v.step()
         server.tick()
-    parser = new_codec()
+    parser = DatagramParser()
     frames: dict[str, list] = {"gcs": [], "offboard": []}
     for link, data in sent:
-        (msg,) = parser.parse_buffer(data)
+        (msg,) = parser.parse(data)
         frames[link].append(msg)
     payloads: dict[str, dict[int, list[bytes]]] = {"gcs": {}, "offboard": {}}
     for link, msgs in frames.items():

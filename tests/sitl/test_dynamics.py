@@ -203,15 +203,17 @@ def test_thrust_is_exactly_the_wrenchs_first_element():
         assert quad.thrust(speeds) == quad.wrench(speeds)[0]
 
 
-def test_attitude_views_are_recomputed_for_every_new_state():
-    quad = Quadrotor(PAPER, pos_ned_m=(0.0, 0.0, -5.0), quat_wxyz=quat_from_euler(0.1, -0.2, 0.3),
-                     rate_frd_rad_s=(0.5, -0.3, 0.2))
+def test_true_state_views_are_those_of_its_own_state():
+    quad = Quadrotor(REAL, pos_ned_m=(0.0, 0.0, -5.0), quat_wxyz=quat_from_euler(0.1, -0.2, 0.3),
+                     rate_frd_rad_s=(0.5, -0.3, 0.2), vel_ned_m_s=(1.0, -2.0, 0.5))
     for _ in range(5):
-        assert quad.euler_rad() == euler_from_quat(quad.x[6:10])
-        assert quad.euler_rad() is quad.euler_rad()  # one computation per state
-        assert quad.to_body((1.0, 2.0, 3.0)) == ned_to_body(quad.x[6:10], (1.0, 2.0, 3.0))
         quad.step()
-    quad.x[6:10] = [1.0, -0.0, 0.0, -0.0]  # written in place, equal values of another sign: recomputed
-    assert math.copysign(1.0, quad.euler_rad()[0]) == math.copysign(1.0, euler_from_quat(quad.x[6:10])[0]) == -1.0
-    quad.x[7] = 0.0
-    assert math.copysign(1.0, quad.euler_rad()[0]) == 1.0
+        ts = quad.true_state()
+        s = ts.state
+        assert s == quad.snapshot() and s.quat_wxyz == tuple(quad.x[6:10])
+        assert ts.euler_rad == euler_from_quat(s.quat_wxyz)
+        assert ts.vel_frd_m_s == ned_to_body(s.quat_wxyz, s.vel_ned_m_s)
+        an, ae, ad = s.accel_ned_m_s2
+        assert ts.specific_force_frd_m_s2 == ned_to_body(s.quat_wxyz, (an, ae, ad - REAL.body.gravity_m_s2))
+    quad.x[6:10] = [1.0, -0.0, 0.0, -0.0]  # written in place, equal values of another sign: seen at once
+    assert math.copysign(1.0, quad.true_state().euler_rad[0]) == -1.0

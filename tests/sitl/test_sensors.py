@@ -5,7 +5,7 @@ import pytest
 
 from sitl.airframe import load_airframe
 from sitl.dynamics import Quadrotor
-from sitl.sensors import NoisySensor, SensorConfig, SensorSpec, SensorSuite
+from sitl.sensors import NoisySensor, SensorConfig, SensorReadings, SensorSpec, SensorSuite
 
 
 @pytest.mark.parametrize("variance", [0.001, 0.005, 0.009])
@@ -44,17 +44,18 @@ def test_noise_never_touches_true_state_and_rates_are_respected():
     cfg = SensorConfig(position=SensorSpec(0.009, 250.0), attitude=SensorSpec(0.009, 100.0))
     suite = SensorSuite(cfg, np.random.default_rng(3))
     quad.step()
-    suite.sample(quad)  # the t = 0 slot of every sensor
+    latest = suite.sample(quad.true_state(), SensorReadings.at_rest(9.81))  # the t = 0 slot of every sensor
     n_pos = n_att = 0
     for _ in range(1000):  # t = 0.002 .. 1.001 s
         quad.step()
         before = list(quad.x)
-        r = suite.sample(quad)
+        r = suite.sample(quad.true_state(), latest)
         assert quad.x == before
-        if r.pos_ned_m is not None:
+        if r.pos_ned_m is not latest.pos_ned_m:
             n_pos += 1
-            assert r.pos_ned_m != tuple(quad.x[0:3])
-        n_att += r.euler_rad is not None
+            assert r.pos_ned_m.t_s == quad.t_s and r.pos_ned_m.values != tuple(quad.x[0:3])
+        n_att += r.euler_rad is not latest.euler_rad
+        latest = r
     assert (n_pos, n_att) == (250, 100)
     assert quad.x[0:3] == pytest.approx([0.0, 0.0, -1.0], abs=1e-9)
 

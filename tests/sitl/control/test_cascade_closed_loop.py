@@ -2,7 +2,9 @@
 
 import math
 
+import numpy as np
 import pytest
+from scipy import signal
 
 from sitl.airframe import load_airframe
 from sitl.control.cascade import AttitudeSetpoint, Cascade, Setpoint
@@ -46,15 +48,28 @@ def test_takeoff_to_2_5_m_then_hold_within_0_1_m_for_5_s(af):
     assert min(s.state.pos_ned_m[2] for s in samples) > -2.5 - 0.05  # no climb overshoot over 5 cm
 
 
+OVERSHOOT_M = 0.05  # the flight tasks' promise (and the takeoff test's): no overshoot beyond 5 cm
+
+
 @pytest.mark.parametrize("af", [PAPER, REAL], ids=["paper", "realistic"])
-def test_square_2_m_at_2_m_altitude_each_corner_within_0_1_m(af):
+def test_square_2_m_at_2_m_altitude_each_corner_within_0_1_m_without_overshoot(af):
     loop, prm = hovering(af)
+    start = (0.0, 0.0, -2.0)
     for corner in [(2.0, 0.0, -2.0), (2.0, 2.0, -2.0), (0.0, 2.0, -2.0), (0.0, 0.0, -2.0)]:
         task = PositionTask(prm, loop.plant.snapshot(), corner, yaw_rad=0.0)
         samples = loop.run(3.0, lambda t, st, task=task: task.update(DT, st).setpoint)
         assert math.dist(samples[-1].state.pos_ned_m, corner) < 0.1
-        # no overshoot beyond the corner of more than a few cm along the leg
-        assert min(math.dist(s.state.pos_ned_m, corner) for s in samples[-100:]) < 0.1
+        # How far past the corner, along the leg: the shaped reference never (its filter's impulse response is
+        # positive, flight_tasks.Shaper), the vehicle by no more than OVERSHOOT_M.
+        leg = [c - a for c, a in zip(corner, start, strict=True)]
+        n = math.hypot(*leg)
+
+        def past(p, leg=leg, n=n, corner=corner):
+            return sum((pi - ci) * li / n for pi, ci, li in zip(p, corner, leg, strict=True))
+
+        assert max(past(s.out.pos_sp_ned_m) for s in samples) <= 1e-9
+        assert max(past(s.state.pos_ned_m) for s in samples) < OVERSHOOT_M
+        start = corner
 
 
 def test_velocity_setpoint_tracked_within_5_percent():
@@ -124,21 +139,44 @@ def test_rtl_returns_home_and_lands():
     assert math.dist(samples[-1].state.pos_ned_m, (0.0, 0.0, 0.0)) < 0.1
 
 
-def test_far_step_respects_speed_and_tilt_limits():
+def _velocity_step_overshoot(kp: float, ki: float, kd: float, lag_s: float, d_lowpass_hz: float) -> float:
+    """Peak overshoot (fraction) of the velocity loop's response to a velocity step, from its linear model alone:
+    ``a = kp e + ki int(e) - kd lowpass(dv/dt)`` (position.py's law, no feedforward), acting on ``dv/dt = a``
+    through a first-order lag of ``lag_s`` (the tilt following its setpoint; 0 for the vertical axis)."""
+    tau_f = 1.0 / (2.0 * math.pi * d_lowpass_hz)
+    plant_den = [lag_s, 1.0, 0.0] if lag_s > 0 else [1.0, 0.0]  # v = a / (s (lag s + 1))
+    pi_num, pi_den, d_num, d_den = [kp, ki], [1.0, 0.0], [kd, 0.0], [tau_f, 1.0]
+    mul, add = np.polymul, np.polyadd
+    num = mul(pi_num, d_den)
+    den = add(add(mul(mul(plant_den, pi_den), d_den), num), mul(d_num, pi_den))
+    _, y = signal.step((num, den), T=np.linspace(0.0, 10.0, 10001))
+    return float(y.max() - 1.0)
+
+
+@pytest.mark.parametrize("axis", ["horizontal", "vertical"])
+def test_far_step_respects_the_speed_limit_and_overshoots_it_as_the_velocity_loop_predicts(axis):
+    """A raw 110 m (or 28 m climb) position step, no flight task: the velocity setpoint saturates at the limit at
+    once, so the vehicle's speed is the velocity loop's step response; its overshoot is the linear loop's."""
     prm = ControlParams.for_airframe(PAPER, {"MPC_XY_VEL_MAX": 3.0, "MPC_Z_VEL_MAX_UP": 1.0,
                                              "MPC_TILTMAX_AIR": 30.0})
     loop, _ = hovering(PAPER, params=prm)
-    samples = loop.run(4.0, lambda t, st: Setpoint(pos_ned_m=(100.0, 50.0, -30.0), yaw_rad=0.0))
-    vxy = max(math.hypot(*s.state.vel_ned_m_s[:2]) for s in samples)
-    vup = max(-s.state.vel_ned_m_s[2] for s in samples)
-    assert max(math.hypot(*s.out.vel_sp_ned_m_s[:2]) for s in samples) <= 3.0 + 1e-9
-    assert max(-s.out.vel_sp_ned_m_s[2] for s in samples) <= 1.0 + 1e-9
-    assert vxy < 3.0 * 1.12  # a raw 110 m step (no flight task): the vehicle overshoots the limit by ~10 %
-    assert vup < 1.0 * 1.08  # climb overshoots by ~6 %
-    tilt = max(math.degrees(math.acos(1 - 2 * (s.state.quat_wxyz[1] ** 2 + s.state.quat_wxyz[2] ** 2)))
-               for s in samples)
-    assert tilt < 30.0 + 2.0
-    assert vxy > 2.5 and vup > 0.9  # the limits are reached, not just respected
+    target = (100.0, 50.0, -2.0) if axis == "horizontal" else (0.0, 0.0, -30.0)
+    samples = loop.run(6.0, lambda t, st: Setpoint(pos_ned_m=target, yaw_rad=0.0))
+    if axis == "horizontal":
+        limit = prm.mpc_xy_vel_max
+        speed = [math.hypot(*s.state.vel_ned_m_s[:2]) for s in samples]
+        assert max(math.hypot(*s.out.vel_sp_ned_m_s[:2]) for s in samples) <= limit + 1e-9
+        gains = (prm.mpc_xy_vel_p_acc, prm.mpc_xy_vel_i_acc, prm.mpc_xy_vel_d_acc, 1.0 / prm.mc_roll_p)
+    else:
+        limit = prm.mpc_z_vel_max_up
+        speed = [-s.state.vel_ned_m_s[2] for s in samples]
+        assert max(-s.out.vel_sp_ned_m_s[2] for s in samples) <= limit + 1e-9
+        gains = (prm.mpc_z_vel_p_acc, prm.mpc_z_vel_i_acc, prm.mpc_z_vel_d_acc, 0.0)
+    predicted = _velocity_step_overshoot(*gains, prm.mpc_veld_lp)
+    assert 0.02 < predicted < 0.2  # the model predicts a real overshoot for these gains
+    assert max(speed) / limit - 1.0 == pytest.approx(predicted, abs=0.015)
+    tilts = [math.degrees(math.acos(1 - 2 * (s.out.q_sp_wxyz[1] ** 2 + s.out.q_sp_wxyz[2] ** 2))) for s in samples]
+    assert max(tilts) <= prm.mpc_tiltmax_air + 1e-6  # the tilt setpoint respects MPC_TILTMAX_AIR
 
 
 @pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
@@ -156,7 +194,7 @@ def test_non_finite_setpoints_and_state_do_not_raise_and_keep_level(bad):
     st = loop.plant.snapshot()
     for field in ("pos_ned_m", "vel_ned_m_s", "quat_wxyz", "rate_frd_rad_s"):
         n = len(getattr(st, field))
-        broken = type(st)(**{**st.__dict__, field: (bad,) * n})
+        broken = st._replace(**{field: (bad,) * n})
         out = ctl.update(DT, broken, Setpoint(pos_ned_m=(0.0, 0.0, -2.0)))
         assert out.failsafe and all(math.isfinite(w) for w in out.rotor_speed_cmd_rad_s)
     out = ctl.update(bad, st, Setpoint(pos_ned_m=(0.0, 0.0, -2.0)))
@@ -167,7 +205,7 @@ def test_non_finite_setpoints_and_state_do_not_raise_and_keep_level(bad):
     loop2.run(0.2, broken_src)
     for _ in range(100):
         s = loop2.plant.snapshot()
-        s = type(s)(**{**s.__dict__, "pos_ned_m": (bad,) * 3})
+        s = s._replace(pos_ned_m=(bad,) * 3)
         out = loop2.controller.update(DT, s, Setpoint(pos_ned_m=(0.0, 0.0, -2.0)))
         loop2.plant.command_speeds(out.rotor_speed_cmd_rad_s)
         loop2.plant.run(DT)
