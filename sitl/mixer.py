@@ -101,13 +101,9 @@ class Mixer:
 
     def mix(self, speeds_rad_s: tuple[float, float, float, float]) -> tuple[float, float, float, float]:
         """Rotor speeds (rad/s, shape (4,)) -> (U1 N, U2 N m, U3 N m, U4 N m)."""
-        w1, w2, w3, w4 = speeds_rad_s
-        s1, s2, s3, s4 = w1 * w1, w2 * w2, w3 * w3, w4 * w4
-        m1, m2, m3, m4 = self._m
-        return (m1[0] * s1 + m1[1] * s2 + m1[2] * s3 + m1[3] * s4,
-                m2[0] * s1 + m2[1] * s2 + m2[2] * s3 + m2[3] * s4,
-                m3[0] * s1 + m3[1] * s2 + m3[2] * s3 + m3[3] * s4,
-                m4[0] * s1 + m4[1] * s2 + m4[2] * s3 + m4[3] * s4)
+        sq = [w * w for w in speeds_rad_s]
+        return tuple(row[0] * sq[0] + row[1] * sq[1] + row[2] * sq[2] + row[3] * sq[3]  # type: ignore[return-value]
+                     for row in self._m)
 
     def inverse(self, u1_n: float, u2_n_m: float, u3_n_m: float, u4_n_m: float) -> MixResult:
         """(U1 N, U2 N m, U3 N m, U4 N m) -> rotor speeds, clamped to the rotor limits.
@@ -115,30 +111,18 @@ class Mixer:
         Non-finite inputs are treated as zero (the caller is expected to have rejected them already);
         the result is then flagged as saturated on every rotor so the event is never hidden.
         """
-        u1, u2, u3, u4 = u1_n, u2_n_m, u3_n_m, u4_n_m
-        isfinite = math.isfinite
-        bad = not (isfinite(u1) and isfinite(u2) and isfinite(u3) and isfinite(u4))
+        u = (u1_n, u2_n_m, u3_n_m, u4_n_m)
+        bad = not all(math.isfinite(v) for v in u)
         if bad:
-            u1 = u2 = u3 = u4 = 0.0
+            u = (0.0, 0.0, 0.0, 0.0)
         lo, hi = self._sq_min, self._sq_max
-        r1, r2, r3, r4 = self._inv
-        s1 = r1[0] * u1 + r1[1] * u2 + r1[2] * u3 + r1[3] * u4
-        s2 = r2[0] * u1 + r2[1] * u2 + r2[2] * u3 + r2[3] * u4
-        s3 = r3[0] * u1 + r3[1] * u2 + r3[2] * u3 + r3[3] * u4
-        s4 = r4[0] * u1 + r4[1] * u2 + r4[2] * u3 + r4[3] * u4
-        if lo <= s1 <= hi and lo <= s2 <= hi and lo <= s3 <= hi and lo <= s4 <= hi:
-            sat = _NO_SAT
-        else:
-            (s1, a), (s2, b), (s3, c), (s4, d) = (_clamp(s1, lo, hi), _clamp(s2, lo, hi), _clamp(s3, lo, hi),
-                                                  _clamp(s4, lo, hi))
-            sat = (a, b, c, d)
-        sqrt = math.sqrt
-        sp = (sqrt(s1), sqrt(s2), sqrt(s3), sqrt(s4))
-        return MixResult(sp, _ALL_SAT if bad else sat, self.mix(sp))
-
-
-_NO_SAT = (False, False, False, False)
-_ALL_SAT = (True, True, True, True)
+        speeds, sat = [], []
+        for row in self._inv:
+            s, saturated = _clamp(row[0] * u[0] + row[1] * u[1] + row[2] * u[2] + row[3] * u[3], lo, hi)
+            speeds.append(math.sqrt(s))
+            sat.append(saturated)
+        sp = (speeds[0], speeds[1], speeds[2], speeds[3])
+        return MixResult(sp, (True,) * 4 if bad else (sat[0], sat[1], sat[2], sat[3]), self.mix(sp))
 
 
 def _clamp(s: float, lo: float, hi: float) -> tuple[float, bool]:

@@ -67,7 +67,7 @@ class LandDetector:
         """
         p = self.params
         vals = (*vel_ned_m_s, thrust_norm, *rate_frd_rad_s)
-        if not all(map(math.isfinite, vals)) or not math.isfinite(t_s):
+        if not all(math.isfinite(v) for v in vals) or not math.isfinite(t_s):
             self._contact_since = self._maybe_since = None
             self.state = LandedState.IN_AIR  # unknown: never claim landed (no auto-disarm on bad data)
             return self.state
@@ -75,7 +75,7 @@ class LandDetector:
         still = abs(vd) < p.lndmc_z_vel_max and math.hypot(vn, ve) < p.lndmc_xy_vel_max
         low = thrust_norm <= p.mpc_thr_min + 0.3 * (p.mpc_thr_hover - p.mpc_thr_min)
         rot = math.radians(p.lndmc_rot_max)
-        rotating = max(map(abs, rate_frd_rad_s), default=-math.inf) > rot  # any |rate| above (all are finite)
+        rotating = any(abs(r) > rot for r in rate_frd_rad_s)
         contact = still and (low or descent_commanded) and (on_ground is None or on_ground)
         maybe = contact and low and not rotating
         if not contact:

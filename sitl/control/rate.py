@@ -156,11 +156,10 @@ class Allocator:
         if not self._uniform_thrust:  # not a symmetric frame: plain clamping by the mixer
             mix = self.mixer.inverse(u1, u2, u3, u4)
             return self._result(mix, (u1, u2, u3, u4), mix.achieved, False, mix.saturated)
-        i1, i2, i3, i4 = inv
-        c = i1[0] * u1
-        rp = [i1[1] * u2 + i1[2] * u3, i2[1] * u2 + i2[2] * u3, i3[1] * u2 + i3[2] * u3, i4[1] * u2 + i4[2] * u3]
-        yw = [i1[3] * u4, i2[3] * u4, i3[3] * u4, i4[3] * u4]
-        s = [c + rp[0] + yw[0], c + rp[1] + yw[1], c + rp[2] + yw[2], c + rp[3] + yw[3]]
+        c = inv[0][0] * u1
+        rp = [row[1] * u2 + row[2] * u3 for row in inv]
+        yw = [row[3] * u4 for row in inv]
+        s = [c + r + y for r, y in zip(rp, yw, strict=True)]
         if min(s) >= lo and max(s) <= hi:
             return Allocation(self.mixer.inverse(u1, u2, u3, u4), _NO_SAT3, _NO_SAT3, False, _NO_SAT)
         rmin, rmax = min(rp), max(rp)

@@ -76,11 +76,10 @@ def attitude_target(msg: mavlink.MAVLink_message) -> Parsed:
     if not use_thrust or not (math.isfinite(msg.thrust) and 0.0 <= msg.thrust <= 1.0):
         return "thrust must be given, finite and in [0, 1]"
     if use_att:
-        qw, qx, qy, qz = q
-        n = math.sqrt(sum((qw * qw, qx * qx, qy * qy, qz * qz))) if all(map(math.isfinite, q)) else math.nan
+        n = math.sqrt(sum(x * x for x in q)) if all(math.isfinite(x) for x in q) else math.nan
         if not (0.9 <= n <= 1.1):
             return "attitude quaternion not finite or not unit"
-        q = (qw / n, qx / n, qy / n, qz / n)
+        q = tuple(x / n for x in q)
     if use_rates and not _within(rates, MAX_RATE_RAD_S):
         return "body rates not finite or too large"
     if not use_att and not use_rates:
@@ -95,12 +94,11 @@ def actuator_target(msg: mavlink.MAVLink_message) -> Parsed:
     if msg.group_mlx != 0:
         return f"actuator group {msg.group_mlx} not supported (only 0)"
     c = tuple(msg.controls[:4])
-    if not all(map(math.isfinite, c)):
+    if not all(math.isfinite(x) for x in c):
         return "actuator controls not finite"
-    roll, pitch, yaw, thrust = c
-    if not (-1.0 <= roll <= 1.0 and -1.0 <= pitch <= 1.0 and -1.0 <= yaw <= 1.0 and 0.0 <= thrust <= 1.0):
+    if not (all(-1.0 <= x <= 1.0 for x in c[:3]) and 0.0 <= c[3] <= 1.0):
         return "actuator controls out of range (roll/pitch/yaw -1..1, thrust 0..1)"
-    return ActuatorTarget(roll, pitch, yaw, thrust)
+    return ActuatorTarget(roll=c[0], pitch=c[1], yaw=c[2], thrust=c[3])
 
 
 SETPOINT_PARSERS: dict[str, Callable[[mavlink.MAVLink_message], Parsed]] = {
