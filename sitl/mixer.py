@@ -17,7 +17,7 @@ Thrust ``T_i = b Om_i^2`` acts along -z body at the rotor position, so its torqu
 From this table:
 
 * ``U1 = b sum(Om_i^2)``, ``U2 = l b (Om4^2 - Om2^2)``, ``U3 = l b (Om1^2 - Om3^2)``,
-  ``U4 = d (Om2^2 + Om4^2 - Om1^2 - Om3^2)`` (PAPER.md);
+  ``U4 = d (Om2^2 + Om4^2 - Om1^2 - Om3^2)`` (docs/paper.md);
 * the rotors' angular momentum along +z body is ``h_z = Jr sum(s_i Om_i) = -Jr Om`` with the paper's
   residual speed ``Om = Om2 + Om4 - Om1 - Om3``; the gyroscopic torque on the body is ``-w x (0, 0, h_z)``.
 """
@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -52,9 +53,8 @@ ROTORS: tuple[RotorGeometry, ...] = (
 SPIN_SIGNS: tuple[int, int, int, int] = tuple(r.spin for r in ROTORS)  # type: ignore[assignment]
 
 
-@dataclass(frozen=True)
-class MixResult:
-    """Output of inverse mixing.
+class MixResult(NamedTuple):
+    """Output of inverse mixing (a NamedTuple: one is built every control tick).
 
     Attributes:
         speeds_rad_s: rotor speed commands, shape (4,), each inside the airframe's limits.

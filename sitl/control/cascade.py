@@ -27,7 +27,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 from sitl.airframe import Airframe
 from sitl.control.attitude import AttitudeControl, qnormalize, quat_from_yaw, thrust_to_attitude, yaw_of
@@ -128,9 +128,8 @@ class TorqueSetpoint:
 AnySetpoint = Setpoint | AttitudeSetpoint | TorqueSetpoint
 
 
-@dataclass(frozen=True)
-class ControlOutput:
-    """One controller step's result.
+class ControlOutput(NamedTuple):
+    """One controller step's result (a NamedTuple: one is built every control tick).
 
     Attributes:
         u1_n: collective thrust the rotor commands produce (N).

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -118,9 +119,8 @@ class RateControl:
                 self.integral[i] = min(lim, max(-lim, v))
 
 
-@dataclass(frozen=True)
-class Allocation:
-    """Result of :meth:`Allocator.allocate`.
+class Allocation(NamedTuple):
+    """Result of :meth:`Allocator.allocate` (a NamedTuple: one is built every control tick).
 
     Attributes:
         mix: the plant mixer's result (rotor speed commands, rad/s; their achieved U1..U4).

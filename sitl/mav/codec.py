@@ -40,14 +40,20 @@ except ImportError:  # pragma: no cover - fastcrc ships with pymavlink
     _mcrf4xx = None
 
 
+def _crc16_x25(data: bytes, initial: int) -> int:  # pragma: no cover - fastcrc ships with pymavlink
+    crc = x25crc()
+    crc.crc = initial
+    crc.accumulate(data)
+    return crc.crc
+
+
+#: ``_crc16(data, 0xFFFF)``: the C CRC itself where there is one (the packer calls it for every frame).
+_crc16: Callable[[bytes, int], int] = _mcrf4xx if _mcrf4xx is not None else _crc16_x25
+
+
 def crc16(data: bytes, initial: int = 0xFFFF) -> int:
     """MAVLink's CRC-16/MCRF4XX of ``data``."""
-    if _mcrf4xx is not None:
-        return _mcrf4xx(data, initial)
-    crc = x25crc()  # pragma: no cover
-    crc.crc = initial  # pragma: no cover
-    crc.accumulate(data)  # pragma: no cover
-    return crc.crc  # pragma: no cover
+    return _crc16(data, initial)
 
 
 def crc_extra(msgname: str, wire_fields: Iterable[tuple[str, str, int]]) -> int:
@@ -152,7 +158,7 @@ class FastPacker:
         payload = self.payload(msg)
         body = payload.rstrip(b"\x00") or payload[:1]  # MAVLink 2 trims trailing zeros, keeping one byte
         head = self._HEAD.pack(len(body), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent) + self._id + body
-        return b"\xfd" + head + self._CRC.pack(crc16(head + self._crc_extra))
+        return b"\xfd" + head + self._CRC.pack(_crc16(head + self._crc_extra, 0xFFFF))
 
 
 #: message class -> its packer, for every message of the dialect and PROTOCOL_VERSION.
@@ -230,7 +236,7 @@ class FastDecoder:
         """The message of the frame ``data[start:end]`` (its header checked by the caller: magic 0xFD,
         incompat_flags 0, this message id, ``end - start`` = 12 + payload length), or None if its CRC is bad."""
         crc = data[end - 2] | data[end - 1] << 8
-        if crc16(data[start + 1:end - 2] + self.crc_extra) != crc:
+        if _crc16(data[start + 1:end - 2] + self.crc_extra, 0xFFFF) != crc:
             return None
         payload = data[start + 10:end - 2]
         size = self.size

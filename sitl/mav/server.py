@@ -16,6 +16,7 @@ the event loop; a failure is logged and counted.
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Callable, Mapping
 
 from sitl.mav import streams as ids
@@ -79,6 +80,7 @@ class MavServer:
             self.lockstep.handlers)
         self.last_heartbeat_wall = -1e9
         self._ticks = 0
+        self._next_due_s = 0.0  # the earliest simulated time tick() has something to send (s)
 
     # ------------------------------------------------------------------ in
     def receive(self, link_name: str, addr: Addr, data: bytes) -> None:
@@ -104,6 +106,7 @@ class MavServer:
             except Exception:  # a handler bug must not take the vehicle down
                 link.stats.handler_errors += 1
                 log.exception("error handling %s from %s", msg.get_type(), addr)
+        self._next_due_s = self._earliest_due()  # a handler may have set a stream rate or queued parameters
 
     def _for_us(self, msg: Message, mtype: str) -> bool:
         """``msg`` (of type ``mtype``) targets this vehicle, or everyone."""
@@ -121,12 +124,17 @@ class MavServer:
     def _send(self, link: Link, msgs: list[Message], addr: Addr | None) -> None:
         """Encode ``msgs`` on ``link`` and hand them to ``transmit`` at once, in order."""
         encode = link.encoder.encode
-        frames = [encode(m) for m in msgs]
-        if any(type(m) is _HEARTBEAT for m in msgs):
-            self.last_heartbeat_wall = self.wall()
+        frames = []
+        size = 0
+        for m in msgs:
+            frame = encode(m)
+            frames.append(frame)
+            size += len(frame)
+            if type(m) is _HEARTBEAT:
+                self.last_heartbeat_wall = self.wall()
         stats = link.stats
         stats.messages_out += len(frames)
-        stats.bytes_out += sum(map(len, frames))
+        stats.bytes_out += size
         tap = self.tap
         if tap is not None:
             for frame in frames:
@@ -170,13 +178,9 @@ class MavServer:
                     self.send_all_links(msg)
             now = v.plant.t_s
             t = now + 1e-9
+            if t < self._next_due_s:  # the common case: nothing due on any link, no parameter list to pace
+                return
             pacing = self.parameters.pacing
-            for link in self._links:
-                if t >= link.streams.next_due_s:
-                    break
-            else:  # the common case: nothing due anywhere
-                if not pacing:
-                    return
             status = None
             built: dict[int, Message] = {}  # this tick's messages: one due on two links is built once
             for link in self._links:
@@ -193,8 +197,16 @@ class MavServer:
                         self._send(link, msgs, None)
                 if pacing:
                     self._send_replies(link, self.parameters.pace(link))
+            self._next_due_s = self._earliest_due()
         except Exception:
             log.exception("telemetry tick failed")
+
+    def _earliest_due(self) -> float:
+        """When :meth:`tick` next has something to do: the earliest stream due, or at once while a parameter list
+        is being paced out."""
+        if self.parameters.pacing:
+            return -math.inf
+        return min(link.streams.next_due_s for link in self._links)
 
     def _expire_peers(self) -> None:
         now = self.wall()
