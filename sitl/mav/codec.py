@@ -12,9 +12,10 @@ types, array lengths, CRC extra, message ids):
 * :class:`ProtocolVersionMessage`: PROTOCOL_VERSION (300), which pymavlink's ``common`` dialect lacks, in the
   shape pymavlink generates, its CRC extra computed from its definition (:func:`crc_extra`).
 
-Two fast paths sit behind those interfaces, each a generic reading of pymavlink's metadata (no message is
-packed or parsed by hand), each kept because of the figure named in its docstring: :class:`FastPacker`
-(telemetry, every tick) and :class:`FastDecoder` (the offboard's setpoints and TIMESYNC replies, every tick).
+One fast path sits behind :class:`Encoder`'s interface, a generic reading of pymavlink's metadata (no message
+is packed by hand), kept for the figure its docstring names: :class:`FastPacker`. Decoding is pymavlink's
+parser alone (a hand-written decoder of the per-tick frames bought 7-8 % of ``lockstep_peer_rtf``, less than
+the 10 % a fast path must buy: removed; see docs/performance.md).
 """
 
 from __future__ import annotations
@@ -114,9 +115,10 @@ class FastPacker:
     values fetched in wire order by one ``attrgetter`` (a ``char[]`` field from its raw bytes, as pymavlink keeps
     them), array fields spliced, the class's own struct, the payload's trailing zeros trimmed, the C CRC.
 
-    pymavlink builds a header object and two bytearrays per frame; this packer does not. It buys
-    ``lockstep_peer_rtf``, where the vehicle packs ~4 telemetry frames a tick (see ``docs/performance.md``;
-    measured A/B interleaved, quad-bench's minimal peer: FIGURES_FASTPACKER).
+    pymavlink builds a header object and two bytearrays per frame; this packer does not. It buys quad-bench's
+    ``lockstep_peer_rtf`` (the vehicle packs ~4 telemetry frames and a TIMESYNC request every tick): with it
+    12.7x, with pymavlink's ``pack`` 9.95x, median of 5 back-to-back pairs (ratio 1.28; 2026-12-17, 2-core VM;
+    ``vehicle_cpu_pct`` 15.5 vs 16.5 %, ``lockstep_rtf`` 3.85 vs 3.92x: no difference there).
 
     Args:
         msg_cls: a pymavlink message class (or one of its shape, such as :class:`ProtocolVersionMessage`).
@@ -202,93 +204,6 @@ class ParseStats:
     truncated: int = 0
 
 
-class FastDecoder:
-    """Decodes one message type from an intact, unsigned MAVLink 2 frame into the object pymavlink's parser builds
-    (same class and field values, arrays as lists; same ``_header``, ``_msgbuf``, ``_payload``, ``_crc``), with the
-    class's own struct and the C CRC, without pymavlink's byte-wise state machine.
-
-    It buys ``lockstep_peer_rtf`` and ``lockstep_rtf``, where the vehicle decodes the offboard's setpoint and
-    TIMESYNC reply every tick (measured A/B interleaved: FIGURES_FASTDECODER).
-
-    Args:
-        msg_cls: the pymavlink message class (numeric fields only: ``char[]`` fields are not supported).
-    """
-
-    def __init__(self, msg_cls: type) -> None:
-        unpacker: struct.Struct = msg_cls.unpacker
-        if "s" in unpacker.format:
-            raise ValueError(f"{msg_cls.msgname}: char[] fields are not supported")
-        self.cls = msg_cls
-        self.msg_id: int = msg_cls.id
-        self.crc_extra = bytes([msg_cls.crc_extra])
-        self.size = unpacker.size
-        self._unpack = unpacker.unpack
-        lengths = msg_cls.lengths  # wire order
-        # Per field in definition order: where its value(s) start in the unpacked tuple, and how many.
-        fields = [(sum(lengths[:order]), lengths[order]) for order in msg_cls.orders]
-        self._args: Callable[[tuple], tuple] | None = None
-        if all(n == 1 for _, n in fields):
-            get = operator.itemgetter(*(tip for tip, _ in fields))
-            self._args = get if len(fields) > 1 else (lambda t: (get(t),))
-        self._fields = fields
-
-    def __call__(self, data: bytes, start: int, end: int) -> Message | None:
-        """The message of the frame ``data[start:end]`` (its header checked by the caller: magic 0xFD,
-        incompat_flags 0, this message id, ``end - start`` = 12 + payload length), or None if its CRC is bad."""
-        crc = data[end - 2] | data[end - 1] << 8
-        if _crc16(data[start + 1:end - 2] + self.crc_extra, 0xFFFF) != crc:
-            return None
-        payload = data[start + 10:end - 2]
-        size = self.size
-        if len(payload) != size:  # MAVLink 2 trims trailing zeros; pymavlink ignores bytes beyond the struct
-            payload = payload[:size] if len(payload) > size else payload + bytes(size - len(payload))
-        t = self._unpack(payload)
-        if self._args is not None:
-            args = self._args(t)
-        else:
-            args = tuple(t[tip] if n == 1 else list(t[tip:tip + n]) for tip, n in self._fields)
-        msg = self.cls(*args)
-        msgbuf = bytearray(data[start:end])
-        msg._signed = False
-        msg._msgbuf = msgbuf
-        msg._payload = msgbuf[6:-2]  # what pymavlink stores (from the sequence byte on)
-        msg._crc = crc
-        msg._header = mavlink.MAVLink_header(self.msg_id, 0, msgbuf[3], msgbuf[1], msgbuf[4], msgbuf[5], msgbuf[6])
-        return msg
-
-
-#: Message types an offboard peer sends every lockstep tick: its setpoint, then its TIMESYNC reply.
-FAST_DECODED: Mapping[int, FastDecoder] = MappingProxyType({
-    cls.id: FastDecoder(cls) for cls in (
-        mavlink.MAVLink_set_actuator_control_target_message,
-        mavlink.MAVLink_set_attitude_target_message,
-        mavlink.MAVLink_set_position_target_local_ned_message,
-        mavlink.MAVLink_timesync_message,
-    )
-})
-
-
-def fast_decode(data: bytes, decoders: Mapping[int, FastDecoder] = FAST_DECODED) -> list[Message] | None:
-    """The messages of ``data`` if it is nothing but intact unsigned MAVLink 2 frames of types in ``decoders``
-    (then pymavlink's parser would return exactly these), else None: the datagram needs the general parser."""
-    n = len(data)
-    if n == 0:
-        return None
-    out: list[Message] = []
-    i = 0
-    while i < n:
-        end = i + 12 + data[i + 1] if i + 1 < n else n + 1
-        if end > n or data[i] != 0xFD or data[i + 2]:
-            return None
-        decode = decoders.get(data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16)
-        msg = None if decode is None else decode(data, i, end)
-        if msg is None:
-            return None
-        out.append(msg)
-        i = end
-    return out
-
-
 @dataclass
 class DatagramParser:
     """Turns datagrams into messages; never raises."""
@@ -299,13 +214,6 @@ class DatagramParser:
     def parse(self, data: bytes) -> list[Message]:
         """Messages decoded from one datagram (bad frames counted and dropped)."""
         self.stats.datagrams += 1
-        fast = fast_decode(data)
-        if fast is not None:  # what the general path below returns for this datagram, decoded directly
-            mav = self.mav
-            mav.total_bytes_received += len(data)
-            mav.total_packets_received += len(fast)
-            self.stats.messages += len(fast)
-            return fast
         out: list[Message] = []
         mav = self.mav
         try:
