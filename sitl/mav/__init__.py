@@ -1,1 +1,2 @@
-"""The vehicle's MAVLink face: sans-IO protocol core (server), telemetry builders, UDP links."""
+"""The vehicle's MAVLink face, sans-IO: one module per microservice (identity, parameters, commands, setpoints,
+missions, streams, lockstep, ftp), the one codec, and the server that routes datagrams between them."""

@@ -18,9 +18,9 @@ from dataclasses import dataclass
 
 from sitl.geodesy import Home
 from sitl.mav.codec import MAV, Message
-from sitl.mav.links import Handler, Link, Peer, Send
+from sitl.mav.links import Command, CommandHandler, Handler, Link, Outcome, Peer, Send, refuse
 from sitl.mav.setpoints import MAX_POSITION_M
-from sitl.status import ACCEPTED, DENIED, FAILED, SEV_ERROR, UNSUPPORTED, CommandResult
+from sitl.status import ACCEPTED, FAILED, SEV_ERROR, UNSUPPORTED
 from sitl.vehicle import Vehicle
 
 log = logging.getLogger(__name__)
@@ -32,49 +32,6 @@ FORCE_MAGIC = 21196
 FRAME_GLOBAL, FRAME_GLOBAL_RELATIVE_ALT, FRAME_GLOBAL_INT, FRAME_GLOBAL_RELATIVE_ALT_INT = 0, 3, 5, 6
 
 Say = Callable[[int, str], None]
-
-
-@dataclass(frozen=True)
-class Command:
-    """A COMMAND_LONG or COMMAND_INT as its handler sees it.
-
-    Attributes:
-        id: the MAV_CMD.
-        params: param1..param7 (COMMAND_INT: x and y as floats, still scaled by 1e7 where they are lat/lon).
-        frame: COMMAND_INT's coordinate frame; None for COMMAND_LONG.
-        link, peer: where it came from.
-    """
-
-    id: int
-    params: tuple[float, float, float, float, float, float, float]
-    frame: int | None
-    link: Link
-    peer: Peer
-
-
-@dataclass(frozen=True)
-class Outcome:
-    """What a command handler returns: the ACK's MAV_RESULT, why (for a refusal), and messages for the sender,
-    sent after the ACK (``replies_first``: before it)."""
-
-    result: int
-    reason: str = ""
-    replies: tuple[Message, ...] = ()
-    replies_first: bool = False
-
-    @classmethod
-    def of(cls, r: CommandResult) -> Outcome:
-        """The outcome of a vehicle command's result."""
-        return cls(r.result, r.reason)
-
-
-CommandHandler = Callable[[Command], Outcome]
-
-
-def refuse(say: Say, text: str, result: int = DENIED) -> Outcome:
-    """A refusal the sender's user reads in STATUSTEXT."""
-    say(SEV_ERROR, text)
-    return Outcome(result, text)
 
 
 @dataclass

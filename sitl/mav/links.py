@@ -1,20 +1,20 @@
-"""A MAVLink link of the vehicle, the peers heard on it, and what a microservice's handler returns.
+"""A MAVLink link of the vehicle (its peers, its streams' schedule) and the microservices' common face.
 
-Every microservice of :mod:`sitl.mav` has the same face: a handler table from message type (or command id) to
-a function ``handler(link, peer, msg) -> list[Send]``; the server routes each received message to its handler
-and frames and sends what it returns. A handler never packs bytes and never sees a socket.
+Every microservice of :mod:`sitl.mav` has a handler table from message type to a function
+``handler(link, peer, msg) -> list[Send]``; the server routes each received message to its handler and frames
+and sends what it returns. The command microservice has one from command id to ``handler(cmd: Command) ->
+Outcome``. A handler never packs bytes and never sees a socket.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, NamedTuple
+from typing import NamedTuple
 
 from sitl.mav.codec import DatagramParser, Encoder, Message
-
-if TYPE_CHECKING:
-    from sitl.mav.streams import StreamTable  # streams' commands use this module: no import at run time
+from sitl.status import DENIED, SEV_ERROR, CommandResult
 
 Addr = tuple[str, int]
 
@@ -55,6 +55,77 @@ class LinkStats:
     bytes_out: int = 0
     wrong_target: int = 0
     handler_errors: int = 0
+
+
+#: Highest rate a client may ask for (Hz); the physics runs at 1 kHz.
+MAX_RATE_HZ = 1000.0
+
+
+@dataclass
+class _Stream:
+    interval_s: float
+    next_t_s: float = 0.0
+
+
+class StreamTable:
+    """The streams of one link.
+
+    Args:
+        defaults_hz: message id -> default rate (Hz).
+        supported: every message id this vehicle can stream (a client may enable any of them).
+    """
+
+    def __init__(self, defaults_hz: dict[int, float], supported: set[int]) -> None:
+        self.defaults_hz = dict(defaults_hz)
+        self.supported = set(supported) | set(defaults_hz)
+        self.streams: dict[int, _Stream] = {}
+        for msg_id, hz in self.defaults_hz.items():
+            self.streams[msg_id] = _Stream(1.0 / hz)
+        #: Earliest time any stream is due (s): lets the caller skip :meth:`due` cheaply.
+        self.next_due_s = 0.0
+
+    def set_interval(self, msg_id: int, interval_us: float, now_s: float) -> bool:
+        """SET_MESSAGE_INTERVAL semantics: >0 interval (us), 0 default rate, -1 stop. False if unsupported."""
+        if msg_id not in self.supported or not math.isfinite(interval_us):
+            return False
+        if interval_us == -1:
+            self.streams.pop(msg_id, None)
+        elif interval_us == 0:
+            if msg_id in self.defaults_hz:
+                self.streams[msg_id] = _Stream(1.0 / self.defaults_hz[msg_id], now_s)
+            else:
+                self.streams.pop(msg_id, None)
+        elif interval_us > 0:
+            interval_s = max(interval_us * 1e-6, 1.0 / MAX_RATE_HZ)
+            self.streams[msg_id] = _Stream(interval_s, now_s)
+        else:
+            return False
+        self.next_due_s = min(self.next_due_s, now_s)
+        return True
+
+    def interval_us(self, msg_id: int) -> int:
+        """GET_MESSAGE_INTERVAL: the interval (us), -1 if not streamed, 0 if unsupported."""
+        if msg_id not in self.supported:
+            return 0
+        s = self.streams.get(msg_id)
+        return -1 if s is None else round(s.interval_s * 1e6)
+
+    def due(self, now_s: float) -> list[int]:
+        """Message ids due at ``now_s`` (each stream keeps a fixed grid; missed slots are skipped)."""
+        out = []
+        if now_s + 1e-9 < self.next_due_s:
+            return out
+        nxt = math.inf
+        for msg_id, s in self.streams.items():
+            if now_s + 1e-9 >= s.next_t_s:
+                out.append(msg_id)
+                s.next_t_s += s.interval_s
+                if s.next_t_s <= now_s:
+                    s.next_t_s = now_s + s.interval_s
+            if s.next_t_s < nxt:
+                nxt = s.next_t_s
+        self.next_due_s = nxt
+        return out
 
 
 @dataclass
@@ -106,3 +177,48 @@ class Link:
 
 #: ``handler(link, peer, msg) -> messages to send`` (see the module docstring).
 Handler = Callable[[Link, Peer, Message], list[Send]]
+#: The vehicle's STATUSTEXT: ``say(severity, text)``.
+Say = Callable[[int, str], None]
+
+
+@dataclass(frozen=True)
+class Command:
+    """A COMMAND_LONG or COMMAND_INT as its handler sees it.
+
+    Attributes:
+        id: the MAV_CMD.
+        params: param1..param7 (COMMAND_INT: x and y as floats, still scaled by 1e7 where they are lat/lon).
+        frame: COMMAND_INT's coordinate frame; None for COMMAND_LONG.
+        link, peer: where it came from.
+    """
+
+    id: int
+    params: tuple[float, float, float, float, float, float, float]
+    frame: int | None
+    link: Link
+    peer: Peer
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """What a command handler returns: the ACK's MAV_RESULT, why (for a refusal), and messages for the sender,
+    sent after the ACK (``replies_first``: before it)."""
+
+    result: int
+    reason: str = ""
+    replies: tuple[Message, ...] = ()
+    replies_first: bool = False
+
+    @classmethod
+    def of(cls, r: CommandResult) -> Outcome:
+        """The outcome of a vehicle command's result."""
+        return cls(r.result, r.reason)
+
+
+CommandHandler = Callable[[Command], Outcome]
+
+
+def refuse(say: Say, text: str, result: int = DENIED) -> Outcome:
+    """A refusal the sender's user reads in STATUSTEXT."""
+    say(SEV_ERROR, text)
+    return Outcome(result, text)

@@ -32,8 +32,7 @@ from collections.abc import Callable
 from typing import NamedTuple
 
 from sitl.mav.codec import MAV, Message
-from sitl.mav.commands import Command, Outcome, refuse
-from sitl.mav.links import Addr, Handler, Link, Peer, Send
+from sitl.mav.links import Addr, Command, Handler, Link, Outcome, Peer, Send, refuse
 from sitl.status import ACCEPTED
 
 log = logging.getLogger(__name__)

@@ -24,12 +24,12 @@ from sitl.mav.codec import MAV, Encoder, Message
 from sitl.mav.commands import CommandService, VehicleCommands
 from sitl.mav.ftp import FtpService
 from sitl.mav.identity import Identity, autopilot_version_builder, protocol_version
-from sitl.mav.links import Addr, Handler, Link, Send
+from sitl.mav.links import Addr, Handler, Link, Send, StreamTable
 from sitl.mav.lockstep import Lockstep
 from sitl.mav.missions import MissionService
 from sitl.mav.parameters import ParameterService
 from sitl.mav.setpoints import SetpointService
-from sitl.mav.streams import DEFAULT_RATES_HZ, StreamService, StreamTable
+from sitl.mav.streams import DEFAULT_RATES_HZ, StreamService
 from sitl.mav.telemetry import BUILDERS
 from sitl.vehicle import Vehicle
 

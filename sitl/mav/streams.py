@@ -1,7 +1,7 @@
 """The streams microservice: what each link streams at what rate (in simulated time), message intervals and
 messages on request.
 
-:class:`StreamTable` is one link's schedule. :class:`StreamService` answers the commands about it:
+A link's schedule is its :class:`sitl.mav.links.StreamTable`. :class:`StreamService` answers the commands about it:
 SET_MESSAGE_INTERVAL (511), GET_MESSAGE_INTERVAL (510), and the requests for one message: REQUEST_MESSAGE
 (512; ACK first, then the message), REQUEST_AUTOPILOT_CAPABILITIES (520), REQUEST_PROTOCOL_VERSION (519),
 GET_HOME_POSITION (410). A message id with a hook of its own (TIMESYNC: the lockstep registration) is handed
@@ -12,10 +12,9 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
 
 from sitl.mav.codec import MAV, Message
-from sitl.mav.commands import Command, CommandHandler, Outcome, refuse
+from sitl.mav.links import Command, CommandHandler, Outcome, refuse
 from sitl.status import ACCEPTED, DENIED, UNSUPPORTED, VehicleStatus
 
 # Message ids (common dialect).
@@ -58,77 +57,6 @@ DEFAULT_RATES_HZ: dict[str, dict[int, float]] = {
         ATTITUDE_TARGET: 10, POSITION_TARGET_LOCAL_NED: 10, SERVO_OUTPUT_RAW: 10, ACTUATOR_OUTPUT_STATUS: 10,
     },
 }
-
-#: Highest rate a client may ask for (Hz); the physics runs at 1 kHz.
-MAX_RATE_HZ = 1000.0
-
-
-@dataclass
-class _Stream:
-    interval_s: float
-    next_t_s: float = 0.0
-
-
-class StreamTable:
-    """The streams of one link.
-
-    Args:
-        defaults_hz: message id -> default rate (Hz).
-        supported: every message id this vehicle can stream (a client may enable any of them).
-    """
-
-    def __init__(self, defaults_hz: dict[int, float], supported: set[int]) -> None:
-        self.defaults_hz = dict(defaults_hz)
-        self.supported = set(supported) | set(defaults_hz)
-        self.streams: dict[int, _Stream] = {}
-        for msg_id, hz in self.defaults_hz.items():
-            self.streams[msg_id] = _Stream(1.0 / hz)
-        #: Earliest time any stream is due (s): lets the caller skip :meth:`due` cheaply.
-        self.next_due_s = 0.0
-
-    def set_interval(self, msg_id: int, interval_us: float, now_s: float) -> bool:
-        """SET_MESSAGE_INTERVAL semantics: >0 interval (us), 0 default rate, -1 stop. False if unsupported."""
-        if msg_id not in self.supported or not math.isfinite(interval_us):
-            return False
-        if interval_us == -1:
-            self.streams.pop(msg_id, None)
-        elif interval_us == 0:
-            if msg_id in self.defaults_hz:
-                self.streams[msg_id] = _Stream(1.0 / self.defaults_hz[msg_id], now_s)
-            else:
-                self.streams.pop(msg_id, None)
-        elif interval_us > 0:
-            interval_s = max(interval_us * 1e-6, 1.0 / MAX_RATE_HZ)
-            self.streams[msg_id] = _Stream(interval_s, now_s)
-        else:
-            return False
-        self.next_due_s = min(self.next_due_s, now_s)
-        return True
-
-    def interval_us(self, msg_id: int) -> int:
-        """GET_MESSAGE_INTERVAL: the interval (us), -1 if not streamed, 0 if unsupported."""
-        if msg_id not in self.supported:
-            return 0
-        s = self.streams.get(msg_id)
-        return -1 if s is None else round(s.interval_s * 1e6)
-
-    def due(self, now_s: float) -> list[int]:
-        """Message ids due at ``now_s`` (each stream keeps a fixed grid; missed slots are skipped)."""
-        out = []
-        if now_s + 1e-9 < self.next_due_s:
-            return out
-        nxt = math.inf
-        for msg_id, s in self.streams.items():
-            if now_s + 1e-9 >= s.next_t_s:
-                out.append(msg_id)
-                s.next_t_s += s.interval_s
-                if s.next_t_s <= now_s:
-                    s.next_t_s = now_s + s.interval_s
-            if s.next_t_s < nxt:
-                nxt = s.next_t_s
-        self.next_due_s = nxt
-        return out
-
 
 #: ``build(status) -> message``: one message of the vehicle's state.
 Builder = Callable[[VehicleStatus], Message]

@@ -8,10 +8,8 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from sitl.mav.codec import Encoder
-from sitl.mav.commands import Command
-from sitl.mav.links import Link, Peer
+from sitl.mav.links import Command, Link, Peer, StreamTable
 from sitl.mav.lockstep import Lockstep, WaitKind
-from sitl.mav.streams import StreamTable
 
 PEER = ("127.0.0.1", 14541)
 OTHER = ("127.0.0.1", 9999)
