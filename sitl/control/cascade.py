@@ -27,14 +27,13 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 from sitl.airframe import Airframe
 from sitl.control.attitude import AttitudeControl, qnormalize, quat_from_yaw, thrust_to_attitude, yaw_of
 from sitl.control.params import ControlParams
 from sitl.control.position import PositionControl
 from sitl.control.rate import ActuatorScale, Allocation, Allocator, RateControl
-from sitl.fastinit import frozen_constructor
 from sitl.mixer import Mixer
 
 log = logging.getLogger(__name__)
@@ -129,9 +128,8 @@ class TorqueSetpoint:
 AnySetpoint = Setpoint | AttitudeSetpoint | TorqueSetpoint
 
 
-@dataclass(frozen=True)
-class ControlOutput:
-    """One controller step's result.
+class ControlOutput(NamedTuple):
+    """One controller step's result (a NamedTuple: one is built every control tick).
 
     Attributes:
         u1_n: collective thrust the rotor commands produce (N).
@@ -172,11 +170,9 @@ class ControlOutput:
         return any(self.rotor_saturated) or any(self.torque_sat_pos) or any(self.torque_sat_neg)
 
 
-_new_output = frozen_constructor(ControlOutput)  # all fields positionally, definition order
-
 
 def _finite(v: tuple[float, ...]) -> bool:
-    return all(map(math.isfinite, v))
+    return all(math.isfinite(x) for x in v)
 
 
 def _wrap_pi(a: float) -> float:
@@ -240,14 +236,14 @@ class Cascade:
         dt = float(dt_s) if isinstance(dt_s, int | float) and math.isfinite(dt_s) else self._dt
         dt = min(DT_MAX_S, max(DT_MIN_S, dt))
         self._dt = dt
-        q = tuple(map(float, state.quat_wxyz))
-        rates = tuple(map(float, state.rate_frd_rad_s))
+        q = tuple(float(v) for v in state.quat_wxyz)
+        rates = tuple(float(v) for v in state.rate_frd_rad_s)
         if (len(q) != 4 or len(rates) != 3 or not _finite(q + rates)
-                or not 0.5 < math.fsum((q[0] * q[0], q[1] * q[1], q[2] * q[2], q[3] * q[3])) < 2.0):
+                or not 0.5 < math.fsum(v * v for v in q) < 2.0):
             return self._safe_output("attitude or rate estimate not finite")
         q = qnormalize(q)  # type: ignore[arg-type]
-        pos = tuple(map(float, state.pos_ned_m))
-        vel = tuple(map(float, state.vel_ned_m_s))
+        pos = tuple(float(v) for v in state.pos_ned_m)
+        vel = tuple(float(v) for v in state.vel_ned_m_s)
         if landed:
             self.pos.reset()
             self.rate.reset()
@@ -336,10 +332,13 @@ class Cascade:
             if reason:
                 log.warning("controller: %s", reason)
             self._failsafe_reason = reason
-        return _new_output(a[0], (a[1], a[2], a[3]), alloc.mix.speeds_rad_s, alloc.rotor_saturated, alloc.sat_pos,
-                           alloc.sat_neg, mode, q_sp_wxyz, thrust_norm_sp, rate_sp_frd_rad_s, pos_sp_ned_m,
-                           vel_sp_ned_m_s, acc_sp_ned_m_s2, yaw_sp_rad, yaw_rate_sp_rad_s,
-                           bool(reason) if failsafe is None else failsafe, reason)
+        return ControlOutput(
+            u1_n=a[0], torque_frd_n_m=(a[1], a[2], a[3]), rotor_speed_cmd_rad_s=alloc.mix.speeds_rad_s,
+            rotor_saturated=alloc.rotor_saturated, torque_sat_pos=alloc.sat_pos, torque_sat_neg=alloc.sat_neg,
+            mode=mode, q_sp_wxyz=q_sp_wxyz, thrust_norm_sp=thrust_norm_sp, rate_sp_frd_rad_s=rate_sp_frd_rad_s,
+            pos_sp_ned_m=pos_sp_ned_m, vel_sp_ned_m_s=vel_sp_ned_m_s, acc_sp_ned_m_s2=acc_sp_ned_m_s2,
+            yaw_sp_rad=yaw_sp_rad, yaw_rate_sp_rad_s=yaw_rate_sp_rad_s,
+            failsafe=bool(reason) if failsafe is None else failsafe, reason=reason)
 
     def _safe_output(self, reason: str) -> ControlOutput:
         """Hover thrust, zero torque: the best blind command."""
@@ -355,9 +354,9 @@ class Cascade:
         """Setpoint sanity: no inf anywhere, something set, thrust a finite number."""
         if isinstance(sp, Setpoint):
             vals = (*sp.pos_ned_m, *sp.vel_ned_m_s, *sp.acc_ned_m_s2, sp.yaw_rad, sp.yaw_rate_rad_s)
-            if len(vals) != 11 or any(map(math.isinf, vals)):
+            if len(vals) != 11 or any(math.isinf(v) for v in vals):
                 return False
-            return not all(map(math.isnan, vals[:9]))  # something set (NaN: unset)
+            return any(v == v for v in vals[:9])  # something set (NaN: unset)
         if isinstance(sp, AttitudeSetpoint):
             if not math.isfinite(sp.thrust_norm) or not -0.01 <= sp.thrust_norm <= 1.01:
                 return False

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -80,6 +81,7 @@ class RateControl:
         self.integral: list[float] = [0.0, 0.0, 0.0]
         self.rate_dot: list[float] = [0.0, 0.0, 0.0]
         self._rate_prev: Vec3 | None = None
+        self._err: Vec3 = (0.0, 0.0, 0.0)  # the rate error of the last update (rad/s), integrated afterwards
 
     def update(self, dt_s: float, rate: Vec3, rate_sp: Vec3) -> Vec3:
         """Normalised torque command (roll, pitch, yaw) for body rates ``rate`` -> ``rate_sp`` (rad/s).
@@ -104,7 +106,7 @@ class RateControl:
     def update_integral(self, dt_s: float, sat_pos: tuple[bool, bool, bool],
                         sat_neg: tuple[bool, bool, bool]) -> None:
         """Integrate the last error, except in directions in which the output saturated."""
-        e_all = getattr(self, "_err", (0.0, 0.0, 0.0))
+        e_all = self._err
         for i in range(3):
             e = e_all[i]
             if (sat_pos[i] and e > 0.0) or (sat_neg[i] and e < 0.0):
@@ -117,9 +119,8 @@ class RateControl:
                 self.integral[i] = min(lim, max(-lim, v))
 
 
-@dataclass(frozen=True)
-class Allocation:
-    """Result of :meth:`Allocator.allocate`.
+class Allocation(NamedTuple):
+    """Result of :meth:`Allocator.allocate` (a NamedTuple: one is built every control tick).
 
     Attributes:
         mix: the plant mixer's result (rotor speed commands, rad/s; their achieved U1..U4).
@@ -155,11 +156,10 @@ class Allocator:
         if not self._uniform_thrust:  # not a symmetric frame: plain clamping by the mixer
             mix = self.mixer.inverse(u1, u2, u3, u4)
             return self._result(mix, (u1, u2, u3, u4), mix.achieved, False, mix.saturated)
-        i1, i2, i3, i4 = inv
-        c = i1[0] * u1
-        rp = [i1[1] * u2 + i1[2] * u3, i2[1] * u2 + i2[2] * u3, i3[1] * u2 + i3[2] * u3, i4[1] * u2 + i4[2] * u3]
-        yw = [i1[3] * u4, i2[3] * u4, i3[3] * u4, i4[3] * u4]
-        s = [c + rp[0] + yw[0], c + rp[1] + yw[1], c + rp[2] + yw[2], c + rp[3] + yw[3]]
+        c = inv[0][0] * u1
+        rp = [row[1] * u2 + row[2] * u3 for row in inv]
+        yw = [row[3] * u4 for row in inv]
+        s = [c + r + y for r, y in zip(rp, yw, strict=True)]
         if min(s) >= lo and max(s) <= hi:
             return Allocation(self.mixer.inverse(u1, u2, u3, u4), _NO_SAT3, _NO_SAT3, False, _NO_SAT)
         rmin, rmax = min(rp), max(rp)

@@ -1,7 +1,10 @@
-"""Offboard setpoint messages -> validated targets (pure: no vehicle, no I/O).
+"""The offboard setpoint microservice: SET_POSITION_TARGET_LOCAL_NED, SET_ATTITUDE_TARGET,
+SET_ACTUATOR_CONTROL_TARGET -> validated targets for the vehicle.
 
-Each parser returns the target the autopilot tracks, or a string saying why the message is rejected
-(NaN/inf where the type_mask says "use", values beyond sane limits, unsupported frames or groups).
+Each parser is pure: it returns the target the autopilot tracks, or a string saying why the message is
+rejected (NaN/inf where the type_mask says "use", values beyond sane limits, unsupported frames or groups).
+:class:`SetpointService` hands the target to the vehicle, or the reason (counted, said once a second);
+the vehicle keeps its last good command.
 """
 
 from __future__ import annotations
@@ -12,6 +15,8 @@ from collections.abc import Callable
 from pymavlink.dialects.v20 import common as mavlink
 
 from sitl.autopilot import ActuatorTarget, AttitudeTarget, PositionTarget
+from sitl.mav.links import Handler, Link, Peer, Send
+from sitl.vehicle import Vehicle
 
 FRAME_LOCAL_NED, FRAME_BODY_NED, FRAME_LOCAL_OFFSET_NED, FRAME_BODY_OFFSET_NED = 1, 8, 7, 9
 MAX_POSITION_M = 1e5
@@ -23,10 +28,8 @@ Parsed = PositionTarget | AttitudeTarget | ActuatorTarget | str
 
 
 def _within(v: tuple[float, float, float], limit: float) -> bool:
-    """All three of ``v`` finite and at most ``limit`` in magnitude."""
-    isfinite = math.isfinite
-    return (isfinite(v[0]) and abs(v[0]) <= limit and isfinite(v[1]) and abs(v[1]) <= limit
-            and isfinite(v[2]) and abs(v[2]) <= limit)
+    """All of ``v`` finite and at most ``limit`` in magnitude."""
+    return all(math.isfinite(x) and abs(x) <= limit for x in v)
 
 
 def position_target(msg: mavlink.MAVLink_message) -> Parsed:
@@ -73,11 +76,10 @@ def attitude_target(msg: mavlink.MAVLink_message) -> Parsed:
     if not use_thrust or not (math.isfinite(msg.thrust) and 0.0 <= msg.thrust <= 1.0):
         return "thrust must be given, finite and in [0, 1]"
     if use_att:
-        qw, qx, qy, qz = q
-        n = math.sqrt(sum((qw * qw, qx * qx, qy * qy, qz * qz))) if all(map(math.isfinite, q)) else math.nan
+        n = math.sqrt(sum(x * x for x in q)) if all(math.isfinite(x) for x in q) else math.nan
         if not (0.9 <= n <= 1.1):
             return "attitude quaternion not finite or not unit"
-        q = (qw / n, qx / n, qy / n, qz / n)
+        q = tuple(x / n for x in q)
     if use_rates and not _within(rates, MAX_RATE_RAD_S):
         return "body rates not finite or too large"
     if not use_att and not use_rates:
@@ -92,12 +94,11 @@ def actuator_target(msg: mavlink.MAVLink_message) -> Parsed:
     if msg.group_mlx != 0:
         return f"actuator group {msg.group_mlx} not supported (only 0)"
     c = tuple(msg.controls[:4])
-    if not all(map(math.isfinite, c)):
+    if not all(math.isfinite(x) for x in c):
         return "actuator controls not finite"
-    roll, pitch, yaw, thrust = c
-    if not (-1.0 <= roll <= 1.0 and -1.0 <= pitch <= 1.0 and -1.0 <= yaw <= 1.0 and 0.0 <= thrust <= 1.0):
+    if not (all(-1.0 <= x <= 1.0 for x in c[:3]) and 0.0 <= c[3] <= 1.0):
         return "actuator controls out of range (roll/pitch/yaw -1..1, thrust 0..1)"
-    return ActuatorTarget(roll, pitch, yaw, thrust)
+    return ActuatorTarget(roll=c[0], pitch=c[1], yaw=c[2], thrust=c[3])
 
 
 SETPOINT_PARSERS: dict[str, Callable[[mavlink.MAVLink_message], Parsed]] = {
@@ -105,3 +106,19 @@ SETPOINT_PARSERS: dict[str, Callable[[mavlink.MAVLink_message], Parsed]] = {
     "SET_ATTITUDE_TARGET": attitude_target,
     "SET_ACTUATOR_CONTROL_TARGET": actuator_target,
 }
+
+
+class SetpointService:
+    """Offboard setpoints for one vehicle."""
+
+    def __init__(self, vehicle: Vehicle) -> None:
+        self.vehicle = vehicle
+        self.handlers: dict[str, Handler] = {name: self.on_setpoint for name in SETPOINT_PARSERS}
+
+    def on_setpoint(self, link: Link, peer: Peer, msg: mavlink.MAVLink_message) -> list[Send]:
+        target = SETPOINT_PARSERS[msg.get_type()](msg)
+        if isinstance(target, str):
+            self.vehicle.reject_setpoint(target)
+        else:
+            self.vehicle.offboard_setpoint(target)
+        return []
