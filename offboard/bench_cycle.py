@@ -24,23 +24,12 @@ import numpy as np
 from offboard import messages as msgs
 from offboard.config import load_config
 from offboard.controller import NlqtController
-from offboard.ekf import discrete_step
+from offboard.ekf_model import discrete_step
 from offboard.estimation import EkfEstimator
 from offboard.flight import control_loop_gc
 from offboard.link import MavCodec
 from offboard.plan import FlightPlan
 from offboard.trajectories import make_trajectory
-
-
-class _SampledOnly:
-    """The flight plan seen only through ``sample_flat_outputs`` (no closed form): the sampled FIR path."""
-
-    def __init__(self, plan: FlightPlan) -> None:
-        self._plan = plan
-        self.duration_s = plan.duration_s
-
-    def sample_flat_outputs(self, t_s: np.ndarray) -> np.ndarray:
-        return self._plan.sample_flat_outputs(t_s)
 
 
 def run(cycles: int = 5000, fuse_rates: bool = True, seed: int = 0, reference: bool = False) -> dict[str, float]:
@@ -54,8 +43,8 @@ def _run(cycles: int, fuse_rates: bool, seed: int, reference: bool) -> dict[str,
     cfg = load_config()
     traj = make_trajectory("circle", None, None, None)
     plan = FlightPlan(traj, 0.0, traj.sample(0.0).pos_ned_m, 0.0, 15.0, hold_s=0.0)
-    ref = _SampledOnly(plan) if reference else plan
-    est = EkfEstimator(cfg, fuse_rates=fuse_rates, fuse_velocity=fuse_rates, use_filterpy_update=reference)
+    ref = plan
+    est = EkfEstimator(cfg, fuse_rates=fuse_rates, fuse_velocity=fuse_rates)
     ctl = NlqtController(cfg)
     codec = MavCodec()
     scale = msgs.ActuatorScale(4 * cfg.design_model.thrust_coeff_n_s2 * 1200.0**2, (0.65, 0.65, 0.4))
@@ -84,7 +73,7 @@ def _run(cycles: int, fuse_rates: bool, seed: int, reference: bool) -> dict[str,
         e = est.estimate(t)
         c1 = time.perf_counter()
         cmd = ctl.update(t, e, ref)
-        est.set_input(t, cmd.u_list)
+        est.set_input(t, cmd.u)
         c2 = time.perf_counter()
         controls, _ = scale.normalise(cmd.thrust_n, cmd.torque_frd_n_m)
         codec.encode(msgs.actuator_target(codec.mav, 1, t, controls))

@@ -15,7 +15,10 @@ import sys
 from pathlib import Path
 
 from offboard.config import DEFAULT_CONFIG_PATH, ConfigError, load_config
-from offboard.flight import RunOptions, run
+from offboard.controller import CONTROLLERS
+from offboard.core import RunOptions
+from offboard.estimation import ESTIMATORS
+from offboard.flight import run
 from offboard.link import LinkError, parse_connect
 from offboard.plan import with_duration
 from offboard.progress import ProgressWriter
@@ -51,6 +54,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="udpin://HOST:PORT (listen, default udpin://0.0.0.0:14540+INSTANCE) or udpout:HOST:PORT")
     p.add_argument("--instance", type=int, default=0,
                    help="vehicle instance N: default --connect port 14540+N (default 0)")
+    p.add_argument("--sysid", type=int, default=None,
+                   help="fly only the vehicle with this MAVLink system id (1..255; default: the first autopilot "
+                        "that answers; instance N is system N+1)")
     p.add_argument("--timeout", type=_positive, default=10.0, help="wait this long for the vehicle (s, default 10)")
     p.add_argument("--trajectory", default="circle",
                    help="hover | step | circle | helix | figure8 | fast_circle | S1..S5 | FILE.csv (default circle)")
@@ -59,7 +65,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--altitude", type=_positive, default=None, help="altitude above home (m, default 1)")
     p.add_argument("--duration", type=_positive, default=None,
                    help="tracking time (s; default the trajectory's own length)")
-    p.add_argument("--estimator", choices=("ekf", "none"), default="ekf",
+    p.add_argument("--estimator", choices=tuple(ESTIMATORS), default="ekf",
                    help="ekf (default) or none (raw telemetry straight to the controller)")
     p.add_argument("--ekf-noise", choices=("vehicle", "config"), default="vehicle",
                    help="EKF measurement variances: vehicle = the vehicle's SIM_POS/VEL/ATT/GYR_NOISE "
@@ -68,7 +74,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="EKF measurements: all = position + velocity and angles + rates, paper = position and "
                         "angles only (the paper's setting), config = the TOML's [ekf] fuse_velocity / fuse_rates "
                         "(default config; the packaged TOML fuses all)")
-    p.add_argument("--controller", choices=("nlqt", "px4"), default="nlqt",
+    p.add_argument("--controller", choices=(*CONTROLLERS, "px4"), default="nlqt",
                    help="nlqt: the paper's NLQT + LQT; px4: stream the reference to the vehicle's cascade")
     p.add_argument("--output", choices=("actuators", "attitude"), default="actuators",
                    help="nlqt output: SET_ACTUATOR_CONTROL_TARGET (U1..U4) or SET_ATTITUDE_TARGET")
@@ -100,6 +106,9 @@ def main(argv: list[str] | None = None) -> int:
     if not 0 <= args.instance <= 200:
         logger.error("--instance must be in 0..200")
         return EXIT_USAGE
+    if args.sysid is not None and not 1 <= args.sysid <= 255:
+        logger.error("--sysid must be in 1..255")
+        return EXIT_USAGE
     if not 1.0 <= args.rate <= 1000.0:
         logger.error("--rate must be in [1, 1000] Hz")
         return EXIT_USAGE
@@ -109,7 +118,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         endpoint = parse_connect(args.connect or f"udpin://0.0.0.0:{14540 + args.instance}")
         config_path = args.config
-        if config_path is None and args.output == "attitude" and args.controller == "nlqt":
+        if config_path is None and args.output == "attitude" and args.controller != "px4":
             config_path = ATTITUDE_OUTPUT_CONFIG  # slower translational loop around the vehicle's attitude loop
             logger.info("--output attitude: using %s (override with --config)", config_path)
         config = load_config(config_path)
@@ -134,7 +143,7 @@ def main(argv: list[str] | None = None) -> int:
                          spin_s=None if args.spin_us is None else args.spin_us * 1e-6,
                          timeout_s=args.timeout,
                          lockstep="off" if args.no_lockstep else "auto", ekf_noise=args.ekf_noise,
-                         ekf_fuse=args.ekf_fuse,
+                         ekf_fuse=args.ekf_fuse, sysid=args.sysid,
                          progress=progress)  # fmt: skip
     logger.info("connecting %s; trajectory %s for %.2f s; %s -> %s, estimator %s, %.0f Hz", endpoint,
                 args.trajectory, duration, args.controller, args.output, args.estimator, args.rate)  # fmt: skip
@@ -149,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
         "estimator": args.estimator, "ekf_noise": args.ekf_noise, "ekf_fuse": args.ekf_fuse,
         "controller": args.controller, "output": args.output,
         "attitude_rates": args.attitude_rates, "rate_hz": args.rate, "spin_us": args.spin_us,
-        "config": config.source,
+        "config": config.source, "sysid": args.sysid,
         "lockstep_requested": not args.no_lockstep, "timeout_s": args.timeout,
         "trajectory_object": repr(traj)[:300],
     }  # fmt: skip

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
@@ -16,7 +17,7 @@ from numpy.typing import NDArray
 
 from offboard.config import OffboardConfig, load_config
 from offboard.frames import euler_to_quat
-from offboard.lqt import SPIN_DIRECTION, AttitudeLqt, desaturate_floats, mixing_matrix
+from offboard.lqt import AttitudeLqt, Mixer
 from offboard.nlqt import NlqtTranslation
 from offboard.trajectories import Trajectory
 
@@ -83,13 +84,8 @@ class Command:
         return euler_to_quat(self.euler_d_rad)
 
     @property
-    def u(self) -> FloatArray:
-        """[U1, U2, U3, U4] (4,) as fed to the EKF process model."""
-        return np.array(self.u_list)
-
-    @property
-    def u_list(self) -> list[float]:
-        """:attr:`u` as a list of Python floats."""
+    def u(self) -> list[float]:
+        """[U1 N, U2, U3, U4 N m] as fed to the EKF process model."""
         return [self.thrust_n, *self.torque_frd_n_m.tolist()]
 
 
@@ -111,15 +107,9 @@ class NlqtController:
 
     def __init__(self, config: OffboardConfig | None = None) -> None:
         self.config = config if config is not None else load_config()
-        dm = self.config.design_model
         self._nlqt = NlqtTranslation(self.config)
         self._att = AttitudeLqt(self.config)
-        self._inv_mix = np.linalg.inv(
-            mixing_matrix(dm.arm_length_m, dm.thrust_coeff_n_s2, dm.drag_coeff_n_m_s2)
-        )
-        self._inv_mix_rows = self._inv_mix.tolist()
-        self._rotor_inertia = dm.rotor_inertia_kg_m2
-        self._mix = mixing_matrix(dm.arm_length_m, dm.thrust_coeff_n_s2, dm.drag_coeff_n_m_s2)
+        self._mixer = Mixer(self.config.design_model)
         self._t_prev: float | None = None
         self._h_z = 0.0
         self._yaw_hold = 0.0
@@ -159,34 +149,31 @@ class NlqtController:
             return self._fallback(t_s, dt)
         pos, vel, eul, rate = est
         try:
-            _, thrust_n, eul_d, rate_d, acc_d, _, tilt_clamped, ref0 = self._nlqt.step_floats(
-                t_s, pos, vel, eul, reference_trajectory
-            )
+            nl = self._nlqt.step(t_s, pos, vel, eul, reference_trajectory)
         except (ValueError, ArithmeticError) as exc:
             logger.warning("controller: reference/NLQT failed at t=%.3f s (%s), fallback command", t_s, exc)
             return self._fallback(t_s, dt)
-        if not math.isfinite(thrust_n + acc_d[0] + acc_d[1] + acc_d[2]):
+        if not math.isfinite(nl.thrust_n + sum(nl.euler_acc_d_rad_s2)):
             logger.warning("controller: non-finite NLQT output at t=%.3f s, fallback command", t_s)
             return self._fallback(t_s, dt)
-        self._yaw_hold = eul_d[2]
-        tau, w_d = self._att.torque_floats(eul, rate, eul_d, rate_d, acc_d, self._h_z)
+        self._yaw_hold = nl.euler_d_rad[2]
+        att = self._att.torque(eul, rate, nl.euler_d_rad, nl.euler_rate_d_rad_s, nl.euler_acc_d_rad_s2, self._h_z)
         # saturation: keep U1 (the altitude loop's), shrink the torques (roll/pitch first, then yaw)
-        thrust, torque, w2, saturated = desaturate_floats(thrust_n, tau, self.config.design_model,
-                                                          self._inv_mix_rows)  # fmt: skip
-        # h_z = Jr sum_i s_i Om_i (rotor_momentum_z on plain floats)
-        sq = math.sqrt
-        self._h_z = self._rotor_inertia * (
-            SPIN_DIRECTION[0] * sq(w2[0]) + SPIN_DIRECTION[1] * sq(w2[1])
-            + SPIN_DIRECTION[2] * sq(w2[2]) + SPIN_DIRECTION[3] * sq(w2[3])
-        )  # fmt: skip
+        wrench = self._mixer.desaturate(nl.thrust_n, att.torque_frd_n_m)
+        self._h_z = self._mixer.rotor_momentum([math.sqrt(w2) for w2 in wrench.rotor_speed_sq])
         return Command(
             t_s=t_s,
-            thrust_n=thrust,
-            torque_frd_n_m=np.array(torque),
-            euler_d_rad=np.array(eul_d),
-            rate_d_frd_rad_s=np.array(w_d),
-            saturated=saturated,
-            tilt_clamped=tilt_clamped,
+            thrust_n=wrench.thrust_n,
+            torque_frd_n_m=np.array(wrench.torque_frd_n_m),
+            euler_d_rad=np.array(nl.euler_d_rad),
+            rate_d_frd_rad_s=np.array(att.rate_d_frd_rad_s),
+            saturated=wrench.saturated,
+            tilt_clamped=nl.clamped,
             dt_s=dt,
-            reference_flat=ref0,
+            reference_flat=nl.reference_flat,
         )
+
+
+#: name -> factory(config) of the controllers ``--controller`` can select (besides 'px4', which streams the
+#: reference to the vehicle's own cascade). Add an entry to offer a new controller by name.
+CONTROLLERS: dict[str, Callable[[OffboardConfig], Controller]] = {"nlqt": NlqtController}

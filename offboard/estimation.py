@@ -12,6 +12,7 @@ duplicate or out-of-order sample is dropped (the last good one is held) and coun
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -39,11 +40,12 @@ class Estimator(Protocol):
     name: str
 
     def on_position(self, t_s: float, pos_ned_m: ArrayLike, vel_ned_m_s: ArrayLike) -> bool:
-        """LOCAL_POSITION_NED sample (3,) m, (3,) m/s; True if used."""
+        """LOCAL_POSITION_NED sample (3,) m, (3,) m/s stamped t_s (s); True if taken (an EKF may still gate it
+        when it fuses the stamp)."""
         ...
 
     def on_attitude(self, t_s: float, euler_rad: ArrayLike, rate_frd_rad_s: ArrayLike) -> bool:
-        """ATTITUDE sample [phi, theta, psi] rad, [p, q, r] rad/s; True if used."""
+        """ATTITUDE sample [phi, theta, psi] rad, [p, q, r] rad/s stamped t_s (s); True if taken."""
         ...
 
     def ready(self) -> bool:
@@ -128,9 +130,12 @@ class EkfEstimator:
 
     Position and angles are always fused (the paper's measurements); the telemetry's velocity and body rates
     too when the config says so ([ekf] fuse_velocity, fuse_rates; both default on) or ``fuse_velocity`` /
-    ``fuse_rates`` override it. ``use_filterpy_update``: fuse block by block through filterpy's
-    ``ExtendedKalmanFilter.update`` (:class:`offboard.ekf.QuadEkf`). Until the EKF starts, samples are kept to
-    initialise it (position, velocity, angles, rates).
+    ``fuse_rates`` override it. Until the EKF starts, samples are kept to initialise it (position, velocity,
+    angles, rates).
+
+    The measurements of one stamp (LOCAL_POSITION_NED and ATTITUDE carry the same time_boot_ms) are gathered
+    and fused in one :meth:`offboard.ekf.QuadEkf.update` when the next stamp arrives or when the estimate or
+    the input is asked for (:meth:`estimate`, :meth:`set_input`): one joint update per control tick.
     """
 
     name = "ekf"
@@ -140,10 +145,8 @@ class EkfEstimator:
         config: OffboardConfig,
         fuse_rates: bool | None = None,
         fuse_velocity: bool | None = None,
-        use_filterpy_update: bool = False,
     ) -> None:
         self._cfg = config
-        self._use_filterpy_update = bool(use_filterpy_update)
         self._ekf: QuadEkf | None = None
         self._first_pos: tuple[float, np.ndarray, np.ndarray | None] | None = None
         self._first_att: tuple[float, np.ndarray, np.ndarray | None] | None = None
@@ -151,6 +154,8 @@ class EkfEstimator:
         self._fuse_vel = config.ekf.fuse_velocity if fuse_velocity is None else bool(fuse_velocity)
         self._pre_non_finite = 0
         self._input_known = (not self._fuse_vel, not self._fuse_rates)  # until told: the vehicle's controller flies
+        self._stamp = math.nan  # of the gathered measurements
+        self._gathered: dict[str, ArrayLike] = {}
 
     @property
     def ekf(self) -> QuadEkf | None:
@@ -168,8 +173,20 @@ class EkfEstimator:
             x0[3:6] = self._first_pos[2]
         if self._fuse_rates and self._first_att[2] is not None:
             x0[9:12] = self._first_att[2]
-        self._ekf = QuadEkf(self._cfg, x0=x0, t0_s=t0, use_filterpy_update=self._use_filterpy_update)
+        self._ekf = QuadEkf(self._cfg, x0=x0, t0_s=t0)
         self._ekf.set_input_model(*self._input_known)
+
+    def _gather(self, t_s: float, blocks: dict[str, ArrayLike]) -> bool:
+        if t_s != self._stamp or any(k in self._gathered for k in blocks):
+            self._fuse_gathered()
+        self._stamp = t_s
+        self._gathered.update(blocks)
+        return True
+
+    def _fuse_gathered(self) -> None:
+        if self._gathered and self._ekf is not None:
+            self._ekf.update(self._stamp, self._gathered)
+        self._gathered = {}
 
     def on_position(self, t_s: float, pos_ned_m: ArrayLike, vel_ned_m_s: ArrayLike) -> bool:
         if self._ekf is None:
@@ -180,7 +197,8 @@ class EkfEstimator:
             self._first_pos = (float(t_s), np.asarray(pos_ned_m, dtype=float).reshape(3).copy(), vel)
             self._maybe_start()
             return True
-        return self._ekf.update_position(t_s, pos_ned_m, vel_ned_m_s if self._fuse_vel else None)
+        return self._gather(t_s, {"position": pos_ned_m, "velocity": vel_ned_m_s} if self._fuse_vel
+                            else {"position": pos_ned_m})  # fmt: skip
 
     def on_attitude(self, t_s: float, euler_rad: ArrayLike, rate_frd_rad_s: ArrayLike) -> bool:
         if self._ekf is None:
@@ -191,13 +209,15 @@ class EkfEstimator:
             self._first_att = (float(t_s), np.asarray(euler_rad, dtype=float).reshape(3).copy(), rates)
             self._maybe_start()
             return True
-        return self._ekf.update_attitude(t_s, euler_rad, rate_frd_rad_s if self._fuse_rates else None)
+        return self._gather(t_s, {"attitude": euler_rad, "rate": rate_frd_rad_s} if self._fuse_rates
+                            else {"attitude": euler_rad})  # fmt: skip
 
     def ready(self) -> bool:
         return self._ekf is not None
 
     def estimate(self, t_s: float) -> Estimate:
         assert self._ekf is not None
+        self._fuse_gathered()
         self._ekf.predict_to(t_s)
         return self._ekf.estimate()
 
@@ -207,6 +227,7 @@ class EkfEstimator:
         self._input_known = (bool(thrust_known) or not self._fuse_vel, bool(torques_known) or not self._fuse_rates)
         ekf = self._ekf
         if ekf is not None:
+            self._fuse_gathered()
             if t_s != ekf.t_s:
                 ekf.predict_to(t_s)  # the old input up to now
             ekf.set_input_model(*self._input_known)
@@ -241,10 +262,16 @@ def _nan_to_none(x: float) -> float | None:
     return None if not math.isfinite(x) else float(x)
 
 
+#: name -> factory(config) of the estimators ``--estimator`` can select. Add an entry to offer a new one by name.
+ESTIMATORS: dict[str, Callable[[OffboardConfig], Estimator]] = {
+    "ekf": EkfEstimator,
+    "none": lambda config: RawEstimator(),
+}
+
+
 def make_estimator(name: str, config: OffboardConfig) -> Estimator:
-    """'ekf' or 'none'."""
-    if name == "ekf":
-        return EkfEstimator(config)
-    if name == "none":
-        return RawEstimator()
-    raise ValueError(f"unknown estimator {name!r}: choose ekf or none")
+    """The estimator registered as ``name`` (:data:`ESTIMATORS`: 'ekf' or 'none')."""
+    factory = ESTIMATORS.get(name)
+    if factory is None:
+        raise ValueError(f"unknown estimator {name!r}: choose one of {', '.join(ESTIMATORS)}")
+    return factory(config)

@@ -5,7 +5,7 @@ Here each axis is closed on [angle, rate] as a double integrator with b = 1/I (s
 translational NLQT, :func:`offboard.nlqt.lqt_gain_2x2`): ``K = [sqrt(q/r), sqrt(2 I sqrt(q/r))]``,
 ``wn = sqrt(sqrt(q/r)/I)``, zeta = 0.707. Output: body torques U2, U3, U4 (N m, FRD).
 
-Rotor spin table (one place; PAPER.md Fig. 1 reading): rotors 1 front (+x), 2 right (+y), 3 rear, 4 left;
+Rotor spin table (one place; docs/paper.md Fig. 1 reading): rotors 1 front (+x), 2 right (+y), 3 rear, 4 left;
 1 and 3 spin clockwise seen from above, i.e. their angular velocity points down = +z FRD; 2 and 4
 anticlockwise
 (-z). Rotor angular momentum ``h_z = Jr sum_i s_i Om_i = Jr (Om1 + Om3 - Om2 - Om4)``. Euler's equation with
@@ -16,7 +16,7 @@ the rotors: ``I w' = tau - w x (I w) - w x (0, 0, h_z)``::
     r' = ((Ixx - Iyy) p q + U4)/Izz
 
 With the paper's residual ``Om = Om2 + Om4 - Om1 - Om3 = -h_z/Jr`` this is ``p' = ... + (Jr/Ixx) q Om``: the
-opposite sign to the paper's eq 29 and to PAPER.md's transcription (which follow Bresciani's z-up frame). With
+opposite sign to the paper's eq 29 and to docs/paper.md's transcription (which follow Bresciani's z-up frame). With
 the paper's Jr = 1.125e-7 kg m^2 the term is ~1e-6 of the control torque either way.
 Reaction (drag) torque on the body is opposite to each rotor's spin: ``U4 = d sum_i (-s_i) Om_i^2``.
 """
@@ -24,12 +24,14 @@ Reaction (drag) torque on the body is opposite to each rotor's spin: ``U4 = d su
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
 
 from offboard.config import DesignModel, OffboardConfig
-from offboard.frames import as_floats, wrap_pi
+from offboard.frames import wrap_pi
 from offboard.nlqt import lqt_gain_2x2
 
 FloatArray = NDArray[np.float64]
@@ -44,7 +46,7 @@ def mixing_matrix(arm_length_m: float, thrust_coeff: float, drag_coeff: float) -
     """M (4, 4) with [U1, U2, U3, U4] = M @ Om^2, built from the spin table and the rotor positions.
 
     Thrust T_i = b Om_i^2 along -z_body at r_i = l (x_i, y_i, 0): tau = r_i x (0, 0, -T_i) = l (-y_i T_i,
-    x_i T_i, 0). Drag: -s_i d Om_i^2 about z. This gives PAPER.md's
+    x_i T_i, 0). Drag: -s_i d Om_i^2 about z. This gives docs/paper.md's
     U2 = l b (Om4^2 - Om2^2), U3 = l b (Om1^2 - Om3^2), U4 = d (Om2^2 + Om4^2 - Om1^2 - Om3^2).
     """
     M = np.zeros((4, 4))
@@ -56,92 +58,87 @@ def mixing_matrix(arm_length_m: float, thrust_coeff: float, drag_coeff: float) -
     return M
 
 
-def rotor_speeds_from_wrench(
-    thrust_n: float, torque_frd_n_m: FloatArray, dm: DesignModel, inv_mix: FloatArray | None = None
-) -> tuple[FloatArray, bool]:
-    """Inverse mixing: rotor speeds (4,) rad/s and a saturation flag (any Om_i^2 clamped to its limits).
+class Wrench(NamedTuple):
+    """What the rotors can make (:meth:`Mixer.desaturate`): U1 (N), [U2, U3, U4] (N m), the rotor speeds
+    squared Om_i^2 (4, rad^2/s^2) that make it, and whether anything was reduced."""
 
-    ``inv_mix`` (4, 4): optional precomputed inverse of :func:`mixing_matrix` (saves ~5 us).
-    """
-    if inv_mix is None:
-        inv_mix = np.linalg.inv(mixing_matrix(dm.arm_length_m, dm.thrust_coeff_n_s2, dm.drag_coeff_n_m_s2))
-    w2 = (inv_mix @ np.array([thrust_n, *torque_frd_n_m])).tolist()
-    lo, hi = dm.rotor_speed_min_rad_s**2, dm.rotor_speed_max_rad_s**2
-    saturated = not (lo <= min(w2) and max(w2) <= hi)  # also True for nan
-    return np.array([math.sqrt(min(max(v, lo), hi)) if v == v else lo for v in w2]), saturated
+    thrust_n: float
+    torque_frd_n_m: tuple[float, float, float]
+    rotor_speed_sq: tuple[float, float, float, float]
+    saturated: bool
 
 
 def _max_scale(base: list[float], d: list[float], lo: float, hi: float) -> float:
     """Largest s in [0, 1] with lo <= base_i + s d_i <= hi for every i (base already inside)."""
     s = 1.0
-    for i in range(len(base)):
-        b, di = base[i], d[i]
-        if di > 0.0:
-            if b + di > hi and (hi - b) / di < s:
-                s = (hi - b) / di
-        elif di < 0.0 and b + di < lo and (lo - b) / di < s:
-            s = (lo - b) / di
-    return s if s > 0.0 else 0.0
+    for b, di in zip(base, d, strict=True):
+        if di > 0.0 and b + di > hi:
+            s = min(s, (hi - b) / di)
+        elif di < 0.0 and b + di < lo:
+            s = min(s, (lo - b) / di)
+    return max(s, 0.0)
 
 
-def desaturate_wrench(
-    thrust_n: float, torque_frd_n_m: FloatArray, dm: DesignModel, inv_mix: FloatArray
-) -> tuple[float, FloatArray, FloatArray, bool]:
-    """Wrench the rotors can make, keeping the collective thrust: (U1 N, [U2, U3, U4] N m, Om (4,) rad/s,
-    saturated).
+class Mixer:
+    """The design model's rotors: wrench [U1, U2, U3, U4] <-> rotor speeds, with their limits.
 
-    Clamping each Om_i^2 on its own (:func:`rotor_speeds_from_wrench`) changes U1: a negative Om_i^2 clamped
-    up to Om_min^2 adds thrust, so torque saturation on noisy attitudes makes the vehicle climb. Here, as in
-    PX4's desaturation but without its thrust changes: U1 is only clamped to [4 b Om_min^2, 4 b Om_max^2];
-    then roll/pitch torque is scaled down (one factor, the direction kept) until every rotor fits, and
-    then the yaw torque with the room left (yaw has the lowest priority).
+    Args:
+        dm: the design model (arm length, thrust and drag coefficients, rotor speed limits, rotor inertia).
     """
-    T, tau, w2, saturated = desaturate_floats(thrust_n, torque_frd_n_m, dm, inv_mix.tolist())
-    return T, np.array(tau), np.sqrt(np.array(w2)), saturated
+
+    def __init__(self, dm: DesignModel) -> None:
+        self.matrix = mixing_matrix(dm.arm_length_m, dm.thrust_coeff_n_s2, dm.drag_coeff_n_m_s2)
+        self._inverse = np.linalg.inv(self.matrix).tolist()  # rows: rotors; columns: per unit U1, U2, U3, U4
+        self._lo, self._hi = dm.rotor_speed_min_rad_s**2, dm.rotor_speed_max_rad_s**2
+        self._thrust_min_n = 4.0 * dm.thrust_coeff_n_s2 * self._lo
+        self._rotor_inertia = dm.rotor_inertia_kg_m2
+
+    def rotor_speeds(self, thrust_n: float, torque_frd_n_m: Sequence[float]) -> tuple[list[float], bool]:
+        """Inverse mixing: rotor speeds (4, rad/s), each Om_i^2 clamped to its limits, and whether any was
+        clamped (the plain inverse, no desaturation: see :meth:`desaturate`)."""
+        u = (float(thrust_n), *(float(v) for v in torque_frd_n_m))
+        w2 = [r[0] * u[0] + r[1] * u[1] + r[2] * u[2] + r[3] * u[3] for r in self._inverse]
+        lo, hi = self._lo, self._hi
+        saturated = not (lo <= min(w2) and max(w2) <= hi)  # also True for nan
+        return [math.sqrt(min(max(v, lo), hi)) if v == v else math.sqrt(lo) for v in w2], saturated
+
+    def rotor_momentum(self, rotor_speed_rad_s: Sequence[float]) -> float:
+        """h_z = Jr sum_i s_i Om_i (kg m^2/s, FRD z) of these rotor speeds."""
+        return rotor_momentum_z(rotor_speed_rad_s, self._rotor_inertia)
+
+    def desaturate(self, thrust_n: float, torque_frd_n_m: Sequence[float]) -> Wrench:
+        """The wrench the rotors can make, keeping the collective thrust.
+
+        Clamping each Om_i^2 on its own (:meth:`rotor_speeds`) changes U1: a negative Om_i^2 clamped up to
+        Om_min^2 adds thrust, so torque saturation on noisy attitudes makes the vehicle climb. Here, as in PX4's
+        desaturation but without its thrust changes: U1 is only clamped to [4 b Om_min^2, 4 b Om_max^2]; then
+        roll/pitch torque is scaled down (one factor, the direction kept) until every rotor fits, and then the
+        yaw torque with the room left (yaw has the lowest priority). A non-finite request gives the smallest
+        thrust and no torque (saturated).
+        """
+        lo, hi = self._lo, self._hi
+        t1, t2, t3 = (float(v) for v in torque_frd_n_m)
+        T = float(thrust_n)
+        if not math.isfinite(T + t1 + t2 + t3):
+            return Wrench(self._thrust_min_n, (0.0, 0.0, 0.0), (lo,) * 4, True)
+        M = self._inverse
+        share = M[0][0]  # every rotor's share of U1 (the same for the four)
+        saturated = not lo <= share * T <= hi
+        if saturated:  # thrust outside what four rotors can make: clamp it (only then)
+            T = min(max(share * T, lo), hi) / share
+        base = [row[0] * T for row in M]
+        d_rp = [row[1] * t1 + row[2] * t2 for row in M]
+        s_rp = _max_scale(base, d_rp, lo, hi)
+        base = [b + s_rp * d for b, d in zip(base, d_rp, strict=True)]
+        d_y = [row[3] * t3 for row in M]
+        s_y = _max_scale(base, d_y, lo, hi)
+        w0, w1, w2, w3 = (min(max(b + s_y * d, lo), hi) for b, d in zip(base, d_y, strict=True))  # (rounding)
+        return Wrench(T, (s_rp * t1, s_rp * t2, s_y * t3), (w0, w1, w2, w3), saturated or s_rp < 1.0 or s_y < 1.0)
 
 
-def desaturate_floats(
-    thrust_n: float, torque_frd_n_m: FloatArray | list[float], dm: DesignModel, inv_mix_rows: list[list[float]]
-) -> tuple[float, list[float], list[float], bool]:
-    """Plain-float core of :func:`desaturate_wrench`: (U1 N, [U2, U3, U4] N m, Om_i^2 (4) rad^2/s^2,
-    saturated); ``inv_mix_rows`` is the inverse mixing matrix as nested lists."""
-    lo, hi = dm.rotor_speed_min_rad_s**2, dm.rotor_speed_max_rad_s**2
-    t1, t2, t3 = torque_frd_n_m.tolist() if isinstance(torque_frd_n_m, np.ndarray) else torque_frd_n_m
-    T = float(thrust_n)
-    if not math.isfinite(T + t1 + t2 + t3):
-        return 4.0 * dm.thrust_coeff_n_s2 * lo, [0.0, 0.0, 0.0], [lo] * 4, True
-    M = inv_mix_rows
-    base = [M[0][0] * T, M[1][0] * T, M[2][0] * T, M[3][0] * T]  # equal share of U1 per rotor
-    saturated = False
-    b0 = base[0]
-    if b0 < lo or b0 > hi:  # thrust outside what four rotors can make: clamp it (only then)
-        b0 = min(max(b0, lo), hi)
-        T = b0 / M[0][0]
-        base = [M[i][0] * T for i in range(4)]
-        saturated = True
-    m0, m1, m2, m3 = M
-    d_rp = [m0[1] * t1 + m0[2] * t2, m1[1] * t1 + m1[2] * t2, m2[1] * t1 + m2[2] * t2, m3[1] * t1 + m3[2] * t2]
-    # the usual case: the whole wrench fits (both scales are 1; the same floats as the general path below)
-    p0, p1, p2, p3 = base[0] + d_rp[0], base[1] + d_rp[1], base[2] + d_rp[2], base[3] + d_rp[3]
-    if lo <= p0 <= hi and lo <= p1 <= hi and lo <= p2 <= hi and lo <= p3 <= hi:
-        w0, w1, w2_, w3 = p0 + m0[3] * t3, p1 + m1[3] * t3, p2 + m2[3] * t3, p3 + m3[3] * t3
-        if lo <= w0 <= hi and lo <= w1 <= hi and lo <= w2_ <= hi and lo <= w3 <= hi:
-            return T, [t1, t2, t3], [w0, w1, w2_, w3], saturated
-    s_rp = _max_scale(base, d_rp, lo, hi)
-    base = [base[0] + s_rp * d_rp[0], base[1] + s_rp * d_rp[1], base[2] + s_rp * d_rp[2], base[3] + s_rp * d_rp[3]]
-    d_y = [m0[3] * t3, m1[3] * t3, m2[3] * t3, m3[3] * t3]
-    s_y = _max_scale(base, d_y, lo, hi)
-    w2 = []
-    for b, d in zip(base, d_y, strict=True):  # (clamped for rounding only: the scales keep every rotor inside)
-        w = b + s_y * d
-        w2.append(lo if w < lo else hi if w > hi else w)
-    saturated = saturated or s_rp < 1.0 or s_y < 1.0
-    return T, [s_rp * t1, s_rp * t2, s_y * t3], w2, saturated
-
-
-def rotor_momentum_z(rotor_speed_rad_s: FloatArray, rotor_inertia_kg_m2: float) -> float:
+def rotor_momentum_z(rotor_speed_rad_s: Sequence[float], rotor_inertia_kg_m2: float) -> float:
     """h_z = Jr sum_i s_i Om_i (kg m^2/s, FRD z) from the spin table."""
-    return rotor_inertia_kg_m2 * float(np.dot(SPIN_DIRECTION, rotor_speed_rad_s))
+    return rotor_inertia_kg_m2 * sum(s * float(w) for s, w in zip(SPIN_DIRECTION, rotor_speed_rad_s, strict=True))
 
 
 def body_angular_acceleration(
@@ -160,6 +157,13 @@ def body_angular_acceleration(
             ((ixx - iyy) * p * q + torque_frd_n_m[2]) / izz,
         ]
     )
+
+
+class AttitudeCommand(NamedTuple):
+    """:meth:`AttitudeLqt.torque`'s output: [U2, U3, U4] (N m, FRD) and the desired body rate (rad/s, FRD)."""
+
+    torque_frd_n_m: tuple[float, float, float]
+    rate_d_frd_rad_s: tuple[float, float, float]
 
 
 class AttitudeLqt:
@@ -194,44 +198,30 @@ class AttitudeLqt:
 
     def torque(
         self,
-        euler_rad: FloatArray,
-        rate_frd_rad_s: FloatArray,
-        euler_d_rad: FloatArray,
-        euler_rate_d_rad_s: FloatArray,
-        euler_acc_d_rad_s2: FloatArray,
+        euler_rad: Sequence[float],
+        rate_frd_rad_s: Sequence[float],
+        euler_d_rad: Sequence[float],
+        euler_rate_d_rad_s: Sequence[float],
+        euler_acc_d_rad_s2: Sequence[float],
         h_z: float = 0.0,
-    ) -> tuple[FloatArray, FloatArray]:
-        """Body torques [U2, U3, U4] (N m) and the desired body rate w_d (rad/s), both (3,).
+    ) -> AttitudeCommand:
+        """Body torques [U2, U3, U4] (N m) and the desired body rate w_d (rad/s) (class docstring).
 
         Args:
             euler_rad, rate_frd_rad_s: estimated attitude [phi, theta, psi] and body rates [p, q, r].
             euler_d_rad, euler_rate_d_rad_s, euler_acc_d_rad_s2: desired Euler angles and derivatives.
             h_z: rotor angular momentum along body z (kg m^2/s), for the gyroscopic feedforward.
         """
-        tau, wd = self.torque_floats(euler_rad, rate_frd_rad_s, euler_d_rad, euler_rate_d_rad_s, euler_acc_d_rad_s2,
-                                     h_z)  # fmt: skip
-        return np.array(tau), np.array(wd)
-
-    def torque_floats(
-        self,
-        euler_rad: FloatArray | list[float],
-        rate_frd_rad_s: FloatArray | list[float],
-        euler_d_rad: FloatArray | list[float],
-        euler_rate_d_rad_s: FloatArray | list[float],
-        euler_acc_d_rad_s2: FloatArray | list[float],
-        h_z: float = 0.0,
-    ) -> tuple[list[float], tuple[float, float, float]]:
-        """:meth:`torque` on plain floats: ([U2, U3, U4] N m, w_d rad/s)."""
-        phi, th, psi = as_floats(euler_rad)
-        p, q, r = as_floats(rate_frd_rad_s)
-        fd, tdd, psd = as_floats(euler_d_rad)
+        phi, th, psi = (float(v) for v in euler_rad)
+        w = [float(v) for v in rate_frd_rad_s]
+        fd, tdd, psd = (float(v) for v in euler_d_rad)
         # wrapped Euler error, mapped to body axes by W(eta) (Euler rates -> body rates)
         e1, e2, e3 = fd - phi, tdd - th, (psd - psi + math.pi) % (2.0 * math.pi) - math.pi
         cf, sf, ct, st = math.cos(phi), math.sin(phi), math.cos(th), math.sin(th)
         eb = (e1 - st * e3, cf * e2 + sf * ct * e3, -sf * e2 + cf * ct * e3)
         if self._ff_accel:
-            d1, d2, d3 = as_floats(euler_rate_d_rad_s)
-            a1, a2, a3 = as_floats(euler_acc_d_rad_s2)
+            d1, d2, d3 = (float(v) for v in euler_rate_d_rad_s)
+            a1, a2, a3 = (float(v) for v in euler_acc_d_rad_s2)
             cf, sf, ct, st = math.cos(fd), math.sin(fd), math.cos(tdd), math.sin(tdd)
             wd = (d1 - st * d3, cf * d2 + sf * ct * d3, -sf * d2 + cf * ct * d3)
             # d/dt of W(eta_d) eta'_d, exact
@@ -242,18 +232,15 @@ class AttitudeLqt:
             )
         else:
             wd = wdd = (0.0, 0.0, 0.0)
-        ka, kr, ii = self._ka, self._kr, self._ii
-        tau = [
-            ka[0] * eb[0] + kr[0] * (wd[0] - p) + ii[0] * wdd[0],
-            ka[1] * eb[1] + kr[1] * (wd[1] - q) + ii[1] * wdd[1],
-            ka[2] * eb[2] + kr[2] * (wd[2] - r) + ii[2] * wdd[2],
-        ]
+        ka, kr, inertia = self._ka, self._kr, self._ii
+        tau = [ka[i] * eb[i] + kr[i] * (wd[i] - w[i]) + inertia[i] * wdd[i] for i in range(3)]
         if self._ff_gyro:
-            hx, hy, hz = ii[0] * p, ii[1] * q, ii[2] * r + h_z  # I w + h
+            p, q, r = w
+            hx, hy, hz = inertia[0] * p, inertia[1] * q, inertia[2] * r + h_z  # I w + h
             tau[0] += q * hz - r * hy
             tau[1] += r * hx - p * hz
             tau[2] += p * hy - q * hx
-        return tau, wd
+        return AttitudeCommand((tau[0], tau[1], tau[2]), wd)
 
 
 def yaw_error_rad(psi_d_rad: float, psi_rad: float) -> float:
@@ -263,12 +250,12 @@ def yaw_error_rad(psi_d_rad: float, psi_rad: float) -> float:
 
 __all__ = [
     "SPIN_DIRECTION",
+    "AttitudeCommand",
     "AttitudeLqt",
+    "Mixer",
+    "Wrench",
     "body_angular_acceleration",
-    "desaturate_floats",
-    "desaturate_wrench",
     "mixing_matrix",
     "rotor_momentum_z",
-    "rotor_speeds_from_wrench",
     "yaw_error_rad",
 ]

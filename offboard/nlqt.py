@@ -1,4 +1,4 @@
-"""Translational NLQT (Nur et al. 2017, eqs 7-27, corrected reading in docs/PAPER.md) and thrust inversion.
+"""Translational NLQT (Nur et al. 2017, eqs 7-27, corrected reading in docs/paper.md) and thrust inversion.
 
 Per axis the paper uses a linear-quadratic tracker on x_i = [position, velocity] (eqs 23-24):
 ``A = [[0, 1], [0, 0]]``, ``B = [0, b_i]``, ``C = [1, 0]``, cost eq 9 with weights q (output error) and r
@@ -18,14 +18,17 @@ Per axis the paper uses a linear-quadratic tracker on x_i = [position, velocity]
   on the
   horizon by cubic Hermite pieces (positions and velocities at N+1 nodes), so
   ``R^-1 B^T v = sum_j alpha_j r_j + beta_j rdot_j``: a FIR filter whose weights are precomputed once.
-  Where the reference is a line plus sinusoids over the whole horizon (circle, helix, figure eight, hover and
-  the plan's holds: :class:`offboard.trajectories.HarmonicForm`) the same FIR is applied in closed form,
+  Where the reference says it is a line plus sinusoids over the whole horizon (``Trajectory.closed_form``:
+  circle, helix, figure eight, hover and the plan's holds) the same FIR weights are applied in closed form,
   ``sum_j w_j cos(w (t + tau_j)) = cos(w t) sum_j w_j cos(w tau_j) - sin(w t) sum_j w_j sin(w tau_j)``, with the
-  moments precomputed once per reference; elsewhere (segment joins, polynomial transfers, CSV, step) the
-  reference is sampled at the nodes. Both give the same feedforward to rounding (tested).
+  moments precomputed once per form (:meth:`NlqtTranslation._closed_form_gains`); elsewhere (segment joins,
+  polynomial transfers, CSV, step) the reference is sampled at the nodes. Both give the same feedforward to
+  rounding (tested). The closed form is the one fast path of the controller: sampling the horizon and
+  filtering it costs 55 us more per control cycle, +27 % of ``offboard_cycle_us`` (``python -m
+  offboard.bench_cycle``, median of 5 interleaved runs, 201 us with it, 262 us without; docs/performance.md).
 
 Consistent realisation of the paper's eqs 25-27 (the paper double-counts U1/m: eq 25 puts U1/m in b_x, b_y and
-eqs 26-27 divide by U1/m again). Chosen here (PAPER.md's recommendation):
+eqs 26-27 divide by U1/m again). Chosen here (docs/paper.md's recommendation):
 * x, y: the LQT input is the desired NED acceleration (b = 1): K constant, weights precomputed once.
 * z: the LQT input is the thrust U1 with the state-dependent ``b_z = -cos(phi) cos(theta)/m`` (NED: thrust
   accelerates up, i.e. -z), gravity as feedforward ``U1_g = m g/(cos(phi) cos(theta))``. K_z changes with
@@ -40,14 +43,14 @@ eqs 26-27 divide by U1/m again). Chosen here (PAPER.md's recommendation):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections.abc import Sequence
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
 
 from offboard.config import OffboardConfig
-from offboard.frames import as_floats
-from offboard.trajectories import HarmonicForm, Trajectory, harmonic_window
+from offboard.trajectories import HarmonicForm, Trajectory
 
 FloatArray = NDArray[np.float64]
 
@@ -122,9 +125,8 @@ def feedforward_weights(
     return alpha, beta
 
 
-@dataclass(frozen=True)
-class Inversion:
-    """Result of :func:`invert_thrust_attitude`."""
+class Inversion(NamedTuple):
+    """Result of :func:`invert_thrust_attitude`: U1 (N), roll and pitch (rad), and whether a limit acted."""
 
     thrust_n: float
     phi_rad: float
@@ -133,73 +135,65 @@ class Inversion:
 
 
 def invert_thrust_attitude(
-    acc_ned_m_s2: FloatArray | tuple[float, float, float],
+    acc_ned_m_s2: Sequence[float],
     yaw_rad: float,
     mass_kg: float,
     gravity_m_s2: float,
-    tilt_max_rad: float,
-    min_vertical_accel_m_s2: float,
+    tan_tilt_max: float = math.inf,
+    min_vertical_accel_m_s2: float = -math.inf,
 ) -> Inversion:
     """Exact thrust/attitude for a desired NED acceleration (replaces the paper's eqs 26-27).
 
     Plant (NED): ``m a = [0, 0, m g] + R [0, 0, -U1]``, i.e. ``a = g e3 - (U1/m) R e3``. With
     ``t = [-a_x, -a_y, g - a_z]`` this requires ``R e3 = t/|t|`` and ``U1 = m |t|``. Undoing the yaw,
-    ``Rz(-psi) t/|t| = [s_theta c_phi, -s_phi, c_theta c_phi]``, hence (PAPER.md's formula, checked here
-    and in
-    the round-trip test)::
+    ``Rz(-psi) t/|t| = [s_theta c_phi, -s_phi, c_theta c_phi]``, hence (docs/paper.md's formula, checked here
+    and in the round-trip test)::
 
         phi   = asin((c_psi a_y - s_psi a_x)/|t|)
         theta = atan2(-(c_psi a_x + s_psi a_y), g - a_z)
 
-    ``g - a_z`` is floored at ``min_vertical_accel_m_s2`` and the tilt of t limited to ``tilt_max_rad`` by
-    shrinking
-    its horizontal part (``clamped`` reports either).
+    Limits (the controller's; the defaults apply none): ``g - a_z`` is floored at ``min_vertical_accel_m_s2`` and
+    the tilt of t limited to ``atan(tan_tilt_max)`` by shrinking its horizontal part (``clamped`` reports
+    either).
     """
-    thrust, phi, theta, clamped = _invert(
-        float(acc_ned_m_s2[0]),
-        float(acc_ned_m_s2[1]),
-        float(acc_ned_m_s2[2]),
-        yaw_rad,
-        mass_kg,
-        gravity_m_s2,
-        math.tan(tilt_max_rad),
-        min_vertical_accel_m_s2,
-    )
-    return Inversion(thrust, phi, theta, clamped)
-
-
-def _invert(
-    ax: float, ay: float, az: float, yaw: float, m: float, g: float, tan_tilt: float, min_vert: float
-) -> tuple[float, float, float, bool]:
-    """Scalar core of :func:`invert_thrust_attitude`: (U1 N, phi rad, theta rad, clamped)."""
-    tx, ty, tz = -ax, -ay, g - az
+    ax, ay, az = acc_ned_m_s2
+    tx, ty, tz = -ax, -ay, gravity_m_s2 - az
     clamped = False
-    if not tz >= min_vert:
-        tz = min_vert
+    if not tz >= min_vertical_accel_m_s2:
+        tz = min_vertical_accel_m_s2
         clamped = True
-    th = math.hypot(tx, ty)
-    th_max = tz * tan_tilt
-    if th > th_max:
-        tx, ty = tx * th_max / th, ty * th_max / th
-        clamped = True
+    if tan_tilt_max < math.inf:
+        th = math.hypot(tx, ty)
+        th_max = tz * tan_tilt_max
+        if th > th_max:
+            tx, ty = tx * th_max / th, ty * th_max / th
+            clamped = True
     norm = math.sqrt(tx * tx + ty * ty + tz * tz)
-    c, s = math.cos(yaw), math.sin(yaw)
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
     phi = math.asin(max(-1.0, min(1.0, (s * tx - c * ty) / norm)))
-    return m * norm, phi, math.atan2(c * tx + s * ty, tz), clamped
+    return Inversion(mass_kg * norm, phi, math.atan2(c * tx + s * ty, tz), clamped)
 
 
-@dataclass(frozen=True)
-class NlqtOutput:
-    """One NLQT step. Euler angles ZYX [phi, theta, psi]."""
+class Feedforward(NamedTuple):
+    """The eq-21 feedforward ``R^-1 B^T v`` and its first two time derivatives, ``values[order][axis]`` (x, y
+    in m/s^2 (/s, /s^2); z in N for sgn(b_z) = +1), and the reference's flat outputs (4, 4) at t (orders x
+    [x, y, z, psi]) it came with."""
 
-    acc_cmd_ned_m_s2: FloatArray  # (3,) desired acceleration (after the LQT, before clamping)
+    values: list[list[float]]
+    reference: FloatArray
+
+
+class NlqtStep(NamedTuple):
+    """One NLQT step (:meth:`NlqtTranslation.step`). Euler angles ZYX [phi, theta, psi]."""
+
+    acc_cmd_ned_m_s2: tuple[float, float, float]  # desired acceleration (after the LQT, before clamping)
     thrust_n: float  # U1 from the inversion, N (not yet saturated to the rotor limits)
-    euler_d_rad: FloatArray  # (3,) desired attitude (psi from the reference)
-    euler_rate_d_rad_s: FloatArray  # (3,) its time derivative (feedforward for the attitude LQT)
-    euler_acc_d_rad_s2: FloatArray  # (3,) its second derivative
+    euler_d_rad: tuple[float, float, float]  # desired attitude (psi from the reference)
+    euler_rate_d_rad_s: tuple[float, float, float]  # its time derivative (feedforward for the attitude LQT)
+    euler_acc_d_rad_s2: tuple[float, float, float]  # its second derivative
     b_z: float  # state-dependent z input gain used this step, 1/kg
     clamped: bool  # tilt or vertical-thrust clamp active
-    reference_flat: FloatArray | None = None  # (4, 4) the reference's flat outputs at t (orders x [x, y, z, psi])
+    reference_flat: FloatArray  # (4, 4) the reference's flat outputs at t (orders x [x, y, z, psi])
 
 
 class NlqtTranslation:
@@ -212,32 +206,27 @@ class NlqtTranslation:
     def __init__(self, config: OffboardConfig) -> None:
         dm, nl = config.design_model, config.nlqt
         self._m, self._g = dm.mass_kg, dm.gravity_m_s2
-        self._tilt_max = math.radians(nl.tilt_max_deg)
-        self._tan_tilt = math.tan(self._tilt_max)
+        tilt_max = math.radians(nl.tilt_max_deg)
+        self._tan_tilt = math.tan(tilt_max)
         self._min_vert = nl.min_vertical_accel_m_s2
-        self._qz, self._rz = nl.q_z, nl.r_z
         self._k1z = math.sqrt(nl.q_z / nl.r_z)
         self._kx = lqt_gain_2x2(nl.q_x, nl.r_x, 1.0)
         self._ky = lqt_gain_2x2(nl.q_y, nl.r_y, 1.0)
         self._taus = np.linspace(0.0, nl.horizon_s, nl.horizon_nodes + 1)
         self._horizon_s = float(self._taus[-1])
-        self._cf_cache: tuple[HarmonicForm, FloatArray, FloatArray] | None = None
-        self._cf_last: tuple[Trajectory, HarmonicForm] | None = None
+        # the FIR weights, rows alpha_x, beta_x, alpha_y, beta_y (fixed) and alpha_z, beta_z (blended per step)
         ax, bx = feedforward_weights(nl.q_x, nl.r_x, 1.0, nl.horizon_s, nl.horizon_nodes)
         ay, by = feedforward_weights(nl.q_y, nl.r_y, 1.0, nl.horizon_s, nl.horizon_nodes)
-        self._W = np.zeros(
-            (6, nl.horizon_nodes + 1)
-        )  # rows: alpha_x, beta_x, alpha_y, beta_y, alpha_z, beta_z
+        self._W = np.zeros((6, nl.horizon_nodes + 1))
         self._W[0:4] = np.stack([ax, bx, ay, by])
         # z: weights for |b_z| on a grid (sign applied at run time), from cos(2 tilt_max)/m to 1/m.
-        cos_lo = math.cos(min(2.0 * self._tilt_max, math.radians(85.0)))
+        cos_lo = math.cos(min(2.0 * tilt_max, math.radians(85.0)))
         self._bz_grid = np.linspace(cos_lo / self._m, 1.0 / self._m, nl.z_gain_grid_points)
         wz = [feedforward_weights(nl.q_z, nl.r_z, bz, nl.horizon_s, nl.horizon_nodes) for bz in self._bz_grid]
         self._wz = np.stack([np.stack(w) for w in wz])  # (grid, 2, N+1)
-        self._dwz = np.diff(self._wz, axis=0)  # (grid - 1, 2, N+1): step to the next grid point
-        self._W_z = self._W[4:6]  # view: the z rows, blended in place every step
         self._bz_lo, self._bz_hi = float(self._bz_grid[0]), float(self._bz_grid[-1])
         self._bz_steps = self._bz_grid.size - 1
+        self._cf_gains: tuple[HarmonicForm, FloatArray, FloatArray] | None = None  # the last form's
 
     @property
     def horizon_times_s(self) -> FloatArray:
@@ -245,28 +234,39 @@ class NlqtTranslation:
         return self._taus.copy()
 
     def _z_blend(self, abs_b: float) -> tuple[int, float]:
-        """(grid interval i, fraction w in [0, 1]) of |b_z| = abs_b: the z weights are wz[i] + w dwz[i]."""
+        """(grid interval i, fraction w in [0, 1]) of |b_z| = abs_b: the z weights are wz[i] + w (wz[i+1] -
+        wz[i]) (b_z moves slowly; the DC gain of every grid filter is exactly k1)."""
         lo, hi = self._bz_lo, self._bz_hi
         x = lo if abs_b < lo else hi if abs_b > hi else abs_b
         f = (x - lo) / (hi - lo) * self._bz_steps
         i = min(int(f), self._bz_steps - 1)
         return i, f - i
 
-    def _set_z_weights(self, abs_b: float) -> None:
-        """Blend the z rows of the FIR weight matrix for |b_z| = abs_b (in place)."""
-        i, w = self._z_blend(abs_b)
-        np.multiply(self._dwz[i], w, out=self._W_z)  # wz[i] + w (wz[i+1] - wz[i])
-        self._W_z += self._wz[i]
+    def feedforward(self, t_s: float, trajectory: Trajectory, abs_bz: float) -> Feedforward:
+        """``R^-1 B^T v`` (eqs 21-22) and its first two time derivatives at t_s, previewing ``trajectory`` over
+        the horizon; ``abs_bz`` = |b_z| for the z filter. In closed form where the trajectory has one on the
+        whole horizon (module docstring), else on the reference sampled at the horizon nodes."""
+        form = trajectory.closed_form(t_s, t_s + self._horizon_s)
+        if form is not None:
+            return self._closed_form_feedforward(form, t_s, abs_bz)
+        flat = trajectory.sample_flat_outputs(t_s + self._taus)  # (4 orders, N+1 nodes, 4 outputs)
+        i, f = self._z_blend(abs_bz)
+        W = self._W.copy()
+        W[4:6] = self._wz[i] + f * (self._wz[i + 1] - self._wz[i])
+        R = (W @ flat).tolist()  # (4 orders, 6 rows, 4 outputs): alpha rows on order o, beta rows on order o + 1
+        values = [[R[o][0][0] + R[o + 1][1][0], R[o][2][1] + R[o + 1][3][1], R[o][4][2] + R[o + 1][5][2]]
+                  for o in range(3)]  # fmt: skip
+        return Feedforward(values, flat[:, 0, :])
 
     def _closed_form_gains(self, form: HarmonicForm) -> tuple[HarmonicForm, FloatArray, FloatArray]:
-        """Precompute the feedforward of :meth:`update` on a closed-form reference (cached per form).
+        """Precompute the feedforward on a closed-form reference (kept while the forms handed in are equal).
 
         The form is linear in the basis ``beta(s) = [1, s, cos(w_h s), sin(w_h s), ...]`` (s = t - t0), and so
         is the FIR: ``sum_j W_rj cos(w (s + tau_j)) = cos(w s) Mc_r - sin(w s) Ms_r`` with the moments
         ``Mc_r = sum_j W_rj cos(w tau_j)``, ``Ms_r = sum_j W_rj sin(w tau_j)`` (and ``M0_r = sum_j W_rj``,
         ``M1_r = sum_j W_rj tau_j`` for the constant and linear parts). So the nine feedforward values
-        (3 orders x 3 axes, as :meth:`feedforward` picks them) are ``G beta(s)`` with G (9, nb) built once per
-        |b_z| grid point (z blended like its weights), and the reference at t is ``C16 beta(s)``.
+        (3 orders x 3 axes) are ``G beta(s)`` with G (9, nb) built once per |b_z| grid point (z blended like its
+        weights), and the reference at t is ``C16 beta(s)``.
         Returns (form, fixed (6 + 16, nb): the x, y rows of G and C16, Gz (grid, 3, nb): the z rows of G).
         """
         taus = self._taus
@@ -305,13 +305,11 @@ class NlqtTranslation:
         fixed = np.vstack([G[0][[0, 1, 3, 4, 6, 7]], C.reshape(nb, 16).T])
         return form, fixed, np.ascontiguousarray(G[:, [2, 5, 8]])
 
-    def _closed_form(self, form: HarmonicForm, t_s: float, abs_bz: float) -> tuple[list[list[float]], FloatArray]:
-        """Feedforward [order][axis] (as :meth:`update` uses it) and the reference's flat outputs (4, 4) at
-        t_s, from the closed form (:meth:`_closed_form_gains`)."""
-        cache = self._cf_cache
-        if cache is None or cache[0] is not form:
-            cache = self._cf_cache = self._closed_form_gains(form)
-        _, fixed, Gz = cache
+    def _closed_form_feedforward(self, form: HarmonicForm, t_s: float, abs_bz: float) -> Feedforward:
+        """:meth:`feedforward` from the closed form (:meth:`_closed_form_gains`)."""
+        if self._cf_gains is None or self._cf_gains[0] != form:
+            self._cf_gains = self._closed_form_gains(form)
+        _, fixed, Gz = self._cf_gains
         s = t_s - form.t0_s
         b = [1.0, s]
         for w in form.freqs_rad_s:
@@ -322,111 +320,62 @@ class NlqtTranslation:
         v = out[0:6].tolist()
         i, f = self._z_blend(abs_bz)
         (z0, z1, z2), (n0, n1, n2) = (Gz[i:i + 2] @ beta).tolist()  # z at grid points i, i + 1: blended
-        return [[v[0], v[1], z0 + f * (n0 - z0)], [v[2], v[3], z1 + f * (n1 - z1)],
-                [v[4], v[5], z2 + f * (n2 - z2)]], out[6:].reshape(4, 4)  # fmt: skip
+        return Feedforward([[v[0], v[1], z0 + f * (n0 - z0)], [v[2], v[3], z1 + f * (n1 - z1)],
+                            [v[4], v[5], z2 + f * (n2 - z2)]], out[6:].reshape(4, 4))  # fmt: skip
 
-    def feedforward(self, flat: FloatArray, abs_bz: float) -> FloatArray:
-        """``R^-1 B^T v`` (eqs 21-22) and its first two time derivatives: array (3 orders, 3 axes).
-
-        Args:
-            flat: reference flat outputs at t + tau_j, (4, N+1, 4) (:meth:`Trajectory.sample_flat_outputs`).
-            abs_bz: |b_z| for the z filter. Units: x, y in m/s^2 (/s, /s^2); z in N for sgn(b_z) = +1.
-        """
-        self._set_z_weights(abs_bz)
-        out = self._W @ flat  # (4 orders, 6 rows, 4 outputs)
-        return out[:3, _ROW_ALPHA, _COLS] + out[1:, _ROW_BETA, _COLS]
-
-    def update(
+    def step(
         self,
         t_s: float,
-        pos_ned_m: FloatArray,
-        vel_ned_m_s: FloatArray,
-        euler_rad: FloatArray,
+        pos_ned_m: Sequence[float],
+        vel_ned_m_s: Sequence[float],
+        euler_rad: Sequence[float],
         trajectory: Trajectory,
-    ) -> NlqtOutput:
+    ) -> NlqtStep:
         """One control step (eq 22 per axis, then the inversion).
 
         Args:
-            t_s: time, s. pos_ned_m, vel_ned_m_s: estimate (3,). euler_rad: estimated [phi, theta, psi] (3,).
+            t_s: time, s. pos_ned_m, vel_ned_m_s: estimate (3). euler_rad: estimated [phi, theta, psi] (3).
             trajectory: the known reference (previewed over the horizon; its yaw is the desired yaw).
         """
-        a_, u1, eul_d, rate_d, acc_d, b_z, clamped, ref0 = self.step_floats(
-            t_s, as_floats(pos_ned_m), as_floats(vel_ned_m_s), as_floats(euler_rad), trajectory
-        )
-        return NlqtOutput(
-            acc_cmd_ned_m_s2=np.array(a_),
-            thrust_n=u1,
-            euler_d_rad=np.array(eul_d),
-            euler_rate_d_rad_s=np.array(rate_d),
-            euler_acc_d_rad_s2=np.array(acc_d),
-            b_z=b_z,
-            clamped=clamped,
-            reference_flat=ref0,
-        )
-
-    def step_floats(
-        self, t_s: float, pos_ned_m: list[float], vel_ned_m_s: list[float], euler_rad: list[float],
-        trajectory: Trajectory,
-    ) -> tuple[list[float], float, list[float], list[float], list[float], float, bool, FloatArray]:
-        """:meth:`update` on plain floats (3-lists in, 3-lists out): (desired acceleration, U1, desired Euler
-        angles, their rates, their accelerations, b_z, clamped, reference flat outputs (4, 4) at t_s)."""
-        phi, theta = euler_rad[0], euler_rad[1]
+        phi, theta = float(euler_rad[0]), float(euler_rad[1])
         # eq 25 (z only, NED sign): state-dependent input gain at the current estimate.
-        b_z = -math.cos(phi) * math.cos(theta) / self._m
-        if b_z > -1e-3 / self._m:
-            b_z = -1e-3 / self._m
-        t_hi = t_s + self._horizon_s
-        last = self._cf_last  # (trajectory, form): a form holds on its whole window, so it is asked for once
-        if last is not None and last[0] is trajectory and last[1].covers(t_s, t_hi):
-            form = last[1]
-        else:
-            form = harmonic_window(trajectory, t_s, t_hi)
-            self._cf_last = None if form is None else (trajectory, form)
-        if form is not None:  # closed form: the same FIR, without sampling the horizon
-            ff, ref0 = self._closed_form(form, t_s, -b_z)
-        else:
-            flat = trajectory.sample_flat_outputs(t_s + self._taus)
-            self._set_z_weights(-b_z)
-            R = (self._W @ flat).tolist()  # (4 orders, 6 rows, 4 outputs); feedforward() picked out on floats
-            ff = [[R[o][0][0] + R[o + 1][1][0], R[o][2][1] + R[o + 1][3][1], R[o][4][2] + R[o + 1][5][2]]
-                  for o in range(3)]  # fmt: skip
-            ref0 = flat[:, 0, :]
-        f0 = ref0[:, 3].tolist()
-        yaw, dyaw, ddyaw = f0[0], f0[1], f0[2]
-        px, py, pz = pos_ned_m
-        vx, vy, vz = vel_ned_m_s
-        a_, da_, dda_ = [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]
+        b_z = min(-math.cos(phi) * math.cos(theta) / self._m, -1e-3 / self._m)
+        ff, ref0 = self.feedforward(t_s, trajectory, -b_z)
+        yaw, dyaw, ddyaw = ref0[0:3, 3].tolist()
+        px, py, pz = (float(v) for v in pos_ned_m)
+        vx, vy, vz = (float(v) for v in vel_ned_m_s)
+        acc, jerk, snap = [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]
         for axis, (k1, k2), p, v in ((0, self._kx, px, vx), (1, self._ky, py, vy)):
             u = -k1 * p - k2 * v + ff[0][axis]  # eq 22 with b = 1: u is the desired acceleration
             # derivatives assuming the inner loop delivers u (acc = u): feedforward through the attitude loop
             du = -k1 * v - k2 * u + ff[1][axis]
-            a_[axis], da_[axis], dda_[axis] = u, du, -k1 * u - k2 * du + ff[2][axis]
-        # eq 20, recomputed every step (sgn(b_z) = -1): lqt_gain_2x2(q_z, r_z, b_z) inlined
+            acc[axis], jerk[axis], snap[axis] = u, du, -k1 * u - k2 * du + ff[2][axis]
+        # eq 20, recomputed every step (sgn(b_z) = -1): K_z = lqt_gain_2x2(q_z, r_z, b_z)
         k1z = -self._k1z
         k2z = -math.sqrt(2.0 * self._k1z / -b_z)
         du1 = -k1z * pz - k2z * vz - ff[0][2]  # eq 22, input = thrust deviation from U1_g = -g/b_z, N
         az = b_z * du1  # resulting vertical acceleration (gravity cancelled by U1_g)
         du1_dot = -k1z * vz - k2z * az - ff[1][2]
         du1_ddot = -k1z * az - k2z * b_z * du1_dot - ff[2][2]
-        a_[2], da_[2], dda_[2] = az, b_z * du1_dot, b_z * du1_ddot
-        m, g, tt, mv = self._m, self._g, self._tan_tilt, self._min_vert
-        u1, phi0, th0, clamped = _invert(a_[0], a_[1], a_[2], yaw, m, g, tt, mv)
+        acc[2], jerk[2], snap[2] = az, b_z * du1_dot, b_z * du1_ddot
+        limits = (self._m, self._g, self._tan_tilt, self._min_vert)
+        inv = invert_thrust_attitude(acc, yaw, *limits)
         # attitude-reference derivatives: the inversion along a(t+s) = a + s a' + s^2/2 a'' at s = +-h
         h = 1e-3
         hh = 0.5 * h * h
-        (a0, a1, a2), (d0, d1, d2), (e0, e1, e2) = a_, da_, dda_
-        _, phip, thp, _ = _invert(a0 + h * d0 + hh * e0, a1 + h * d1 + hh * e1, a2 + h * d2 + hh * e2,
-                                  yaw + h * dyaw + hh * ddyaw, m, g, tt, mv)  # fmt: skip
-        _, phim, thm, _ = _invert(a0 - h * d0 + hh * e0, a1 - h * d1 + hh * e1, a2 - h * d2 + hh * e2,
-                                  yaw - h * dyaw + hh * ddyaw, m, g, tt, mv)  # fmt: skip
-        return (
-            a_,
-            u1,
-            [phi0, th0, yaw],
-            [(phip - phim) / (2 * h), (thp - thm) / (2 * h), dyaw],
-            [(phip - 2 * phi0 + phim) / (h * h), (thp - 2 * th0 + thm) / (h * h), ddyaw],
-            b_z,
-            clamped,
-            ref0,
+        plus = invert_thrust_attitude([a + h * j + hh * n for a, j, n in zip(acc, jerk, snap, strict=True)],
+                                      yaw + h * dyaw + hh * ddyaw, *limits)  # fmt: skip
+        minus = invert_thrust_attitude([a - h * j + hh * n for a, j, n in zip(acc, jerk, snap, strict=True)],
+                                       yaw - h * dyaw + hh * ddyaw, *limits)  # fmt: skip
+        return NlqtStep(
+            acc_cmd_ned_m_s2=(acc[0], acc[1], acc[2]),
+            thrust_n=inv.thrust_n,
+            euler_d_rad=(inv.phi_rad, inv.theta_rad, yaw),
+            euler_rate_d_rad_s=((plus.phi_rad - minus.phi_rad) / (2 * h), (plus.theta_rad - minus.theta_rad) / (2 * h),
+                                dyaw),  # fmt: skip
+            euler_acc_d_rad_s2=((plus.phi_rad - 2 * inv.phi_rad + minus.phi_rad) / (h * h),
+                                (plus.theta_rad - 2 * inv.theta_rad + minus.theta_rad) / (h * h), ddyaw),  # fmt: skip
+            b_z=b_z,
+            clamped=inv.clamped,
+            reference_flat=ref0,
         )
-

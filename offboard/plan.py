@@ -24,7 +24,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from offboard.frames import wrap_pi
-from offboard.trajectories import HarmonicForm, Reference, Trajectory, _reference_from_flat, harmonic_window
+from offboard.trajectories import HarmonicForm, Reference, Trajectory, _reference_from_flat, constant_form
 
 FloatArray = NDArray[np.float64]
 
@@ -174,18 +174,12 @@ class FlightPlan:
         self.stop = _fit(end, stop, self.t_track_end_s, v_lim, a_lim, t_stop)
         self.t_end_s = self.t_track_end_s + self.stop.duration_s
         self.stop_point_ned_m = stop[0, :3].copy()
-        self._harmonic: tuple[HarmonicForm, HarmonicForm] | None = None  # (trajectory's form, shifted)
-        # the two holds as constant forms: before the transfer (p0 at rest) and after the stop, where the stop
-        # polynomial is evaluated at its end (as sample_flat_outputs clamps it there: the same values)
-        rest = np.zeros((4, 4))
-        rest[0, :3] = self.p0_ned_m
-        rest[0, 3] = self.yaw0_rad
-        self._hold_form = HarmonicForm(0.0, math.nextafter(self.transfer.t_start_s, -math.inf), rest, np.zeros((4, 4)))
-        t_done = self.t_end_s  # first time whose offset into the stop segment is clamped to its end
-        while t_done - self.stop.t_start_s < self.stop.duration_s:
-            t_done = math.nextafter(t_done, math.inf)
+        # the closed forms (offboard.trajectories.HarmonicForm) of the two holds: p0 at rest before the transfer,
+        # and after the stop the stop polynomial's end (where Segment.flat clamps it: the same values)
+        self._hold_form = constant_form(self.p0_ned_m, self.yaw0_rad)
         end = eval_poly(self.stop.coeffs, np.array([self.stop.duration_s]))[:, 0, :]
-        self._done_form = HarmonicForm(t_done, math.inf, end, np.zeros((4, 4)))
+        self._done_form = HarmonicForm(0.0, end)
+        self._track_form: tuple[HarmonicForm, HarmonicForm] | None = None  # (the trajectory's, shifted to the plan)
 
     @property
     def duration_s(self) -> float:
@@ -206,12 +200,10 @@ class FlightPlan:
 
     def sample_flat_outputs(self, t_s: ArrayLike) -> FloatArray:
         """Flat outputs (4, N, 4) at absolute times t_s (N,)."""
-        t = t_s if isinstance(t_s, np.ndarray) and t_s.ndim == 1 and t_s.dtype == np.float64 else \
-            np.atleast_1d(np.asarray(t_s, dtype=float))  # fmt: skip
-        tl = t.tolist() if t.ndim == 1 else t.ravel().tolist()
-        if not tl:
+        t = np.atleast_1d(np.asarray(t_s, dtype=float))
+        if not t.size:
             return np.zeros((4, 0, 4))
-        lo, hi = min(tl), max(tl)
+        lo, hi = float(t.min()), float(t.max())
         # fast paths: every time in one segment (the NLQT's horizon almost always is)
         if self.t_track_start_s <= lo and hi <= self.t_track_end_s:
             return self._track_flat(t)
@@ -233,24 +225,25 @@ class FlightPlan:
                 out[:, mask, :] = fn(t[mask])
         return out
 
-    def harmonic_window(self, t_lo_s: float, t_hi_s: float) -> HarmonicForm | None:
-        """The tracked trajectory's closed form (shifted to the tracking phase, yaw offset applied) if
-        [t_lo_s, t_hi_s] lies in the tracking phase and the trajectory has one there; a constant form in the
-        hold before the transfer and after the stop; else None (the transfer and stop polynomials, joins)."""
-        for hold in (self._done_form, self._hold_form):
-            if hold.covers(t_lo_s, t_hi_s):
-                return hold
+    def closed_form(self, t_lo_s: float, t_hi_s: float) -> HarmonicForm | None:
+        """The plan in closed form on [t_lo_s, t_hi_s] where it has one: a hold (before the transfer, after the
+        stop) or the tracked trajectory's own form (shifted to the tracking phase, yaw offset applied); None on
+        the transfer and stop polynomials and across joins. Each test is the one :meth:`sample_flat_outputs`
+        makes for the same times, so the two never disagree on where a segment ends."""
+        if t_hi_s < self.transfer.t_start_s:
+            return self._hold_form if t_lo_s == t_lo_s else None  # (not for nan)
+        stop = self.stop
+        if t_lo_s > self.t_track_end_s and t_lo_s - stop.t_start_s >= stop.duration_s and t_hi_s < math.inf:
+            return self._done_form
         ts = self.t_track_start_s
         if not (ts <= t_lo_s and t_hi_s <= self.t_track_end_s):
             return None
-        inner = harmonic_window(self.trajectory, t_lo_s - ts, t_hi_s - ts)
+        inner = self.trajectory.closed_form(t_lo_s - ts, t_hi_s - ts)
         if inner is None:
             return None
-        cached = self._harmonic
-        if cached is None or cached[0] is not inner:
-            form = inner.shifted(ts + inner.t0_s, self.t_track_end_s, self._yaw_offset)
-            self._harmonic = cached = (inner, form)
-        return cached[1] if cached[1].covers(t_lo_s, t_hi_s) else None
+        if self._track_form is None or self._track_form[0] != inner:
+            self._track_form = (inner, inner.shifted(ts + inner.t0_s, self._yaw_offset))
+        return self._track_form[1]
 
     def _track_flat(self, t: FloatArray) -> FloatArray:
         d = self.trajectory.sample_flat_outputs(t - self.t_track_start_s)
@@ -285,14 +278,11 @@ class HoldReference:
         self.pos_ned_m = np.asarray(pos_ned_m, dtype=float).reshape(3)
         self.yaw_rad = float(yaw_rad)
         self.duration_s = math.inf
-        const = np.zeros((4, 4))
-        const[0, :3] = self.pos_ned_m
-        const[0, 3] = self.yaw_rad
-        self._form = HarmonicForm(0.0, math.inf, const, np.zeros((4, 4)))
+        self._form = constant_form(self.pos_ned_m, self.yaw_rad)
 
-    def harmonic_window(self, t_lo_s: float, t_hi_s: float) -> HarmonicForm | None:
-        """The held point as a (constant) closed form, valid at all finite times >= 0."""
-        return self._form if self._form.covers(t_lo_s, t_hi_s) else None
+    def closed_form(self, t_lo_s: float, t_hi_s: float) -> HarmonicForm | None:
+        """The held point as a (constant) closed form, at all finite times >= 0."""
+        return self._form if t_lo_s >= 0.0 and t_hi_s < math.inf else None
 
     def sample_flat_outputs(self, t_s: ArrayLike) -> FloatArray:
         """(4, N, 4): the point, zero derivatives."""

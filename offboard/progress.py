@@ -2,7 +2,8 @@
 
 One line every ``every_s`` of vehicle time: phase, vehicle mode and armed state, estimate and reference
 position, the tracking error against ground truth (scoring only: it never feeds back), the estimator's NIS,
-loop timing and link counters. The writer only reads the session; a failure to write never stops a flight.
+loop timing, link counters and the traffic of strangers (:mod:`offboard.binding`). The writer only reads the
+core; a failure to write never stops a flight.
 """
 
 from __future__ import annotations
@@ -36,21 +37,22 @@ class ProgressWriter:
         self._next_t = -math.inf
         self._broken = False
 
-    def update(self, t_s: float, session: Any, timing: Any, codec: Any) -> None:
-        """Called every control tick; writes when a line is due. Never raises."""
-        if self._broken or t_s < self._next_t:
+    def update(self, t_s: float, core: Any) -> None:
+        """Called every control tick with the offboard core (:class:`offboard.core.OffboardCore`); writes when a
+        line is due. Never raises."""
+        if self._broken or t_s < self._next_t or core.session is None:
             return
         self._next_t = t_s + self.every_s
         try:
-            self.stream.write(json.dumps(self.snapshot(t_s, session, timing, codec), allow_nan=False,
-                                         default=str) + "\n")
+            self.stream.write(json.dumps(self.snapshot(t_s, core.session, core.timing, core.codec, core.binding),
+                                         allow_nan=False, default=str) + "\n")
             self.stream.flush()
         except (OSError, ValueError) as exc:
             logger.warning("progress output stopped: %s", exc)
             self._broken = True
 
     @staticmethod
-    def snapshot(t_s: float, session: Any, timing: Any, codec: Any) -> dict[str, Any]:
+    def snapshot(t_s: float, session: Any, timing: Any, codec: Any, binding: Any) -> dict[str, Any]:
         """The progress record (finite numbers or None)."""
         rec: dict[str, Any] = {"t_s": round(t_s, 4), "phase": getattr(session.phase, "value", str(session.phase)),
                                "mode": session.vehicle.mode_name, "armed": bool(session.vehicle.armed)}
@@ -88,5 +90,6 @@ class ProgressWriter:
         rec["link"] = {"messages_in": sum(st.get("messages_in", {}).values()),
                        "messages_out": sum(st.get("messages_out", {}).values()),
                        "parse_errors": st.get("parse_errors", 0), "gaps": st.get("gaps", 0)}
+        rec["strangers"] = {"sources": len(binding.strangers), "messages": binding.stranger_messages()}
         rec["setpoints_sent"] = session.setpoints_sent
         return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in rec.items()}

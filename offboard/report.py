@@ -3,7 +3,8 @@
 Report keys: ``result`` (exit code, message, phases), ``tracking_rmse`` / ``estimate_rmse`` ({x, y, z in m;
 roll, pitch, yaw in rad}, over the tracking window), ``control`` (effort, saturation), ``loop_timing``
 (cycle p50 / p99 in us, missed deadlines, lockstep real-time factor), ``link`` (messages in/out per type,
-parse errors, sequence gaps), ``estimator`` (its counters, NIS), ``settings`` (every setting of the run:
+parse errors, sequence gaps; ``binding``: our vehicle's system id and address, and every stranger: system
+id, address, why, message count), ``estimator`` (its counters, NIS), ``settings`` (every setting of the run:
 trajectory, rates, controller, output, noise / seed / airframe params as the vehicle reports them).
 """
 
@@ -41,7 +42,7 @@ def _clean(x: Any) -> Any:
 
 
 def build_report(outcome, settings: dict[str, Any]) -> dict[str, Any]:
-    """The report dict of a finished run (``outcome``: :class:`offboard.flight.RunOutcome`)."""
+    """The report dict of a finished run (``outcome``: :class:`offboard.core.RunOutcome`)."""
     s = outcome.session
     report: dict[str, Any] = {
         "result": {
@@ -72,7 +73,8 @@ def build_report(outcome, settings: dict[str, Any]) -> dict[str, Any]:
     timing["wall_s"] = outcome.wall_s
     timing["realtime_factor"] = outcome.realtime_factor
     report["loop_timing"] = timing
-    report["link"] = {**outcome.codec.stats.as_dict(), "stream_requests": outcome.stream_acks}
+    report["link"] = {**outcome.codec.stats.as_dict(), "stream_requests": outcome.stream_acks,
+                      "binding": outcome.binding}
     vehicle = {
         "sysid": outcome.vehicle_sysid,
         "params": outcome.params,
@@ -173,4 +175,8 @@ def print_summary(report: dict[str, Any], file: TextIO | None = None) -> None:
     o.add_row("link", f"in {sum(ln.get('messages_in', {}).values())}, out "
                       f"{sum(ln.get('messages_out', {}).values())}, parse errors {ln.get('parse_errors')}, "
                       f"gaps {ln.get('gaps')}")  # fmt: skip
+    b = ln.get("binding") or {}
+    o.add_row("vehicle", f"system {b.get('vehicle_sysid')} at {b.get('vehicle_address')}; "
+                         f"{len(b.get('strangers', []))} strangers ignored ({b.get('stranger_messages', 0)} "
+                         "messages)")  # fmt: skip
     console.print(o)

@@ -21,6 +21,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from offboard.frames import quat_to_euler
+from offboard.nlqt import invert_thrust_attitude
 
 FloatArray = NDArray[np.float64]
 AXES = ("x", "y", "z", "roll", "pitch", "yaw")
@@ -56,6 +57,12 @@ def percentile(values: list[float] | FloatArray, q: float) -> float | None:
     """The q-th percentile (0..100) or None for no values."""
     v = np.asarray(values, dtype=float)
     return float(np.percentile(v, q)) if v.size else None
+
+
+def reference_attitude(acc_ned_m_s2: ArrayLike, yaw_rad: float, gravity_m_s2: float) -> tuple[float, float, float]:
+    """[roll, pitch, yaw] (rad) the reference implies: the exact inversion of its acceleration (no limits)."""
+    inv = invert_thrust_attitude([float(v) for v in acc_ned_m_s2], yaw_rad, 1.0, gravity_m_s2)
+    return inv.phi_rad, inv.theta_rad, yaw_rad
 
 
 def _truth_row(raw: list[float]) -> list[float]:
@@ -144,7 +151,7 @@ class Scorer:
 
         Args:
             reference_fn: t (N,) -> reference rows (N, 6) [x, y, z, roll, pitch, yaw]; roll/pitch of the
-                reference are 0 (a position reference; PAPER.md Table 2 scores the attitude about level).
+                reference are 0 (a position reference; docs/paper.md Table 2 scores the attitude about level).
         """
         t, truth = self.truth_arrays()
         win = (t >= t_start_s - 1e-9) & (t <= t_end_s + 1e-9)

@@ -1,10 +1,11 @@
 """The offboard flight as a sans-IO state machine, driven by vehicle time.
 
-:class:`FlightSession` is fed the vehicle's messages (:meth:`FlightSession.on_message`) and one call per
+:class:`FlightSession` is fed the bound vehicle's messages (:meth:`FlightSession.on_message`) and one call per
 control tick (:meth:`FlightSession.tick`, vehicle time in s), and returns the messages to send. It never
-touches a socket or a clock; the asyncio runtime (:mod:`offboard.flight`) calls it from the lockstep TIMESYNC
+touches a socket or a clock; the offboard core (:mod:`offboard.core`) calls it from the lockstep TIMESYNC
 (every tick of simulated time) or from a real-time timer. Every time-out here is in vehicle time, so in
-lockstep the whole flight runs on simulated time.
+lockstep the whole flight runs on simulated time. Commands go through :class:`offboard.commands.CommandSender`
+(the one retry rule).
 
 Phases: WAIT_DATA -> ARM -> TAKEOFF (the vehicle's AUTO.TAKEOFF to the reference's start altitude, then it
 holds) -> OFFBOARD (stream setpoints at the hover point, then DO_SET_MODE OFFBOARD, as a PX4 user does) ->
@@ -28,13 +29,13 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from offboard import messages as msgs
+from offboard.commands import CommandResult, CommandSender
 from offboard.config import OffboardConfig
-from offboard.controller import Command, NlqtController
+from offboard.controller import CONTROLLERS, Command, Controller
 from offboard.estimation import Estimator
 from offboard.frames import wrap_pi
-from offboard.link import AUTOPILOT_COMPID
 from offboard.plan import FlightPlan, HoldReference
-from offboard.scoring import ControlStats, Scorer
+from offboard.scoring import ControlStats, Scorer, reference_attitude
 from offboard.trajectories import Trajectory
 
 logger = logging.getLogger(__name__)
@@ -60,16 +61,16 @@ class Phase(enum.Enum):
 class SessionSettings:
     """How to fly. Times in vehicle seconds.
 
-    controller: 'nlqt' or 'px4'; output: 'actuators' or 'attitude' (nlqt only); track_duration_s: the
-    tracking phase; attitude_rates: send the desired body rates as feedforward with --output attitude.
+    controller: 'px4' (stream the reference to the vehicle's own cascade) or a key of
+    :data:`offboard.controller.CONTROLLERS` ('nlqt'); output: 'actuators' or 'attitude' (our controllers only);
+    track_duration_s: the tracking phase; attitude_rates: send the desired body rates as feedforward with
+    --output attitude.
     """
 
     controller: str = "nlqt"
     output: str = "actuators"
     track_duration_s: float = 15.0
     attitude_rates: bool = False
-    command_retry_s: float = 1.0
-    command_attempts: int = 5
     data_timeout_s: float = 5.0
     takeoff_timeout_s: float = 30.0
     offboard_stream_s: float = 0.2
@@ -95,28 +96,19 @@ class VehicleView:
         return "?" if self.custom_mode is None else msgs.px4_mode_name(self.custom_mode)
 
 
-@dataclass
-class _Pending:
-    """A command awaiting its ACK."""
-
-    command: int
-    build: object  # () -> MAVLink_message (confirmation -> message)
-    sent_t_s: float
-    attempts: int = 1
-
-
 class FlightSession:
     """The flight (module docstring).
 
     Args:
         mav: pymavlink codec object used only to build messages.
-        vehicle_sysid: the vehicle's system id (targets).
+        vehicle_sysid: the vehicle's system id (targets; only its messages are fed in).
         config: offboard configuration (design model for hover thrust, gravity).
         trajectory: the reference to track (own time from 0).
         estimator: the estimator front-end (telemetry only).
         scale: actuator / thrust normalisation from the vehicle's SIM_* params.
         settings: see :class:`SessionSettings`.
-        controller: the NLQT controller (built from config if None; unused with controller 'px4').
+        controller: the controller (built from config by CONTROLLERS[settings.controller] if None; unused with
+            controller 'px4').
     """
 
     def __init__(
@@ -128,10 +120,10 @@ class FlightSession:
         estimator: Estimator,
         scale: msgs.ActuatorScale,
         settings: SessionSettings,
-        controller: NlqtController | None = None,
+        controller: Controller | None = None,
     ) -> None:
-        if settings.controller not in ("nlqt", "px4"):
-            raise ValueError(f"controller {settings.controller!r}: choose nlqt or px4")
+        if settings.controller != "px4" and settings.controller not in CONTROLLERS:
+            raise ValueError(f"controller {settings.controller!r}: choose px4 or one of {sorted(CONTROLLERS)}")
         if settings.output not in ("actuators", "attitude"):
             raise ValueError(f"output {settings.output!r}: choose actuators or attitude")
         self.mav = mav
@@ -141,11 +133,12 @@ class FlightSession:
         self.estimator = estimator
         self.scale = scale
         self.settings = settings
-        self.controller = controller if controller is not None else (
-            NlqtController(config) if settings.controller == "nlqt" else None
-        )  # fmt: skip
+        if controller is None and settings.controller != "px4":
+            controller = CONTROLLERS[settings.controller](config)
+        self.controller = controller
         dm = config.design_model
-        self._u_hover = np.array([dm.mass_kg * dm.gravity_m_s2, 0.0, 0.0, 0.0])
+        self._u_hover = [dm.mass_kg * dm.gravity_m_s2, 0.0, 0.0, 0.0]
+        self._gravity = dm.gravity_m_s2
         self.vehicle = VehicleView()
         self.scorer = Scorer()
         self.control = ControlStats()
@@ -158,13 +151,13 @@ class FlightSession:
         self.exit_code = EXIT_OK
         self.interrupted = False
         self.offboard_active = False
-        self._pending: _Pending | None = None
+        self.commands = CommandSender()
         self._denied: tuple[int, int] | None = None
         self._acked: int | None = None
+        self._timed_out: int | None = None
+        self._mode_sent = False
         self._land_sent = False
         self._denied_t_s: float | None = None
-        self._confirmation = 0
-        self._stream_since_s: float | None = None
         self._saw_takeoff_mode = False
         self._takeoff_alt_m = 0.0
         self._t_last: float | None = None
@@ -180,13 +173,12 @@ class FlightSession:
         return self.phase in (Phase.DONE, Phase.FAILED)
 
     def on_message(self, msg: mavlink.MAVLink_message, t_vehicle_s: float | None = None) -> None:
-        """One message from the vehicle. Never raises for bad content (counted by the estimator/scorer).
+        """One message from our vehicle (the caller's binding passes no other). Never raises for bad content
+        (counted by the estimator/scorer).
 
         Args:
             t_vehicle_s: the caller's estimate of vehicle time at arrival (stamps SIM_STATE, which has none).
         """
-        if msg.get_srcSystem() != self.target:
-            return
         mtype = msg.get_type()
         if mtype == "LOCAL_POSITION_NED":
             self.estimator.on_position(msg.time_boot_ms * 1e-3, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz))
@@ -203,12 +195,10 @@ class FlightSession:
             if t_vehicle_s is not None:
                 self.scorer.add_sim_state(t_vehicle_s, (msg.roll, msg.pitch, msg.yaw))
         elif mtype == "HEARTBEAT":
-            if msg.get_srcComponent() == AUTOPILOT_COMPID:
-                self._on_heartbeat(msg)
+            self._on_heartbeat(msg)
         elif mtype == "COMMAND_ACK":
             self.vehicle.acks[msg.command] = msg.result
-            if self._pending is not None and msg.command == self._pending.command:
-                self._on_ack(msg.command, msg.result)
+            self.commands.on_ack(msg.command, msg.result)
         elif mtype == "STATUSTEXT":
             text = msg.text if isinstance(msg.text, str) else msg.text.decode("utf-8", "replace")
             text = text.rstrip("\x00")
@@ -227,15 +217,15 @@ class FlightSession:
         if msg.custom_mode == msgs.MODE_TAKEOFF:
             self._saw_takeoff_mode = True
 
-    def _on_ack(self, command: int, result: int) -> None:
-        if result == msgs.RESULT_IN_PROGRESS:
-            return
-        self._pending = None
-        if result != msgs.RESULT_ACCEPTED:
-            self._denied = (command, result)
-            self._denied_t_s = self._t_last if self._t_last is not None else 0.0
+    def _on_result(self, r: CommandResult, t_s: float) -> None:
+        """A command of this phase ended: accepted, refused (the reason follows in a STATUSTEXT) or no answer."""
+        if r.result is None:
+            self._timed_out = r.command
+        elif r.accepted:
+            self._acked = r.command
         else:
-            self._acked = command
+            self._denied = (r.command, r.result)
+            self._denied_t_s = t_s
 
     def request_land(self, reason: str = "interrupted") -> None:
         """Ctrl-C / SIGTERM: land first if airborne (or armed), else finish now."""
@@ -261,7 +251,10 @@ class FlightSession:
         if self.finished:
             return out
         try:
-            self._phase_logic(t_s, out)
+            for result in self.commands.results():
+                self._on_result(result, t_s)
+            self._phase_logic(t_s)
+            out.extend(self.commands.poll(t_s))
             if self.phase in (Phase.OFFBOARD, Phase.FLY) and self.estimator.ready():
                 out.extend(self._control_cycle(t_s))
             elif self.estimator.ready():
@@ -279,9 +272,11 @@ class FlightSession:
             logger.info("t=%.3f s: phase %s", t_s, phase.value)
         self.phase = phase
         self.phase_t_s = t_s
-        self._pending = None
+        self.commands.cancel()
         self._denied = None
         self._acked = None
+        self._timed_out = None
+        self._mode_sent = False
         self._denied_t_s = None
         if phase == Phase.LAND:
             self.offboard_active = False
@@ -294,22 +289,9 @@ class FlightSession:
         self.result_message = message
         (logger.info if code == EXIT_OK else logger.error)("%s", message)
 
-    def _send_command(self, t_s: float, command: int, build, out: list) -> None:
-        self._confirmation = 0
-        self._pending = _Pending(command, build, t_s)
-        out.append(build(0))
-
-    def _retry(self, t_s: float, out: list) -> bool:
-        """Resend the pending command if its ACK is late; False when attempts are exhausted."""
-        p = self._pending
-        if p is None or t_s - p.sent_t_s < self.settings.command_retry_s:
-            return True
-        if p.attempts >= self.settings.command_attempts:
-            return False
-        p.attempts += 1
-        p.sent_t_s = t_s
-        out.append(p.build(min(255, p.attempts - 1)))
-        return True
+    def _command_long(self, command: int, *params: float) -> None:
+        self.commands.send(command, lambda c: msgs.command_long(self.mav, self.target, command, *params,
+                                                                confirmation=c))  # fmt: skip
 
     def _denial_reason(self, keyword: str) -> str:
         for _, text in reversed(self.vehicle.statustext):
@@ -317,40 +299,36 @@ class FlightSession:
                 return text
         return ""
 
-    def _phase_logic(self, t_s: float, out: list) -> None:
+    def _phase_logic(self, t_s: float) -> None:
         s = self.settings
         age = t_s - self.phase_t_s
-        tgt = self.target
+        attempts = self.commands.rule.attempts
         if self.phase == Phase.WAIT_DATA:
             if self.estimator.ready():
                 self._enter(Phase.ARM, t_s)
-                self._send_command(t_s, msgs.CMD_COMPONENT_ARM_DISARM,
-                                   lambda c: msgs.command_long(self.mav, tgt, msgs.CMD_COMPONENT_ARM_DISARM, 1.0,
-                                                            confirmation=c), out)  # fmt: skip
+                self._command_long(msgs.CMD_COMPONENT_ARM_DISARM, 1.0)
             elif age > s.data_timeout_s:
                 self._finish(Phase.FAILED, EXIT_FLIGHT_FAILED,
                              f"no position/attitude telemetry for {s.data_timeout_s:.0f} s")  # fmt: skip
         elif self.phase == Phase.ARM:
             if self._refused(t_s, "arm", "Arming refused by the vehicle"):
                 return
-            if self._acked == msgs.CMD_COMPONENT_ARM_DISARM or (self._pending is None and self.vehicle.armed):
-                self._start_takeoff(t_s, out)
-            elif not self._retry(t_s, out):
-                self._finish(Phase.FAILED, EXIT_FLIGHT_FAILED,
-                             f"no answer to the arm command after {s.command_attempts} tries")  # fmt: skip
+            if self._acked == msgs.CMD_COMPONENT_ARM_DISARM or (not self.commands.busy and self.vehicle.armed):
+                self._start_takeoff(t_s)
+            elif self._timed_out is not None:
+                self._finish(Phase.FAILED, EXIT_FLIGHT_FAILED, f"no answer to the arm command after {attempts} tries")
         elif self.phase == Phase.TAKEOFF:
             if self._refused(t_s, "takeoff", "Takeoff refused by the vehicle"):
                 return
-            if not self._retry(t_s, out):
+            if self._timed_out is not None:
                 self._finish(Phase.FAILED, EXIT_FLIGHT_FAILED, "no answer to the takeoff command")
                 return
             est = self.estimator.estimate(t_s)
             near = abs(-float(est.pos_ned_m[2]) - self._takeoff_alt_m) < 0.15
             holding = self.vehicle.custom_mode == msgs.MODE_LOITER
-            if self._pending is None and holding and (self._saw_takeoff_mode or near) and age > 0.5:
+            if not self.commands.busy and holding and (self._saw_takeoff_mode or near) and age > 0.5:
                 self._enter(Phase.OFFBOARD, t_s)
                 self.hold_ref = HoldReference(est.pos_ned_m, float(est.euler_rad[2]))
-                self._stream_since_s = t_s
             elif age > s.takeoff_timeout_s:
                 self._finish(Phase.FAILED, EXIT_FLIGHT_FAILED,
                              f"takeoff not complete after {s.takeoff_timeout_s:.0f} s "
@@ -366,12 +344,10 @@ class FlightSession:
                 logger.info("OFFBOARD at t=%.3f s; tracking %.3f..%.3f s", t_s, self.plan.t_track_start_s,
                             self.plan.t_track_end_s)  # fmt: skip
                 self._enter(Phase.FLY, t_s)
-            elif self._pending is None and age >= s.offboard_stream_s:
-                self._send_command(t_s, msgs.CMD_DO_SET_MODE,
-                                   lambda c: msgs.command_long(self.mav, tgt, msgs.CMD_DO_SET_MODE, 1.0,
-                                                            float(msgs.PX4_MAIN_OFFBOARD), 0.0,
-                                                            confirmation=c), out)  # fmt: skip
-            elif not self._retry(t_s, out):
+            elif not self._mode_sent and age >= s.offboard_stream_s:  # setpoints have streamed: ask for OFFBOARD
+                self._mode_sent = True
+                self._command_long(msgs.CMD_DO_SET_MODE, 1.0, float(msgs.PX4_MAIN_OFFBOARD), 0.0)
+            elif self._timed_out is not None:
                 self._finish(Phase.FAILED, EXIT_FLIGHT_FAILED, "no answer to the OFFBOARD mode command")
         elif self.phase == Phase.FLY:
             assert self.plan is not None
@@ -386,15 +362,12 @@ class FlightSession:
         elif self.phase == Phase.LAND:
             if not self._land_sent:
                 self._land_sent = True
-                self._send_command(t_s, msgs.CMD_NAV_LAND,
-                                   lambda c: msgs.command_long(self.mav, tgt, msgs.CMD_NAV_LAND, confirmation=c),
-                                   out)  # fmt: skip
+                self._command_long(msgs.CMD_NAV_LAND)
                 return
             if self._denied is not None:
                 self._finish(Phase.FAILED, EXIT_FLIGHT_FAILED, "Land refused by the vehicle")
                 return
-            self._retry(t_s, out)
-            if not self.vehicle.armed and age > 0.5:
+            if not self.vehicle.armed and age > 0.5:  # (an unanswered NAV_LAND: wait for the disarm anyway)
                 code = EXIT_INTERRUPTED if self.interrupted else (EXIT_FLIGHT_FAILED if self.result_message
                                                                    else EXIT_OK)  # fmt: skip
                 msg = self.result_message or ("interrupted: landed and disarmed" if self.interrupted
@@ -417,13 +390,13 @@ class FlightSession:
                          f"{prefix} (command {cmd}, result {result}): {reason or 'no reason given'}")  # fmt: skip
         return True
 
-    def _start_takeoff(self, t_s: float, out: list) -> None:
+    def _start_takeoff(self, t_s: float) -> None:
         start = self.trajectory.sample(0.0)
         self._takeoff_alt_m = max(0.5, -float(start.pos_ned_m[2]))
         self._saw_takeoff_mode = False
         self._enter(Phase.TAKEOFF, t_s)
         alt = self._takeoff_alt_m
-        self._send_command(t_s, msgs.CMD_NAV_TAKEOFF, lambda c: msgs.takeoff_relative(self.mav, self.target, alt), out)
+        self.commands.send(msgs.CMD_NAV_TAKEOFF, lambda c: msgs.takeoff_relative(self.mav, self.target, alt))
         logger.info("takeoff to %.2f m above home", alt)
 
     # ------------------------------------------------------------------ control
@@ -469,22 +442,22 @@ class FlightSession:
             else:
                 r = ref_traj.sample(t_s)
                 pos, acc, yaw = r.pos_ned_m.tolist(), r.acc_ned_m_s2.tolist(), r.yaw_rad
-            ref_row = [*pos, *self.reference_attitude(acc, yaw)]
+            ref_row = [*pos, *reference_attitude(acc, yaw, self._gravity)]
             est_row = [*est.pos_ned_m.tolist(), *est.euler_rad.tolist()]
             self.scorer.add_tick(t_s, ref_row, est_row)
         self.setpoints_sent += 1
         self.last_setpoint = msg
         return [msg]
 
-    def _ekf_input(self, cmd: Command) -> np.ndarray | list[float]:
+    def _ekf_input(self, cmd: Command) -> list[float]:
         """The input the vehicle really applies, as far as we know it: our U1..U4 with --output actuators;
         with --output attitude only U1 (the vehicle's own attitude loop makes the torques: modelled as 0,
         feeding our LQT's torques instead made the EKF diverge); hover before OFFBOARD."""
         if not self.offboard_active:
             return self._u_hover
         if self.settings.output == "actuators":
-            return cmd.u_list
-        return np.array([cmd.thrust_n, 0.0, 0.0, 0.0])
+            return cmd.u
+        return [cmd.thrust_n, 0.0, 0.0, 0.0]
 
     def _input_known(self) -> tuple[bool, bool]:
         """(thrust known, torques known) of :meth:`_ekf_input`: both before OFFBOARD are the vehicle's."""
@@ -492,26 +465,15 @@ class FlightSession:
             return False, False
         return True, self.settings.output == "actuators"
 
-    def reference_attitude(self, acc_ned_m_s2: np.ndarray, yaw_rad: float) -> tuple[float, float, float]:
-        """Attitude the reference implies (exact inversion of its acceleration, PAPER.md), rad."""
-        g = self.config.design_model.gravity_m_s2
-        ax, ay, az = (float(v) for v in acc_ned_m_s2)
-        c, s_ = math.cos(yaw_rad), math.sin(yaw_rad)
-        n = math.sqrt(ax * ax + ay * ay + (g - az) ** 2)
-        phi = math.asin(max(-1.0, min(1.0, (c * ay - s_ * ax) / n)))
-        theta = math.atan2(-(c * ax + s_ * ay), g - az)
-        return phi, theta, yaw_rad
-
     def reference_rows(self, t: np.ndarray) -> np.ndarray:
         """Reference rows (N, 6) [x, y, z, roll, pitch, yaw] at vehicle times t (N,) (for the scorer)."""
-        ref = self.plan
-        if ref is None:
+        if self.plan is None:
             return np.zeros((len(t), 6))
-        flat = ref.sample_flat_outputs(np.asarray(t, dtype=float))
+        flat = self.plan.sample_flat_outputs(np.asarray(t, dtype=float))
         rows = np.zeros((len(t), 6))
         rows[:, 0:3] = flat[0, :, 0:3]
         for i in range(len(t)):
-            rows[i, 3:6] = self.reference_attitude(flat[2, i, 0:3], float(flat[0, i, 3]))
+            rows[i, 3:6] = reference_attitude(flat[2, i, 0:3], float(flat[0, i, 3]), self._gravity)
         return rows
 
     def scores(self) -> dict:

@@ -1,4 +1,4 @@
-"""Reference trajectories in NED with analytic derivatives (the S1..S5 references of PAPER.md).
+"""Reference trajectories in NED with analytic derivatives (the S1..S5 references of docs/paper.md).
 
 Every trajectory is defined on ``[0, duration_s]``; outside it the reference holds the nearest end point with
 zero derivatives (so a controller previewing past the end sees a stop). Each starts ON the trajectory at
@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import csv
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol, runtime_checkable
@@ -40,65 +41,56 @@ class Reference:
     jerk_ned_m_s3: FloatArray | None = None
 
 
-@dataclass(frozen=True)
 class HarmonicForm:
-    """Closed form of a reference's flat outputs on a window of absolute time [t0_s, t_end_s] (s): the
-    reference that gave it equals it on the whole window (its users may reuse it for any times there).
+    """A reference's flat outputs in closed form: a line plus sinusoids in ``s = t - t0_s`` (t absolute, s).
 
-    ``flat(t) = const + slope s + sum_h cos_coef[h] cos(w_h s) + sin_coef[h] sin(w_h s)``, ``s = t - t0_s``.
-    Every coefficient array is (4 derivative orders, 4 outputs [x, y, z NED m, psi rad]) (per s^order);
-    ``cos_coef`` / ``sin_coef`` are (H, 4, 4) for the H angular frequencies ``freqs_rad_s``. The NLQT applies
-    its feedforward FIR to this form exactly instead of sampling the horizon
-    (:meth:`offboard.nlqt.NlqtTranslation.update`).
+    ``flat(t) = const + slope s + sum_h cos_coef[h] cos(w_h s) + sin_coef[h] sin(w_h s)``. Every coefficient
+    array is (4 derivative orders, 4 outputs [x, y, z NED m, psi rad]) (per s^order); ``cos_coef`` /
+    ``sin_coef`` are (H, 4, 4) for the H angular frequencies ``freqs_rad_s``. A form carries no time window: the
+    trajectory that gives it (:meth:`Trajectory.closed_form`) says where it holds. Forms compare (and hash) by
+    value, so a consumer can keep what it precomputed for a form as long as it is handed an equal one.
     """
 
-    t0_s: float
-    t_end_s: float
-    const: FloatArray
-    slope: FloatArray
-    freqs_rad_s: tuple[float, ...] = ()
-    cos_coef: FloatArray = field(default_factory=lambda: np.zeros((0, 4, 4)))
-    sin_coef: FloatArray = field(default_factory=lambda: np.zeros((0, 4, 4)))
+    __slots__ = ("t0_s", "const", "slope", "freqs_rad_s", "cos_coef", "sin_coef", "_key")
+
+    def __init__(self, t0_s: float, const: ArrayLike, slope: ArrayLike | None = None,
+                 freqs_rad_s: tuple[float, ...] = (), cos_coef: ArrayLike | None = None,
+                 sin_coef: ArrayLike | None = None) -> None:  # fmt: skip
+        h = len(freqs_rad_s)
+        self.t0_s = float(t0_s)
+        self.const = np.array(const, dtype=float).reshape(4, 4)
+        self.slope = np.zeros((4, 4)) if slope is None else np.array(slope, dtype=float).reshape(4, 4)
+        self.freqs_rad_s = tuple(float(w) for w in freqs_rad_s)
+        self.cos_coef = np.zeros((h, 4, 4)) if cos_coef is None else np.array(cos_coef, dtype=float).reshape(h, 4, 4)
+        self.sin_coef = np.zeros((h, 4, 4)) if sin_coef is None else np.array(sin_coef, dtype=float).reshape(h, 4, 4)
+        self._key = (self.t0_s, self.freqs_rad_s, self.const.tobytes(), self.slope.tobytes(),
+                     self.cos_coef.tobytes(), self.sin_coef.tobytes())  # fmt: skip
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, HarmonicForm) and self._key == other._key
+
+    def __hash__(self) -> int:
+        return hash(self._key)
 
     def flat(self, t_s: ArrayLike) -> FloatArray:
-        """Flat outputs (4, N, 4) at absolute times t_s (N,) (no clamping to the window)."""
+        """Flat outputs (4, N, 4) at absolute times t_s (N,)."""
         s = np.atleast_1d(np.asarray(t_s, dtype=float)) - self.t0_s
         out = self.const[:, None, :] + self.slope[:, None, :] * s[None, :, None]
         for w, c, d in zip(self.freqs_rad_s, self.cos_coef, self.sin_coef, strict=True):
             out = out + c[:, None, :] * np.cos(w * s)[None, :, None] + d[:, None, :] * np.sin(w * s)[None, :, None]
         return out
 
-    def covers(self, t_lo_s: float, t_hi_s: float) -> bool:
-        """True if [t_lo_s, t_hi_s] lies in the window (and is finite)."""
-        return self.t0_s <= t_lo_s and t_hi_s <= self.t_end_s and t_hi_s < math.inf
-
-    def shifted(self, t0_s: float, t_end_s: float, yaw_offset_rad: float = 0.0) -> HarmonicForm:
-        """The same reference started at absolute time t0_s (window [t0_s, t_end_s] intersected with this one's
-        length), its yaw offset by ``yaw_offset_rad``."""
+    def shifted(self, t0_s: float, yaw_offset_rad: float = 0.0) -> HarmonicForm:
+        """The same reference started at absolute time t0_s, its yaw offset by ``yaw_offset_rad``."""
         const = self.const.copy()
         const[0, 3] += yaw_offset_rad
-        length = self.t_end_s - self.t0_s
-        end = min(t_end_s, t0_s + length)
-        while end - t0_s > length:  # rounded up: then a time covered here could be past this form's own end
-            end = math.nextafter(end, -math.inf)
-        return HarmonicForm(t0_s, end, const, self.slope, self.freqs_rad_s, self.cos_coef, self.sin_coef)
-
-
-def harmonic_window(trajectory: object, t_lo_s: float, t_hi_s: float) -> HarmonicForm | None:
-    """The trajectory's :class:`HarmonicForm` valid on all of [t_lo_s, t_hi_s], or None (no closed form
-    there: the caller samples :meth:`Trajectory.sample_flat_outputs` instead)."""
-    fn = getattr(trajectory, "harmonic_window", None)
-    return fn(t_lo_s, t_hi_s) if fn is not None else None
+        return HarmonicForm(t0_s, const, self.slope, self.freqs_rad_s, self.cos_coef, self.sin_coef)
 
 
 @runtime_checkable
 class Trajectory(Protocol):
-    """A reference known in advance (the LQT feedforward previews it).
-
-    Optionally also ``harmonic_window(t_lo_s, t_hi_s) -> HarmonicForm | None``: the reference in closed form
-    where it is a sum of a line and sinusoids (circle, helix, figure eight, hover), which lets the NLQT apply
-    its feedforward without sampling (:func:`harmonic_window`).
-    """
+    """A reference known in advance (the LQT feedforward previews it). Subclass :class:`TrajectoryBase` to get
+    ``sample``, the hold outside ``[0, duration_s]`` and ``closed_form`` from two methods."""
 
     @property
     def duration_s(self) -> float:
@@ -116,6 +108,12 @@ class Trajectory(Protocol):
         """
         ...
 
+    def closed_form(self, t_lo_s: float, t_hi_s: float) -> HarmonicForm | None:
+        """The reference in closed form (a line plus sinusoids) if it equals one on all of [t_lo_s, t_hi_s];
+        None: sample it (:meth:`sample_flat_outputs`). The NLQT then applies its feedforward filter exactly,
+        without sampling the horizon (:mod:`offboard.nlqt`)."""
+        ...
+
 
 def _reference_from_flat(t_s: float, d: FloatArray) -> Reference:
     """Build a Reference from one (4, 4) flat-output sample."""
@@ -130,22 +128,26 @@ def _reference_from_flat(t_s: float, d: FloatArray) -> Reference:
     )
 
 
-class _Base:
-    """Shared clamping logic: subclasses implement ``_flat`` on times inside [0, duration]."""
+class TrajectoryBase:
+    """What every trajectory shares: subclasses define ``duration_s`` and :meth:`flat_outputs` on times inside
+    ``[0, duration_s]`` (and :meth:`harmonic_form` if they have a closed form); outside that range the
+    reference holds its end point with zero derivatives."""
 
     duration_s: float
-    yaw_rad: float = 0.0
 
-    def _flat(self, t: FloatArray) -> FloatArray:  # (4, N, 4)
+    def flat_outputs(self, t: FloatArray) -> FloatArray:
+        """Flat outputs (4, N, 4) at times t (N,), all inside [0, duration_s]."""
         raise NotImplementedError
 
+    def harmonic_form(self) -> HarmonicForm | None:
+        """The closed form on all of [0, duration_s], or None (the default: there is none, e.g. a step)."""
+        return None
+
     def sample_flat_outputs(self, t_s: ArrayLike) -> FloatArray:
-        t = t_s if isinstance(t_s, np.ndarray) and t_s.ndim == 1 and t_s.dtype == np.float64 else \
-            np.atleast_1d(np.asarray(t_s, dtype=float))  # fmt: skip
-        tl = t.tolist() if t.ndim == 1 else t.ravel().tolist()  # (plain min/max: a third of numpy's on ~30 values)
-        if tl and min(tl) >= 0.0 and max(tl) <= self.duration_s:
-            return self._flat(t)
-        out = self._flat(np.clip(t, 0.0, self.duration_s))
+        t = np.atleast_1d(np.asarray(t_s, dtype=float))
+        if t.size and t.min() >= 0.0 and t.max() <= self.duration_s:
+            return self.flat_outputs(t)
+        out = self.flat_outputs(np.clip(t, 0.0, self.duration_s))
         outside = (t < 0.0) | (t > self.duration_s)
         out[1:, outside, :] = 0.0
         return out
@@ -153,48 +155,44 @@ class _Base:
     def sample(self, t_s: float) -> Reference:
         return _reference_from_flat(t_s, self.sample_flat_outputs(np.array([t_s]))[:, 0, :])
 
-    def harmonic_form(self) -> HarmonicForm | None:
-        """The closed form on [0, duration_s] (None: there is none, e.g. a step)."""
-        return None
-
-    def harmonic_window(self, t_lo_s: float, t_hi_s: float) -> HarmonicForm | None:
-        """:meth:`harmonic_form` if [t_lo_s, t_hi_s] lies in [0, duration_s] (the reference holds outside)."""
-        form = self.__dict__.get("_harmonic")
-        if form is None:
-            form = self.harmonic_form()
-            if form is None:
-                return None
-            object.__setattr__(self, "_harmonic", form)
-        return form if form.covers(t_lo_s, t_hi_s) else None
+    def closed_form(self, t_lo_s: float, t_hi_s: float) -> HarmonicForm | None:
+        """:meth:`harmonic_form` when [t_lo_s, t_hi_s] lies in [0, duration_s] (outside, the reference holds)."""
+        if not (t_lo_s >= 0.0 and t_hi_s <= self.duration_s):  # (the test sample_flat_outputs makes)
+            return None
+        return self.harmonic_form()
 
 
-def _constant_form(pos_ned_m: ArrayLike, yaw_rad: float, t_end_s: float) -> HarmonicForm:
+def constant_form(pos_ned_m: ArrayLike, yaw_rad: float) -> HarmonicForm:
+    """The closed form of holding one point (zero derivatives)."""
     const = np.zeros((4, 4))
     const[0, :3] = pos_ned_m
     const[0, 3] = yaw_rad
-    return HarmonicForm(0.0, t_end_s, const, np.zeros((4, 4)))
+    return HarmonicForm(0.0, const)
 
 
 @dataclass(frozen=True)
-class HoverTrajectory(_Base):
+class HoverTrajectory(TrajectoryBase):
     """Hold ``pos_ned_m`` at yaw ``yaw_rad``."""
 
     pos_ned_m: tuple[float, float, float] = (0.0, 0.0, -1.0)
     duration_s: float = 15.0
     yaw_rad: float = 0.0
 
-    def _flat(self, t: FloatArray) -> FloatArray:
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_form", constant_form(self.pos_ned_m, self.yaw_rad))
+
+    def flat_outputs(self, t: FloatArray) -> FloatArray:
         out = np.zeros((4, t.size, 4))
         out[0, :, :3] = self.pos_ned_m
         out[0, :, 3] = self.yaw_rad
         return out
 
     def harmonic_form(self) -> HarmonicForm:
-        return _constant_form(self.pos_ned_m, self.yaw_rad, self.duration_s)
+        return self._form
 
 
 @dataclass(frozen=True)
-class StepTrajectory(_Base):
+class StepTrajectory(TrajectoryBase):
     """S1: position step from ``start_ned_m`` to ``end_ned_m`` at ``t_step_s`` (derivatives zero)."""
 
     start_ned_m: tuple[float, float, float] = (0.0, 0.0, -1.0)
@@ -203,7 +201,7 @@ class StepTrajectory(_Base):
     duration_s: float = 10.0
     yaw_rad: float = 0.0
 
-    def _flat(self, t: FloatArray) -> FloatArray:
+    def flat_outputs(self, t: FloatArray) -> FloatArray:
         out = np.zeros((4, t.size, 4))
         after = t >= self.t_step_s
         out[0, :, :3] = np.where(after[:, None], np.asarray(self.end_ned_m), np.asarray(self.start_ned_m))
@@ -212,7 +210,7 @@ class StepTrajectory(_Base):
 
 
 @dataclass(frozen=True)
-class CircleTrajectory(_Base):
+class CircleTrajectory(TrajectoryBase):
     """S2 (circle), S3 (helix, ``climb_rate_m_s`` > 0 climbs), S5 (fast circle).
 
     pos = (c_n + r cos(w t), c_e + r sin(w t), -(altitude + climb t)), w = 2 pi / period.
@@ -231,21 +229,21 @@ class CircleTrajectory(_Base):
         _require_positive("period_s", self.period_s)
         _require_positive("duration_s", self.duration_s)
         w, r = 2.0 * math.pi / self.period_s, self.radius_m
-        # [x; y] derivative rows = M @ [cos(wt); sin(wt)], rows ordered (order, axis)
-        M = r * np.array(
-            [[1, 0], [0, 1], [0, -w], [w, 0], [-w * w, 0], [0, -w * w], [0, w**3], [-(w**3), 0]], dtype=float
-        )
-        object.__setattr__(self, "_M", M)
-        # the same as (order, output, [cos, sin]) (4, 4, 2): z and yaw rows are zero
+        # flat outputs = M4 @ [cos(wt), sin(wt)] + const: M4 (order, output, [cos, sin]), z and yaw rows zero
         m4 = np.zeros((4, 4, 2))
-        m4[:, :2, :] = M.reshape(4, 2, 2)
-        object.__setattr__(self, "_M4", m4)
+        m4[:, :2, :] = r * np.array([[[1, 0], [0, 1]], [[0, -w], [w, 0]], [[-w * w, 0], [0, -w * w]],
+                                     [[0, w**3], [-(w**3), 0]]])  # fmt: skip
         const = np.zeros((4, 1, 4))  # (order, -, output): the centre, altitude and yaw
         const[0, 0, :3] = (self.center_ne_m[0], self.center_ne_m[1], -self.altitude_m)
         const[0, 0, 3] = self.yaw_rad
+        object.__setattr__(self, "_M4", m4)
         object.__setattr__(self, "_const", const)
+        form_const, slope = const[:, 0, :].copy(), np.zeros((4, 4))
+        form_const[1, 2] = slope[0, 2] = -self.climb_rate_m_s
+        object.__setattr__(self, "_form", HarmonicForm(0.0, form_const, slope, (w,), m4[None, :, :, 0],
+                                                       m4[None, :, :, 1]))  # fmt: skip
 
-    def _flat(self, t: FloatArray) -> FloatArray:
+    def flat_outputs(self, t: FloatArray) -> FloatArray:
         wt = (2.0 * math.pi / self.period_s) * t
         cs = np.empty((2, t.size))
         np.cos(wt, out=cs[0])
@@ -257,16 +255,11 @@ class CircleTrajectory(_Base):
         return out
 
     def harmonic_form(self) -> HarmonicForm:
-        const = self._const[:, 0, :].copy()
-        slope = np.zeros((4, 4))
-        const[1, 2] = slope[0, 2] = -self.climb_rate_m_s
-        w = 2.0 * math.pi / self.period_s
-        return HarmonicForm(0.0, self.duration_s, const, slope, (w,), self._M4[None, :, :, 0].copy(),
-                            self._M4[None, :, :, 1].copy())  # fmt: skip
+        return self._form
 
 
 @dataclass(frozen=True)
-class FigureEightTrajectory(_Base):
+class FigureEightTrajectory(TrajectoryBase):
     """S4: x = A sin(w t), y = (A/2) sin(2 w t), z = -altitude; w = 2 pi / period. Starts at the crossing."""
 
     amplitude_m: float = 1.0
@@ -279,8 +272,15 @@ class FigureEightTrajectory(_Base):
         _require_positive("amplitude_m", self.amplitude_m)
         _require_positive("period_s", self.period_s)
         _require_positive("duration_s", self.duration_s)
+        w = 2.0 * math.pi / self.period_s
+        a, b = self.amplitude_m, 0.5 * self.amplitude_m
+        cos_c, sin_c = np.zeros((2, 4, 4)), np.zeros((2, 4, 4))
+        sin_c[0, 0, 0], cos_c[0, 1, 0], sin_c[0, 2, 0], cos_c[0, 3, 0] = a, a * w, -a * w * w, -a * w**3
+        sin_c[1, 0, 1], cos_c[1, 1, 1], sin_c[1, 2, 1], cos_c[1, 3, 1] = b, 2 * b * w, -4 * b * w * w, -8 * b * w**3
+        base = constant_form((0.0, 0.0, -self.altitude_m), self.yaw_rad)
+        object.__setattr__(self, "_form", HarmonicForm(0.0, base.const, None, (w, 2.0 * w), cos_c, sin_c))
 
-    def _flat(self, t: FloatArray) -> FloatArray:
+    def flat_outputs(self, t: FloatArray) -> FloatArray:
         w = 2.0 * math.pi / self.period_s
         a, b = self.amplitude_m, 0.5 * self.amplitude_m
         s1, c1, s2, c2 = np.sin(w * t), np.cos(w * t), np.sin(2 * w * t), np.cos(2 * w * t)
@@ -293,13 +293,7 @@ class FigureEightTrajectory(_Base):
         return out
 
     def harmonic_form(self) -> HarmonicForm:
-        w = 2.0 * math.pi / self.period_s
-        a, b = self.amplitude_m, 0.5 * self.amplitude_m
-        base = _constant_form((0.0, 0.0, -self.altitude_m), self.yaw_rad, self.duration_s)
-        cos_c, sin_c = np.zeros((2, 4, 4)), np.zeros((2, 4, 4))
-        sin_c[0, 0, 0], cos_c[0, 1, 0], sin_c[0, 2, 0], cos_c[0, 3, 0] = a, a * w, -a * w * w, -a * w**3
-        sin_c[1, 0, 1], cos_c[1, 1, 1], sin_c[1, 2, 1], cos_c[1, 3, 1] = b, 2 * b * w, -4 * b * w * w, -8 * b * w**3
-        return HarmonicForm(0.0, self.duration_s, base.const, base.slope, (w, 2.0 * w), cos_c, sin_c)
+        return self._form
 
 
 @dataclass(frozen=True)
@@ -340,6 +334,10 @@ class CsvTrajectory:
         d = self.sample_flat_outputs(np.array([t_s]))[:, 0, :]
         d[0, 3] = (d[0, 3] + math.pi) % (2 * math.pi) - math.pi
         return _reference_from_flat(t_s, d)
+
+    def closed_form(self, t_lo_s: float, t_hi_s: float) -> HarmonicForm | None:
+        """None: a spline is sampled."""
+        return None
 
 
 _CSV_COLUMNS = ("t", "x", "y", "z", "yaw")
@@ -399,21 +397,43 @@ def _or(value: float | None, default: float) -> float:
     return default if value is None else float(value)
 
 
+def _step(radius_m: float | None, period_s: float | None, altitude_m: float) -> Trajectory:
+    if radius_m is not None or period_s is not None:
+        raise TrajectoryError("step (S1) takes only altitude_m (the start altitude)")
+    return StepTrajectory(start_ned_m=(0.0, 0.0, -altitude_m), end_ned_m=(1.0, 1.0, -altitude_m - 1.0))
+
+
+#: name -> factory(radius_m | None, period_s | None, altitude_m) of the references ``--trajectory`` knows
+#: (lower case; a path ending in .csv is read as waypoints). Add an entry to offer a new trajectory by name.
+TRAJECTORIES: dict[str, Callable[[float | None, float | None, float], Trajectory]] = {
+    "step": _step,
+    "hover": lambda r, p, alt: HoverTrajectory(pos_ned_m=(0.0, 0.0, -alt)),
+    "circle": lambda r, p, alt: CircleTrajectory(radius_m=_or(r, 1.0), period_s=_or(p, 5.0), altitude_m=alt),
+    "helix": lambda r, p, alt: CircleTrajectory(radius_m=_or(r, 1.0), period_s=_or(p, 5.0), altitude_m=alt,
+                                                climb_rate_m_s=0.1),
+    "figure8": lambda r, p, alt: FigureEightTrajectory(amplitude_m=_or(r, 1.0), period_s=_or(p, 8.0),
+                                                       altitude_m=alt),
+    "fast_circle": lambda r, p, alt: CircleTrajectory(radius_m=_or(r, 2.0), period_s=_or(p, 4.0), altitude_m=alt),
+}  # fmt: skip
+#: the paper's names of the same references
+ALIASES = {"s1": "step", "s2": "circle", "s3": "helix", "s4": "figure8", "figure_eight": "figure8",
+           "s5": "fast_circle"}  # fmt: skip
+
+
 def make_trajectory(
     name: str,
     radius_m: float | None = None,
     period_s: float | None = None,
     altitude_m: float | None = None,
 ) -> Trajectory:
-    """Build a standard reference by name.
+    """Build a reference by name (:data:`TRAJECTORIES`, :data:`ALIASES`) or from a CSV file.
 
     Args:
-        name: ``S1``/``step``, ``S2``/``circle``, ``S3``/``helix``, ``S4``/``figure8``,
-        ``S5``/``fast_circle``,
-            ``hover``, or a path ending in ``.csv``. Case-insensitive.
+        name: ``S1``/``step``, ``S2``/``circle``, ``S3``/``helix``, ``S4``/``figure8``, ``S5``/``fast_circle``,
+            ``hover``, any other key of :data:`TRAJECTORIES`, or a path ending in ``.csv``. Case-insensitive.
         radius_m: circle radius (S2, S3, S5) or figure-eight x amplitude (S4), m.
         period_s: period of the circle / figure eight, s.
-        altitude_m: altitude above the NED origin (positive up, z = -altitude), m.
+        altitude_m: altitude above the NED origin (positive up, z = -altitude), m (default 1).
 
     Raises:
         TrajectoryError: unknown name or invalid parameter.
@@ -424,26 +444,11 @@ def make_trajectory(
     for label, val in (("radius_m", radius_m), ("period_s", period_s), ("altitude_m", altitude_m)):
         if val is not None and not math.isfinite(val):
             raise TrajectoryError(f"{label} = {val!r}: must be finite")
-    alt = 1.0 if altitude_m is None else altitude_m
-    if key in ("s1", "step"):
-        if radius_m is not None or period_s is not None:
-            raise TrajectoryError("step (S1) takes only altitude_m (the start altitude)")
-        return StepTrajectory(start_ned_m=(0.0, 0.0, -alt), end_ned_m=(1.0, 1.0, -alt - 1.0))
-    if key == "hover":
-        return HoverTrajectory(pos_ned_m=(0.0, 0.0, -alt))
-    if key in ("s2", "circle"):
-        return CircleTrajectory(radius_m=_or(radius_m, 1.0), period_s=_or(period_s, 5.0), altitude_m=alt)
-    if key in ("s3", "helix"):
-        return CircleTrajectory(
-            radius_m=_or(radius_m, 1.0), period_s=_or(period_s, 5.0), altitude_m=alt, climb_rate_m_s=0.1
+    factory = TRAJECTORIES.get(ALIASES.get(key, key))
+    if factory is None:
+        raise TrajectoryError(
+            f"unknown trajectory {name!r}: choose S1/step, S2/circle, S3/helix, S4/figure8, S5/fast_circle, "
+            f"hover{''.join(', ' + k for k in TRAJECTORIES if k not in ALIASES.values() and k != 'hover')} "
+            "or a .csv file"
         )
-    if key in ("s4", "figure8", "figure_eight"):
-        return FigureEightTrajectory(
-            amplitude_m=_or(radius_m, 1.0), period_s=_or(period_s, 8.0), altitude_m=alt
-        )
-    if key in ("s5", "fast_circle"):
-        return CircleTrajectory(radius_m=_or(radius_m, 2.0), period_s=_or(period_s, 4.0), altitude_m=alt)
-    raise TrajectoryError(
-        f"unknown trajectory {name!r}: choose S1/step, S2/circle, S3/helix, S4/figure8, S5/fast_circle, "
-        "hover or a .csv file"
-    )
+    return factory(radius_m, period_s, 1.0 if altitude_m is None else altitude_m)

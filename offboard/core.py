@@ -1,0 +1,334 @@
+"""The whole offboard process as one sans-IO core: datagrams and times in, datagrams out.
+
+:class:`OffboardCore` is the companion computer from the first datagram to the landing, with no socket, no
+clock and no event loop (the shape of aioquic's ``QuicConnection``): the runtime (:mod:`offboard.flight`, or a
+test, or an in-process coupling with the vehicle) calls
+
+* :meth:`OffboardCore.receive_datagram` ``(data, addr, now_s)`` for every datagram that arrives,
+* :meth:`OffboardCore.handle_timer` ``(now_s)`` at :meth:`OffboardCore.next_timer_s` (or earlier),
+* :meth:`OffboardCore.datagrams_to_send` after either, and sends each ``(data, addr)``,
+
+with ``now_s`` the wall clock (s). Inside: the codec (:class:`offboard.link.MavCodec`), the vehicle binding
+(:class:`offboard.binding.VehicleBinding`: only our vehicle's messages go further), the connect phase
+(:class:`offboard.connect.Connector`), then the flight (:class:`offboard.session.FlightSession`), which runs
+on the vehicle's clock: in lockstep every TIMESYNC request of the vehicle (tc1 = 0, ts1 = vehicle time, ns) is
+one control tick, answered (tc1 = ts1) in the same datagram as its setpoint; in real time a tick is due every
+1/rate_hz of wall time (:meth:`next_timer_s`) and runs at the vehicle time of the newest telemetry.
+
+Besides: a HEARTBEAT every wall second from the start (udpout needs one before the vehicle answers), and the
+link-loss watchdog: our vehicle silent for :data:`LINK_LOSS_S` (wall) ends the run with EXIT_LINK_LOST, as
+does a restart of the vehicle on a new address in mid-flight (it lost its state; before the flight a
+restarted vehicle is connected again from scratch).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from offboard import messages as msgs
+from offboard.binding import VehicleBinding
+from offboard.config import OffboardConfig
+from offboard.connect import Connector, ConnectSettings, ConnectState, actuator_scale, estimator_config
+from offboard.estimation import make_estimator
+from offboard.link import COMPANION_COMPID, Addr, Endpoint, MavCodec
+from offboard.scoring import LoopTiming
+from offboard.session import EXIT_INTERRUPTED, EXIT_LINK_LOST, FlightSession, SessionSettings
+from offboard.trajectories import Trajectory
+
+logger = logging.getLogger(__name__)
+
+#: our vehicle silent this long (wall s) ends the run: the vehicle fails safe on its own
+LINK_LOSS_S = 2.0
+HEARTBEAT_PERIOD_S = 1.0
+#: how often the connect phase wants to be polled (its retries), wall s
+CONNECT_POLL_S = 0.02
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """Everything a run needs (the CLI fills it)."""
+
+    endpoint: Endpoint
+    config: OffboardConfig
+    trajectory: Trajectory
+    session: SessionSettings
+    estimator: str = "ekf"
+    rate_hz: float = 250.0
+    spin_s: float | None = None  # real time: poll instead of sleeping this long before each tick (None: always)
+    timeout_s: float = 10.0
+    lockstep: str = "auto"  # auto: follow SIM_LOCKSTEP; off: never register
+    ekf_noise: str = "vehicle"  # vehicle: EKF R from SIM_POS/VEL/ATT/GYR_NOISE; config: from the TOML
+    ekf_fuse: str = "config"  # config: [ekf] fuse_velocity / fuse_rates; paper: position + angles; all: + vel, rates
+    sysid: int | None = None  # the vehicle's system id (--sysid); None: the first autopilot that answers
+    progress: Callable[[float, OffboardCore], None] | None = None  # progress(t_s, core) every tick (dashboards)
+
+
+@dataclass
+class RunOutcome:
+    """What happened, for the report."""
+
+    exit_code: int
+    message: str
+    session: FlightSession | None
+    codec: MavCodec
+    params: dict[str, float]
+    lockstep: bool
+    timing: LoopTiming
+    vehicle_sysid: int | None
+    wall_s: float = 0.0
+    sim_s: float = 0.0
+    stream_acks: dict[str, int] = field(default_factory=dict)
+    ekf_meas_var: dict[str, float] | None = None  # the EKF's R diagonal and what it fused
+    binding: dict = field(default_factory=dict)  # VehicleBinding.report(): our vehicle and the strangers
+
+    @property
+    def realtime_factor(self) -> float | None:
+        """Vehicle seconds flown per wall second (lockstep speed)."""
+        return self.sim_s / self.wall_s if self.wall_s > 0 else None
+
+
+class OffboardCore:
+    """The offboard process, sans-IO (module docstring).
+
+    Args:
+        options: the run's options.
+        cpu_clock: a monotonic clock (s) for the cycle-time statistics only (never for a decision).
+    """
+
+    def __init__(self, options: RunOptions, cpu_clock: Callable[[], float] = time.perf_counter) -> None:
+        self.opt = options
+        self.codec = MavCodec()
+        self.binding = VehicleBinding(options.sysid)
+        self.connector = self._new_connector()
+        self.session: FlightSession | None = None
+        self.timing = LoopTiming(1.0 / options.rate_hz)
+        self.newest_stamp_s: float | None = None
+        self.ekf_meas_var: dict[str, float] | None = None
+        self.exit_code: int | None = None
+        self.message = ""
+        self._cpu = cpu_clock
+        self._out: list[tuple[bytes, Addr]] = []
+        self._now_s = -math.inf
+        self._next_heartbeat_s = -math.inf
+        self._next_tick_s: float | None = None  # real time: the next control tick's deadline
+        self._restarts_seen = 0
+        self._interrupts = 0
+        self._first_tick: tuple[float, float] | None = None  # (wall, vehicle) s
+        self._last_tick: tuple[float, float] | None = None
+
+    def _new_connector(self) -> Connector:
+        o = self.opt
+        where = str(o.endpoint) + ("" if o.sysid is None else f" from system {o.sysid}")
+        return Connector(ConnectSettings(o.rate_hz, o.lockstep, o.session.controller, o.session.output,
+                                         o.timeout_s, where), self.codec.mav, self.binding)  # fmt: skip
+
+    # ------------------------------------------------------------------ state
+    @property
+    def finished(self) -> bool:
+        """True once the run has ended (:meth:`outcome` says how)."""
+        return self.exit_code is not None
+
+    @property
+    def lockstep(self) -> bool:
+        """True while the vehicle's clock ticks us (registered, or registering, as its lockstep peer)."""
+        return self.connector.lockstep
+
+    @property
+    def polling(self) -> bool:
+        """True when the runtime should keep its event loop polling instead of sleeping (lockstep ticks:
+        waking a sleeping process costs ~100 us on a VM, twice per 4 ms tick)."""
+        return self.lockstep and self.session is not None and not self.finished
+
+    def _destination(self) -> Addr | None:
+        if self.binding.address is not None:
+            return self.binding.address
+        ep = self.opt.endpoint
+        return (ep.host, ep.port) if ep.mode == "udpout" else None
+
+    def _send(self, messages: list[mavlink.MAVLink_message]) -> None:
+        dest = self._destination()
+        if messages and dest is not None:
+            self._out.append((self.codec.encode(messages), dest))
+
+    def datagrams_to_send(self) -> list[tuple[bytes, Addr]]:
+        """The datagrams to send now, each to its address (emptied by the call)."""
+        out, self._out = self._out, []
+        return out
+
+    def next_timer_s(self) -> float:
+        """The wall time (s) by which :meth:`handle_timer` wants to be called next."""
+        t = self._next_heartbeat_s
+        if self._next_tick_s is not None:
+            t = min(t, self._next_tick_s)
+        if not self.connector.finished or self.lockstep:
+            t = min(t, self._now_s + CONNECT_POLL_S)
+        return t
+
+    # ------------------------------------------------------------------ inputs
+    def receive_datagram(self, data: bytes, addr: Addr, now_s: float) -> None:
+        """One datagram from ``addr`` at wall time now_s. Never raises for bad input (counted)."""
+        self._now_s = max(self._now_s, now_s)
+        decoded = self.codec.decode(data)
+        if decoded.bad_frames:
+            self.binding.bad_datagram(addr, now_s)
+        for msg in decoded.messages:
+            if self.binding.accept(msg, addr, now_s):
+                try:
+                    self._on_vehicle_message(msg, now_s)
+                except Exception:  # a bug must not stop the link
+                    logger.exception("message %s failed", msg.get_type())
+            if self.finished:
+                return
+
+    def handle_timer(self, now_s: float) -> None:
+        """Wall time now_s: heartbeat, connect-phase steps and retries, the link watchdog, real-time ticks."""
+        self._now_s = max(self._now_s, now_s)
+        if self.finished:
+            return
+        if now_s >= self._next_heartbeat_s:
+            self._next_heartbeat_s = now_s + HEARTBEAT_PERIOD_S
+            self._send([msgs.heartbeat(self.codec.mav)])
+        if not self.connector.finished:
+            self._send(self.connector.poll(now_s))
+            self._after_connect_step(now_s)
+            if self.finished:
+                return
+        if self.binding.sysid is not None and self.binding.silent_for(now_s) > LINK_LOSS_S:
+            phase = self.session.phase.value if self.session is not None else "connect"
+            self._end(EXIT_LINK_LOST, f"link lost: nothing from vehicle {self.binding.sysid} for {LINK_LOSS_S:g} s "
+                                      f"during phase {phase}; the vehicle fails safe on its own (offboard-loss "
+                                      "failsafe)")  # fmt: skip
+            return
+        if self._next_tick_s is not None and now_s >= self._next_tick_s:
+            period = 1.0 / self.opt.rate_hz
+            lateness = now_s - self._next_tick_s
+            self._next_tick_s += period
+            if lateness > 5 * period:  # far behind (suspended?): re-anchor instead of bursting
+                self._next_tick_s = now_s + period
+            if self.newest_stamp_s is not None:
+                self._run_tick(self.newest_stamp_s, now_s, lateness)
+
+    def request_land(self, reason: str = "interrupted") -> None:
+        """Ctrl-C / SIGTERM: land first if airborne; a second request, or none in flight, ends the run now."""
+        self._interrupts += 1
+        s = self.session
+        if self.finished:
+            return
+        if self._interrupts >= 2 or s is None or s.finished:
+            logger.warning("%s: exiting now", reason)
+            msg = (f"{reason} twice: exited without waiting for the landing" if s is not None and not s.finished
+                   else f"{reason} before the flight started")  # fmt: skip
+            self._end(EXIT_INTERRUPTED, msg)
+            return
+        s.request_land(reason)
+        if s.finished:
+            self._end(s.exit_code, s.result_message)
+
+    # ------------------------------------------------------------------ the vehicle's messages
+    def _on_vehicle_message(self, msg: mavlink.MAVLink_message, now_s: float) -> None:
+        if self.binding.restarts != self._restarts_seen:
+            self._restarts_seen = self.binding.restarts
+            self._on_restart()
+            if self.finished:
+                return
+        mtype = msg.get_type()
+        if mtype in ("LOCAL_POSITION_NED", "ATTITUDE"):
+            t = msg.time_boot_ms * 1e-3
+            if self.newest_stamp_s is None or t > self.newest_stamp_s:
+                self.newest_stamp_s = t
+        elif mtype == "TIMESYNC" and msg.tc1 == 0:
+            self._on_timesync_request(msg.ts1, now_s)
+            return
+        elif mtype == "COMMAND_ACK" and msg.target_component not in (0, COMPANION_COMPID):
+            return  # an answer to another client of the vehicle
+        if not self.connector.finished:
+            self.connector.on_message(msg)
+        if self.session is not None:
+            self.session.on_message(msg, self.newest_stamp_s)
+
+    def _on_timesync_request(self, ts1_ns: int, now_s: float) -> None:
+        if self.lockstep:
+            if self.session is None:
+                self._send([msgs.timesync_reply(self.codec.mav, ts1_ns, ts1_ns)])
+            elif not self.session.finished:
+                self._run_tick(ts1_ns * 1e-9, now_s, reply_ns=ts1_ns)
+            # (once finished no reply: the vehicle falls back to real time, landed or failing safe)
+            return
+        now_ns = int(round((self.newest_stamp_s or 0.0) * 1e9))
+        self._send([msgs.timesync_reply(self.codec.mav, now_ns, ts1_ns)])
+
+    def _on_restart(self) -> None:
+        if self.session is None:
+            logger.warning("connecting to the restarted vehicle from scratch")
+            self.connector = self._new_connector()
+            return
+        self._end(EXIT_LINK_LOST, f"vehicle {self.binding.sysid} restarted at {self.binding.describe()} during "
+                                  f"phase {self.session.phase.value}: it lost its state, not flying on")  # fmt: skip
+
+    # ------------------------------------------------------------------ connect -> flight
+    def _after_connect_step(self, now_s: float) -> None:
+        c = self.connector
+        if c.state == ConnectState.FAILED:
+            self._end(c.exit_code, c.message)
+            return
+        if self.binding.sysid is not None and self.codec.sysid != self.binding.sysid:
+            self.codec.set_identity(self.binding.sysid)  # the vehicle's system id, our component 191
+        if self.session is None and c.state in (ConnectState.STREAMS, ConnectState.LOCKSTEP, ConnectState.READY):
+            self._start_session()
+        if c.state == ConnectState.READY and not c.lockstep and self._next_tick_s is None:
+            logger.info("real-time control loop at %.0f Hz", self.opt.rate_hz)
+            self._next_tick_s = now_s + 1.0 / self.opt.rate_hz
+
+    def _start_session(self) -> None:
+        o = self.opt
+        params = self.connector.params.values
+        est_cfg = estimator_config(o.config, params, o.ekf_noise, o.ekf_fuse)
+        e = est_cfg.ekf
+        self.ekf_meas_var = {"position_m2": e.pos_meas_var_m2, "velocity_m2_s2": e.vel_meas_var_m2_s2,
+                             "angle_rad2": e.angle_meas_var_rad2, "rate_rad2_s2": e.rate_meas_var_rad2_s2,
+                             "fuse_velocity": e.fuse_velocity, "fuse_rates": e.fuse_rates}  # fmt: skip
+        self.session = FlightSession(self.codec.mav, self.binding.sysid or 0, o.config, o.trajectory,
+                                     make_estimator(o.estimator, est_cfg), actuator_scale(params), o.session)
+
+    # ------------------------------------------------------------------ ticks
+    def _run_tick(self, t_s: float, now_s: float, lateness_s: float = 0.0, reply_ns: int | None = None) -> None:
+        """One control cycle at vehicle time t_s; its messages leave in one datagram (with the lockstep TIMESYNC
+        reply for ``reply_ns`` after the setpoint, so the vehicle applies the setpoint before it advances)."""
+        s = self.session
+        assert s is not None
+        c0 = self._cpu()
+        out = s.tick(t_s)
+        if reply_ns is not None and not s.finished:
+            out.append(msgs.timesync_reply(self.codec.mav, reply_ns, reply_ns))
+        self._send(out)
+        self.timing.add(self._cpu() - c0, lateness_s)
+        if self._first_tick is None:
+            self._first_tick = (now_s, t_s)
+        self._last_tick = (now_s, t_s)
+        if self.opt.progress is not None:
+            self.opt.progress(t_s, self)
+        if s.finished:
+            self._end(s.exit_code, s.result_message)
+
+    def _end(self, code: int, message: str) -> None:
+        if self.exit_code is None:
+            self.exit_code, self.message = code, message
+            self._next_tick_s = None
+
+    # ------------------------------------------------------------------ result
+    def outcome(self) -> RunOutcome:
+        """The run's outcome (call once :attr:`finished`)."""
+        wall_s = sim_s = 0.0
+        if self._first_tick is not None and self._last_tick is not None:
+            wall_s = self._last_tick[0] - self._first_tick[0]
+            sim_s = self._last_tick[1] - self._first_tick[1]
+        return RunOutcome(self.exit_code if self.exit_code is not None else EXIT_INTERRUPTED, self.message,
+                          self.session, self.codec, dict(self.connector.params.values), self.lockstep,
+                          self.timing, self.binding.sysid, wall_s, sim_s, dict(self.connector.stream_acks),
+                          self.ekf_meas_var, self.binding.report())  # fmt: skip
