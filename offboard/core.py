@@ -17,8 +17,8 @@ one control tick, answered (tc1 = ts1) in the same datagram as its setpoint; in 
 
 Besides: a HEARTBEAT every wall second from the start (udpout needs one before the vehicle answers), and the
 link-loss watchdog: our vehicle silent for :data:`LINK_LOSS_S` (wall) ends the run with EXIT_LINK_LOST, as
-does a restart of the vehicle on a new address in mid-flight (it lost its state; before the flight a
-restarted vehicle is connected again from scratch).
+does a restart of the vehicle on a new address once the flight has begun (it lost its state; before the first
+command a restarted vehicle is connected again from scratch).
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ from offboard.connect import Connector, ConnectSettings, ConnectState, actuator_
 from offboard.estimation import make_estimator
 from offboard.link import COMPANION_COMPID, Addr, Endpoint, MavCodec
 from offboard.scoring import LoopTiming
-from offboard.session import EXIT_INTERRUPTED, EXIT_LINK_LOST, FlightSession, SessionSettings
+from offboard.session import EXIT_INTERRUPTED, EXIT_LINK_LOST, FlightSession, Phase, SessionSettings
 from offboard.trajectories import Trajectory
 
 logger = logging.getLogger(__name__)
@@ -264,12 +264,15 @@ class OffboardCore:
         self._send([msgs.timesync_reply(self.codec.mav, now_ns, ts1_ns)])
 
     def _on_restart(self) -> None:
-        if self.session is None:
+        s = self.session
+        if s is None or s.phase == Phase.WAIT_DATA:  # nothing commanded yet: start again with the new process
             logger.warning("connecting to the restarted vehicle from scratch")
             self.connector = self._new_connector()
+            self.session = None
+            self._next_tick_s = None
             return
-        self._end(EXIT_LINK_LOST, f"vehicle {self.binding.sysid} restarted at {self.binding.describe()} during "
-                                  f"phase {self.session.phase.value}: it lost its state, not flying on")  # fmt: skip
+        self._end(EXIT_LINK_LOST, f"{self.binding.describe()}: the vehicle restarted there during phase "
+                                  f"{s.phase.value}; it lost its state, not flying on")  # fmt: skip
 
     # ------------------------------------------------------------------ connect -> flight
     def _after_connect_step(self, now_s: float) -> None:

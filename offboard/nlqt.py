@@ -139,7 +139,7 @@ def invert_thrust_attitude(
     yaw_rad: float,
     mass_kg: float,
     gravity_m_s2: float,
-    tan_tilt_max: float = math.inf,
+    tilt_max_rad: float | None = None,
     min_vertical_accel_m_s2: float = -math.inf,
 ) -> Inversion:
     """Exact thrust/attitude for a desired NED acceleration (replaces the paper's eqs 26-27).
@@ -153,8 +153,7 @@ def invert_thrust_attitude(
         theta = atan2(-(c_psi a_x + s_psi a_y), g - a_z)
 
     Limits (the controller's; the defaults apply none): ``g - a_z`` is floored at ``min_vertical_accel_m_s2`` and
-    the tilt of t limited to ``atan(tan_tilt_max)`` by shrinking its horizontal part (``clamped`` reports
-    either).
+    the tilt of t limited to ``tilt_max_rad`` by shrinking its horizontal part (``clamped`` reports either).
     """
     ax, ay, az = acc_ned_m_s2
     tx, ty, tz = -ax, -ay, gravity_m_s2 - az
@@ -162,9 +161,9 @@ def invert_thrust_attitude(
     if not tz >= min_vertical_accel_m_s2:
         tz = min_vertical_accel_m_s2
         clamped = True
-    if tan_tilt_max < math.inf:
+    if tilt_max_rad is not None:
         th = math.hypot(tx, ty)
-        th_max = tz * tan_tilt_max
+        th_max = tz * math.tan(tilt_max_rad)
         if th > th_max:
             tx, ty = tx * th_max / th, ty * th_max / th
             clamped = True
@@ -207,7 +206,7 @@ class NlqtTranslation:
         dm, nl = config.design_model, config.nlqt
         self._m, self._g = dm.mass_kg, dm.gravity_m_s2
         tilt_max = math.radians(nl.tilt_max_deg)
-        self._tan_tilt = math.tan(tilt_max)
+        self._tilt_max = tilt_max
         self._min_vert = nl.min_vertical_accel_m_s2
         self._k1z = math.sqrt(nl.q_z / nl.r_z)
         self._kx = lqt_gain_2x2(nl.q_x, nl.r_x, 1.0)
@@ -358,7 +357,7 @@ class NlqtTranslation:
         du1_dot = -k1z * vz - k2z * az - ff[1][2]
         du1_ddot = -k1z * az - k2z * b_z * du1_dot - ff[2][2]
         acc[2], jerk[2], snap[2] = az, b_z * du1_dot, b_z * du1_ddot
-        limits = (self._m, self._g, self._tan_tilt, self._min_vert)
+        limits = (self._m, self._g, self._tilt_max, self._min_vert)
         inv = invert_thrust_attitude(acc, yaw, *limits)
         # attitude-reference derivatives: the inversion along a(t+s) = a + s a' + s^2/2 a'' at s = +-h
         h = 1e-3

@@ -31,3 +31,23 @@ def test_vehicle_and_companion_never_import_each_other(package, forbidden):
 def test_physics_core_touches_no_sockets_clocks_or_asyncio(module):
     used = _imports(ROOT / "sitl" / module)
     assert not used & {"socket", "asyncio", "time", "pymavlink", "threading"}
+
+
+#: the offboard's I/O edges: the asyncio runtime, the socket adapter, the command line
+OFFBOARD_ADAPTERS = {"flight.py", "link.py", "cli.py", "bench_cycle.py"}
+
+
+OFFBOARD_CORES = sorted(p.name for p in (ROOT / "offboard").glob("*.py") if p.name not in OFFBOARD_ADAPTERS)
+
+
+@pytest.mark.parametrize("path", OFFBOARD_CORES)
+def test_offboard_cores_are_sans_io(path):
+    """Everything but the adapters is driven by messages and times: a flight runs without an event loop."""
+    used = _imports(ROOT / "offboard" / path)
+    assert not used & {"socket", "asyncio", "selectors", "threading", "subprocess"}, used
+
+
+@pytest.mark.parametrize("path", ["scripted_vehicle.py", "quad_plant.py", "offboard_process/test_offproc_core.py"])
+def test_the_in_memory_flight_flies_without_the_vehicle_package(path):
+    """The in-memory flight's vehicle is the tests' own: neither it nor the test imports sitl."""
+    assert "sitl" not in _imports(ROOT / "tests" / path)

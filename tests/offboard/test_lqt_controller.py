@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 
@@ -24,16 +25,17 @@ from offboard.frames import (
 from offboard.lqt import (
     SPIN_DIRECTION,
     AttitudeLqt,
+    Mixer,
+    _max_scale,
     body_angular_acceleration,
-    desaturate_wrench,
     mixing_matrix,
     rotor_momentum_z,
-    rotor_speeds_from_wrench,
 )
 from offboard.trajectories import make_trajectory
 
 CFG = load_config()
 DM = CFG.design_model
+MIXER = Mixer(DM)
 
 
 def test_attitude_gains_match_the_closed_form_example() -> None:
@@ -58,14 +60,14 @@ def test_mixing_signs_from_the_spin_table() -> None:
     for axis in range(3):
         tau = np.zeros(3)
         tau[axis] = 0.01
-        om, sat = rotor_speeds_from_wrench(hover, tau, DM)
+        om, sat = MIXER.rotor_speeds(hover, tau)
         assert not sat
-        wrench = M @ om**2
+        wrench = M @ np.square(om)
         np.testing.assert_allclose(wrench, [hover, *tau], atol=1e-12)
         assert body_angular_acceleration(np.zeros(3), wrench[1:], 0.0, DM.inertia_kg_m2)[axis] > 0
-    om, _ = rotor_speeds_from_wrench(hover, np.array([0, 0, 0.01]), DM)
+    om, _ = MIXER.rotor_speeds(hover, np.array([0, 0, 0.01]))
     assert rotor_momentum_z(om, 1.0) < 0  # yawing right by speeding up the CCW (-z) rotors
-    _, sat = rotor_speeds_from_wrench(4 * hover, np.zeros(3), DM)
+    _, sat = MIXER.rotor_speeds(4 * hover, np.zeros(3))
     assert sat
 
 
@@ -77,61 +79,58 @@ def test_gyroscopic_sign_convention() -> None:
     np.testing.assert_allclose(a, [0, 0.1, 0])
 
 
-def test_attitude_lqt_tracks_a_moving_attitude_with_feedforward() -> None:
-    """Own RK4 of Euler's equations + exact kinematics; a 0.3 rad / 1.5 Hz attitude reference is tracked
-    to < 1e-4 rad with feedforward (and visibly worse without)."""
+def _attitude_tracking_error(ff: bool, dt: float) -> float:
+    """Max |angle error| (rad) after 0.5 s of tracking a 0.3/-0.2/0.5 rad, 1.5 Hz attitude reference: own RK4
+    of Euler's equations + exact kinematics, the torque computed every dt and held over it."""
+    cfg = load_config()
+    cfg = dataclasses.replace(cfg, attitude_lqt=dataclasses.replace(cfg.attitude_lqt, feedforward_accel=ff,
+                                                                    feedforward_gyro=ff))  # fmt: skip
+    att = AttitudeLqt(cfg)
+    w = 2 * math.pi * 1.5
+    amp = np.array([0.3, -0.2, 0.5])
 
-    def run(ff: bool) -> float:
-        cfg = load_config()
-        cfg = cfg.__class__(
-            **{
-                **cfg.__dict__,
-                "attitude_lqt": cfg.attitude_lqt.__class__(
-                    **{**cfg.attitude_lqt.__dict__, "feedforward_accel": ff, "feedforward_gyro": ff}
-                ),
-            }
-        )
-        att = AttitudeLqt(cfg)
-        w = 2 * math.pi * 1.5
-        amp = np.array([0.3, -0.2, 0.5])
+    def refs(t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return amp * np.sin(w * t), amp * w * np.cos(w * t), -amp * w * w * np.sin(w * t)
 
-        def refs(t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-            return amp * np.sin(w * t), amp * w * np.cos(w * t), -amp * w * w * np.sin(w * t)
+    def f(x: np.ndarray, tau: tuple[float, float, float]) -> np.ndarray:
+        return np.concatenate([body_rates_to_euler_rates(x[:3], x[3:]),
+                               body_angular_acceleration(x[3:], tau, 0.0, DM.inertia_kg_m2)])  # fmt: skip
 
-        def f(x: np.ndarray, tau: np.ndarray) -> np.ndarray:
-            return np.concatenate(
-                [
-                    body_rates_to_euler_rates(x[:3], x[3:]),
-                    body_angular_acceleration(x[3:], tau, 0.0, DM.inertia_kg_m2),
-                ]
-            )
-
-        e0, d0, _ = refs(0.0)
-        x = np.concatenate([e0, euler_rates_to_body_rates(e0, d0)])
-        dt, errs = 0.0005, []
-        for k in range(4000):
-            t = k * dt
-            tau, _ = att.torque(x[:3], x[3:], *refs(t))
-            k1 = f(x, tau)
-            k2 = f(x + dt / 2 * k1, tau)
-            k3 = f(x + dt / 2 * k2, tau)
-            k4 = f(x + dt * k3, tau)
-            x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    e0, d0, _ = refs(0.0)
+    x = np.concatenate([e0, euler_rates_to_body_rates(e0, d0)])
+    errs = []
+    for k in range(int(round(2.0 / dt))):
+        t = k * dt
+        tau = att.torque(x[:3], x[3:], *refs(t)).torque_frd_n_m
+        k1 = f(x, tau)
+        k2 = f(x + dt / 2 * k1, tau)
+        k3 = f(x + dt / 2 * k2, tau)
+        k4 = f(x + dt * k3, tau)
+        x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        if t >= 0.5:
             errs.append(np.abs(x[:3] - refs(t + dt)[0]).max())
-        return float(np.max(errs[1000:]))
+    return float(np.max(errs))
 
-    with_ff, without = run(True), run(False)
-    logging.getLogger(__name__).info(
-        "attitude tracking max error: ff %.2e rad, no ff %.2e rad", with_ff, without
-    )
-    assert with_ff < 2e-3, with_ff  # ZOH over dt only
+
+def test_attitude_lqt_tracks_a_moving_attitude_with_feedforward() -> None:
+    """With the feedforwards (I w'_d, w x (I w + h)) the closed-loop error obeys I e'' + K2 e' + K1 e = 0, so
+    what is left is the zero-order hold's: the torque held over dt while the reference moves, an O(dt) error.
+    What the controller guarantees, and what is asserted: with dt = 0.5 ms the error stays below 2e-3 rad;
+    halving the hold halves it (it is the hold's, not a steady-state error); without the feedforwards the error
+    is more than 5 times larger (it no longer vanishes as dt -> 0)."""
+    with_ff, half_dt, without = (_attitude_tracking_error(True, 5e-4), _attitude_tracking_error(True, 2.5e-4),
+                                 _attitude_tracking_error(False, 5e-4))  # fmt: skip
+    logging.getLogger(__name__).info("attitude tracking max error: ff %.2e rad (%.2e at dt/2), no ff %.2e rad",
+                                     with_ff, half_dt, without)  # fmt: skip
+    assert with_ff < 2e-3, with_ff
+    assert 0.4 * with_ff < half_dt < 0.6 * with_ff, (with_ff, half_dt)
     assert without > 5 * with_ff, (without, with_ff)
 
 
 def test_yaw_error_is_wrapped() -> None:
     att = AttitudeLqt(CFG)
     z = np.zeros(3)
-    tau, _ = att.torque(np.array([0, 0, -math.pi + 0.1]), z, np.array([0, 0, math.pi - 0.1]), z, z)
+    tau = att.torque(np.array([0, 0, -math.pi + 0.1]), z, np.array([0, 0, math.pi - 0.1]), z, z).torque_frd_n_m
     assert tau[2] < 0 and abs(tau[2]) < att.k_angle_n_m_rad[2] * 0.21
 
 
@@ -161,7 +160,7 @@ def test_controller_contract_and_fallback() -> None:
     est = Estimate(r.pos_ned_m, r.vel_ned_m_s, np.zeros(3), np.zeros(3))
     cmd = ctrl.update(0.0, est, traj)
     assert isinstance(cmd, Command) and not cmd.fallback
-    assert cmd.torque_frd_n_m.shape == (3,) and cmd.attitude_d_wxyz.shape == (4,) and cmd.u.shape == (4,)
+    assert cmd.torque_frd_n_m.shape == (3,) and cmd.attitude_d_wxyz.shape == (4,) and len(cmd.u) == 4
     assert math.isclose(np.linalg.norm(cmd.attitude_d_wxyz), 1.0)
     np.testing.assert_allclose(quat_to_euler(cmd.attitude_d_wxyz), cmd.euler_d_rad, atol=1e-12)
     assert 0 < cmd.thrust_n <= DM.thrust_max_n
@@ -188,24 +187,24 @@ def test_controller_contract_and_fallback() -> None:
     torque=st.tuples(*[st.floats(-3.0, 3.0)] * 3),  # N m: far beyond what the rotors can make
 )
 def test_desaturation_holds_collective_thrust_and_keeps_the_torque_direction(thrust, torque) -> None:
-    inv_mix = np.linalg.inv(mixing_matrix(DM.arm_length_m, DM.thrust_coeff_n_s2, DM.drag_coeff_n_m_s2))
     mix = mixing_matrix(DM.arm_length_m, DM.thrust_coeff_n_s2, DM.drag_coeff_n_m_s2)
     u1 = thrust * DM.thrust_max_n
-    thrust_out, tau, om, saturated = desaturate_wrench(u1, np.array(torque), DM, inv_mix)
+    w = MIXER.desaturate(u1, torque)
+    om = np.sqrt(w.rotor_speed_sq)
     assert np.all(om >= DM.rotor_speed_min_rad_s - 1e-9) and np.all(om <= DM.rotor_speed_max_rad_s + 1e-9)
-    assert thrust_out == pytest.approx(min(u1, DM.thrust_max_n))  # U1 untouched (only clamped to what 4 rotors make)
+    assert w.thrust_n == pytest.approx(min(u1, DM.thrust_max_n))  # U1 untouched (only clamped to what 4 rotors make)
     made = mix @ (om * om)  # what the rotors really produce
-    assert made[0] == pytest.approx(thrust_out, rel=1e-9)
-    np.testing.assert_allclose(made[1:], tau, atol=1e-9)
-    rp, rp_d = np.array(torque[:2]), tau[:2]
+    assert made[0] == pytest.approx(w.thrust_n, rel=1e-9)
+    np.testing.assert_allclose(made[1:], w.torque_frd_n_m, atol=1e-9)
+    rp, rp_d = np.array(torque[:2]), np.array(w.torque_frd_n_m[:2])
     if np.linalg.norm(rp) > 0:  # roll/pitch scaled by one factor in [0, 1]: direction kept
         k = float(np.dot(rp_d, rp) / np.dot(rp, rp))
         assert -1e-9 <= k <= 1 + 1e-9
         np.testing.assert_allclose(rp_d, k * rp, atol=1e-9)
-    # the old per-rotor clamping changes U1 for the same request when it saturates
-    om_old, sat_old = rotor_speeds_from_wrench(u1, np.array(torque), DM, inv_mix)
-    if sat_old and thrust_out == u1:
-        assert saturated
+    # the plain per-rotor clamping changes U1 for the same request when it saturates
+    _, sat_plain = MIXER.rotor_speeds(u1, torque)
+    if sat_plain and w.thrust_n == u1:
+        assert w.saturated
 
 
 @settings(max_examples=150, deadline=None)
@@ -213,24 +212,26 @@ def test_desaturation_holds_collective_thrust_and_keeps_the_torque_direction(thr
     thrust=st.floats(0.05, 1.3),
     torque=st.tuples(*[st.floats(-0.3, 0.3)] * 2, st.floats(-0.05, 0.05)),  # N m: fitting and saturating
 )
-def test_desaturation_shortcut_equals_the_two_stage_scaling(thrust, torque) -> None:
-    """desaturate_floats returns early when the whole wrench fits: the same floats as scaling roll/pitch, then
-    yaw, by the largest factors that keep every rotor inside (written out here)."""
-    from offboard.lqt import _max_scale, desaturate_floats
-
+def test_desaturation_is_the_two_stage_scaling(thrust, torque) -> None:
+    """Roll/pitch scaled by the largest factor that keeps every rotor inside, then yaw with the room left
+    (written out here from the inverse mixing matrix); a wrench that fits comes out unchanged."""
     inv_rows = np.linalg.inv(mixing_matrix(DM.arm_length_m, DM.thrust_coeff_n_s2, DM.drag_coeff_n_m_s2)).tolist()
     lo, hi = DM.rotor_speed_min_rad_s**2, DM.rotor_speed_max_rad_s**2
-    T, tau, w2, sat = desaturate_floats(thrust * DM.thrust_max_n, list(torque), DM, inv_rows)
+    w = MIXER.desaturate(thrust * DM.thrust_max_n, torque)
     t1, t2, t3 = torque
-    base = [row[0] * T for row in inv_rows]
+    base = [row[0] * w.thrust_n for row in inv_rows]
     d_rp = [row[1] * t1 + row[2] * t2 for row in inv_rows]
     s_rp = _max_scale(base, d_rp, lo, hi)
     base = [b + s_rp * d for b, d in zip(base, d_rp, strict=True)]
     d_y = [row[3] * t3 for row in inv_rows]
     s_y = _max_scale(base, d_y, lo, hi)
-    assert tau == [s_rp * t1, s_rp * t2, s_y * t3]
-    assert w2 == [min(max(b + s_y * d, lo), hi) for b, d in zip(base, d_y, strict=True)]
-    assert sat == (s_rp < 1.0 or s_y < 1.0 or not lo <= inv_rows[0][0] * thrust * DM.thrust_max_n <= hi)
+    np.testing.assert_allclose(w.torque_frd_n_m, [s_rp * t1, s_rp * t2, s_y * t3], rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(w.rotor_speed_sq, [min(max(b + s_y * d, lo), hi) for b, d in
+                                                  zip(base, d_y, strict=True)], rtol=1e-12)  # fmt: skip
+    fits = all(lo <= b + d <= hi for b, d in zip([row[0] * w.thrust_n for row in inv_rows],
+               [row[1] * t1 + row[2] * t2 + row[3] * t3 for row in inv_rows], strict=True))  # fmt: skip
+    if fits:
+        assert w.torque_frd_n_m == pytest.approx(torque, abs=0) and s_rp == s_y == 1.0
 
 
 def test_controller_saturation_keeps_nlqt_thrust_under_noisy_attitude() -> None:
@@ -245,7 +246,7 @@ def test_controller_saturation_keeps_nlqt_thrust_under_noisy_attitude() -> None:
         r = traj.sample(t)
         est = Estimate(r.pos_ned_m.copy(), r.vel_ned_m_s.copy(), rng.normal(scale=0.095, size=3), np.zeros(3))
         cmd = ctl.update(t, est, traj)
-        nl = ctl._nlqt.update(t, est.pos_ned_m, est.vel_ned_m_s, est.euler_rad, traj)
+        nl = ctl._nlqt.step(t, est.pos_ned_m, est.vel_ned_m_s, est.euler_rad, traj)
         n_sat += cmd.saturated
         excess.append(cmd.thrust_n - min(nl.thrust_n, DM.thrust_max_n))
     assert n_sat > 100  # the case really saturates

@@ -43,7 +43,7 @@ def test_closed_form_riccati_matches_scipy(b: float, q: float, r: float) -> None
 
 
 class _SineX:
-    """x = amp sin(w t); y = 0; z = z0. Implements the Trajectory protocol."""
+    """x = amp sin(w t); y = 0; z = z0. Implements the Trajectory protocol (no closed form: sampled)."""
 
     def __init__(self, amp: float, w: float, z0: float = -1.0) -> None:
         self.amp, self.w, self.z0, self.duration_s = amp, w, z0, 1e9
@@ -58,6 +58,9 @@ class _SineX:
 
     def sample(self, t_s):  # pragma: no cover - unused here
         raise NotImplementedError
+
+    def closed_form(self, t_lo_s, t_hi_s):
+        return None
 
 
 def _exact_ff_sine(q: float, r: float, b: float, w: float, t: float) -> float:
@@ -83,13 +86,11 @@ def test_feedforward_matches_exact_steady_state_sinusoid() -> None:
     for w in (0.5, 2 * math.pi / 5, 3.0):
         traj = _SineX(1.0, w)
         for t in (0.3, 2.0, 7.1):
-            ff = nl.feedforward(
-                traj.sample_flat_outputs(t + nl.horizon_times_s), 1.0 / CFG.design_model.mass_kg
-            )
+            ff = nl.feedforward(t, traj, 1.0 / CFG.design_model.mass_kg).values
             exact = _exact_ff_sine(q, r, 1.0, w, t)
-            assert abs(ff[0, 0] - exact) < 1e-4 * 100.0, (w, t, ff[0, 0], exact)
+            assert abs(ff[0][0] - exact) < 1e-4 * 100.0, (w, t, ff[0][0], exact)
             # derivative rows: same filter on the derivative of the reference
-            assert abs(ff[1, 0] - w * _exact_ff_sine(q, r, 1.0, w, t + math.pi / (2 * w))) < 1e-4 * 100 * w
+            assert abs(ff[1][0] - w * _exact_ff_sine(q, r, 1.0, w, t + math.pi / (2 * w))) < 1e-4 * 100 * w
 
 
 def test_lqt_closed_loop_sinusoid_response_is_the_transfer_function() -> None:
@@ -104,10 +105,9 @@ def test_lqt_closed_loop_sinusoid_response_is_the_transfer_function() -> None:
     k1, k2 = lqt_gain_2x2(q, r, 1.0)
     w, amp = 1.3, 1.0
     traj = _SineX(amp, w)
-    taus = nl.horizon_times_s
 
     def f(t: float, x: np.ndarray) -> np.ndarray:
-        uff = nl.feedforward(traj.sample_flat_outputs(t + taus), 1.0)[0, 0]
+        uff = nl.feedforward(t, traj, 1.0).values[0][0]
         return np.array([x[1], -k1 * x[0] - k2 * x[1] + uff])
 
     dt, x, t = 0.01, np.zeros(2), 0.0
@@ -159,7 +159,7 @@ def test_hover_on_reference_gives_hover_thrust_level_attitude() -> None:
     from offboard.trajectories import make_trajectory
 
     nl = NlqtTranslation(CFG)
-    out = nl.update(0.5, np.array([0.0, 0.0, -1.0]), np.zeros(3), np.zeros(3), make_trajectory("hover"))
+    out = nl.step(0.5, np.array([0.0, 0.0, -1.0]), np.zeros(3), np.zeros(3), make_trajectory("hover"))
     m, g = CFG.design_model.mass_kg, CFG.design_model.gravity_m_s2
     assert math.isclose(out.thrust_n, m * g, rel_tol=1e-9)
     np.testing.assert_allclose(out.euler_d_rad, 0.0, atol=1e-12)
@@ -167,7 +167,7 @@ def test_hover_on_reference_gives_hover_thrust_level_attitude() -> None:
 
 
 class _SampledOnly:
-    """A reference seen only through sample_flat_outputs: forces the NLQT's sampled (FIR) path."""
+    """A reference without a closed form: forces the NLQT's sampled (FIR) path."""
 
     def __init__(self, inner) -> None:
         self.inner = inner
@@ -175,6 +175,12 @@ class _SampledOnly:
 
     def sample_flat_outputs(self, t):
         return self.inner.sample_flat_outputs(t)
+
+    def sample(self, t):
+        return self.inner.sample(t)
+
+    def closed_form(self, t_lo_s, t_hi_s):
+        return None
 
 
 def _assert_same_step(a, b) -> None:
@@ -195,7 +201,7 @@ def test_closed_form_feedforward_equals_the_sampled_fir() -> None:
     attitudes (the z filter blends its |b_z| grid), with ONE controller switching between all the references
     (its cached forms must follow)."""
     from offboard.plan import FlightPlan, HoldReference, with_duration
-    from offboard.trajectories import harmonic_window, make_trajectory
+    from offboard.trajectories import make_trajectory
 
     fast, sampled = NlqtTranslation(CFG), NlqtTranslation(CFG)
     horizon = fast.horizon_times_s[-1]
@@ -213,9 +219,9 @@ def test_closed_form_feedforward_equals_the_sampled_fir() -> None:
             eul = np.array([0.3 * math.sin(t), 0.2 * math.cos(1.3 * t), 0.3])
             pos, vel = np.array([0.1, 0.2, -1.0]), np.array([0.3, 0.1, -0.2])
             for ref in refs:
-                used_closed_form += harmonic_window(ref, t, t + horizon) is not None
-                a = fast.update(t, pos, vel, eul, ref)
-                _assert_same_step(a, sampled.update(t, pos, vel, eul, _SampledOnly(ref)))
+                used_closed_form += ref.closed_form(t, t + horizon) is not None
+                a = fast.step(t, pos, vel, eul, ref)
+                _assert_same_step(a, sampled.step(t, pos, vel, eul, _SampledOnly(ref)))
     assert used_closed_form > 2500  # most steps took the closed form (the rest: joins, ends, the step)
 
 
@@ -242,8 +248,9 @@ def test_closed_form_stops_exactly_where_the_trajectory_ends() -> None:
         t = math.nextafter(t, math.inf if t + horizon < plan.t_track_end_s else -math.inf)
     assert t + horizon == plan.t_track_end_s
     args = (np.array([0.1, 0.2, -1.0]), np.array([0.3, 0.1, -0.2]), np.array([0.1, 0.05, 0.0]))
-    fast.update(t - 0.004, *args, plan)  # the form is cached from the step before
-    _assert_same_step(fast.update(t, *args, plan), NlqtTranslation(CFG).update(t, *args, _SampledOnly(plan)))
+    fast.step(t - 0.004, *args, plan)  # the form's gains are kept from the step before
+    assert plan.closed_form(t, t + horizon) is None
+    _assert_same_step(fast.step(t, *args, plan), NlqtTranslation(CFG).step(t, *args, _SampledOnly(plan)))
 
 
 def test_hold_reference_at_non_finite_times_is_not_taken_in_closed_form() -> None:
@@ -251,9 +258,9 @@ def test_hold_reference_at_non_finite_times_is_not_taken_in_closed_form() -> Non
 
     hold = HoldReference([1.0, 2.0, -3.0], 0.4)
     for t in (math.nan, math.inf, -1.0):
-        assert hold.harmonic_window(t, t + 1.5) is None
-        out = NlqtTranslation(CFG).update(t, np.zeros(3), np.zeros(3), np.zeros(3), hold)
-        ref = NlqtTranslation(CFG).update(t, np.zeros(3), np.zeros(3), np.zeros(3), _SampledOnly(hold))
+        assert hold.closed_form(t, t + 1.5) is None
+        out = NlqtTranslation(CFG).step(t, np.zeros(3), np.zeros(3), np.zeros(3), hold)
+        ref = NlqtTranslation(CFG).step(t, np.zeros(3), np.zeros(3), np.zeros(3), _SampledOnly(hold))
         assert out.thrust_n == ref.thrust_n or (math.isnan(out.thrust_n) and math.isnan(ref.thrust_n))
 
 
@@ -263,8 +270,8 @@ def test_harmonic_forms_reproduce_their_trajectories() -> None:
     t = np.linspace(0.0, 15.0, 301)
     for name in ("circle", "helix", "S5", "figure8", "hover"):
         traj = make_trajectory(name)
-        form = traj.harmonic_form()
+        form = traj.closed_form(0.0, traj.duration_s)
         np.testing.assert_allclose(form.flat(t), traj.sample_flat_outputs(t), rtol=1e-12, atol=1e-12)
-    assert make_trajectory("step").harmonic_window(0.0, 1.0) is None
+    assert make_trajectory("step").closed_form(0.0, 1.0) is None
     circle = make_trajectory("circle")
-    assert circle.harmonic_window(14.0, 15.5) is None  # past the end the reference holds: not the closed form
+    assert circle.closed_form(14.0, 15.5) is None  # past the end the reference holds: not the closed form

@@ -1,9 +1,5 @@
-"""Closed-loop simulation of NlqtController on the S2 circle (own RK4 plant; no sitl import).
-
-Plant (PAPER.md, NED/FRD): m a = [0, 0, m g] + R [0, 0, -U1]; exact Euler kinematics; Euler's equations
-with the
-rotor momentum h_z = Jr (Om1 + Om3 - Om2 - Om4) (rotor speeds from the plus-configuration mixing written out
-here independently). Controller at 250 Hz, zero-order hold, plant RK4 with 1 ms steps.
+"""Closed-loop simulation of NlqtController on the S2 circle (the tests' own RK4 plant, tests/quad_plant.py;
+no sitl import). Controller at 250 Hz, zero-order hold, plant RK4 with 1 ms steps.
 """
 
 from __future__ import annotations
@@ -13,6 +9,7 @@ import math
 
 import numpy as np
 import pytest
+import quad_plant
 
 from offboard.config import load_config
 from offboard.controller import Estimate, NlqtController
@@ -27,49 +24,8 @@ CONTROL_DT_S = 1.0 / 250.0
 SUBSTEPS = 4
 
 
-def rotor_speeds(u: np.ndarray) -> np.ndarray:
-    """Plus mixing, solved by hand: U2 = l b (w4 - w2), U3 = l b (w1 - w3), U4 = d (w2 + w4 - w1 - w3)."""
-    b, d, arm = DM.thrust_coeff_n_s2, DM.drag_coeff_n_m_s2, DM.arm_length_m
-    u1, u2, u3, u4 = u
-    w1 = u1 / (4 * b) + u3 / (2 * arm * b) - u4 / (4 * d)
-    w3 = u1 / (4 * b) - u3 / (2 * arm * b) - u4 / (4 * d)
-    w2 = u1 / (4 * b) - u2 / (2 * arm * b) + u4 / (4 * d)
-    w4 = u1 / (4 * b) + u2 / (2 * arm * b) + u4 / (4 * d)
-    return np.sqrt(np.clip([w1, w2, w3, w4], 0.0, DM.rotor_speed_max_rad_s**2))
-
-
-def plant_derivative(x: np.ndarray, u: np.ndarray, h_z: float) -> np.ndarray:
-    phi, th, psi = x[6:9]
-    p, q, r = x[9:12]
-    m, g = DM.mass_kg, DM.gravity_m_s2
-    ixx, iyy, izz = DM.ixx_kg_m2, DM.iyy_kg_m2, DM.izz_kg_m2
-    cf, sf, ct, st, cp, sp = np.cos(phi), np.sin(phi), np.cos(th), np.sin(th), np.cos(psi), np.sin(psi)
-    acc = np.array(
-        [
-            -(cp * st * cf + sp * sf) * u[0] / m,
-            -(sp * st * cf - cp * sf) * u[0] / m,
-            g - ct * cf * u[0] / m,
-        ]
-    )
-    euler_dot = np.array([p + (q * sf + r * cf) * st / ct, q * cf - r * sf, (q * sf + r * cf) / ct])
-    rate_dot = np.array(
-        [
-            ((iyy - izz) * q * r - q * h_z + u[1]) / ixx,
-            ((izz - ixx) * p * r + p * h_z + u[2]) / iyy,
-            ((ixx - iyy) * p * q + u[3]) / izz,
-        ]
-    )
-    return np.concatenate([x[3:6], acc, euler_dot, rate_dot])
-
-
 def rk4(x: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
-    om = rotor_speeds(u)
-    h_z = DM.rotor_inertia_kg_m2 * (om[0] + om[2] - om[1] - om[3])
-    k1 = plant_derivative(x, u, h_z)
-    k2 = plant_derivative(x + 0.5 * dt * k1, u, h_z)
-    k3 = plant_derivative(x + 0.5 * dt * k2, u, h_z)
-    k4 = plant_derivative(x + dt * k3, u, h_z)
-    return x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return quad_plant.rk4(DM, x, u, dt)
 
 
 def simulate(duration_s: float, noise_var: float = 0.0, use_ekf: bool = False, seed: int = 1) -> dict:

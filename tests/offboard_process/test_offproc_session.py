@@ -105,7 +105,7 @@ _VEH = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
 
 def _wire(m: mavlink.MAVLink_message) -> mavlink.MAVLink_message:
     """Through real bytes, so the session sees decoded messages with their source ids."""
-    return MavCodec().decode(m.pack(_VEH))[0]
+    return MavCodec().decode(m.pack(_VEH)).messages[0]
 
 
 def test_whole_flight_phase_sequence():

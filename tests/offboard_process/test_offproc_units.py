@@ -1,5 +1,5 @@
 """Unit tests of the offboard process's pure parts: link codec, message builders, normalisation, plan, scoring,
-report CSV, raw estimator. No sockets."""
+report CSV, raw estimator, the command and parameter retry rule. No sockets."""
 
 from __future__ import annotations
 
@@ -49,13 +49,14 @@ def test_codec_survives_garbage_and_truncation_and_counts_them():
     veh = _vehicle_codec()
     codec = MavCodec()
     good = veh.heartbeat_encode(2, 12, 1, 0x03040000, 3).pack(veh)
-    assert codec.decode(b"\xfd\x09garbage-not-mavlink" * 3) == []
-    assert codec.decode(good[:-4]) == []  # truncated frame: dropped with its datagram
-    out = codec.decode(good)  # ... and does not swallow the next datagram
+    garbage = codec.decode(b"\xfd\x09garbage-not-mavlink" * 3)
+    assert garbage.messages == [] and garbage.bad_frames > 0
+    assert codec.decode(good[:-4]).messages == []  # truncated frame: dropped with its datagram
+    out = codec.decode(good).messages  # ... and does not swallow the next datagram
     assert [m.get_type() for m in out] == ["HEARTBEAT"]
     bad_crc = bytearray(good)
     bad_crc[-1] ^= 0xFF
-    assert codec.decode(bytes(bad_crc)) == []
+    assert codec.decode(bytes(bad_crc)).messages == []
     st = codec.stats
     assert st.parse_errors >= 2 and st.truncated >= 1
     assert st.in_by_type["HEARTBEAT"] == 1
@@ -73,8 +74,8 @@ def test_codec_counts_sequence_gaps():
 def test_our_identity_is_the_vehicles_sysid_with_the_companion_compid():
     codec = MavCodec()
     codec.set_identity(7)
-    data = codec.encode(msgs.heartbeat(codec.mav))
-    msg = MavCodec().decode(data)[0]
+    data = codec.encode([msgs.heartbeat(codec.mav)])
+    msg = MavCodec().decode(data).messages[0]
     assert (msg.get_srcSystem(), msg.get_srcComponent()) == (7, COMPANION_COMPID)
     assert (msg.type, msg.autopilot) == (msgs.MAV_TYPE_ONBOARD_CONTROLLER, msgs.MAV_AUTOPILOT_INVALID)
 
@@ -82,7 +83,7 @@ def test_our_identity_is_the_vehicles_sysid_with_the_companion_compid():
 # ------------------------------------------------------------------------------------------ messages
 def _roundtrip(msg: mavlink.MAVLink_message) -> mavlink.MAVLink_message:
     codec = MavCodec()
-    return MavCodec().decode(codec.encode(msg))[0]
+    return MavCodec().decode(codec.encode([msg])).messages[0]
 
 
 SCALE = msgs.ActuatorScale(12.9, (0.75, 0.75, 0.44))
@@ -137,9 +138,9 @@ def test_takeoff_is_relative_by_frame_and_timesync_reply_is_never_zero():
 def test_param_value_int32_is_decoded_bytewise():
     veh = _vehicle_codec()
     as_float = struct.unpack("<f", struct.pack("<i", 1))[0]
-    m = MavCodec().decode(veh.param_value_encode(b"SIM_LOCKSTEP", as_float, 6, 40, 3).pack(veh))[0]
+    m = MavCodec().decode(veh.param_value_encode(b"SIM_LOCKSTEP", as_float, 6, 40, 3).pack(veh)).messages[0]
     assert msgs.decode_param_value(m) == ("SIM_LOCKSTEP", 1.0)
-    m = MavCodec().decode(veh.param_value_encode(b"SIM_THRUST_MAX", 12.5, 9, 40, 4).pack(veh))[0]
+    m = MavCodec().decode(veh.param_value_encode(b"SIM_THRUST_MAX", 12.5, 9, 40, 4).pack(veh)).messages[0]
     assert msgs.decode_param_value(m) == ("SIM_THRUST_MAX", 12.5)
     assert msgs.px4_mode_name(0x03040000) == "AUTO.LOITER" and msgs.px4_mode_name(0x00060000) == "OFFBOARD"
 
@@ -230,3 +231,53 @@ def test_spin_us_outside_one_period_is_a_usage_error(spin_us, caplog):
     with caplog.at_level("ERROR"):
         assert main(["--spin-us", spin_us, "--rate", "250", "--timeout", "0.1"]) == 2
     assert "--spin-us must be in [0, 4000]" in caplog.text
+
+
+# ------------------------------------------------------------------------------- commands and params
+def test_command_sender_resends_by_the_one_rule_and_reports_each_end():
+    from offboard.commands import COMMAND_RETRY, CommandSender
+
+    mav = MavCodec().mav
+    sent = CommandSender()
+    sent.send(400, lambda c: msgs.command_long(mav, 1, 400, 1.0, confirmation=c))
+    sent.send(511, lambda c: msgs.command_long(mav, 1, 511, 30.0, 4000.0, confirmation=c))
+    t = 0.0
+    first = sent.poll(t)
+    assert [(m.command, m.confirmation) for m in first] == [(400, 0)]  # one in flight, in order
+    confirmations, results, started_511 = [], [], None
+    while not results and t < 10.0:
+        t += 0.01
+        out = sent.poll(t)
+        confirmations += [m.confirmation for m in out if m.command == 400]
+        started_511 = started_511 or next((t for m in out if m.command == 511), None)
+        results = sent.results()
+    assert confirmations == list(range(1, COMMAND_RETRY.attempts))  # resent with the attempt count
+    (res400,) = results
+    assert res400.command == 400 and res400.result is None and res400.attempts == COMMAND_RETRY.attempts
+    assert t == pytest.approx(COMMAND_RETRY.timeout_s * COMMAND_RETRY.attempts, abs=0.02)  # then given up
+    assert started_511 == t  # ... and only then the next command went out
+    # the next command goes out when the first ended; an ACK of its id resolves it, another id does not
+    sent = CommandSender()
+    sent.send(511, lambda c: msgs.command_long(mav, 1, 511, confirmation=c))
+    assert [m.command for m in sent.poll(0.0)] == [511]
+    sent.on_ack(400, 0)
+    assert sent.busy
+    sent.on_ack(511, msgs.RESULT_IN_PROGRESS)
+    assert sent.poll(COMMAND_RETRY.timeout_s * 2) == []  # in progress: no resend
+    sent.on_ack(511, msgs.RESULT_DENIED)
+    assert not sent.busy and [(r.command, r.result) for r in sent.results()] == [(511, msgs.RESULT_DENIED)]
+
+
+def test_param_reader_asks_again_for_what_is_missing_until_its_deadline():
+    from offboard.commands import PARAM_RETRY_S, ParamReader
+
+    mav = MavCodec().mav
+    reader = ParamReader(lambda name: msgs.param_request_read(mav, 1, name))
+    reader.start(("A", "B"), 0.0, 1.0)
+    assert [m.param_id for m in reader.poll(0.0)] == ["A", "B"]
+    assert reader.poll(0.1) == []
+    reader.on_value("A", 1.0)
+    assert [m.param_id for m in reader.poll(PARAM_RETRY_S)] == ["B"]
+    assert not reader.done(0.5) and reader.done(1.0) and reader.missing == ["B"]
+    reader.on_value("B", 2.0)
+    assert reader.done(0.6) and reader.values == {"A": 1.0, "B": 2.0}
