@@ -1,8 +1,9 @@
 """quad-offboard against real quad-sitl processes over UDP loopback (each test on its own instance numbers).
 
-The vehicle runs as ``python -m sitl.cli`` (tests/conftest.py ``vehicle_factory``); the offboard as the
-``quad-offboard`` console script (``python -m offboard.cli`` if the script is not on PATH), as a user starts
-them. Lockstep flights take a few wall seconds.
+The vehicle runs as ``python -m sitl.cli`` (tests/conftest.py ``vehicle_factory``, one port allocator that holds
+the ports until each process binds them); the offboard as the ``quad-offboard`` console script (``python -m
+offboard.cli`` if the script is not on PATH), as a user starts them. Lockstep flights take a few wall seconds.
+Accuracy bounds are the paper's Table 2 cells (docs/paper.md), not our own measured values.
 """
 
 from __future__ import annotations
@@ -29,6 +30,13 @@ logger = logging.getLogger(__name__)
 pytestmark = pytest.mark.integration
 
 MODE_LOITER, MODE_OFFBOARD = 0x03040000, 0x00060000
+#: the paper's Table 2 (docs/paper.md), RMS tracking error x, y, z (m): noise-free, and variance 0.009 with the EKF
+PAPER_NOISE_FREE = (0.0055, 0.0053, 0.0091)
+PAPER_VAR_0009 = (0.0062, 0.0062, 0.0123)
+#: the vehicle's own PX4-style cascade on S2 (x, y), bounds with margin over what it measures: 25-28 mm on the
+#: realistic airframe, 104-113 mm on the paper airframe (5 and 15 s; its gains are tuned for the realistic one)
+PX4_BASELINE_REALISTIC_M = 0.04
+PX4_BASELINE_PAPER_M = 0.15
 
 
 def offboard_cmd(*args: str) -> list[str]:
@@ -92,33 +100,6 @@ def offboard_factory(tmp_path: Path):
         ob.stop()
 
 
-_rng = random.Random()
-_mine: set[int] = set()
-
-
-def _port_free(port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-    return True
-
-
-def instance() -> int:
-    """A vehicle instance whose ports are free and that cannot collide with the other instances of this
-    module: instance N streams to 14540+N, which is instance N-40's bind port 14580+(N-40) and the port
-    instance N-10's GCS link streams to (14550+(N-10))."""
-    for _ in range(500):
-        n = _rng.randrange(20, 200)
-        if any(abs(n - m) in (0, 10, 40) for m in _mine):  # N's offboard link streams to N-10's GCS port too
-            continue
-        if all(_port_free(p) for p in (18570 + n, 14550 + n, 14580 + n, 14540 + n)):
-            _mine.add(n)
-            return n
-    raise RuntimeError("no free vehicle instance")
-
-
 def _connect(vp) -> str:
     return f"udpin://127.0.0.1:{vp.offboard_port}"
 
@@ -129,14 +110,14 @@ def _xy(r: dict, key: str = "tracking_rmse") -> tuple[float, float]:
 
 # ------------------------------------------------------------------------------------ accuracy
 def test_lockstep_s2_circle_paper_airframe_no_noise(vehicle_factory, offboard_factory):
-    vp = vehicle_factory("--lockstep", "--airframe", "paper", instance=instance())
+    vp = vehicle_factory("--lockstep", "--airframe", "paper")
     ob = offboard_factory("s2", "--connect", _connect(vp), "--trajectory", "circle", "--quiet")
     assert ob.wait() == 0, ob.log()[-3000:]
     r = ob.report()
     logger.info("S2 no noise: tracking %s, estimate %s, timing %s", r["tracking_rmse"], r["estimate_rmse"],
                 r["loop_timing"])  # fmt: skip
-    x, y = _xy(r)
-    assert x <= 1.5e-3 and y <= 1.5e-3, r["tracking_rmse"]
+    t = r["tracking_rmse"]
+    assert t["x"] < PAPER_NOISE_FREE[0] and t["y"] < PAPER_NOISE_FREE[1] and t["z"] < PAPER_NOISE_FREE[2], t
     assert r["loop_timing"]["lockstep"] is True
     assert r["scoring"]["truth_source"] == "ODOMETRY" and r["scoring"]["truth_samples"] >= 0.9 * 15 * 250
     assert r["result"]["ok"] and [p["phase"] for p in r["result"]["phases"]][-2:] == ["land", "done"]
@@ -147,10 +128,10 @@ def test_lockstep_s2_circle_paper_airframe_no_noise(vehicle_factory, offboard_fa
 def test_lockstep_noise_ekf_beats_raw_measurements(vehicle_factory, offboard_factory):
     """S2 (15 s), noise variance 0.009 on position and attitude telemetry at 250 Hz (velocities and rates clean,
     as the vehicle sends them). The EKF fuses position + velocity and angles + rates (R from the vehicle's
-    SIM_* params): measured 0.5 / 3.1 mm x / y with seed 1 (the paper's Table 2: 6.2 mm); raw telemetry
-    (--estimator none) ~120-150 mm, without climbing away (saturation keeps the collective thrust)."""
+    SIM_* params): within the paper's Table 2 cell (6.2 mm x, y; 12.3 mm z), and better than raw telemetry
+    (--estimator none), which must not climb away (saturation keeps the collective thrust)."""
     noise = ("--lockstep", "--noise-var", "0.009", "--seed", "1")
-    v1, v2 = vehicle_factory(*noise, instance=instance()), vehicle_factory(*noise, instance=instance())
+    v1, v2 = vehicle_factory(*noise), vehicle_factory(*noise)
     common = ("--trajectory", "circle", "--quiet")
     ekf = offboard_factory("ekf", "--connect", _connect(v1), "--estimator", "ekf", *common)
     raw = offboard_factory("raw", "--connect", _connect(v2), "--estimator", "none", *common)
@@ -165,8 +146,8 @@ def test_lockstep_noise_ekf_beats_raw_measurements(vehicle_factory, offboard_fac
     ex, ey = _xy(re_)
     rx, ry = _xy(rr)
     assert ex < rx and ey < ry
-    assert ex < 4.5e-3 and ey < 4.5e-3, re_["tracking_rmse"]
-    assert re_["tracking_rmse"]["z"] < 5e-3
+    assert ex < PAPER_VAR_0009[0] and ey < PAPER_VAR_0009[1], re_["tracking_rmse"]
+    assert re_["tracking_rmse"]["z"] < PAPER_VAR_0009[2]
     nis = re_["estimator"]["nis_mean"]
     assert 2.7 < nis["position"] < 3.3 and 2.7 < nis["attitude"] < 3.3, nis  # R = the true noise: consistent
     assert re_["estimator"]["covariance_repairs"] == 0
@@ -175,10 +156,10 @@ def test_lockstep_noise_ekf_beats_raw_measurements(vehicle_factory, offboard_fac
 
 def test_realistic_airframe_nlqt_at_most_half_the_px4_baseline_on_s2(vehicle_factory, offboard_factory):
     """Realistic airframe (25 ms motor lag, linear drag, rotor inertia 3e-5, idle speed): the NLQT with the
-    packaged (paper) design model against the vehicle's own PX4-style cascade, same S2, no noise.
-    Measured 3.9 / 3.9 mm against 27.8 / 25.6 mm."""
-    va = vehicle_factory("--lockstep", "--airframe", "realistic", instance=instance())
-    vb = vehicle_factory("--lockstep", "--airframe", "realistic", instance=instance())
+    packaged (paper) design model against the vehicle's own PX4-style cascade, same S2, no noise: at most half
+    its error, and within the paper's noise-free cells although the design model is not the plant."""
+    va = vehicle_factory("--lockstep", "--airframe", "realistic")
+    vb = vehicle_factory("--lockstep", "--airframe", "realistic")
     common = ("--trajectory", "circle", "--quiet")
     nl = offboard_factory("real_nlqt", "--connect", _connect(va), *common)
     px = offboard_factory("real_px4", "--connect", _connect(vb), "--controller", "px4", *common)
@@ -189,18 +170,19 @@ def test_realistic_airframe_nlqt_at_most_half_the_px4_baseline_on_s2(vehicle_fac
     nx, ny = _xy(rn)
     px_, py_ = _xy(rp)
     assert nx <= 0.5 * px_ and ny <= 0.5 * py_, (rn["tracking_rmse"], rp["tracking_rmse"])
-    assert nx < 8e-3 and ny < 8e-3, rn["tracking_rmse"]
+    assert nx < PAPER_NOISE_FREE[0] and ny < PAPER_NOISE_FREE[1], rn["tracking_rmse"]
+    assert px_ < PX4_BASELINE_REALISTIC_M and py_ < PX4_BASELINE_REALISTIC_M, rp["tracking_rmse"]
     assert rn["estimator"]["covariance_repairs"] == 0
 
 
 def test_px4_baseline_flies(vehicle_factory, offboard_factory):
-    vp = vehicle_factory("--lockstep", instance=instance())
+    vp = vehicle_factory("--lockstep")
     ob = offboard_factory("px4", "--connect", _connect(vp), "--controller", "px4", "--duration", "5", "--quiet")
     assert ob.wait() == 0, ob.log()[-3000:]
     r = ob.report()
     logger.info("px4 baseline S2: %s", r["tracking_rmse"])
     x, y = _xy(r)
-    assert x < 0.3 and y < 0.3
+    assert x < PX4_BASELINE_PAPER_M and y < PX4_BASELINE_PAPER_M, r["tracking_rmse"]
     assert r["link"]["messages_out"]["SET_POSITION_TARGET_LOCAL_NED"] > 1000
 
 
@@ -232,7 +214,7 @@ def _gcs(vp) -> mavutil.mavfile:
 def test_arming_refused_exits_nonzero_with_the_vehicles_reason(vehicle_factory, offboard_factory):
     """A GCS puts the (real-time) vehicle in OFFBOARD with one setpoint, then goes quiet: PX4-style pre-arm
     check 'no offboard signal' refuses our arm command."""
-    vp = vehicle_factory(instance=instance())
+    vp = vehicle_factory()
     gcs = _gcs(vp)
     gcs.mav.set_position_target_local_ned_send(0, vp.sysid, 1, 1, 0b110111111000, 0, 0, -1, 0, 0, 0, 0, 0, 0, 0, 0)
     gcs.mav.command_long_send(vp.sysid, 1, 176, 0, 1, 6, 0, 0, 0, 0, 0)
@@ -248,7 +230,7 @@ def test_arming_refused_exits_nonzero_with_the_vehicles_reason(vehicle_factory, 
 
 
 def test_vehicle_killed_mid_flight_offboard_exits_4(vehicle_factory, offboard_factory):
-    vp = vehicle_factory("--lockstep", instance=instance())
+    vp = vehicle_factory("--lockstep")
     ob = offboard_factory("vkill", "--connect", _connect(vp), "--duration", "30", "--quiet")
     ob.wait_for("phase fly")
     vp.proc.kill()
@@ -260,7 +242,7 @@ def test_vehicle_killed_mid_flight_offboard_exits_4(vehicle_factory, offboard_fa
 
 
 def test_offboard_killed_mid_flight_vehicle_fails_safe_to_hold(vehicle_factory, offboard_factory):
-    vp = vehicle_factory("--lockstep", instance=instance())
+    vp = vehicle_factory("--lockstep")
     gcs = _gcs(vp)
     ob = offboard_factory("okill", "--connect", _connect(vp), "--duration", "30", "--quiet")
     ob.wait_for("vehicle mode OFFBOARD")
@@ -281,7 +263,7 @@ def test_offboard_killed_mid_flight_vehicle_fails_safe_to_hold(vehicle_factory, 
 
 
 def test_sigint_lands_first_then_exits_130(vehicle_factory, offboard_factory):
-    vp = vehicle_factory("--lockstep", instance=instance())
+    vp = vehicle_factory("--lockstep")
     ob = offboard_factory("sigint", "--connect", _connect(vp), "--duration", "30", "--quiet")
     ob.wait_for("phase fly")
     ob.proc.send_signal(signal.SIGINT)
@@ -296,11 +278,11 @@ class TruthProxy(threading.Thread):
     """UDP proxy between the vehicle's offboard link and the offboard: optionally shifts ODOMETRY x and
     SIM_STATE roll (re-packed with the sender's ids and sequence, valid CRC); records what the offboard sends."""
 
-    def __init__(self, vehicle_instance: int, corrupt: bool) -> None:
+    def __init__(self, vp, corrupt: bool) -> None:
         super().__init__(daemon=True)
-        self.vehicle_addr = ("127.0.0.1", 14580 + vehicle_instance)
+        self.vehicle_addr = ("127.0.0.1", 14580 + vp.instance)
         self.a = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.a.bind(("127.0.0.1", 14540 + vehicle_instance))  # where the vehicle streams
+        self.a.bind(("127.0.0.1", vp.offboard_port))  # where the vehicle streams
         self.b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.b.bind(("127.0.0.1", 0))
         self.port = self.b.getsockname()[1]
@@ -357,8 +339,8 @@ class TruthProxy(threading.Thread):
 
 def test_corrupting_truth_changes_scores_and_nothing_in_the_flight(vehicle_factory, offboard_factory):
     args = ("--lockstep", "--noise-var", "0.001", "--seed", "5")
-    v1, v2 = vehicle_factory(*args, instance=instance()), vehicle_factory(*args, instance=instance())
-    p1, p2 = TruthProxy(v1.instance, corrupt=False), TruthProxy(v2.instance, corrupt=True)
+    v1, v2 = vehicle_factory(*args), vehicle_factory(*args)
+    p1, p2 = TruthProxy(v1, corrupt=False), TruthProxy(v2, corrupt=True)
     p1.start()
     p2.start()
     try:
@@ -389,7 +371,7 @@ def test_lockstep_flights_with_one_seed_repeat_exactly(vehicle_factory, offboard
     noise = ("--lockstep", "--noise-var", "0.005", "--seed", "11")
     reports = []
     for k in range(2):
-        vp = vehicle_factory(*noise, instance=instance())
+        vp = vehicle_factory(*noise)
         ob = offboard_factory(f"rep{k}", "--connect", _connect(vp), "--trajectory", "circle", "--duration", "2",
                               "--quiet")
         assert ob.wait() == 0, ob.log()[-3000:]
@@ -398,3 +380,81 @@ def test_lockstep_flights_with_one_seed_repeat_exactly(vehicle_factory, offboard
     assert a["tracking_rmse"] == b["tracking_rmse"]
     assert a["estimate_rmse"] == b["estimate_rmse"]
     assert a["control"]["setpoints_sent"] == b["control"]["setpoints_sent"]
+
+
+# ------------------------------------------------------------------------------------ strangers on the port
+class Flood(threading.Thread):
+    """~``rate`` datagrams/s to the offboard's port from two other processes' sockets: well-formed
+    LOCAL_POSITION_NED, ATTITUDE, autopilot HEARTBEAT, COMMAND_ACK and PARAM_VALUE of system 77, and garbage."""
+
+    def __init__(self, port: int, rate: float = 2000.0) -> None:
+        super().__init__(daemon=True)
+        self.dest = ("127.0.0.1", port)
+        self.rate = rate
+        self.sent = 0
+        self._halt = threading.Event()
+        self.well_formed = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.garbage = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        mav = mavlink.MAVLink(None, srcSystem=77, srcComponent=1)
+        self.frames = []
+        for k in range(50):
+            msgs = [mav.heartbeat_encode(2, 12, 129, MODE_OFFBOARD, 4),
+                    mav.local_position_ned_encode(4 * k, 5.0, -5.0, -3.0, 1.0, 0.0, 0.0),
+                    mav.attitude_encode(4 * k, 0.3, -0.2, 1.0, 0.0, 0.0, 0.0),
+                    mav.command_ack_encode([400, 22, 176, 21, 511][k % 5], 2, 0, 0, 0, 0),
+                    mav.param_value_encode(b"SIM_THRUST_MAX", 1.0, 9, 10, 1)]  # fmt: skip
+            self.frames.append(b"".join(m.pack(mav) for m in msgs))
+        self.noise = [random.Random(k).randbytes(1 + k % 200) for k in range(50)]
+
+    def run(self) -> None:
+        t0 = time.monotonic()
+        while not self._halt.is_set():
+            due = int((time.monotonic() - t0) * self.rate)
+            while self.sent < due:
+                k = self.sent % 50
+                if self.sent % 2:
+                    self.well_formed.sendto(self.frames[k], self.dest)
+                else:
+                    self.garbage.sendto(self.noise[k], self.dest)
+                self.sent += 1
+            time.sleep(0.002)
+
+    def close(self) -> None:
+        self._halt.set()
+        self.join(2)
+        self.well_formed.close()
+        self.garbage.close()
+
+
+def test_a_flood_of_strangers_leaves_the_lockstep_flight_unchanged(vehicle_factory, offboard_factory):
+    """Issue 19's test: 2000 datagrams/s from another system id (telemetry, autopilot heartbeats, acks,
+    parameter values) and garbage on the offboard's port, from before it starts to the landing: the flight
+    completes with the clean flight's figures (same seed), and each stranger is reported once."""
+    noise = ("--lockstep", "--noise-var", "0.005", "--seed", "3")
+    reports, floods = [], []
+    for flooded in (False, True):
+        vp = vehicle_factory(*noise)
+        port = vp.offboard_port
+        flood = Flood(port) if flooded else None
+        if flood is not None:
+            flood.start()
+            floods.append(flood)
+        try:
+            ob = offboard_factory(f"flood{int(flooded)}", "--connect", f"udpin://127.0.0.1:{port}", "--sysid",
+                                  str(vp.sysid), "--duration", "4", "--quiet")  # fmt: skip
+            assert ob.wait() == 0, ob.log()[-3000:]
+        finally:
+            if flood is not None:
+                flood.close()
+        reports.append(ob.report())
+    clean, flooded_report = reports
+    assert floods[0].sent > 2000  # the flood ran for seconds, through the whole flight
+    for key in ("tracking_rmse", "estimate_rmse"):
+        assert flooded_report[key] == clean[key], key
+    assert flooded_report["control"] == clean["control"]
+    binding = flooded_report["link"]["binding"]
+    assert binding["vehicle_sysid"] == clean["link"]["binding"]["vehicle_sysid"] and binding["restarts"] == 0
+    strangers = {(s["sysid"], s["reason"].split(",")[0]): s for s in binding["strangers"]}
+    assert (77, "system 77") in strangers and strangers[(77, "system 77")]["messages"] > 1000
+    assert any(s["sysid"] is None and s["bad_datagrams"] > 500 for s in binding["strangers"])
+    assert clean["link"]["binding"]["strangers"] == []
