@@ -25,7 +25,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from tools.ports import free_instance
+from tools.ports import forget, instance_ports, reserve_instance
 
 log = logging.getLogger("quad-bench")
 
@@ -147,16 +147,18 @@ def bench_offboard_cycle(quick: bool) -> dict[str, float]:
 
 
 # ---------------------------------------------------------------------------------------------- processes
-def _free_instance() -> int:
-    return free_instance(120, 160)
-
-
 @contextlib.contextmanager
 def _vehicle(*args: str):
-    n = _free_instance()
+    """A vehicle on its own instance (tools/ports.py, 120..159), yielded as (instance, process). Its offboard
+    destination port stays held until the caller binds it: ``_offboard_port(n)`` hands it over."""
+    res = reserve_instance(120, 160)
+    n = res.instance
+    _held[n] = res
+    gcs_bind, _, offboard_bind, _ = instance_ports(n)
     with tempfile.TemporaryDirectory() as tmp:
         log_path = Path(tmp) / "vehicle.log"
         with log_path.open("w") as logf:
+            res.release(gcs_bind, offboard_bind)
             proc = subprocess.Popen([sys.executable, "-m", "sitl.cli", "--instance", str(n), *args],
                                     stdout=logf, stderr=subprocess.STDOUT)
             try:
@@ -173,6 +175,20 @@ def _vehicle(*args: str):
                         proc.wait(10)
                     except subprocess.TimeoutExpired:
                         proc.kill()
+                res.release()
+                _held.pop(n, None)
+                forget(n)
+
+
+_held: dict = {}  # instance -> its Reservation while its vehicle runs
+
+
+def _offboard_port(n: int) -> int:
+    """Where vehicle ``n`` streams its offboard link, released to the caller who binds it now."""
+    port = instance_ports(n)[3]
+    if n in _held:
+        _held[n].release(port)
+    return port
 
 
 def _cpu_s(pid: int) -> float:
@@ -194,7 +210,7 @@ def bench_rtt(quick: bool) -> dict[str, float]:
 
     with _vehicle() as (n, _):
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        sock.bind(("127.0.0.1", 14540 + n))
+        sock.bind(("127.0.0.1", _offboard_port(n)))
         sock.settimeout(1.0)
         codec = mavlink.MAVLink(None, srcSystem=254, srcComponent=190)
         parser = mavlink.MAVLink(None)
@@ -208,11 +224,14 @@ def bench_rtt(quick: bool) -> dict[str, float]:
             deadline = t0 + 0.5
             while time.perf_counter() < deadline:
                 try:
-                    data = sock.recv(65536)
+                    data, addr = sock.recvfrom(65536)
                 except TimeoutError:
                     break
+                if addr != dest:
+                    continue  # only our vehicle's answers
                 msgs = parser.parse_buffer(data) or []
-                if any(m.get_type() == "TIMESYNC" and m.ts1 == stamp and m.tc1 != 0 for m in msgs):
+                if any(m.get_type() == "TIMESYNC" and m.get_srcSystem() == n + 1 and m.ts1 == stamp and m.tc1 != 0
+                       for m in msgs):  # fmt: skip
                     rtts.append(time.perf_counter() - t0)
                     break
             time.sleep(0.002)
@@ -229,7 +248,7 @@ def bench_parse(quick: bool) -> dict[str, float]:
     for rate in (5000, 10000, 20000, 40000, 80000):
         with _vehicle() as (n, _):
             sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            sock.bind(("127.0.0.1", 14540 + n))
+            sock.bind(("127.0.0.1", _offboard_port(n)))
             sock.setblocking(False)
             codec = mavlink.MAVLink(None, srcSystem=254, srcComponent=190)
             parser = mavlink.MAVLink(None)
@@ -251,8 +270,12 @@ def bench_parse(quick: bool) -> dict[str, float]:
                     next_t += period
                 with contextlib.suppress(BlockingIOError):
                     while True:
-                        for m in parser.parse_buffer(sock.recv(65536)) or []:
-                            if m.get_type() == "HEARTBEAT" or not hasattr(m, "time_boot_ms"):
+                        data, addr = sock.recvfrom(65536)
+                        if addr != dest:
+                            continue  # only our vehicle's telemetry
+                        for m in parser.parse_buffer(data) or []:
+                            if m.get_type() == "HEARTBEAT" or not hasattr(m, "time_boot_ms") or \
+                                    m.get_srcSystem() != n + 1:  # fmt: skip
                                 continue
                             if first_sim is None:
                                 first_sim, first_wall = m.time_boot_ms / 1e3, time.perf_counter()
@@ -277,8 +300,9 @@ class _MinimalPeer:
         from pymavlink.dialects.v20 import common as mavlink
 
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", 14540 + n))
+        self.sock.bind(("127.0.0.1", _offboard_port(n)))
         self.sock.settimeout(2.0)
+        self.sysid = n + 1
         self.codec = mavlink.MAVLink(None, srcSystem=n + 1, srcComponent=191)
         self.parser = mavlink.MAVLink(None)
         self.parser.robust_parsing = True
@@ -287,10 +311,11 @@ class _MinimalPeer:
                          .pack(self.codec), self.dest)
 
     def _timesync_requests(self, data: bytes) -> list[int]:
-        """ts1 of every TIMESYNC request (tc1 = 0) in a datagram; other frames are skipped unparsed.
+        """ts1 of every TIMESYNC request (tc1 = 0) of our vehicle's system id in a datagram (the caller takes
+        datagrams from the vehicle's address only); other frames are skipped unparsed.
 
-        A minimal peer needs nothing else: the two int64 fields are read in place (the CRC was checked by
-        the kernel's loopback, and the vehicle is trusted here).
+        A minimal peer needs nothing else: the two int64 fields are read in place (the CRC is not checked: the
+        datagram came from the vehicle over loopback).
         """
         out = []
         i, n = 0, len(data)
@@ -300,7 +325,7 @@ class _MinimalPeer:
                 continue
             length = data[i + 1]
             size = 12 + length + (13 if data[i + 2] & 1 else 0)
-            if data[i + 7] == 111 and data[i + 8] == 0 and data[i + 9] == 0:
+            if data[i + 7] == 111 and data[i + 8] == 0 and data[i + 9] == 0 and data[i + 5] == self.sysid:
                 payload = data[i + 10:i + 10 + length] + bytes(16 - min(16, length))
                 tc1, ts1 = _TS.unpack_from(payload)
                 if tc1 == 0:
@@ -322,11 +347,13 @@ class _MinimalPeer:
         deadline = time.monotonic() + 10 + 2 * sim_s
         while True:
             try:
-                data = self.sock.recv(65536)
+                data, addr = self.sock.recvfrom(65536)
             except BlockingIOError:
                 if time.monotonic() > deadline:
                     raise TimeoutError("the lockstep vehicle stopped ticking") from None
                 continue
+            if addr != self.dest:
+                continue  # only our vehicle drives us
             for ts1 in self._timesync_requests(data):
                 t = ts1 * 1e-9
                 if t0_sim is None:
@@ -353,9 +380,10 @@ def bench_closed_loop(quick: bool) -> dict[str, float]:
         report = Path(tmp) / "lockstep.json"
         with _vehicle("--lockstep") as (n, _):
             t0 = time.perf_counter()
-            r = subprocess.run([sys.executable, "-m", "offboard.cli", "--instance", str(n), "--trajectory", "circle",
-                                "--duration", "5" if quick else "15", "--report", str(report)],
-                               capture_output=True, text=True, timeout=300)
+            _offboard_port(n)
+            r = subprocess.run([sys.executable, "-m", "offboard.cli", "--instance", str(n), "--sysid", str(n + 1),
+                                "--trajectory", "circle", "--duration", "5" if quick else "15", "--report",
+                                str(report)], capture_output=True, text=True, timeout=300)  # fmt: skip
             wall = time.perf_counter() - t0
         if r.returncode == 0 and report.exists():
             timing = json.loads(report.read_text()).get("loop_timing", {})
@@ -367,9 +395,10 @@ def bench_closed_loop(quick: bool) -> dict[str, float]:
             log.warning("lockstep closed loop failed (%d): %s", r.returncode, r.stderr[-500:])
         report = Path(tmp) / "rt.json"
         with _vehicle() as (n, _):
-            r = subprocess.run([sys.executable, "-m", "offboard.cli", "--instance", str(n), "--trajectory", "circle",
-                                "--duration", "5" if quick else "15", "--report", str(report)],
-                               capture_output=True, text=True, timeout=300)
+            _offboard_port(n)
+            r = subprocess.run([sys.executable, "-m", "offboard.cli", "--instance", str(n), "--sysid", str(n + 1),
+                                "--trajectory", "circle", "--duration", "5" if quick else "15", "--report",
+                                str(report)], capture_output=True, text=True, timeout=300)  # fmt: skip
         if r.returncode == 0 and report.exists():
             timing = json.loads(report.read_text()).get("loop_timing", {})
             if timing.get("cycles"):

@@ -61,9 +61,11 @@ class Dashboard:
             self._next_plain = t + self.plain_every_s
             err = rec.get("track_err_m")
             err_s = f"{err * 1000:7.1f} mm" if isinstance(err, int | float) else "      -"
+            strangers = (rec.get("strangers") or {}).get("messages", 0)
             print(f"t={t:6.2f}s phase={rec.get('phase', '?'):<9} mode={rec.get('mode', '?'):<13} "
                   f"armed={'yes' if rec.get('armed') else 'no ':<3} pos={_fmt_vec(rec.get('est_pos_ned_m'))} "
-                  f"err={err_s} missed={rec.get('missed_deadlines', 0)}", file=self.out, flush=True)
+                  f"err={err_s} missed={rec.get('missed_deadlines', 0)} ignored={strangers}", file=self.out,
+                  flush=True)  # fmt: skip
 
     def _render(self, rec: dict[str, Any]):
         from rich.table import Table
@@ -92,4 +94,7 @@ class Dashboard:
         link = rec.get("link") or {}
         table.add_row("link", f"in {link.get('messages_in', 0)} msgs, out {link.get('messages_out', 0)} msgs, "
                               f"gaps {link.get('gaps', 0)}, parse errors {link.get('parse_errors', 0)}")
+        strangers = rec.get("strangers") or {}
+        table.add_row("ignored (not our vehicle)", f"{strangers.get('messages', 0)} msgs from "
+                                                   f"{strangers.get('sources', 0)} sources")  # fmt: skip
         return table

@@ -1,6 +1,7 @@
 """``quad-fly``: one command flies the paper's experiment.
 
-It starts ``quad-sitl`` and ``quad-offboard`` as two processes on loopback (as a user would), shows a live
+It starts ``quad-sitl`` and ``quad-offboard`` as two processes on loopback (as a user would; the offboard flies
+only its vehicle, the instance's system id, ``--sysid``), shows a live
 dashboard, and leaves a run folder with the vehicle's .tlog and truth CSV, the offboard's JSON report and
 samples CSV, both processes' logs and (with the ``plot`` extra) PNG plots like the paper's Figs. 4-6.
 
@@ -86,7 +87,8 @@ class Flight:
 
     def offboard_cmd(self) -> list[str]:
         a = self.args
-        cmd = [sys.executable, "-m", "offboard.cli", "--instance", str(self.instance), "--trajectory", a.trajectory,
+        cmd = [sys.executable, "-m", "offboard.cli", "--instance", str(self.instance), "--sysid",
+               str(self.instance + 1), "--trajectory", a.trajectory,
                "--duration", str(a.duration), "--estimator", a.estimator, "--controller", a.controller,
                "--output", a.output, "--rate", str(a.rate), "--report", str(self.out / "report.json"),
                "--csv", str(self.out / "samples.csv"), "--progress", "-", "--quiet"]

@@ -22,10 +22,11 @@ import math
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
+
+from tools.ports import forget, instance_ports, reserve_instance
 
 log = logging.getLogger("quad-table2")
 
@@ -50,32 +51,19 @@ class Job:
     seed: int
 
 
-class Instances:
-    """Hands out vehicle instances 60..99 (a window of 40: PX4's port scheme), one per running pair."""
-
-    def __init__(self) -> None:
-        self._free = list(range(60, 100))
-        self._lock = threading.Lock()
-
-    def take(self) -> int:
-        with self._lock:
-            return self._free.pop(0)
-
-    def give(self, n: int) -> None:
-        with self._lock:
-            self._free.append(n)
-
-
-def fly(job: Job, args: argparse.Namespace, instances: Instances, workdir: Path) -> dict:
-    """One lockstep flight; returns the report's tracking RMSE (or raises with the logs' tails)."""
-    n = instances.take()
+def fly(job: Job, args: argparse.Namespace, workdir: Path) -> dict:
+    """One lockstep flight on its own instance (tools/ports.py, 60..99; the offboard flies only that instance's
+    system id); returns the report's tracking RMSE (or raises with the logs' tails)."""
+    res = reserve_instance(60, 100)
+    n = res.instance
     tag = f"v{job.variance:g}-{job.estimator}-s{job.seed}"
     vlog = workdir / f"{tag}-vehicle.log"
     olog = workdir / f"{tag}-offboard.log"
     report = workdir / f"{tag}.json"
     vcmd = [sys.executable, "-m", "sitl.cli", "--instance", str(n), "--lockstep", "--airframe", args.airframe,
             "--seed", str(job.seed), "--noise-var", str(job.variance)]
-    ocmd = [sys.executable, "-m", "offboard.cli", "--instance", str(n), "--trajectory", args.trajectory,
+    ocmd = [sys.executable, "-m", "offboard.cli", "--instance", str(n), "--sysid", str(n + 1),
+            "--trajectory", args.trajectory,
             "--estimator", job.estimator, "--report", str(report), "--quiet"]
     if args.duration is not None:
         ocmd += ["--duration", str(args.duration)]
@@ -84,6 +72,8 @@ def fly(job: Job, args: argparse.Namespace, instances: Instances, workdir: Path)
             ocmd += [flag, str(val)]
     try:
         with vlog.open("w") as vf, olog.open("w") as of:
+            gcs_bind, _, offboard_bind, offboard_dest = instance_ports(n)
+            res.release(gcs_bind, offboard_bind)
             vehicle = subprocess.Popen(vcmd, stdout=vf, stderr=subprocess.STDOUT)
             try:
                 deadline = time.monotonic() + 20
@@ -91,6 +81,7 @@ def fly(job: Job, args: argparse.Namespace, instances: Instances, workdir: Path)
                     if vehicle.poll() is not None or time.monotonic() > deadline:
                         raise RuntimeError(f"{tag}: vehicle did not start:\n{vlog.read_text()[-1500:]}")
                     time.sleep(0.05)
+                res.release(offboard_dest)
                 code = subprocess.run(ocmd, stdout=of, stderr=subprocess.STDOUT, timeout=600).returncode
             finally:
                 vehicle.send_signal(2)
@@ -103,7 +94,8 @@ def fly(job: Job, args: argparse.Namespace, instances: Instances, workdir: Path)
         rep = json.loads(report.read_text())
         return {a: rep["tracking_rmse"][a] for a in AXES}
     finally:
-        instances.give(n)
+        res.release()
+        forget(n)
 
 
 def run_grid(args: argparse.Namespace) -> list[dict]:
@@ -112,14 +104,13 @@ def run_grid(args: argparse.Namespace) -> list[dict]:
 
     jobs = [Job(v, e, s) for v in args.variances for e in ("ekf", "none") for s in range(args.seeds)]
     results: dict[tuple[float, str], list[dict]] = {}
-    instances = Instances()
     workdir = Path(tempfile.mkdtemp(prefix="quad-table2-"))
     failures: list[str] = []
     with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
                   TimeElapsedColumn(), disable=not sys.stderr.isatty()) as progress:
         task = progress.add_task("flights", total=len(jobs))
         with cf.ThreadPoolExecutor(max_workers=args.jobs) as pool:
-            futures = {pool.submit(fly, j, args, instances, workdir): j for j in jobs}
+            futures = {pool.submit(fly, j, args, workdir): j for j in jobs}
             for fut in cf.as_completed(futures):
                 job = futures[fut]
                 try:

@@ -20,9 +20,24 @@ def _run(args: list[str], cwd: Path, timeout: float = 240) -> subprocess.Complet
 
 
 def _instance() -> str:
+    """A reserved test instance, its ports released now: the tool started next binds them."""
     from conftest import free_instance
 
-    return str(free_instance())
+    with free_instance() as res:
+        return str(res.instance)
+
+
+def _reached_fly(progress: Path) -> bool:
+    """True once a progress record (JSON lines, offboard.progress) says the flight is in its tracking phase."""
+    if not progress.exists():
+        return False
+    for line in progress.read_text().splitlines():
+        try:
+            if json.loads(line).get("phase") == "fly":
+                return True
+        except json.JSONDecodeError:
+            continue  # a line being written
+    return False
 
 
 def test_quad_fly_lockstep_short_run_writes_report_and_plots(tmp_path):
@@ -62,10 +77,10 @@ def test_quad_fly_reports_a_vehicle_that_dies_mid_flight(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "tools.fly", "--duration", "20", "--out", str(out),
                              "--instance", n], cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
-    deadline = time.monotonic() + 30
-    while time.monotonic() < deadline and "phase=fly" not in (out / "progress.jsonl").read_text() \
-            if (out / "progress.jsonl").exists() else time.monotonic() < deadline:
+    deadline = time.monotonic() + 40
+    while time.monotonic() < deadline and not _reached_fly(out / "progress.jsonl"):
         time.sleep(0.2)
+    assert _reached_fly(out / "progress.jsonl"), "never reached the tracking phase"
     # Kill the vehicle (found by its instance argument) the hard way.
     pids = subprocess.run(["pgrep", "-f", f"sitl.cli --instance {n} "], capture_output=True, text=True).stdout.split()
     assert pids, "vehicle process not found"
@@ -99,9 +114,9 @@ def test_quad_fly_ctrl_c_lands_first_and_keeps_the_logs(tmp_path):
                             stderr=subprocess.PIPE, text=True)
     prog = out / "progress.jsonl"
     deadline = time.monotonic() + 40
-    while time.monotonic() < deadline and not (prog.exists() and '"phase": "fly"' in prog.read_text()):
+    while time.monotonic() < deadline and not _reached_fly(prog):
         time.sleep(0.2)
-    assert prog.exists() and '"phase": "fly"' in prog.read_text(), "never reached the tracking phase"
+    assert _reached_fly(prog), "never reached the tracking phase"
     proc.send_signal(signal.SIGINT)
     stdout, stderr = proc.communicate(timeout=60)
     assert proc.returncode == 130, stderr[-2000:]
