@@ -15,7 +15,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
-from offboard.config import OffboardConfig, load_config
+from offboard.config import DesignModel, OffboardConfig, load_config
 from offboard.frames import euler_to_quat
 from offboard.lqt import AttitudeLqt, Mixer
 from offboard.nlqt import NlqtTranslation
@@ -78,6 +78,13 @@ class Command:
     dt_s: float = 0.0  # step used (clamped), s
     reference_flat: FloatArray | None = None  # (4, 4) flat outputs of the reference at t_s the step tracked
 
+    @classmethod
+    def hover(cls, t_s: float, dm: DesignModel, yaw_rad: float = 0.0, dt_s: float = 0.0) -> Command:
+        """The fail-safe command: hover thrust, no torque, level at ``yaw_rad``, ``fallback=True``."""
+        return cls(t_s=t_s, thrust_n=dm.mass_kg * dm.gravity_m_s2, torque_frd_n_m=np.zeros(3),
+                   euler_d_rad=np.array([0.0, 0.0, yaw_rad]), rate_d_frd_rad_s=np.zeros(3), fallback=True,
+                   dt_s=dt_s)  # fmt: skip
+
     @property
     def attitude_d_wxyz(self) -> FloatArray:
         """Desired attitude (4,), unit quaternion [w, x, y, z] of ``euler_d_rad``."""
@@ -91,10 +98,13 @@ class Command:
 
 @runtime_checkable
 class Controller(Protocol):
-    """Every controller maps (time, estimate, reference) to a command."""
+    """Every controller maps (time, estimate, reference) to a command. The contract (tests/offboard/
+    test_extending.py checks it for every registered controller): it never raises for bad numbers (a non-finite
+    estimate gives :meth:`Command.hover` with ``fallback=True``), and its command is finite and within the
+    design model's thrust."""
 
     def update(self, t_s: float, estimate: Estimate, reference_trajectory: Trajectory) -> Command:
-        """One control step at time t_s (s)."""
+        """One control step at time t_s (s): the vehicle-time of the estimate; the reference previewed as needed."""
         ...
 
 
@@ -120,17 +130,7 @@ class NlqtController:
         self._h_z = 0.0
 
     def _fallback(self, t_s: float, dt: float) -> Command:
-        dm = self.config.design_model
-        eul = np.array([0.0, 0.0, self._yaw_hold])
-        return Command(
-            t_s=t_s,
-            thrust_n=dm.mass_kg * dm.gravity_m_s2,
-            torque_frd_n_m=np.zeros(3),
-            euler_d_rad=eul,
-            rate_d_frd_rad_s=np.zeros(3),
-            fallback=True,
-            dt_s=dt,
-        )
+        return Command.hover(t_s, self.config.design_model, self._yaw_hold, dt)
 
     def update(self, t_s: float, estimate: Estimate, reference_trajectory: Trajectory) -> Command:
         """One step. Never raises for bad numbers: returns a fallback command instead (logged)."""

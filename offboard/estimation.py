@@ -156,6 +156,7 @@ class EkfEstimator:
         self._input_known = (not self._fuse_vel, not self._fuse_rates)  # until told: the vehicle's controller flies
         self._stamp = math.nan  # of the gathered measurements
         self._gathered: dict[str, ArrayLike] = {}
+        self._stale = 0  # samples older than the filter (or the gathered stamp): dropped at once
 
     @property
     def ekf(self) -> QuadEkf | None:
@@ -177,6 +178,10 @@ class EkfEstimator:
         self._ekf.set_input_model(*self._input_known)
 
     def _gather(self, t_s: float, blocks: dict[str, ArrayLike]) -> bool:
+        assert self._ekf is not None
+        if not t_s >= max(self._ekf.t_s, self._stamp if self._gathered else -math.inf):  # stale (or nan)
+            self._stale += 1
+            return False
         if t_s != self._stamp or any(k in self._gathered for k in blocks):
             self._fuse_gathered()
         self._stamp = t_s
@@ -240,7 +245,7 @@ class EkfEstimator:
         return {
             "started": True,
             "accepted": dict(s.accepted),
-            "out_of_order": s.out_of_order,
+            "out_of_order": s.out_of_order + self._stale,
             "duplicate": s.duplicate,
             "non_finite": s.non_finite + self._pre_non_finite,
             "gated": s.gated,

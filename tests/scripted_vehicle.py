@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import struct
+from collections.abc import Callable
 
 import numpy as np
 import quad_plant
@@ -188,3 +189,34 @@ class ScriptedVehicle:
                     self.armed, self.mode = False, MODE_LOITER
         self.x = x
         self.t_s = round(self.t_s + dt, 9)
+
+
+WALL_STEP_S = 0.001
+
+
+def fly(core, vehicles: list[ScriptedVehicle], wall_limit_s: float = 300.0,
+        extra: Callable[[float], list[tuple[bytes, tuple[str, int]]]] | None = None,
+        stop: Callable[[float], bool] | None = None) -> dict[tuple[str, int], list[bytes]]:  # fmt: skip
+    """Run an offboard core (offboard.core.OffboardCore) against the vehicles on a wall clock of WALL_STEP_S per
+    round, no socket: every round each vehicle gets what was sent to its address and sends what it has, and
+    ``extra(wall)`` (strangers) is delivered too. Returns every datagram the core sent, by address."""
+    sent: dict[tuple[str, int], list[bytes]] = {}
+    wall = 0.0
+
+    def deliver() -> None:
+        by_addr = {v.address: v for v in vehicles}
+        for out, dest in core.datagrams_to_send():
+            sent.setdefault(dest, []).append(out)
+            if dest in by_addr:
+                by_addr[dest].receive(out)
+
+    core.handle_timer(wall)
+    while not core.finished and wall < wall_limit_s and not (stop is not None and stop(wall)):
+        incoming = [(d, v.address) for v in vehicles for d in v.poll(wall)] + (extra(wall) if extra else [])
+        for data, addr in incoming:
+            core.receive_datagram(data, addr, wall)
+            deliver()
+        wall = round(wall + WALL_STEP_S, 6)
+        core.handle_timer(wall)
+        deliver()
+    return sent

@@ -106,16 +106,19 @@ def test_failsafe_on_setpoint_loss_holds_altitude(vehicle_factory):
         t1 = peer.t_s + 1.0
         peer.run(lambda p: p.t_s >= t1, on_tick=hold)
         t_last = peer.t_s  # the last setpoint went out on this tick
+        texts_before = len(peer.texts)  # only what the vehicle says after the stop counts
         z0 = peer.latest["ODOMETRY"].z
         fs_t = [None]
 
         def watch(p: LockstepPeer) -> None:
-            if fs_t[0] is None and any("Failsafe" in t for t in p.texts):
+            if fs_t[0] is None and any("Failsafe" in t for t in p.texts[texts_before:]):
                 fs_t[0] = p.t_s
 
         peer.run(lambda p: fs_t[0] is not None, on_tick=watch, wall_timeout=30)
-        assert fs_t[0] - t_last <= 1.0 + 0.2, fs_t[0] - t_last
-        assert any("offboard" in t.lower() and "Hold" in t for t in peer.texts), peer.texts
+        loss_t = 1.0  # COM_OF_LOSS_T: neither before it (the setpoints were fresh) nor much after
+        assert loss_t - 0.005 <= fs_t[0] - t_last <= loss_t + 0.2, fs_t[0] - t_last
+        after = peer.texts[texts_before:]
+        assert any("offboard" in t.lower() and "Hold" in t for t in after), after
         peer.run(lambda p: p.heartbeat_mode() == HOLD, wall_timeout=30)
         lowest = [z0]
 

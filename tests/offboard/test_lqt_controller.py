@@ -214,7 +214,8 @@ def test_desaturation_holds_collective_thrust_and_keeps_the_torque_direction(thr
 )
 def test_desaturation_is_the_two_stage_scaling(thrust, torque) -> None:
     """Roll/pitch scaled by the largest factor that keeps every rotor inside, then yaw with the room left
-    (written out here from the inverse mixing matrix); a wrench that fits comes out unchanged."""
+    (written out here from the inverse mixing matrix); a wrench that fits (roll/pitch alone and all of it) comes
+    out unchanged."""
     inv_rows = np.linalg.inv(mixing_matrix(DM.arm_length_m, DM.thrust_coeff_n_s2, DM.drag_coeff_n_m_s2)).tolist()
     lo, hi = DM.rotor_speed_min_rad_s**2, DM.rotor_speed_max_rad_s**2
     w = MIXER.desaturate(thrust * DM.thrust_max_n, torque)
@@ -228,9 +229,11 @@ def test_desaturation_is_the_two_stage_scaling(thrust, torque) -> None:
     np.testing.assert_allclose(w.torque_frd_n_m, [s_rp * t1, s_rp * t2, s_y * t3], rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(w.rotor_speed_sq, [min(max(b + s_y * d, lo), hi) for b, d in
                                                   zip(base, d_y, strict=True)], rtol=1e-12)  # fmt: skip
-    fits = all(lo <= b + d <= hi for b, d in zip([row[0] * w.thrust_n for row in inv_rows],
-               [row[1] * t1 + row[2] * t2 + row[3] * t3 for row in inv_rows], strict=True))  # fmt: skip
-    if fits:
+    share = [row[0] * w.thrust_n for row in inv_rows]
+    rp_fits = all(lo <= b + row[1] * t1 + row[2] * t2 <= hi for b, row in zip(share, inv_rows, strict=True))
+    all_fit = all(lo <= b + row[1] * t1 + row[2] * t2 + row[3] * t3 <= hi for b, row in zip(share, inv_rows,
+                                                                                             strict=True))  # fmt: skip
+    if rp_fits and all_fit:  # (roll/pitch has priority: it is checked on its own first)
         assert w.torque_frd_n_m == pytest.approx(torque, abs=0) and s_rp == s_y == 1.0
 
 

@@ -9,7 +9,7 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
-from scripted_vehicle import MODE_LOITER, ScriptedVehicle
+from scripted_vehicle import MODE_LOITER, ScriptedVehicle, fly
 
 from offboard.binding import BIND_CONFIRM_S, RESTART_SILENCE_S
 from offboard.config import load_config
@@ -21,40 +21,12 @@ from offboard.trajectories import make_trajectory
 CFG = load_config()
 #: the paper's Table 2, variance 0 (docs/paper.md): x, y, z RMS tracking error, m
 PAPER_NOISE_FREE = (0.0055, 0.0053, 0.0091)
-WALL_STEP_S = 0.001
 
 
 def _core(track_s: float = 15.0, sysid: int | None = None) -> OffboardCore:
     opts = RunOptions(Endpoint("udpin", "0.0.0.0", 14540), CFG, make_trajectory("circle"),
                       SessionSettings(track_duration_s=track_s), sysid=sysid)  # fmt: skip
     return OffboardCore(opts, cpu_clock=lambda: 0.0)
-
-
-def fly(core: OffboardCore, vehicles: list[ScriptedVehicle], wall_limit_s: float = 300.0,
-        extra: Callable[[float], list[tuple[bytes, tuple[str, int]]]] | None = None,
-        stop: Callable[[float], bool] | None = None) -> dict[tuple[str, int], list[bytes]]:  # fmt: skip
-    """Run the core against the vehicles on a wall clock of WALL_STEP_S per round: every round each vehicle
-    gets what was sent to its address and sends what it has, and ``extra(wall)`` (strangers) is delivered too.
-    Returns every datagram the core sent, by address."""
-    sent: dict[tuple[str, int], list[bytes]] = {}
-    wall = 0.0
-    core.handle_timer(wall)
-    while not core.finished and wall < wall_limit_s and not (stop is not None and stop(wall)):
-        incoming = [(d, v.address) for v in vehicles for d in v.poll(wall)] + (extra(wall) if extra else [])
-        by_addr = {v.address: v for v in vehicles}
-        for data, addr in incoming:
-            core.receive_datagram(data, addr, wall)
-            for out, dest in core.datagrams_to_send():
-                sent.setdefault(dest, []).append(out)
-                if dest in by_addr:
-                    by_addr[dest].receive(out)
-        wall = round(wall + WALL_STEP_S, 6)
-        core.handle_timer(wall)
-        for out, dest in core.datagrams_to_send():
-            sent.setdefault(dest, []).append(out)
-            if dest in by_addr:
-                by_addr[dest].receive(out)
-    return sent
 
 
 def test_the_whole_s2_flight_in_memory():
