@@ -6,11 +6,6 @@ update + attitude(+rate) update (:class:`offboard.estimation.EkfEstimator`), NLQ
 encoding (pack to bytes). The measurements are synthetic (a noisy S2 circle) so the filter does real work.
 The garbage collector is set as ``quad-offboard`` sets it for a flight (:func:`offboard.flight.control_loop_gc`).
 Prints the median / p99 cycle time in microseconds and the split by stage.
-
-``--reference`` also times, in the same run, the same cycle on the textbook paths: every 3-vector block fused
-by filterpy's ``ExtendedKalmanFilter.update`` (instead of the joint Cholesky update) and the feedforward FIR
-applied to the reference sampled over the horizon (instead of its closed form); the ratio of the two medians
-does not depend on how fast the host is at the time.
 """
 
 from __future__ import annotations
@@ -32,18 +27,16 @@ from offboard.plan import FlightPlan
 from offboard.trajectories import make_trajectory
 
 
-def run(cycles: int = 5000, fuse_rates: bool = True, seed: int = 0, reference: bool = False) -> dict[str, float]:
-    """Time ``cycles`` control cycles; returns {'median_us', 'p99_us', stage medians...}; with ``reference``
-    the textbook paths instead (module docstring)."""
+def run(cycles: int = 5000, fuse_rates: bool = True, seed: int = 0) -> dict[str, float]:
+    """Time ``cycles`` control cycles; returns {'median_us', 'p99_us', stage medians...}."""
     with control_loop_gc():
-        return _run(cycles, fuse_rates, seed, reference)
+        return _run(cycles, fuse_rates, seed)
 
 
-def _run(cycles: int, fuse_rates: bool, seed: int, reference: bool) -> dict[str, float]:
+def _run(cycles: int, fuse_rates: bool, seed: int) -> dict[str, float]:
     cfg = load_config()
     traj = make_trajectory("circle", None, None, None)
     plan = FlightPlan(traj, 0.0, traj.sample(0.0).pos_ned_m, 0.0, 15.0, hold_s=0.0)
-    ref = plan
     est = EkfEstimator(cfg, fuse_rates=fuse_rates, fuse_velocity=fuse_rates)
     ctl = NlqtController(cfg)
     codec = MavCodec()
@@ -72,11 +65,11 @@ def _run(cycles: int, fuse_rates: bool, seed: int, reference: bool) -> dict[str,
         est.on_attitude(t, eul, rates)
         e = est.estimate(t)
         c1 = time.perf_counter()
-        cmd = ctl.update(t, e, ref)
+        cmd = ctl.update(t, e, plan)
         est.set_input(t, cmd.u)
         c2 = time.perf_counter()
         controls, _ = scale.normalise(cmd.thrust_n, cmd.torque_frd_n_m)
-        codec.encode(msgs.actuator_target(codec.mav, 1, t, controls))
+        codec.encode([msgs.actuator_target(codec.mav, 1, t, controls)])
         c3 = time.perf_counter()
         u = cmd.u
         x, _ = discrete_step(x, u, dt, cfg.design_model)
@@ -101,21 +94,13 @@ def main() -> None:
     p.add_argument("--cycles", type=int, default=5000)
     p.add_argument("--no-rates", action="store_true", help="fuse position/angles only (the paper's setting)")
     p.add_argument("--repeat", type=int, default=3, help="runs; the best median is reported too")
-    p.add_argument("--reference", action="store_true",
-                   help="also time the textbook paths (filterpy block updates, sampled FIR), interleaved")  # fmt: skip
     a = p.parse_args()
-    res, refs = [], []
+    res = []
     for i in range(a.repeat):
         res.append(run(a.cycles, not a.no_rates, seed=i))
         print(f"run {i}: " + ", ".join(f"{k} {v:.1f}" for k, v in res[-1].items()))
-        if a.reference:
-            refs.append(run(a.cycles, not a.no_rates, seed=i, reference=True))
-            print(f"reference {i}: " + ", ".join(f"{k} {v:.1f}" for k, v in refs[-1].items()))
     best = min(res, key=lambda r: r["median_us"])
     print(f"best median {best['median_us']:.1f} us, p99 {best['p99_us']:.1f} us")
-    if refs:
-        ratios = [r["median_us"] / m["median_us"] for r, m in zip(refs, res, strict=True)]
-        print("reference / this cycle: " + ", ".join(f"{q:.2f}x" for q in ratios))
 
 
 if __name__ == "__main__":

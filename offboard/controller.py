@@ -19,7 +19,7 @@ from offboard.config import DesignModel, OffboardConfig, load_config
 from offboard.frames import euler_to_quat
 from offboard.lqt import AttitudeLqt, Mixer
 from offboard.nlqt import NlqtTranslation
-from offboard.trajectories import Trajectory
+from offboard.reference import Trajectory
 
 FloatArray = NDArray[np.float64]
 logger = logging.getLogger(__name__)

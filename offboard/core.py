@@ -37,9 +37,9 @@ from offboard.config import OffboardConfig
 from offboard.connect import Connector, ConnectSettings, ConnectState, actuator_scale, estimator_config
 from offboard.estimation import make_estimator
 from offboard.link import COMPANION_COMPID, Addr, Endpoint, MavCodec
+from offboard.reference import Trajectory
 from offboard.scoring import LoopTiming
 from offboard.session import EXIT_INTERRUPTED, EXIT_LINK_LOST, FlightSession, Phase, SessionSettings
-from offboard.trajectories import Trajectory
 
 logger = logging.getLogger(__name__)
 

@@ -201,7 +201,7 @@ class QuadEkf:
     def _set_input(self, u: ArrayLike) -> None:
         """Hold a new commanded input (a non-finite one is counted and ignored); h_z from its rotor speeds."""
         try:
-            ul = [float(v) for v in np.ravel(u)]
+            ul = [float(v) for v in (u.tolist() if isinstance(u, np.ndarray) else u)]
         except (TypeError, ValueError):
             ul = []
         if len(ul) != 4 or not math.isfinite(sum(ul)):
@@ -268,12 +268,13 @@ class QuadEkf:
         for k in kinds:
             self._last_stamp[k] = t_s
         self.predict_to(t_s)
-        rows = [BLOCK_ROWS[k] for k in kinds]  # blocks as rows of x.reshape(4, 3)
-        x_blocks = self._kf.x.reshape(4, 3)[rows].tolist()
-        ys = [innovation(zk, xk, angles=k == "attitude") for k, zk, xk in zip(kinds, z, x_blocks, strict=True)]
-        P_blocks = self._kf.P.reshape(4, 3, 4, 3)[rows, :, rows, :]  # the 3x3 diagonal blocks (k, 3, 3)
+        x = self._kf.x[:, 0].tolist()
+        ys = [innovation(zk, x[BLOCKS[k]:BLOCKS[k] + 3], angles=k == "attitude")
+              for k, zk in zip(kinds, z, strict=True)]  # fmt: skip
+        rows = [BLOCK_ROWS[k] for k in kinds]  # the blocks' 3x3 diagonal blocks of P (k, 3, 3), + R
+        S = self._kf.P.reshape(4, 3, 4, 3)[rows, :, rows, :] + self._R_blocks[rows]
         accepted = []
-        for k, y, value in zip(kinds, ys, block_nis(ys, P_blocks + self._R_blocks[rows]), strict=True):
+        for k, y, value in zip(kinds, ys, block_nis(ys, S), strict=True):
             verdict = self._gate.check(k, value)
             if verdict.accepted:
                 st.accepted[k] += 1
@@ -325,8 +326,10 @@ class QuadEkf:
             return
         kf.x = x_prev + X.T @ y
         P_new = P - X.T @ HP
+        P_new += P_new.T  # symmetrised in place (numpy buffers the overlapping transpose)
+        P_new *= 0.5
+        kf.P = P_new
         wrap_state_angles(kf.x)
-        kf.P = 0.5 * (P_new + P_new.T)
         self._apply_guard(x_prev, P)
 
     def _apply_guard(self, x_prev: FloatArray, P_prev: FloatArray) -> None:

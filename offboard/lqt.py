@@ -117,8 +117,8 @@ class Mixer:
         thrust and no torque (saturated).
         """
         lo, hi = self._lo, self._hi
-        t1, t2, t3 = (float(v) for v in torque_frd_n_m)
-        T = float(thrust_n)
+        t1, t2, t3 = torque_frd_n_m
+        T = thrust_n
         if not math.isfinite(T + t1 + t2 + t3):
             return Wrench(self._thrust_min_n, (0.0, 0.0, 0.0), (lo,) * 4, True)
         M = self._inverse
@@ -212,16 +212,16 @@ class AttitudeLqt:
             euler_d_rad, euler_rate_d_rad_s, euler_acc_d_rad_s2: desired Euler angles and derivatives.
             h_z: rotor angular momentum along body z (kg m^2/s), for the gyroscopic feedforward.
         """
-        phi, th, psi = (float(v) for v in euler_rad)
-        w = [float(v) for v in rate_frd_rad_s]
-        fd, tdd, psd = (float(v) for v in euler_d_rad)
+        phi, th, psi = euler_rad
+        p, q, r = rate_frd_rad_s
+        fd, tdd, psd = euler_d_rad
         # wrapped Euler error, mapped to body axes by W(eta) (Euler rates -> body rates)
         e1, e2, e3 = fd - phi, tdd - th, (psd - psi + math.pi) % (2.0 * math.pi) - math.pi
         cf, sf, ct, st = math.cos(phi), math.sin(phi), math.cos(th), math.sin(th)
         eb = (e1 - st * e3, cf * e2 + sf * ct * e3, -sf * e2 + cf * ct * e3)
         if self._ff_accel:
-            d1, d2, d3 = (float(v) for v in euler_rate_d_rad_s)
-            a1, a2, a3 = (float(v) for v in euler_acc_d_rad_s2)
+            d1, d2, d3 = euler_rate_d_rad_s
+            a1, a2, a3 = euler_acc_d_rad_s2
             cf, sf, ct, st = math.cos(fd), math.sin(fd), math.cos(tdd), math.sin(tdd)
             wd = (d1 - st * d3, cf * d2 + sf * ct * d3, -sf * d2 + cf * ct * d3)
             # d/dt of W(eta_d) eta'_d, exact
@@ -233,9 +233,9 @@ class AttitudeLqt:
         else:
             wd = wdd = (0.0, 0.0, 0.0)
         ka, kr, inertia = self._ka, self._kr, self._ii
+        w = (p, q, r)
         tau = [ka[i] * eb[i] + kr[i] * (wd[i] - w[i]) + inertia[i] * wdd[i] for i in range(3)]
         if self._ff_gyro:
-            p, q, r = w
             hx, hy, hz = inertia[0] * p, inertia[1] * q, inertia[2] * r + h_z  # I w + h
             tau[0] += q * hz - r * hy
             tau[1] += r * hx - p * hz

@@ -50,7 +50,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from offboard.config import OffboardConfig
-from offboard.trajectories import HarmonicForm, Trajectory
+from offboard.reference import HarmonicForm, Trajectory
 
 FloatArray = NDArray[np.float64]
 
@@ -336,13 +336,13 @@ class NlqtTranslation:
             t_s: time, s. pos_ned_m, vel_ned_m_s: estimate (3). euler_rad: estimated [phi, theta, psi] (3).
             trajectory: the known reference (previewed over the horizon; its yaw is the desired yaw).
         """
-        phi, theta = float(euler_rad[0]), float(euler_rad[1])
+        phi, theta = euler_rad[0], euler_rad[1]
         # eq 25 (z only, NED sign): state-dependent input gain at the current estimate.
         b_z = min(-math.cos(phi) * math.cos(theta) / self._m, -1e-3 / self._m)
         ff, ref0 = self.feedforward(t_s, trajectory, -b_z)
         yaw, dyaw, ddyaw = ref0[0:3, 3].tolist()
-        px, py, pz = (float(v) for v in pos_ned_m)
-        vx, vy, vz = (float(v) for v in vel_ned_m_s)
+        px, py, pz = pos_ned_m
+        vx, vy, vz = vel_ned_m_s
         acc, jerk, snap = [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]
         for axis, (k1, k2), p, v in ((0, self._kx, px, vx), (1, self._ky, py, vy)):
             u = -k1 * p - k2 * v + ff[0][axis]  # eq 22 with b = 1: u is the desired acceleration

@@ -24,7 +24,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from offboard.frames import wrap_pi
-from offboard.trajectories import HarmonicForm, Reference, Trajectory, _reference_from_flat, constant_form
+from offboard.reference import HarmonicForm, Reference, Trajectory, constant_form, reference_from_flat
 
 FloatArray = NDArray[np.float64]
 
@@ -203,7 +203,8 @@ class FlightPlan:
         t = np.atleast_1d(np.asarray(t_s, dtype=float))
         if not t.size:
             return np.zeros((4, 0, 4))
-        lo, hi = float(t.min()), float(t.max())
+        tl = t.ravel().tolist()
+        lo, hi = min(tl), max(tl)
         # fast paths: every time in one segment (the NLQT's horizon almost always is)
         if self.t_track_start_s <= lo and hi <= self.t_track_end_s:
             return self._track_flat(t)
@@ -255,7 +256,7 @@ class FlightPlan:
         """Reference at absolute time t_s (s)."""
         d = self.sample_flat_outputs(np.array([t_s]))[:, 0, :]
         d[0, 3] = wrap_pi(float(d[0, 3]))
-        return _reference_from_flat(t_s, d)
+        return reference_from_flat(t_s, d)
 
     def describe(self) -> dict:
         """Segment times for the report (vehicle time, s)."""
@@ -294,4 +295,4 @@ class HoldReference:
 
     def sample(self, t_s: float) -> Reference:
         """Reference at t_s."""
-        return _reference_from_flat(t_s, self.sample_flat_outputs(np.array([t_s]))[:, 0, :])
+        return reference_from_flat(t_s, self.sample_flat_outputs(np.array([t_s]))[:, 0, :])

@@ -22,6 +22,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from offboard.frames import quat_to_euler
 from offboard.nlqt import invert_thrust_attitude
+from offboard.reference import Trajectory
 
 FloatArray = NDArray[np.float64]
 AXES = ("x", "y", "z", "roll", "pitch", "yaw")
@@ -63,6 +64,20 @@ def reference_attitude(acc_ned_m_s2: ArrayLike, yaw_rad: float, gravity_m_s2: fl
     """[roll, pitch, yaw] (rad) the reference implies: the exact inversion of its acceleration (no limits)."""
     inv = invert_thrust_attitude([float(v) for v in acc_ned_m_s2], yaw_rad, 1.0, gravity_m_s2)
     return inv.phi_rad, inv.theta_rad, yaw_rad
+
+
+def reference_rows(reference: Trajectory | None, t: ArrayLike, gravity_m_s2: float) -> FloatArray:
+    """Reference rows (N, 6) [x, y, z, roll, pitch, yaw] at times t (N,): position and yaw of the reference,
+    roll and pitch those its acceleration implies (:func:`reference_attitude`); zeros without a reference."""
+    t = np.asarray(t, dtype=float)
+    rows = np.zeros((len(t), 6))
+    if reference is None:
+        return rows
+    flat = reference.sample_flat_outputs(t)
+    rows[:, 0:3] = flat[0, :, 0:3]
+    for i in range(len(t)):
+        rows[i, 3:6] = reference_attitude(flat[2, i, 0:3], float(flat[0, i, 3]), gravity_m_s2)
+    return rows
 
 
 def _truth_row(raw: list[float]) -> list[float]:

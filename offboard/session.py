@@ -13,8 +13,9 @@ FLY (:class:`offboard.plan.FlightPlan`: hold, smooth transfer to the reference s
 -> LAND (NAV_LAND, wait for disarm) -> DONE; or FAILED with a message. :meth:`request_land` (Ctrl-C) jumps to
 LAND when airborne.
 
-Data flow (the separation the tests check): LOCAL_POSITION_NED / ATTITUDE -> estimator -> controller;
-ODOMETRY / SIM_STATE -> :class:`offboard.scoring.Scorer` only.
+Data flow (the separation the tests check): LOCAL_POSITION_NED / ATTITUDE -> estimator -> controller
+(:class:`offboard.setpoint.SetpointCycle`) -> setpoint; ODOMETRY / SIM_STATE -> :class:`offboard.scoring.Scorer`
+only.
 """
 
 from __future__ import annotations
@@ -31,12 +32,12 @@ from pymavlink.dialects.v20 import common as mavlink
 from offboard import messages as msgs
 from offboard.commands import CommandResult, CommandSender
 from offboard.config import OffboardConfig
-from offboard.controller import CONTROLLERS, Command, Controller
+from offboard.controller import CONTROLLERS, Controller
 from offboard.estimation import Estimator
-from offboard.frames import wrap_pi
 from offboard.plan import FlightPlan, HoldReference
-from offboard.scoring import ControlStats, Scorer, reference_attitude
-from offboard.trajectories import Trajectory
+from offboard.reference import Trajectory
+from offboard.scoring import ControlStats, Scorer, reference_rows
+from offboard.setpoint import SetpointCycle
 
 logger = logging.getLogger(__name__)
 
@@ -137,11 +138,13 @@ class FlightSession:
             controller = CONTROLLERS[settings.controller](config)
         self.controller = controller
         dm = config.design_model
-        self._u_hover = [dm.mass_kg * dm.gravity_m_s2, 0.0, 0.0, 0.0]
         self._gravity = dm.gravity_m_s2
         self.vehicle = VehicleView()
         self.scorer = Scorer()
         self.control = ControlStats()
+        self.setpoints = SetpointCycle(mav, vehicle_sysid, estimator, controller, scale, settings.output,
+                                       settings.attitude_rates, [dm.mass_kg * dm.gravity_m_s2, 0.0, 0.0, 0.0],
+                                       dm.gravity_m_s2, self.scorer, self.control)  # fmt: skip
         self.phase = Phase.WAIT_DATA
         self.phase_t_s = math.nan
         self.phase_log: list[tuple[float, str]] = []
@@ -161,7 +164,6 @@ class FlightSession:
         self._saw_takeoff_mode = False
         self._takeoff_alt_m = 0.0
         self._t_last: float | None = None
-        self._last_cmd: Command | None = None
         self.ticks = 0
         self.setpoints_sent = 0
         self.last_setpoint: mavlink.MAVLink_message | None = None
@@ -408,73 +410,15 @@ class FlightSession:
         ref_traj = self.reference()
         if ref_traj is None:
             return []
-        est = self.estimator.estimate(t_s)
-        s = self.settings
         tracking = self.plan is not None and self.plan.phase_at(t_s) == "track"
-        if s.controller == "px4":
-            r = ref_traj.sample(t_s)
-            msg = msgs.position_target(self.mav, self.target, t_s, r.pos_ned_m, r.vel_ned_m_s, r.acc_ned_m_s2,
-                                    r.yaw_rad)  # fmt: skip
-            self.estimator.set_input(t_s, self._u_hover, thrust_known=False, torques_known=False)
-            if tracking:
-                self.control.add(math.nan, np.full(3, math.nan), False, False, False, False)
-        else:
-            assert self.controller is not None
-            cmd = self.controller.update(t_s, est, ref_traj)
-            clamped = False
-            if s.output == "actuators":
-                controls, clamped = self.scale.normalise(cmd.thrust_n, cmd.torque_frd_n_m)
-                msg = msgs.actuator_target(self.mav, self.target, t_s, controls)
-            else:
-                thrust = self.scale.thrust_norm(cmd.thrust_n)
-                clamped = thrust != cmd.thrust_n / self.scale.thrust_max_n
-                msg = msgs.attitude_target(self.mav, self.target, t_s, cmd.attitude_d_wxyz, thrust,
-                                        cmd.rate_d_frd_rad_s if s.attitude_rates else None)  # fmt: skip
-            self.estimator.set_input(t_s, self._ekf_input(cmd), *self._input_known())
-            self._last_cmd = cmd
-            if tracking:
-                self.control.add(cmd.thrust_n, cmd.torque_frd_n_m, cmd.saturated, clamped, cmd.tilt_clamped,
-                                 cmd.fallback)  # fmt: skip
-        if self.plan is not None:
-            d = self._last_cmd.reference_flat if s.controller != "px4" and self._last_cmd is not None else None
-            if d is not None:  # the reference the NLQT previewed at t_s: no second sampling
-                pos, acc, yaw = d[0, :3].tolist(), d[2, :3].tolist(), wrap_pi(float(d[0, 3]))
-            else:
-                r = ref_traj.sample(t_s)
-                pos, acc, yaw = r.pos_ned_m.tolist(), r.acc_ned_m_s2.tolist(), r.yaw_rad
-            ref_row = [*pos, *reference_attitude(acc, yaw, self._gravity)]
-            est_row = [*est.pos_ned_m.tolist(), *est.euler_rad.tolist()]
-            self.scorer.add_tick(t_s, ref_row, est_row)
+        msg = self.setpoints.run(t_s, ref_traj, tracking, self.plan is not None, self.offboard_active)
         self.setpoints_sent += 1
         self.last_setpoint = msg
         return [msg]
 
-    def _ekf_input(self, cmd: Command) -> list[float]:
-        """The input the vehicle really applies, as far as we know it: our U1..U4 with --output actuators;
-        with --output attitude only U1 (the vehicle's own attitude loop makes the torques: modelled as 0,
-        feeding our LQT's torques instead made the EKF diverge); hover before OFFBOARD."""
-        if not self.offboard_active:
-            return self._u_hover
-        if self.settings.output == "actuators":
-            return cmd.u
-        return [cmd.thrust_n, 0.0, 0.0, 0.0]
-
-    def _input_known(self) -> tuple[bool, bool]:
-        """(thrust known, torques known) of :meth:`_ekf_input`: both before OFFBOARD are the vehicle's."""
-        if not self.offboard_active:
-            return False, False
-        return True, self.settings.output == "actuators"
-
     def reference_rows(self, t: np.ndarray) -> np.ndarray:
-        """Reference rows (N, 6) [x, y, z, roll, pitch, yaw] at vehicle times t (N,) (for the scorer)."""
-        if self.plan is None:
-            return np.zeros((len(t), 6))
-        flat = self.plan.sample_flat_outputs(np.asarray(t, dtype=float))
-        rows = np.zeros((len(t), 6))
-        rows[:, 0:3] = flat[0, :, 0:3]
-        for i in range(len(t)):
-            rows[i, 3:6] = reference_attitude(flat[2, i, 0:3], float(flat[0, i, 3]), self._gravity)
-        return rows
+        """Reference rows (N, 6) [x, y, z, roll, pitch, yaw] of the plan at vehicle times t (N,) (the scorer's)."""
+        return reference_rows(self.plan, t, self._gravity)
 
     def scores(self) -> dict:
         """Scorer summary over the tracking window (empty scores if tracking never started)."""

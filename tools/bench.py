@@ -41,8 +41,6 @@ TARGETS: dict[str, tuple[float, str, str, str]] = {
     "offboard_ekf_us": (math.nan, "", "us", "  of which EKF predict + position/velocity + attitude/rate updates"),
     "offboard_control_us": (math.nan, "", "us", "  of which NLQT + LQT (and the EKF's input)"),
     "offboard_encode_us": (math.nan, "", "us", "  of which normalisation + SET_ACTUATOR_CONTROL_TARGET pack"),
-    "offboard_cycle_reference_us": (math.nan, "", "us", "  the same cycle on the textbook paths (bench_cycle)"),
-    "offboard_cycle_reference_ratio": (math.nan, "", "x", "  textbook-path cycle / ours, timed in the same run"),
     "lockstep_peer_rtf": (30.0, ">=", "x", "quad-sitl --lockstep, minimal pymavlink peer polling its socket"),
     "lockstep_peer_blocking_rtf": (math.nan, "", "x", "same, the peer sleeping in recv() between ticks"),
     "lockstep_rtf": (10.0, ">=", "x", "quad-sitl --lockstep + quad-offboard closed loop over UDP, first to last tick"),
@@ -137,13 +135,10 @@ def bench_offboard_cycle(quick: bool) -> dict[str, float]:
     SET_ACTUATOR_CONTROL_TARGET pack; closed loop on the design model with noisy S2 measurements."""
     from offboard import bench_cycle
 
-    n = 2000 if quick else 10000
-    r = bench_cycle.run(n)
-    ref = bench_cycle.run(n, reference=True)
+    r = bench_cycle.run(2000 if quick else 10000)
     return {"offboard_cycle_us": r["median_us"], "offboard_cycle_p99_us": r["p99_us"],
             "offboard_ekf_us": r["ekf_median_us"], "offboard_control_us": r["control_median_us"],
-            "offboard_encode_us": r["encode_median_us"], "offboard_cycle_reference_us": ref["median_us"],
-            "offboard_cycle_reference_ratio": ref["median_us"] / r["median_us"]}
+            "offboard_encode_us": r["encode_median_us"]}
 
 
 # ---------------------------------------------------------------------------------------------- processes

@@ -16,8 +16,6 @@ def test_quick_bench_writes_the_keys_as_finite_numbers(tmp_path):
     doc = json.loads(out.read_text())
     for key in ("plant_step_us", "physics_rtf", "telemetry_encode_us", "offboard_cycle_us"):
         assert isinstance(doc[key], float) and math.isfinite(doc[key]) and doc[key] > 0
-    assert {"offboard_ekf_us", "offboard_control_us", "offboard_encode_us", "offboard_cycle_reference_ratio"} <= set(
-        doc["details"]
-    )
+    assert {"offboard_ekf_us", "offboard_control_us", "offboard_encode_us"} <= set(doc["details"])
     assert doc["machine"]["cpus"] >= 1 and doc["date"].startswith("20")
     assert "plant_step_us" in r.stdout  # the table
