@@ -37,8 +37,8 @@ from offboard.ekf_guards import (
     ChiSquareGate,
     CovarianceGuard,
     GuardResult,
-    block_nis,
     innovation,
+    nis,
     solve_spd,
     wrap_state_angles,
 )
@@ -49,7 +49,6 @@ FloatArray = NDArray[np.float64]
 
 #: the 3-vector measurement blocks: name -> first state index (H selects states i0 .. i0+2)
 BLOCKS = {"position": 0, "velocity": 3, "attitude": 6, "rate": 9}
-BLOCK_ROWS = {k: i0 // 3 for k, i0 in BLOCKS.items()}  # the block as a row of x.reshape(4, 3)
 BLOCK_STATES = {k: np.arange(i0, i0 + 3) for k, i0 in BLOCKS.items()}
 
 
@@ -135,7 +134,6 @@ class QuadEkf:
             "attitude": [e.angle_meas_var_rad2] * 3,
             "rate": [e.rate_meas_var_rad2_s2] * 3,
         }
-        self._R_blocks = np.array([np.diag(self._R[k]) for k in BLOCKS])  # (4, 3, 3)
         self._R_full = np.diag([v for k in BLOCKS for v in self._R[k]])
         self._t = float(t0_s)
         hover = [dm.mass_kg * dm.gravity_m_s2, 0.0, 0.0, 0.0]
@@ -254,38 +252,35 @@ class QuadEkf:
         """
         st = self.stats
         used = dict.fromkeys(measurements, False)
-        kinds = [k for k in BLOCKS if k in measurements]
-        z = [_floats3(measurements[k]) for k in kinds]
-        if len(kinds) != len(measurements) or None in z or not math.isfinite(t_s):
+        blocks = [(kind, _floats3(measurements[kind])) for kind in BLOCKS if kind in measurements]
+        if len(blocks) != len(measurements) or not math.isfinite(t_s) or any(z is None for _, z in blocks):
             st.non_finite += 1
             return used
         if t_s < self._t:
             st.out_of_order += 1
             return used
-        if any(self._last_stamp[k] == t_s for k in kinds):
+        last = self._last_stamp
+        if any(last[kind] == t_s for kind, _ in blocks):
             st.duplicate += 1
             return used
-        for k in kinds:
-            self._last_stamp[k] = t_s
         self.predict_to(t_s)
-        x = self._kf.x[:, 0].tolist()
-        ys = [innovation(zk, x[BLOCKS[k]:BLOCKS[k] + 3], angles=k == "attitude")
-              for k, zk in zip(kinds, z, strict=True)]  # fmt: skip
-        rows = [BLOCK_ROWS[k] for k in kinds]  # the blocks' 3x3 diagonal blocks of P (k, 3, 3), + R
-        S = self._kf.P.reshape(4, 3, 4, 3)[rows, :, rows, :] + self._R_blocks[rows]
+        x, P = self._kf.x[:, 0].tolist(), self._kf.P
         accepted = []
-        for k, y, value in zip(kinds, ys, block_nis(ys, S), strict=True):
-            verdict = self._gate.check(k, value)
+        for kind, z in blocks:
+            last[kind] = t_s
+            i0 = BLOCKS[kind]
+            y = innovation(z, x[i0:i0 + 3], angles=kind == "attitude")
+            value = nis(y, P[i0:i0 + 3, i0:i0 + 3].tolist(), self._R[kind])
+            verdict = self._gate.check(kind, value)
             if verdict.accepted:
-                st.accepted[k] += 1
-                st.nis_sum[k] += value
-                used[k] = True
-                accepted.append((k, y))
+                st.accepted[kind] += 1
+                st.nis_sum[kind] += value
+                used[kind] = True
+                accepted.append((kind, y))
                 continue
             st.gated += 1
-            st.gated_by[k] += 1
+            st.gated_by[kind] += 1
             if verdict.reopen:
-                i0 = BLOCKS[k]
                 reopened = self._kf.P.copy()
                 reopened[i0:i0 + 3, i0:i0 + 3] += self._P0[i0:i0 + 3, i0:i0 + 3]
                 self._kf.P = reopened
@@ -319,7 +314,7 @@ class QuadEkf:
         else:
             idx = np.concatenate([BLOCK_STATES[k] for k, _ in accepted])
             HP = P[idx, :]
-            S = HP[:, idx] + np.diag(np.concatenate([self._R_blocks[BLOCK_ROWS[k]].diagonal() for k, _ in accepted]))
+            S = HP[:, idx] + np.diag([v for k, _ in accepted for v in self._R[k]])
         X = solve_spd(S, HP)  # S^-1 H P, so K = X^T (P and S are symmetric)
         if X is None:
             self._record(self._guard.repair(x_prev, P))

@@ -14,7 +14,8 @@ None of these changes the filter's equations; each keeps bad data or rounding fr
   where the eigenvalues are also floored (:func:`condition`). A state driven far by a wrong input model (pitch
   through 90 deg, where the Euler kinematics are singular) would otherwise grow P to ~1e13 and lose positive
   definiteness to rounding.
-* :func:`solve_spd`: the Cholesky solve of every innovation covariance, which also finds a broken one.
+* :func:`solve_spd`: the Cholesky solve of the update's innovation covariance, which also finds a broken one;
+  :func:`nis`, the gate's statistic, finds one by Sylvester's test.
 * :func:`wrap_state_angles` and :func:`innovation`: roll and yaw (states and residuals) in [-pi, pi).
 """
 
@@ -68,14 +69,27 @@ def solve_spd(S: FloatArray, B: FloatArray) -> FloatArray | None:
     return X if info == 0 else None
 
 
-def block_nis(y: list[list[float]], S: FloatArray) -> list[float]:
-    """Normalised innovation squared ``y_k^T S_k^-1 y_k`` of k residuals y (k, 3) with covariances S (k, 3, 3);
-    inf for a block whose S is not positive definite (that block must not be used)."""
-    out = []
-    for yk, Sk in zip(y, S, strict=True):
-        v = solve_spd(Sk, np.asarray(yk))
-        out.append(math.inf if v is None else float(np.dot(yk, v)))
-    return out
+def nis(y: list[float], P_block: list[list[float]], r: list[float]) -> float:
+    """Normalised innovation squared ``y^T S^-1 y`` of a 3-vector residual y with ``S = P_block + diag(r)`` (its
+    block of the covariance and the measurement variances); inf when S is not positive definite (a broken
+    covariance: the block must not be used).
+
+    The one fast path of the gate (docs/performance.md): S^-1 is written through its adjugate, ``y^T adj(S) y /
+    det(S)`` on plain floats, instead of a LAPACK Cholesky solve per block (four per control tick, each mostly
+    call overhead). It buys 10.4 % of ``offboard_cycle_us`` (``python -m offboard.bench_cycle``; in-process A/B,
+    10 interleaved rounds of 3000 cycles: median ratio 0.896 with it to without). S is symmetric: only its upper
+    triangle is read; for a symmetric S, det(S) > 0 with a positive leading entry and 2x2 minor is Sylvester's
+    test of positive definiteness.
+    """
+    (a, b, c), (_, e, f), (_, _, i) = P_block
+    a, e, i = a + r[0], e + r[1], i + r[2]
+    c00, c01, c02 = e * i - f * f, c * f - b * i, b * f - c * e  # the adjugate's first row (symmetric)
+    det = a * c00 + b * c01 + c * c02
+    if not (a > 0.0 and a * e - b * b > 0.0 and det > 0.0):
+        return math.inf
+    y0, y1, y2 = y
+    return (c00 * y0 * y0 + (a * i - c * c) * y1 * y1 + (a * e - b * b) * y2 * y2
+            + 2.0 * (c01 * y0 * y1 + c02 * y0 * y2 + (b * c - a * f) * y1 * y2)) / det  # fmt: skip
 
 
 class GateVerdict(NamedTuple):

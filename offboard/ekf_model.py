@@ -12,8 +12,9 @@ thrust and body torques); ``h_z`` the rotor angular momentum along body z (kg m^
 * angles: ``eta' = W(eta) w`` (body rates to ZYX Euler rates);
 * rates: Euler's equations with the rotor momentum, ``I w' = tau - w x (I w) - w x (0, 0, h_z)``.
 
-:func:`linearize` returns the derivative and the analytic Jacobian ``A = d(x')/dx``, every partial derivative
-written out by name (tested against finite differences). :func:`discrete_step` integrates by second-order
+:func:`partials` returns the derivative and every partial derivative, written out by name and kept as 3x3
+blocks (:class:`Partials`); :func:`jacobian` assembles them into ``A = d(x')/dx`` (tested against finite
+differences). :func:`discrete_step` integrates by second-order
 Taylor sub-steps of at most ``max_step_s``: ``x+ = x + h x' + h^2/2 g`` with ``g = [v', 0, W w', 0]`` (position
 and angles get their h^2/2 acceleration terms; explicit Euler alone leaves a h^2/2 a position bias per step,
 a few mm/s on S2 once velocity is fused); its transition matrix ``F = I + h A + h^2/2 G`` is the exact Jacobian
@@ -41,14 +42,22 @@ POS, VEL, ANGLES, RATES = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
 COS_THETA_FLOOR = 1e-6
 
 
-class Linearization(NamedTuple):
-    """The model at one (x, u): ``xdot`` (12 floats), ``A`` = d(xdot)/dx (12, 12), and what the discretisation
-    reuses: the Euler-kinematics matrix ``W`` (3 rows, body rates -> Euler rates) and (sin phi, cos phi,
-    sin theta, cos theta floored)."""
+class Partials(NamedTuple):
+    """The model at one (x, u): the derivative and its partial derivatives, by 3x3 block (lists of rows).
+
+    ``xdot`` (12); ``dacc_dvel`` = d v'/d v (the drag; None without drag: zero); ``dacc_dang`` = d v'/d [phi,
+    theta, psi]; ``deta_droll``, ``deta_dpitch`` = d eta'/d phi, d eta'/d theta (3 each; eta' does not depend on
+    psi); ``W`` = d eta'/d w (body rates -> Euler rates); ``drate_drate`` = d w'/d w (Euler's equations);
+    ``trig`` = (sin phi, cos phi, sin theta, cos theta floored) for the discretisation.
+    """
 
     xdot: list[float]
-    A: FloatArray
+    dacc_dvel: list[list[float]] | None
+    dacc_dang: list[list[float]]
+    deta_droll: list[float]
+    deta_dpitch: list[float]
     W: list[list[float]]
+    drate_drate: list[list[float]]
     trig: tuple[float, float, float, float]
 
 
@@ -78,103 +87,120 @@ def kinematics_matrix(sin_phi: float, cos_phi: float, sin_theta: float, cos_thet
     return [[1.0, sin_phi * tt, cos_phi * tt], [0.0, cos_phi, -sin_phi], [0.0, sin_phi * sec, cos_phi * sec]]
 
 
-def linearize(x: ArrayLike, u: ArrayLike, h_z: float, dm: DesignModel) -> Linearization:
-    """Derivative and analytic Jacobian of the design model at state x (12,) and input u (4,) (module
-    docstring). Every partial derivative is a named scalar written into A at its named indices."""
+def partials(x: ArrayLike, u: ArrayLike, h_z: float, dm: DesignModel) -> Partials:
+    """The derivative and every partial derivative of the design model at state x (12) and input u (4)
+    (module docstring), as named 3x3 blocks."""
     _, _, _, vn, ve, vd, phi, theta, psi, p, q, r = x.tolist() if isinstance(x, np.ndarray) else x
     u1, u2, u3, u4 = u.tolist() if isinstance(u, np.ndarray) else u
     m, g = dm.mass_kg, dm.gravity_m_s2
     ixx, iyy, izz = dm.ixx_kg_m2, dm.iyy_kg_m2, dm.izz_kg_m2
     sf, cf, st, sp, cp = math.sin(phi), math.cos(phi), math.sin(theta), math.sin(psi), math.cos(psi)
     ct = math.copysign(max(abs(math.cos(theta)), COS_THETA_FLOOR), math.cos(theta))
-    A = np.zeros((N_STATES, N_STATES))
-
-    # position: p' = v
-    A[PN, VN] = A[PE, VE] = A[PD, VD] = 1.0
 
     # velocity: v' = g e3 - (U1/m) b3 - drag, with b3 = R e3 (body z in NED) and its derivatives by the angles
     b3 = (cp * st * cf + sp * sf, sp * st * cf - cp * sf, ct * cf)
-    db3 = {
-        ROLL: (-cp * st * sf + sp * cf, -sp * st * sf - cp * cf, -ct * sf),
-        PITCH: (cp * ct * cf, sp * ct * cf, -st * cf),
-        YAW: (-sp * st * cf + cp * sf, cp * st * cf + sp * sf, 0.0),
-    }
+    db3_droll = (-cp * st * sf + sp * cf, -sp * st * sf - cp * cf, -ct * sf)
+    db3_dpitch = (cp * ct * cf, sp * ct * cf, -st * cf)
+    db3_dyaw = (-sp * st * cf + cp * sf, cp * st * cf + sp * sf, 0.0)
     k = u1 / m  # thrust acceleration
     acc = [-k * b3[0], -k * b3[1], g - k * b3[2]]
-    for col, d in db3.items():  # d v'/d angle = -(U1/m) d b3/d angle
-        A[VN, col], A[VE, col], A[VD, col] = -k * d[0], -k * d[1], -k * d[2]
+    dacc_dang = [[-k * db3_droll[i], -k * db3_dpitch[i], -k * db3_dyaw[i]] for i in range(3)]
+    dacc_dvel = None
     c_xy, c_z = dm.drag_xy_n_s_m / m, dm.drag_z_n_s_m / m
     if c_xy != 0.0 or c_z != 0.0:  # drag/m = -(c_xy v + dc b3 (b3 . v))
         v = (vn, ve, vd)
         dc = c_z - c_xy
         b3v = b3[0] * vn + b3[1] * ve + b3[2] * vd
+        dacc_dvel = [[-(c_xy if i == j else 0.0) - dc * b3[i] * b3[j] for j in range(3)] for i in range(3)]
+        for j, db3 in enumerate((db3_droll, db3_dpitch, db3_dyaw)):
+            db3v = db3[0] * vn + db3[1] * ve + db3[2] * vd
+            for i in range(3):
+                dacc_dang[i][j] -= dc * (db3[i] * b3v + b3[i] * db3v)
         for i in range(3):
             acc[i] -= c_xy * v[i] + dc * b3[i] * b3v
-            for j in range(3):  # d v'_i/d v_j
-                A[VN + i, VN + j] = -(c_xy if i == j else 0.0) - dc * b3[i] * b3[j]
-        for col, d in db3.items():  # d v'/d angle: the drag part
-            dv = d[0] * vn + d[1] * ve + d[2] * vd
-            for i in range(3):
-                A[VN + i, col] -= dc * (d[i] * b3v + b3[i] * dv)
 
     # angles: eta' = W(eta) w
-    eta_dot, deta_dphi, deta_dtheta = euler_kinematics(sf, cf, st, ct, (p, q, r))
-    W = kinematics_matrix(sf, cf, st, ct)
-    A[ROLL, ROLL], A[PITCH, ROLL], A[YAW, ROLL] = deta_dphi
-    A[ROLL, PITCH], A[PITCH, PITCH], A[YAW, PITCH] = deta_dtheta
-    A[ANGLES, RATES] = W
+    eta_dot, deta_droll, deta_dpitch = euler_kinematics(sf, cf, st, ct, (p, q, r))
 
     # rates: Euler's equations with the rotor momentum h_z (offboard.lqt)
     p_dot = ((iyy - izz) * q * r - q * h_z + u2) / ixx
     q_dot = ((izz - ixx) * p * r + p * h_z + u3) / iyy
     r_dot = ((ixx - iyy) * p * q + u4) / izz
-    A[RATE_P, RATE_Q] = ((iyy - izz) * r - h_z) / ixx
-    A[RATE_P, RATE_R] = (iyy - izz) * q / ixx
-    A[RATE_Q, RATE_P] = ((izz - ixx) * r + h_z) / iyy
-    A[RATE_Q, RATE_R] = (izz - ixx) * p / iyy
-    A[RATE_R, RATE_P] = (ixx - iyy) * q / izz
-    A[RATE_R, RATE_Q] = (ixx - iyy) * p / izz
+    dpdot_dq, dpdot_dr = ((iyy - izz) * r - h_z) / ixx, (iyy - izz) * q / ixx
+    dqdot_dp, dqdot_dr = ((izz - ixx) * r + h_z) / iyy, (izz - ixx) * p / iyy
+    drdot_dp, drdot_dq = (ixx - iyy) * q / izz, (ixx - iyy) * p / izz
+    drate_drate = [[0.0, dpdot_dq, dpdot_dr], [dqdot_dp, 0.0, dqdot_dr], [drdot_dp, drdot_dq, 0.0]]
 
     xdot = [vn, ve, vd, *acc, *eta_dot, p_dot, q_dot, r_dot]
-    return Linearization(xdot, A, W, (sf, cf, st, ct))
+    return Partials(xdot, dacc_dvel, dacc_dang, deta_droll, deta_dpitch, kinematics_matrix(sf, cf, st, ct),
+                    drate_drate, (sf, cf, st, ct))  # fmt: skip
 
 
 def derivative(x: ArrayLike, u: ArrayLike, h_z: float, dm: DesignModel) -> FloatArray:
     """Continuous-time x' (12,) of the design model at state x (12,) and input u (4,)."""
-    return np.array(linearize(x, u, h_z, dm).xdot)
+    return np.array(partials(x, u, h_z, dm).xdot)
 
 
 def jacobian(x: ArrayLike, u: ArrayLike, h_z: float, dm: DesignModel) -> FloatArray:
-    """Analytic d(x')/dx (12, 12) at (x, u)."""
-    return linearize(x, u, h_z, dm).A
+    """Analytic A = d(x')/dx (12, 12) at (x, u), assembled from :func:`partials`' blocks."""
+    d = partials(x, u, h_z, dm)
+    A = np.zeros((N_STATES, N_STATES))
+    A[POS, VEL] = np.eye(3)
+    if d.dacc_dvel is not None:
+        A[VEL, VEL] = d.dacc_dvel
+    A[VEL, ANGLES] = d.dacc_dang
+    A[ANGLES, ROLL] = d.deta_droll
+    A[ANGLES, PITCH] = d.deta_dpitch
+    A[ANGLES, RATES] = d.W
+    A[RATES, RATES] = d.drate_drate
+    return A
 
 
 def taylor_step(x: ArrayLike, u: ArrayLike, h: float, h_z: float, dm: DesignModel) -> tuple[list[float], FloatArray]:
     """One second-order Taylor step of h seconds: (x+ (12 floats), F = dx+/dx (12, 12)) (module docstring).
 
-    ``g = [v', 0, W w', 0]`` and ``F = I + h A + h^2/2 G`` with ``G = dg/dx`` (added to F in place, block by
-    block): its position rows are the velocity rows of A; its angle rows ``d(W w')/d eta`` (w' held) on the
-    angle columns and ``W dw'/dw`` on the rate columns (the dW/dt w part of the angular acceleration,
-    quadratic in the rates, is left out of g).
+    ``x+ = x + h x' + h^2/2 g`` with ``g = [v', 0, W w', 0]``, and ``F = I + h A + h^2/2 G`` with ``G = dg/dx``,
+    written entry by entry from the named partial derivatives: G's position rows are the velocity rows of A;
+    its angle rows ``d(W w')/d eta`` (w' held) on the angle columns and ``W dw'/dw`` on the rate columns (the
+    dW/dt w part of the angular acceleration, quadratic in the rates, is left out of g).
     """
     xs = x.tolist() if isinstance(x, np.ndarray) else list(x)
-    lin = linearize(xs, u, h_z, dm)
-    xdot, A, W = lin.xdot, lin.A, lin.W
-    sf, cf, st, ct = lin.trig
-    g_angles, dg_dphi, dg_dtheta = euler_kinematics(sf, cf, st, ct, (xdot[RATE_P], xdot[RATE_Q], xdot[RATE_R]))
+    d = partials(xs, u, h_z, dm)
+    xdot = d.xdot
+    sf, cf, st, ct = d.trig
+    g_angles, dg_droll, dg_dpitch = euler_kinematics(sf, cf, st, ct, (xdot[RATE_P], xdot[RATE_Q], xdot[RATE_R]))
     hh = 0.5 * h * h
-    F = h * A
-    F[POS, :] += hh * A[VEL, :]  # G's position rows: d v'/dx
-    F[ROLL, ROLL] += hh * dg_dphi[0]  # G's angle rows: d(W w')/d eta (w' held) ...
-    F[PITCH, ROLL] += hh * dg_dphi[1]
-    F[YAW, ROLL] += hh * dg_dphi[2]
-    F[ROLL, PITCH] += hh * dg_dtheta[0]
-    F[YAW, PITCH] += hh * dg_dtheta[2]
-    dw = A[RATES, RATES].tolist()  # ... and W dw'/dw on the rate columns
-    for i in range(3):
-        for j in range(3):
-            F[ROLL + i, RATE_P + j] += hh * (W[i][0] * dw[0][j] + W[i][1] * dw[1][j] + W[i][2] * dw[2][j])
-    F.ravel()[:: N_STATES + 1] += 1.0  # + I
+    F = np.eye(N_STATES)
+    # position and velocity rows: p+ = p + h v + h^2/2 v', v+ = v + h v'
+    F[PN, VN] = F[PE, VE] = F[PD, VD] = h
+    if d.dacc_dvel is not None:  # (the drag)
+        for i, row in enumerate(d.dacc_dvel):
+            for j, dv_dv in enumerate(row):
+                F[PN + i, VN + j] += hh * dv_dv
+                F[VN + i, VN + j] += h * dv_dv
+    (dvn_droll, dvn_dpitch, dvn_dyaw), (dve_droll, dve_dpitch, dve_dyaw), (dvd_droll, dvd_dpitch, dvd_dyaw) = \
+        d.dacc_dang  # fmt: skip
+    F[PN, ROLL], F[PN, PITCH], F[PN, YAW] = hh * dvn_droll, hh * dvn_dpitch, hh * dvn_dyaw
+    F[PE, ROLL], F[PE, PITCH], F[PE, YAW] = hh * dve_droll, hh * dve_dpitch, hh * dve_dyaw
+    F[PD, ROLL], F[PD, PITCH], F[PD, YAW] = hh * dvd_droll, hh * dvd_dpitch, hh * dvd_dyaw
+    F[VN, ROLL], F[VN, PITCH], F[VN, YAW] = h * dvn_droll, h * dvn_dpitch, h * dvn_dyaw
+    F[VE, ROLL], F[VE, PITCH], F[VE, YAW] = h * dve_droll, h * dve_dpitch, h * dve_dyaw
+    F[VD, ROLL], F[VD, PITCH], F[VD, YAW] = h * dvd_droll, h * dvd_dpitch, h * dvd_dyaw
+    # angle rows: eta+ = eta + h W w + h^2/2 W w' (eta' depends on roll and pitch, not yaw)
+    F[ROLL, ROLL] += h * d.deta_droll[0] + hh * dg_droll[0]
+    F[PITCH, ROLL] = h * d.deta_droll[1] + hh * dg_droll[1]
+    F[YAW, ROLL] = h * d.deta_droll[2] + hh * dg_droll[2]
+    F[ROLL, PITCH] = h * d.deta_dpitch[0] + hh * dg_dpitch[0]
+    F[YAW, PITCH] = h * d.deta_dpitch[2] + hh * dg_dpitch[2]
+    (_, dpdot_dq, dpdot_dr), (dqdot_dp, _, dqdot_dr), (drdot_dp, drdot_dq, _) = d.drate_drate
+    for row, (w_p, w_q, w_r) in zip((ROLL, PITCH, YAW), d.W, strict=True):  # h W + h^2/2 W dw'/dw
+        F[row, RATE_P] = h * w_p + hh * (w_q * dqdot_dp + w_r * drdot_dp)
+        F[row, RATE_Q] = h * w_q + hh * (w_p * dpdot_dq + w_r * drdot_dq)
+        F[row, RATE_R] = h * w_r + hh * (w_p * dpdot_dr + w_q * dqdot_dr)
+    # rate rows: w+ = w + h w'
+    F[RATE_P, RATE_Q], F[RATE_P, RATE_R] = h * dpdot_dq, h * dpdot_dr
+    F[RATE_Q, RATE_P], F[RATE_Q, RATE_R] = h * dqdot_dp, h * dqdot_dr
+    F[RATE_R, RATE_P], F[RATE_R, RATE_Q] = h * drdot_dp, h * drdot_dq
     x_next = [xi + h * di for xi, di in zip(xs, xdot, strict=True)]
     for i in range(3):
         x_next[PN + i] += hh * xdot[VN + i]

@@ -96,8 +96,8 @@ class Mixer:
     def rotor_speeds(self, thrust_n: float, torque_frd_n_m: Sequence[float]) -> tuple[list[float], bool]:
         """Inverse mixing: rotor speeds (4, rad/s), each Om_i^2 clamped to its limits, and whether any was
         clamped (the plain inverse, no desaturation: see :meth:`desaturate`)."""
-        u = (float(thrust_n), *(float(v) for v in torque_frd_n_m))
-        w2 = [r[0] * u[0] + r[1] * u[1] + r[2] * u[2] + r[3] * u[3] for r in self._inverse]
+        t1, t2, t3 = torque_frd_n_m
+        w2 = [r[0] * thrust_n + r[1] * t1 + r[2] * t2 + r[3] * t3 for r in self._inverse]
         lo, hi = self._lo, self._hi
         saturated = not (lo <= min(w2) and max(w2) <= hi)  # also True for nan
         return [math.sqrt(min(max(v, lo), hi)) if v == v else math.sqrt(lo) for v in w2], saturated
@@ -138,7 +138,10 @@ class Mixer:
 
 def rotor_momentum_z(rotor_speed_rad_s: Sequence[float], rotor_inertia_kg_m2: float) -> float:
     """h_z = Jr sum_i s_i Om_i (kg m^2/s, FRD z) from the spin table."""
-    return rotor_inertia_kg_m2 * sum(s * float(w) for s, w in zip(SPIN_DIRECTION, rotor_speed_rad_s, strict=True))
+    h = 0.0
+    for s, w in zip(SPIN_DIRECTION, rotor_speed_rad_s, strict=True):
+        h += s * w
+    return rotor_inertia_kg_m2 * h
 
 
 def body_angular_acceleration(

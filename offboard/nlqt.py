@@ -362,9 +362,10 @@ class NlqtTranslation:
         # attitude-reference derivatives: the inversion along a(t+s) = a + s a' + s^2/2 a'' at s = +-h
         h = 1e-3
         hh = 0.5 * h * h
-        plus = invert_thrust_attitude([a + h * j + hh * n for a, j, n in zip(acc, jerk, snap, strict=True)],
+        (a0, a1, a2), (j0, j1, j2), (s0, s1, s2) = acc, jerk, snap
+        plus = invert_thrust_attitude((a0 + h * j0 + hh * s0, a1 + h * j1 + hh * s1, a2 + h * j2 + hh * s2),
                                       yaw + h * dyaw + hh * ddyaw, *limits)  # fmt: skip
-        minus = invert_thrust_attitude([a - h * j + hh * n for a, j, n in zip(acc, jerk, snap, strict=True)],
+        minus = invert_thrust_attitude((a0 - h * j0 + hh * s0, a1 - h * j1 + hh * s1, a2 - h * j2 + hh * s2),
                                        yaw - h * dyaw + hh * ddyaw, *limits)  # fmt: skip
         return NlqtStep(
             acc_cmd_ned_m_s2=(acc[0], acc[1], acc[2]),

@@ -63,7 +63,7 @@ class HarmonicForm:
                      self.cos_coef.tobytes(), self.sin_coef.tobytes())  # fmt: skip
 
     def __eq__(self, other: object) -> bool:
-        return isinstance(other, HarmonicForm) and self._key == other._key
+        return other is self or (isinstance(other, HarmonicForm) and self._key == other._key)
 
     def __hash__(self) -> int:
         return hash(self._key)

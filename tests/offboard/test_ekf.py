@@ -14,7 +14,7 @@ from scipy.stats import chi2
 
 from offboard.config import load_config
 from offboard.ekf import QuadEkf
-from offboard.ekf_guards import block_nis
+from offboard.ekf_guards import nis
 from offboard.ekf_model import derivative, discrete_step, jacobian
 
 CFG = load_config()
@@ -185,20 +185,19 @@ def test_update_equals_filterpys_joseph_update() -> None:
         np.testing.assert_allclose(ekf.covariance, ref.P, rtol=1e-9, atol=1e-14)
 
 
-def test_block_nis_is_the_innovation_chi_square() -> None:
-    """The gate's NIS (y^T S^-1 y, several blocks at once) against numpy's solve, for random covariances; a
-    block whose S is not positive definite gets inf (never used), the others their value."""
+def test_nis_is_the_innovation_chi_square() -> None:
+    """The gate's NIS (y^T S^-1 y through the adjugate, S = P_block + diag(r)) against numpy's solve, for random
+    covariances; an S that is not positive definite (even one with a positive determinant) gives inf."""
     rng = np.random.default_rng(11)
-    for _ in range(200):
-        k = int(rng.integers(1, 5))
-        A = rng.normal(size=(k, 3, 3)) * rng.uniform(1e-3, 0.3)
-        S = A @ A.transpose(0, 2, 1) + 1e-6 * np.eye(3)
-        y = rng.normal(scale=0.5, size=(k, 3))
-        expect = [float(yk @ np.linalg.solve(Sk, yk)) for yk, Sk in zip(y, S, strict=True)]
-        np.testing.assert_allclose(block_nis(y.tolist(), S), expect, rtol=1e-9)
-    S = np.stack([np.eye(3), np.diag([1.0, -1.0, 1.0])])
-    nis = block_nis([[1.0, 0.0, 0.0], [1.0, 0.0, 0.0]], S)
-    assert nis[0] == pytest.approx(1.0) and nis[1] == math.inf
+    for _ in range(500):
+        A = rng.normal(size=(3, 3)) * rng.uniform(1e-3, 0.3)
+        P_block, r = A @ A.T, rng.uniform(1e-6, 1e-2, 3)
+        y = rng.normal(scale=0.5, size=3)
+        expect = float(y @ np.linalg.solve(P_block + np.diag(r), y))
+        assert math.isclose(nis(y.tolist(), P_block.tolist(), r.tolist()), expect, rel_tol=1e-9)
+    y = [1.0, 0.0, 0.0]
+    assert nis(y, [[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0]], [0.0, 0.0, 0.0]) == math.inf
+    assert nis(y, [[-1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0]], [0.0, 0.0, 0.0]) == math.inf  # det > 0
 
 
 def test_yaw_residuals_are_wrapped() -> None:
