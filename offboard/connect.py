@@ -38,10 +38,9 @@ from offboard import messages as msgs
 from offboard.binding import VehicleBinding
 from offboard.commands import CommandSender, ParamReader
 from offboard.config import OffboardConfig
+from offboard.session import EXIT_FLIGHT_FAILED, EXIT_NO_VEHICLE
 
 logger = logging.getLogger(__name__)
-
-EXIT_FLIGHT_FAILED, EXIT_NO_VEHICLE = 1, 3
 
 PARAM_NAMES_REQUIRED_ACTUATORS = ("SIM_THRUST_MAX", "SIM_TRQ_R_MAX", "SIM_TRQ_P_MAX", "SIM_TRQ_Y_MAX")
 PARAM_NAMES_INFO = ("SIM_LOCKSTEP", "SIM_POS_NOISE", "SIM_ATT_NOISE", "SIM_VEL_NOISE", "SIM_GYR_NOISE",

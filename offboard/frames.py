@@ -17,14 +17,6 @@ from numpy.typing import ArrayLike, NDArray
 FloatArray = NDArray[np.float64]
 
 
-def as_floats(v: ArrayLike) -> list[float]:
-    """A vector as a list of numbers for plain-float arithmetic: a list is passed through unchanged (not
-    copied: the callers only read it), an ndarray converted by ``tolist``, anything else element by element."""
-    if type(v) is list:
-        return v
-    return v.tolist() if isinstance(v, np.ndarray) else [float(a) for a in v]
-
-
 def wrap_pi(angle_rad: float | ArrayLike) -> float | FloatArray:
     """Wrap an angle (scalar or array, rad) to [-pi, pi)."""
     if np.isscalar(angle_rad):

@@ -31,7 +31,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from offboard.config import DesignModel, OffboardConfig
-from offboard.frames import wrap_pi
 from offboard.nlqt import lqt_gain_2x2
 
 FloatArray = NDArray[np.float64]
@@ -246,11 +245,6 @@ class AttitudeLqt:
         return AttitudeCommand((tau[0], tau[1], tau[2]), wd)
 
 
-def yaw_error_rad(psi_d_rad: float, psi_rad: float) -> float:
-    """Yaw error wrapped to [-pi, pi), rad."""
-    return float(wrap_pi(psi_d_rad - psi_rad))
-
-
 __all__ = [
     "SPIN_DIRECTION",
     "AttitudeCommand",
@@ -260,5 +254,4 @@ __all__ = [
     "body_angular_acceleration",
     "mixing_matrix",
     "rotor_momentum_z",
-    "yaw_error_rad",
 ]

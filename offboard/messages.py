@@ -151,13 +151,6 @@ def param_request_read(mav: mavlink.MAVLink, target: int, name: str) -> mavlink.
     return mav.param_request_read_encode(target, 1, name.encode(), -1)
 
 
-def set_message_interval(
-    mav: mavlink.MAVLink, target: int, msg_id: int, interval_us: float
-) -> mavlink.MAVLink_message:
-    """COMMAND_LONG SET_MESSAGE_INTERVAL (511): p1 message id, p2 interval in us (TIMESYNC: lockstep tick)."""
-    return command_long(mav, target, CMD_SET_MESSAGE_INTERVAL, float(msg_id), float(interval_us), 0, 0, 0, 0, 0)
-
-
 def timesync_reply(mav: mavlink.MAVLink, tick_ns: int, ts1: int) -> mavlink.MAVLink_message:
     """The lockstep reply: tc1 = our time of the tick (ns, never 0), ts1 echoed."""
     return mav.timesync_encode(max(1, int(tick_ns)), int(ts1))
