@@ -24,7 +24,7 @@ from offboard.plan import with_duration
 from offboard.progress import ProgressWriter
 from offboard.report import build_report, print_summary, sample_rows, write_csv, write_json
 from offboard.session import EXIT_USAGE, SessionSettings
-from offboard.trajectories import TrajectoryError, make_trajectory
+from offboard.trajectories import TRAJECTORIES, TrajectoryError, make_trajectory
 
 logger = logging.getLogger("quad-offboard")
 
@@ -59,14 +59,15 @@ def build_parser() -> argparse.ArgumentParser:
                         "that answers; instance N is system N+1)")
     p.add_argument("--timeout", type=_positive, default=10.0, help="wait this long for the vehicle (s, default 10)")
     p.add_argument("--trajectory", default="circle",
-                   help="hover | step | circle | helix | figure8 | fast_circle | S1..S5 | FILE.csv (default circle)")
+                   help=f"{' | '.join(TRAJECTORIES)} | S1..S5 | FILE.csv (default circle)")
     p.add_argument("--radius", type=_positive, default=None, help="circle radius / figure-8 amplitude (m)")
     p.add_argument("--period", type=_positive, default=None, help="circle / figure-8 period (s)")
     p.add_argument("--altitude", type=_positive, default=None, help="altitude above home (m, default 1)")
     p.add_argument("--duration", type=_positive, default=None,
                    help="tracking time (s; default the trajectory's own length)")
     p.add_argument("--estimator", choices=tuple(ESTIMATORS), default="ekf",
-                   help="ekf (default) or none (raw telemetry straight to the controller)")
+                   help="ekf (default), none (raw telemetry straight to the controller), or one registered in "
+                        "offboard.estimation.ESTIMATORS")
     p.add_argument("--ekf-noise", choices=("vehicle", "config"), default="vehicle",
                    help="EKF measurement variances: vehicle = the vehicle's SIM_POS/VEL/ATT/GYR_NOISE "
                         "(floored at 1e-6; the simulation's sensor datasheet), config = the TOML's (default vehicle)")
@@ -75,7 +76,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "angles only (the paper's setting), config = the TOML's [ekf] fuse_velocity / fuse_rates "
                         "(default config; the packaged TOML fuses all)")
     p.add_argument("--controller", choices=(*CONTROLLERS, "px4"), default="nlqt",
-                   help="nlqt: the paper's NLQT + LQT; px4: stream the reference to the vehicle's cascade")
+                   help="nlqt: the paper's NLQT + LQT; px4: stream the reference to the vehicle's cascade; or one "
+                        "registered in offboard.controller.CONTROLLERS")
     p.add_argument("--output", choices=("actuators", "attitude"), default="actuators",
                    help="nlqt output: SET_ACTUATOR_CONTROL_TARGET (U1..U4) or SET_ATTITUDE_TARGET")
     p.add_argument("--attitude-rates", action="store_true",

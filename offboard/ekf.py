@@ -143,6 +143,7 @@ class QuadEkf:
         self._mixer = Mixer(dm)
         self._thrust_known = True
         self._torques_known = True
+        self._q_parts = {(tk, qk): self._noise_parts(tk, qk) for tk in (True, False) for qk in (True, False)}
         self._last_stamp = dict.fromkeys(BLOCKS, -math.inf)
         self.stats = EkfStats()
 
@@ -186,15 +187,21 @@ class QuadEkf:
 
     def process_noise(self, dt_s: float) -> FloatArray:
         """Q (12, 12) of one step of dt_s: per axis q [[h^3/4, h^2/2], [h^2/2, h]] on [position, velocity] and
-        [angle, rate] (rank one: a fused velocity / rate corrects position / angle by the same acceleration)."""
+        [angle, rate] (rank one: a fused velocity / rate corrects position / angle by the same acceleration). Q is
+        linear in the three powers of dt: ``dt^3/4 M11 + dt^2/2 M12 + dt M22``, the M's (the noise densities at
+        their places) fixed by the input model (:meth:`set_input_model`)."""
+        m11, m12, m22 = self._q_parts[(self._thrust_known, self._torques_known)]
+        return (dt_s**3 / 4.0) * m11 + (dt_s**2 / 2.0) * m12 + dt_s * m22
+
+    def _noise_parts(self, thrust_known: bool, torques_known: bool) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """The M11, M12, M22 of :meth:`process_noise` for one input model."""
         e = self._cfg
-        qa = e.accel_noise_psd_m2_s3 if self._thrust_known else e.accel_noise_psd_unknown_input_m2_s3
-        qw = e.ang_accel_noise_psd_rad2_s3 if self._torques_known else e.ang_accel_noise_psd_unknown_input_rad2_s3
-        b11, b12, b22 = dt_s**3 / 4.0, dt_s**2 / 2.0, dt_s
-        Q = np.zeros((N_STATES, N_STATES))
+        qa = e.accel_noise_psd_m2_s3 if thrust_known else e.accel_noise_psd_unknown_input_m2_s3
+        qw = e.ang_accel_noise_psd_rad2_s3 if torques_known else e.ang_accel_noise_psd_unknown_input_rad2_s3
+        m11, m12, m22 = (np.zeros((N_STATES, N_STATES)) for _ in range(3))
         for i, q in ((0, qa), (1, qa), (2, qa), (6, qw), (7, qw), (8, qw)):
-            Q[i, i], Q[i, i + 3], Q[i + 3, i], Q[i + 3, i + 3] = q * b11, q * b12, q * b12, q * b22
-        return Q
+            m11[i, i], m12[i, i + 3], m12[i + 3, i], m22[i + 3, i + 3] = q, q, q, q
+        return m11, m12, m22
 
     def _set_input(self, u: ArrayLike) -> None:
         """Hold a new commanded input (a non-finite one is counted and ignored); h_z from its rotor speeds."""
