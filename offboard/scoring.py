@@ -21,6 +21,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from offboard.frames import quat_to_euler
+from offboard.nlqt import invert_thrust_attitude
+from offboard.reference import Trajectory
 
 FloatArray = NDArray[np.float64]
 AXES = ("x", "y", "z", "roll", "pitch", "yaw")
@@ -56,6 +58,26 @@ def percentile(values: list[float] | FloatArray, q: float) -> float | None:
     """The q-th percentile (0..100) or None for no values."""
     v = np.asarray(values, dtype=float)
     return float(np.percentile(v, q)) if v.size else None
+
+
+def reference_attitude(acc_ned_m_s2: ArrayLike, yaw_rad: float, gravity_m_s2: float) -> tuple[float, float, float]:
+    """[roll, pitch, yaw] (rad) the reference implies: the exact inversion of its acceleration (no limits)."""
+    inv = invert_thrust_attitude([float(v) for v in acc_ned_m_s2], yaw_rad, 1.0, gravity_m_s2)
+    return inv.phi_rad, inv.theta_rad, yaw_rad
+
+
+def reference_rows(reference: Trajectory | None, t: ArrayLike, gravity_m_s2: float) -> FloatArray:
+    """Reference rows (N, 6) [x, y, z, roll, pitch, yaw] at times t (N,): position and yaw of the reference,
+    roll and pitch those its acceleration implies (:func:`reference_attitude`); zeros without a reference."""
+    t = np.asarray(t, dtype=float)
+    rows = np.zeros((len(t), 6))
+    if reference is None:
+        return rows
+    flat = reference.sample_flat_outputs(t)
+    rows[:, 0:3] = flat[0, :, 0:3]
+    for i in range(len(t)):
+        rows[i, 3:6] = reference_attitude(flat[2, i, 0:3], float(flat[0, i, 3]), gravity_m_s2)
+    return rows
 
 
 def _truth_row(raw: list[float]) -> list[float]:
@@ -144,7 +166,7 @@ class Scorer:
 
         Args:
             reference_fn: t (N,) -> reference rows (N, 6) [x, y, z, roll, pitch, yaw]; roll/pitch of the
-                reference are 0 (a position reference; PAPER.md Table 2 scores the attitude about level).
+                reference are 0 (a position reference; docs/paper.md Table 2 scores the attitude about level).
         """
         t, truth = self.truth_arrays()
         win = (t >= t_start_s - 1e-9) & (t <= t_end_s + 1e-9)

@@ -1,0 +1,223 @@
+"""The EKF's process model: the design model's equations of motion, their Jacobian and its discretisation.
+
+State ``x`` (12,) = ``[pos_ned_m (3), vel_ned_m_s (3), [phi, theta, psi] rad, [p, q, r] rad/s FRD]``, indexed by
+the names below (``x[VN]``, ``A[VN, ROLL]``); input ``u = [U1 N, U2, U3, U4 N m]`` (the commanded collective
+thrust and body torques); ``h_z`` the rotor angular momentum along body z (kg m^2/s, offboard.lqt). Equations
+(docs/paper.md "Plant", with the exact ZYX kinematics instead of the paper's small-angle ones):
+
+* position: ``p' = v``;
+* velocity: ``m v' = [0, 0, m g] - U1 b3 + F_drag``, ``b3 = R(eta) e3`` the body z axis in NED, and the design
+  model's optional linear body drag ``F_drag = -(c_xy v + (c_z - c_xy) b3 (b3 . v))`` (0 for the paper
+  airframe);
+* angles: ``eta' = W(eta) w`` (body rates to ZYX Euler rates);
+* rates: Euler's equations with the rotor momentum, ``I w' = tau - w x (I w) - w x (0, 0, h_z)``.
+
+:func:`partials` returns the derivative and every partial derivative, written out by name and kept as 3x3
+blocks (:class:`Partials`); :func:`jacobian` assembles them into ``A = d(x')/dx`` (tested against finite
+differences). :func:`discrete_step` integrates by second-order
+Taylor sub-steps of at most ``max_step_s``: ``x+ = x + h x' + h^2/2 g`` with ``g = [v', 0, W w', 0]`` (position
+and angles get their h^2/2 acceleration terms; explicit Euler alone leaves a h^2/2 a position bias per step,
+a few mm/s on S2 once velocity is fused); its transition matrix ``F = I + h A + h^2/2 G`` is the exact Jacobian
+of that map (``G = dg/dx``). The Jacobian is taken at the current estimate, not "around the equilibrium" as
+the paper says.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from offboard.config import DesignModel
+
+FloatArray = NDArray[np.float64]
+
+N_STATES = 12
+#: state indices: position north, east, down (m); velocity (m/s); roll, pitch, yaw (rad); body rates (rad/s)
+PN, PE, PD, VN, VE, VD, ROLL, PITCH, YAW, RATE_P, RATE_Q, RATE_R = range(N_STATES)
+POS, VEL, ANGLES, RATES = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
+#: the smallest |cos(theta)| the kinematics divide by (they are singular at theta = +-90 deg)
+COS_THETA_FLOOR = 1e-6
+
+
+class Partials(NamedTuple):
+    """The model at one (x, u): the derivative and its partial derivatives, by 3x3 block (lists of rows).
+
+    ``xdot`` (12); ``dacc_dvel`` = d v'/d v (the drag; None without drag: zero); ``dacc_dang`` = d v'/d [phi,
+    theta, psi]; ``deta_droll``, ``deta_dpitch`` = d eta'/d phi, d eta'/d theta (3 each; eta' does not depend on
+    psi); ``W`` = d eta'/d w (body rates -> Euler rates); ``drate_drate`` = d w'/d w (Euler's equations);
+    ``trig`` = (sin phi, cos phi, sin theta, cos theta floored) for the discretisation.
+    """
+
+    xdot: list[float]
+    dacc_dvel: list[list[float]] | None
+    dacc_dang: list[list[float]]
+    deta_droll: list[float]
+    deta_dpitch: list[float]
+    W: list[list[float]]
+    drate_drate: list[list[float]]
+    trig: tuple[float, float, float, float]
+
+
+def euler_kinematics(
+    sin_phi: float, cos_phi: float, sin_theta: float, cos_theta: float, w: tuple[float, float, float]
+) -> tuple[list[float], list[float], list[float]]:
+    """``eta' = W(phi, theta) w`` for a body-frame vector w = (p, q, r), and its partial derivatives
+    (cos_theta already floored, :data:`COS_THETA_FLOOR`).
+
+    Returns ``(eta', d eta'/d phi, d eta'/d theta)``, each a 3-list. Used for the angle rows of A (w = the body
+    rates) and of G (w = the angular acceleration).
+    """
+    p, q, r = w
+    sf, cf, st = sin_phi, cos_phi, sin_theta
+    tt, sec = st / cos_theta, 1.0 / cos_theta
+    s = q * sf + r * cf  # (q, r) projected on the roll-rotated z axis
+    ds_dphi = q * cf - r * sf
+    eta_dot = [p + s * tt, q * cf - r * sf, s * sec]
+    d_dphi = [ds_dphi * tt, -q * sf - r * cf, ds_dphi * sec]
+    d_dtheta = [s * sec * sec, 0.0, s * st * sec * sec]
+    return eta_dot, d_dphi, d_dtheta
+
+
+def kinematics_matrix(sin_phi: float, cos_phi: float, sin_theta: float, cos_theta: float) -> list[list[float]]:
+    """W (3 rows) with ``eta' = W w``: body rates (FRD) to ZYX Euler-angle rates (cos_theta floored)."""
+    tt, sec = sin_theta / cos_theta, 1.0 / cos_theta
+    return [[1.0, sin_phi * tt, cos_phi * tt], [0.0, cos_phi, -sin_phi], [0.0, sin_phi * sec, cos_phi * sec]]
+
+
+def partials(x: ArrayLike, u: ArrayLike, h_z: float, dm: DesignModel) -> Partials:
+    """The derivative and every partial derivative of the design model at state x (12) and input u (4)
+    (module docstring), as named 3x3 blocks."""
+    _, _, _, vn, ve, vd, phi, theta, psi, p, q, r = x.tolist() if isinstance(x, np.ndarray) else x
+    u1, u2, u3, u4 = u.tolist() if isinstance(u, np.ndarray) else u
+    m, g = dm.mass_kg, dm.gravity_m_s2
+    ixx, iyy, izz = dm.ixx_kg_m2, dm.iyy_kg_m2, dm.izz_kg_m2
+    sf, cf, st, sp, cp = math.sin(phi), math.cos(phi), math.sin(theta), math.sin(psi), math.cos(psi)
+    ct = math.copysign(max(abs(math.cos(theta)), COS_THETA_FLOOR), math.cos(theta))
+
+    # velocity: v' = g e3 - (U1/m) b3 - drag, with b3 = R e3 (body z in NED) and its derivatives by the angles
+    b3 = (cp * st * cf + sp * sf, sp * st * cf - cp * sf, ct * cf)
+    db3_droll = (-cp * st * sf + sp * cf, -sp * st * sf - cp * cf, -ct * sf)
+    db3_dpitch = (cp * ct * cf, sp * ct * cf, -st * cf)
+    db3_dyaw = (-sp * st * cf + cp * sf, cp * st * cf + sp * sf, 0.0)
+    k = u1 / m  # thrust acceleration
+    acc = [-k * b3[0], -k * b3[1], g - k * b3[2]]
+    dacc_dang = [[-k * db3_droll[i], -k * db3_dpitch[i], -k * db3_dyaw[i]] for i in range(3)]
+    dacc_dvel = None
+    c_xy, c_z = dm.drag_xy_n_s_m / m, dm.drag_z_n_s_m / m
+    if c_xy != 0.0 or c_z != 0.0:  # drag/m = -(c_xy v + dc b3 (b3 . v))
+        v = (vn, ve, vd)
+        dc = c_z - c_xy
+        b3v = b3[0] * vn + b3[1] * ve + b3[2] * vd
+        dacc_dvel = [[-(c_xy if i == j else 0.0) - dc * b3[i] * b3[j] for j in range(3)] for i in range(3)]
+        for j, db3 in enumerate((db3_droll, db3_dpitch, db3_dyaw)):
+            db3v = db3[0] * vn + db3[1] * ve + db3[2] * vd
+            for i in range(3):
+                dacc_dang[i][j] -= dc * (db3[i] * b3v + b3[i] * db3v)
+        for i in range(3):
+            acc[i] -= c_xy * v[i] + dc * b3[i] * b3v
+
+    # angles: eta' = W(eta) w
+    eta_dot, deta_droll, deta_dpitch = euler_kinematics(sf, cf, st, ct, (p, q, r))
+
+    # rates: Euler's equations with the rotor momentum h_z (offboard.lqt)
+    p_dot = ((iyy - izz) * q * r - q * h_z + u2) / ixx
+    q_dot = ((izz - ixx) * p * r + p * h_z + u3) / iyy
+    r_dot = ((ixx - iyy) * p * q + u4) / izz
+    dpdot_dq, dpdot_dr = ((iyy - izz) * r - h_z) / ixx, (iyy - izz) * q / ixx
+    dqdot_dp, dqdot_dr = ((izz - ixx) * r + h_z) / iyy, (izz - ixx) * p / iyy
+    drdot_dp, drdot_dq = (ixx - iyy) * q / izz, (ixx - iyy) * p / izz
+    drate_drate = [[0.0, dpdot_dq, dpdot_dr], [dqdot_dp, 0.0, dqdot_dr], [drdot_dp, drdot_dq, 0.0]]
+
+    xdot = [vn, ve, vd, *acc, *eta_dot, p_dot, q_dot, r_dot]
+    return Partials(xdot, dacc_dvel, dacc_dang, deta_droll, deta_dpitch, kinematics_matrix(sf, cf, st, ct),
+                    drate_drate, (sf, cf, st, ct))  # fmt: skip
+
+
+def derivative(x: ArrayLike, u: ArrayLike, h_z: float, dm: DesignModel) -> FloatArray:
+    """Continuous-time x' (12,) of the design model at state x (12,) and input u (4,)."""
+    return np.array(partials(x, u, h_z, dm).xdot)
+
+
+def jacobian(x: ArrayLike, u: ArrayLike, h_z: float, dm: DesignModel) -> FloatArray:
+    """Analytic A = d(x')/dx (12, 12) at (x, u), assembled from :func:`partials`' blocks."""
+    d = partials(x, u, h_z, dm)
+    A = np.zeros((N_STATES, N_STATES))
+    A[POS, VEL] = np.eye(3)
+    if d.dacc_dvel is not None:
+        A[VEL, VEL] = d.dacc_dvel
+    A[VEL, ANGLES] = d.dacc_dang
+    A[ANGLES, ROLL] = d.deta_droll
+    A[ANGLES, PITCH] = d.deta_dpitch
+    A[ANGLES, RATES] = d.W
+    A[RATES, RATES] = d.drate_drate
+    return A
+
+
+def taylor_step(x: ArrayLike, u: ArrayLike, h: float, h_z: float, dm: DesignModel) -> tuple[list[float], FloatArray]:
+    """One second-order Taylor step of h seconds: (x+ (12 floats), F = dx+/dx (12, 12)) (module docstring).
+
+    ``x+ = x + h x' + h^2/2 g`` with ``g = [v', 0, W w', 0]``, and ``F = I + h A + h^2/2 G`` with ``G = dg/dx``,
+    written entry by entry from the named partial derivatives: G's position rows are the velocity rows of A;
+    its angle rows ``d(W w')/d eta`` (w' held) on the angle columns and ``W dw'/dw`` on the rate columns (the
+    dW/dt w part of the angular acceleration, quadratic in the rates, is left out of g).
+    """
+    xs = x.tolist() if isinstance(x, np.ndarray) else list(x)
+    d = partials(xs, u, h_z, dm)
+    xdot = d.xdot
+    sf, cf, st, ct = d.trig
+    g_angles, dg_droll, dg_dpitch = euler_kinematics(sf, cf, st, ct, (xdot[RATE_P], xdot[RATE_Q], xdot[RATE_R]))
+    hh = 0.5 * h * h
+    F = np.eye(N_STATES)
+    # position and velocity rows: p+ = p + h v + h^2/2 v', v+ = v + h v'
+    F[PN, VN] = F[PE, VE] = F[PD, VD] = h
+    if d.dacc_dvel is not None:  # (the drag)
+        for i, row in enumerate(d.dacc_dvel):
+            for j, dv_dv in enumerate(row):
+                F[PN + i, VN + j] += hh * dv_dv
+                F[VN + i, VN + j] += h * dv_dv
+    (dvn_droll, dvn_dpitch, dvn_dyaw), (dve_droll, dve_dpitch, dve_dyaw), (dvd_droll, dvd_dpitch, dvd_dyaw) = \
+        d.dacc_dang  # fmt: skip
+    F[PN, ROLL], F[PN, PITCH], F[PN, YAW] = hh * dvn_droll, hh * dvn_dpitch, hh * dvn_dyaw
+    F[PE, ROLL], F[PE, PITCH], F[PE, YAW] = hh * dve_droll, hh * dve_dpitch, hh * dve_dyaw
+    F[PD, ROLL], F[PD, PITCH], F[PD, YAW] = hh * dvd_droll, hh * dvd_dpitch, hh * dvd_dyaw
+    F[VN, ROLL], F[VN, PITCH], F[VN, YAW] = h * dvn_droll, h * dvn_dpitch, h * dvn_dyaw
+    F[VE, ROLL], F[VE, PITCH], F[VE, YAW] = h * dve_droll, h * dve_dpitch, h * dve_dyaw
+    F[VD, ROLL], F[VD, PITCH], F[VD, YAW] = h * dvd_droll, h * dvd_dpitch, h * dvd_dyaw
+    # angle rows: eta+ = eta + h W w + h^2/2 W w' (eta' depends on roll and pitch, not yaw)
+    F[ROLL, ROLL] += h * d.deta_droll[0] + hh * dg_droll[0]
+    F[PITCH, ROLL] = h * d.deta_droll[1] + hh * dg_droll[1]
+    F[YAW, ROLL] = h * d.deta_droll[2] + hh * dg_droll[2]
+    F[ROLL, PITCH] = h * d.deta_dpitch[0] + hh * dg_dpitch[0]
+    F[YAW, PITCH] = h * d.deta_dpitch[2] + hh * dg_dpitch[2]
+    (_, dpdot_dq, dpdot_dr), (dqdot_dp, _, dqdot_dr), (drdot_dp, drdot_dq, _) = d.drate_drate
+    for row, (w_p, w_q, w_r) in zip((ROLL, PITCH, YAW), d.W, strict=True):  # h W + h^2/2 W dw'/dw
+        F[row, RATE_P] = h * w_p + hh * (w_q * dqdot_dp + w_r * drdot_dp)
+        F[row, RATE_Q] = h * w_q + hh * (w_p * dpdot_dq + w_r * drdot_dq)
+        F[row, RATE_R] = h * w_r + hh * (w_p * dpdot_dr + w_q * dqdot_dr)
+    # rate rows: w+ = w + h w'
+    F[RATE_P, RATE_Q], F[RATE_P, RATE_R] = h * dpdot_dq, h * dpdot_dr
+    F[RATE_Q, RATE_P], F[RATE_Q, RATE_R] = h * dqdot_dp, h * dqdot_dr
+    F[RATE_R, RATE_P], F[RATE_R, RATE_Q] = h * drdot_dp, h * drdot_dq
+    x_next = [xi + h * di for xi, di in zip(xs, xdot, strict=True)]
+    for i in range(3):
+        x_next[PN + i] += hh * xdot[VN + i]
+        x_next[ROLL + i] += hh * g_angles[i]
+    return x_next, F
+
+
+def discrete_step(
+    x: ArrayLike, u: ArrayLike, dt_s: float, dm: DesignModel, h_z: float = 0.0, max_step_s: float = 0.005
+) -> tuple[FloatArray, FloatArray]:
+    """Propagate x (12,) by dt_s (s) in :func:`taylor_step` sub-steps of at most max_step_s; returns
+    (x_next (12,), F (12, 12) = d x_next / d x)."""
+    n = max(1, math.ceil(dt_s / max_step_s - 1e-9))
+    h = dt_s / n
+    xs = np.asarray(x, dtype=float).tolist()
+    F = None
+    for _ in range(n):
+        xs, Fk = taylor_step(xs, u, h, h_z, dm)
+        F = Fk if F is None else Fk @ F
+    return np.array(xs), F
