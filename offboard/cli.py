@@ -9,6 +9,7 @@ landing).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import math
 import sys
@@ -16,7 +17,7 @@ from pathlib import Path
 
 from offboard.config import DEFAULT_CONFIG_PATH, ConfigError, load_config
 from offboard.controller import CONTROLLERS
-from offboard.core import RunOptions
+from offboard.core import RunOptions, RunOutcome
 from offboard.estimation import ESTIMATORS
 from offboard.flight import run
 from offboard.link import LinkError, parse_connect
@@ -100,23 +101,26 @@ def build_parser() -> argparse.ArgumentParser:
     return p  # fmt: skip
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point of ``quad-offboard``; returns the exit code."""
-    args = build_parser().parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, stream=sys.stderr,
-                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")  # fmt: skip
+class UsageError(ValueError):
+    """A command-line value the offboard cannot run with (the message says which and why)."""
+
+
+def build_options(args: argparse.Namespace) -> tuple[RunOptions, dict]:
+    """The run ``quad-offboard`` makes of these parsed arguments (without ``--progress``, which the caller
+    opens), and the settings its report records. The UDP runtime and an in-memory transport
+    (:mod:`tools.sweep.memory_link`) build it alike.
+
+    Raises:
+        UsageError: an argument is out of range, or the connect string, config or trajectory is bad.
+    """
     if not 0 <= args.instance <= 200:
-        logger.error("--instance must be in 0..200")
-        return EXIT_USAGE
+        raise UsageError("--instance must be in 0..200")
     if args.sysid is not None and not 1 <= args.sysid <= 255:
-        logger.error("--sysid must be in 1..255")
-        return EXIT_USAGE
+        raise UsageError("--sysid must be in 1..255")
     if not 1.0 <= args.rate <= 1000.0:
-        logger.error("--rate must be in [1, 1000] Hz")
-        return EXIT_USAGE
+        raise UsageError("--rate must be in [1, 1000] Hz")
     if args.spin_us is not None and not 0.0 <= args.spin_us <= 1e6 / args.rate:
-        logger.error("--spin-us must be in [0, %.0f] (one period at --rate %g Hz)", 1e6 / args.rate, args.rate)
-        return EXIT_USAGE
+        raise UsageError(f"--spin-us must be in [0, {1e6 / args.rate:.0f}] (one period at --rate {args.rate:g} Hz)")
     try:
         endpoint = parse_connect(args.connect or f"udpin://0.0.0.0:{14540 + args.instance}")
         config_path = args.config
@@ -126,34 +130,17 @@ def main(argv: list[str] | None = None) -> int:
         config = load_config(config_path)
         traj = make_trajectory(args.trajectory, args.radius, args.period, args.altitude)
     except (LinkError, ConfigError, TrajectoryError) as exc:
-        logger.error("%s", exc)
-        return EXIT_USAGE
+        raise UsageError(str(exc)) from exc
     duration = args.duration if args.duration is not None else traj.duration_s
     traj = with_duration(traj, duration)
     settings = SessionSettings(controller=args.controller, output=args.output, track_duration_s=duration,
                                attitude_rates=args.attitude_rates)  # fmt: skip
-    progress = None
-    if args.progress is not None:
-        try:
-            stream = sys.stdout if args.progress == "-" else open(args.progress, "w", buffering=1)  # noqa: SIM115
-        except OSError as exc:
-            logger.error("cannot write progress to %s: %s", args.progress, exc)
-            return EXIT_USAGE
-        progress = ProgressWriter(stream).update
     options = RunOptions(endpoint=endpoint, config=config, trajectory=traj, session=settings,
                          estimator=args.estimator, rate_hz=args.rate,
                          spin_s=None if args.spin_us is None else args.spin_us * 1e-6,
                          timeout_s=args.timeout,
                          lockstep="off" if args.no_lockstep else "auto", ekf_noise=args.ekf_noise,
-                         ekf_fuse=args.ekf_fuse, sysid=args.sysid,
-                         progress=progress)  # fmt: skip
-    logger.info("connecting %s; trajectory %s for %.2f s; %s -> %s, estimator %s, %.0f Hz", endpoint,
-                args.trajectory, duration, args.controller, args.output, args.estimator, args.rate)  # fmt: skip
-    try:
-        outcome = run(options)
-    except LinkError as exc:
-        logger.error("%s", exc)
-        return EXIT_USAGE
+                         ekf_fuse=args.ekf_fuse, sysid=args.sysid)  # fmt: skip
     run_settings = {
         "connect": str(endpoint), "trajectory": args.trajectory, "radius_m": args.radius,
         "period_s": args.period, "altitude_m": args.altitude, "duration_s": duration,
@@ -164,6 +151,12 @@ def main(argv: list[str] | None = None) -> int:
         "lockstep_requested": not args.no_lockstep, "timeout_s": args.timeout,
         "trajectory_object": repr(traj)[:300],
     }  # fmt: skip
+    return options, run_settings
+
+
+def write_outputs(args: argparse.Namespace, outcome: RunOutcome, run_settings: dict) -> dict:
+    """The run's report (returned), written to ``--report`` and its samples to ``--csv`` where asked; a file
+    that cannot be written is logged, never raised."""
     report = build_report(outcome, run_settings)
     if args.report is not None:
         try:
@@ -177,6 +170,35 @@ def main(argv: list[str] | None = None) -> int:
                 write_csv(sample_rows(outcome.session), fh)
         except OSError as exc:
             logger.error("cannot write %s: %s", args.csv, exc)
+    return report
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``quad-offboard``; returns the exit code."""
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, stream=sys.stderr,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")  # fmt: skip
+    try:
+        options, run_settings = build_options(args)
+    except UsageError as exc:
+        logger.error("%s", exc)
+        return EXIT_USAGE
+    if args.progress is not None:
+        try:
+            stream = sys.stdout if args.progress == "-" else open(args.progress, "w", buffering=1)  # noqa: SIM115
+        except OSError as exc:
+            logger.error("cannot write progress to %s: %s", args.progress, exc)
+            return EXIT_USAGE
+        options = dataclasses.replace(options, progress=ProgressWriter(stream).update)
+    logger.info("connecting %s; trajectory %s for %.2f s; %s -> %s, estimator %s, %.0f Hz", options.endpoint,
+                args.trajectory, run_settings["duration_s"], args.controller, args.output, args.estimator,
+                args.rate)  # fmt: skip
+    try:
+        outcome = run(options)
+    except LinkError as exc:
+        logger.error("%s", exc)
+        return EXIT_USAGE
+    report = write_outputs(args, outcome, run_settings)
     if not args.quiet:
         print_summary(report)
     if outcome.exit_code != 0:

@@ -63,21 +63,26 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, stream=sys.stderr,
-                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+class UsageError(ValueError):
+    """A command-line value the vehicle cannot run with (the message says which and why)."""
+
+
+def build_vehicle(args: argparse.Namespace) -> tuple[Vehicle, int]:
+    """The vehicle ``quad-sitl`` flies for these parsed arguments, and its system id (instance + 1): the
+    airframe, the parameter table (seed, lockstep, noise, --param-file) and the vehicle wired to it. The UDP
+    runner and an in-memory transport (:mod:`tools.sweep.memory_link`) build it alike.
+
+    Raises:
+        UsageError: an argument is out of range, or the airframe / parameter file cannot be read.
+    """
     if args.instance < 0 or args.instance > 200:
-        log.error("--instance must be in 0..200")
-        return 2
+        raise UsageError("--instance must be in 0..200")
     if not (math.isfinite(args.noise_var) and 0 <= args.noise_var <= 10):
-        log.error("--noise-var must be in [0, 10]")
-        return 2
+        raise UsageError("--noise-var must be in [0, 10]")
     try:
         airframe = load_airframe(args.airframe)
     except AirframeError as exc:
-        log.error("%s", exc)
-        return 2
+        raise UsageError(str(exc)) from exc
     sysid = args.instance + 1
     params = make_param_table(airframe, sysid=sysid, seed=args.seed, lockstep=args.lockstep)
     params.set("SIM_POS_NOISE", args.noise_var)
@@ -86,10 +91,22 @@ def main(argv: list[str] | None = None) -> int:
         try:
             params.load(args.param_file)
         except ParamError as exc:
-            log.error("%s", exc)
-            return 2
+            raise UsageError(str(exc)) from exc
     vehicle = Vehicle(airframe, params, VehicleConfig(home=args.home, seed=args.seed))
     params.on_change = lambda name, value: vehicle.on_param_change(name, value)
+    return vehicle, sysid
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, stream=sys.stderr,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    try:
+        vehicle, sysid = build_vehicle(args)
+    except UsageError as exc:
+        log.error("%s", exc)
+        return 2
+    params, airframe = vehicle.params, vehicle.airframe
     runner = VehicleRunner(vehicle, sysid, LinkPorts.for_instance(args.instance), host=args.host,
                            speedup=args.speedup, lockstep=args.lockstep, log_dir=args.log)
     log.info("vehicle %d (%s airframe, seed %d, noise var %g)%s", sysid, airframe.name, args.seed, args.noise_var,
