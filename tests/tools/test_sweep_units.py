@@ -29,7 +29,7 @@ def test_task_keys_depend_on_the_flight_only() -> None:
     a = build_sweep({"noise_var": [0.001]}, {"estimator": "ekf"}, [4], name="a").tasks()[0]
     b = build_sweep({"estimator": ["ekf"]}, {"noise_var": 0.001}, [4], name="other").tasks()[0]
     c = build_sweep({"noise_var": [0.001]}, {"estimator": "ekf"}, [5]).tasks()[0]
-    d = build_sweep({"noise_var": [0.001]}, {"estimator": "ekf"}, [4], link="memory").tasks()[0]
+    d = build_sweep({"noise_var": [0.001]}, {"estimator": "ekf"}, [4], link="udp").tasks()[0]
     assert a.key == b.key  # same options, seed and link: the same flight, whichever sweep asks for it
     assert len({a.key, c.key, d.key}) == 3
 

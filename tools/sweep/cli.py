@@ -105,7 +105,15 @@ def _client(args: argparse.Namespace):
     workers = args.workers or os.cpu_count() or 1
     cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
                            silence_logs=logging.WARNING)
+    if not args.verbose:  # (the cluster's start sets its loggers' levels again)
+        _quiet_dask()
     return Client(cluster), cluster
+
+
+def _quiet_dask() -> None:
+    """Dask's own INFO chatter off (--verbose keeps it)."""
+    for noisy in ("distributed", "tornado", "bokeh"):
+        logging.getLogger(noisy).setLevel(logging.WARNING)
 
 
 def run_sweep(sweep: Sweep, out: Path, args: argparse.Namespace) -> tuple[int, ResultStore]:
@@ -184,8 +192,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, stream=sys.stderr,
                         format="%(levelname)s %(name)s: %(message)s")
     if not args.verbose:
-        for noisy in ("distributed", "tornado", "bokeh"):
-            logging.getLogger(noisy).setLevel(logging.WARNING)
+        _quiet_dask()
     if args.list_options:
         for name, opt in OPTIONS.items():
             choices = f" ({' | '.join(opt.choices)})" if opt.choices else ""

@@ -5,7 +5,7 @@ A sweep file::
     [sweep]
     name = "noise-vs-estimator"     # optional: names the run folder
     seeds = 3                       # 3 -> seeds 0, 1, 2; or a list [0, 5, 9]
-    link = "udp"                    # udp (two processes over loopback, default) | memory (one process)
+    link = "memory"                 # memory (both cores in one worker process, default) | udp (two processes)
 
     [fixed]                         # options every flight shares
     trajectory = "circle"
@@ -38,7 +38,7 @@ from typing import Any
 
 LINKS = ("memory", "udp")
 #: the link a sweep uses unless it says otherwise
-DEFAULT_LINK = "udp"
+DEFAULT_LINK = "memory"
 
 
 class SweepError(ValueError):
