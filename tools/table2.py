@@ -1,9 +1,10 @@
-"""``quad-table2``: reproduce the paper's Table 2 over the real MAVLink path, in lockstep.
+"""``quad-table2``: reproduce the paper's Table 2: a preset of ``quad-sweep``.
 
-For each telemetry noise variance (0, 0.001, 0.005, 0.009) and each estimator (EKF, none), fly the reference
-(S2 circle by default) with ``--seeds`` seeds, as ``quad-sitl --lockstep`` + ``quad-offboard`` pairs on
-loopback, several pairs in parallel. Prints our table beside the paper's, and writes markdown, CSV, JSON
-(``--json``) and a PNG.
+The sweep: telemetry noise variance (0, 0.001, 0.005, 0.009) x estimator (EKF, none), ``--seeds`` seeds per
+cell, the reference (S2 circle by default) flown in lockstep on Dask (:mod:`tools.sweep`; the in-memory link by
+default, ``--link udp`` for ``quad-sitl --lockstep`` + ``quad-offboard`` pairs on loopback). Its rows are kept in
+``OUT/results.csv`` like any sweep's (re-running resumes); the table printed beside the paper's is the mean over
+seeds per cell, also written as markdown, CSV, JSON (``--json``) and a PNG.
 
 What is noised: Gaussian noise of the given variance is added by the vehicle to the position (LOCAL_POSITION_NED
 x, y, z; m^2) and attitude angles (ATTITUDE roll, pitch, yaw; rad^2) it sends, sampled at SIM_POS_RATE /
@@ -14,24 +15,23 @@ ODOMETRY ground truth) against the reference over the tracking phase.
 from __future__ import annotations
 
 import argparse
-import concurrent.futures as cf
 import csv
 import json
 import logging
 import math
-import subprocess
 import sys
-import tempfile
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
-from tools.ports import forget, instance_ports, reserve_instance
+from tools.sweep.cli import EXIT_INTERRUPTED, run_sweep
+from tools.sweep.spec import LINKS, Sweep, SweepError, build_sweep
+from tools.sweep.summary import summarise
 
 log = logging.getLogger("quad-table2")
 
 AXES = ("x", "y", "z", "roll", "pitch", "yaw")
 VARIANCES = (0.0, 0.001, 0.005, 0.009)
+ESTIMATORS = ("ekf", "none")
 
 #: The paper's Table 2 (RMS; most likely the with-EKF case; z at 0.009 printed 0.123, read 0.0123).
 PAPER_EKF = {
@@ -44,93 +44,31 @@ PAPER_EKF = {
 PAPER_NONE = {0.009: (0.0099, 0.0095, None, None, None, None)}
 
 
-@dataclass(frozen=True)
-class Job:
-    variance: float
-    estimator: str
-    seed: int
-
-
-def fly(job: Job, args: argparse.Namespace, workdir: Path) -> dict:
-    """One lockstep flight on its own instance (tools/ports.py, 60..99; the offboard flies only that instance's
-    system id); returns the report's tracking RMSE (or raises with the logs' tails)."""
-    res = reserve_instance(60, 100)
-    n = res.instance
-    tag = f"v{job.variance:g}-{job.estimator}-s{job.seed}"
-    vlog = workdir / f"{tag}-vehicle.log"
-    olog = workdir / f"{tag}-offboard.log"
-    report = workdir / f"{tag}.json"
-    vcmd = [sys.executable, "-m", "sitl.cli", "--instance", str(n), "--lockstep", "--airframe", args.airframe,
-            "--seed", str(job.seed), "--noise-var", str(job.variance)]
-    ocmd = [sys.executable, "-m", "offboard.cli", "--instance", str(n), "--sysid", str(n + 1),
-            "--trajectory", args.trajectory,
-            "--estimator", job.estimator, "--report", str(report), "--quiet"]
-    if args.duration is not None:
-        ocmd += ["--duration", str(args.duration)]
-    for flag, val in (("--radius", args.radius), ("--period", args.period), ("--altitude", args.altitude)):
-        if val is not None:
-            ocmd += [flag, str(val)]
-    try:
-        with vlog.open("w") as vf, olog.open("w") as of:
-            gcs_bind, _, offboard_bind, offboard_dest = instance_ports(n)
-            res.release(gcs_bind, offboard_bind)
-            vehicle = subprocess.Popen(vcmd, stdout=vf, stderr=subprocess.STDOUT)
-            try:
-                deadline = time.monotonic() + 20
-                while "offboard link: bound" not in vlog.read_text(errors="replace"):
-                    if vehicle.poll() is not None or time.monotonic() > deadline:
-                        raise RuntimeError(f"{tag}: vehicle did not start:\n{vlog.read_text()[-1500:]}")
-                    time.sleep(0.05)
-                res.release(offboard_dest)
-                code = subprocess.run(ocmd, stdout=of, stderr=subprocess.STDOUT, timeout=600).returncode
-            finally:
-                vehicle.send_signal(2)
-                try:
-                    vehicle.wait(10)
-                except subprocess.TimeoutExpired:
-                    vehicle.kill()
-        if code != 0 or not report.exists():
-            raise RuntimeError(f"{tag}: offboard exit {code}:\n{olog.read_text()[-1500:]}")
-        rep = json.loads(report.read_text())
-        return {a: rep["tracking_rmse"][a] for a in AXES}
-    finally:
-        res.release()
-        forget(n)
+def table2_sweep(args: argparse.Namespace) -> Sweep:
+    """The paper's axes with this command line's reference, airframe, seeds and link."""
+    fixed: dict = {"trajectory": args.trajectory, "airframe": args.airframe}
+    for name, value in (("duration_s", args.duration), ("radius_m", args.radius), ("period_s", args.period),
+                        ("altitude_m", args.altitude)):
+        if value is not None:
+            fixed[name] = value
+    return build_sweep({"noise_var": list(args.variances), "estimator": list(ESTIMATORS)}, fixed, args.seeds,
+                       name="table2", link=args.link, metrics=AXES, source="quad-table2")
 
 
 def run_grid(args: argparse.Namespace) -> list[dict]:
-    """All flights; rows are means over seeds per (variance, estimator)."""
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
-    jobs = [Job(v, e, s) for v in args.variances for e in ("ekf", "none") for s in range(args.seeds)]
-    results: dict[tuple[float, str], list[dict]] = {}
-    workdir = Path(tempfile.mkdtemp(prefix="quad-table2-"))
-    failures: list[str] = []
-    with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
-                  TimeElapsedColumn(), disable=not sys.stderr.isatty()) as progress:
-        task = progress.add_task("flights", total=len(jobs))
-        with cf.ThreadPoolExecutor(max_workers=args.jobs) as pool:
-            futures = {pool.submit(fly, j, args, workdir): j for j in jobs}
-            for fut in cf.as_completed(futures):
-                job = futures[fut]
-                try:
-                    results.setdefault((job.variance, job.estimator), []).append(fut.result())
-                except Exception as exc:
-                    failures.append(str(exc))
-                    log.error("%s", exc)
-                progress.advance(task)
-                if not sys.stderr.isatty():
-                    log.info("flight %d/%d done (variance %g, %s, seed %d)", progress.tasks[0].completed,
-                             len(jobs), job.variance, job.estimator, job.seed)
-    if failures:
-        raise SystemExit(f"{len(failures)} flight(s) failed; logs in {workdir}")
-    rows = []
-    for v in args.variances:
-        for est in ("ekf", "none"):
-            runs = results[(v, est)]
-            rows.append({"variance": v, "estimator": est,
-                         **{a: sum(r[a] for r in runs) / len(runs) for a in AXES}, "seeds": len(runs)})
-    return rows
+    """Fly the sweep (what is stored already is not flown again); rows are means over seeds per (variance,
+    estimator). Raises SystemExit when a flight failed or the run was interrupted."""
+    sweep = table2_sweep(args)
+    code, store = run_sweep(sweep, args.out, args)
+    if code == EXIT_INTERRUPTED:
+        raise SystemExit(EXIT_INTERRUPTED)
+    cells = summarise(sweep, store.latest())
+    failed = sum(c.failed for c in cells)
+    if failed or any(c.flights < args.seeds for c in cells):
+        raise SystemExit(f"{failed} flight(s) failed: their rows in {args.out / 'results.csv'} hold the error and "
+                         "the log tail")
+    return [{"variance": c.cell["noise_var"], "estimator": c.cell["estimator"],
+             **{a: c.stats[a].mean for a in AXES}, "seeds": c.flights} for c in cells]
 
 
 def paper_row(variance: float, estimator: str) -> tuple[float | None, ...]:
@@ -234,13 +172,23 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--airframe", default="paper")
     ap.add_argument("--variances", type=lambda s: tuple(float(x) for x in s.split(",")), default=VARIANCES,
                     help="comma-separated (default 0,0.001,0.005,0.009)")
-    ap.add_argument("--jobs", type=int, default=2, help="vehicle/offboard pairs in parallel (default 2)")
-    ap.add_argument("--out", type=Path, default=Path("runs/table2"), help="folder for md, csv, png")
+    ap.add_argument("--workers", "--jobs", type=int, default=None,
+                    help="Dask LocalCluster workers, flights in parallel (default: one per core)")
+    ap.add_argument("--scheduler", default=None, metavar="tcp://HOST:8786", help="an existing Dask scheduler")
+    ap.add_argument("--link", choices=LINKS, default="memory",
+                    help="memory: both cores in one worker process (default); udp: quad-sitl + quad-offboard pairs")
+    ap.add_argument("--retries", type=int, default=1, help="fly a failed flight this many more times (default 1)")
+    ap.add_argument("--out", type=Path, default=Path("runs/table2"),
+                    help="run folder: results.csv (re-running resumes), table2.md, .csv, .png")
     ap.add_argument("--json", type=Path, default=None, help="write the rows as JSON")
     args = ap.parse_args(argv)
+    args.verbose = False
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
-    if args.seeds < 1 or args.jobs < 1 or any(not (math.isfinite(v) and 0 <= v <= 1) for v in args.variances):
-        log.error("--seeds and --jobs must be >= 1, variances in [0, 1]")
+    for noisy in ("distributed", "tornado", "bokeh"):
+        logging.getLogger(noisy).setLevel(logging.WARNING)
+    if (args.seeds < 1 or (args.workers is not None and args.workers < 1) or args.retries < 0
+            or any(not (math.isfinite(v) and 0 <= v <= 1) for v in args.variances)):
+        log.error("--seeds and --workers must be >= 1, --retries >= 0, variances in [0, 1]")
         return 2
     if args.duration is None:
         from offboard.trajectories import make_trajectory
@@ -250,13 +198,18 @@ def main(argv: list[str] | None = None) -> int:
              + (f" r={args.radius} m" if args.radius else "") + (f" period={args.period} s" if args.period else "")
              + f", {args.duration:g} s tracking; airframe {args.airframe}; lockstep, 250 Hz control "
              f"and telemetry; noise on position (m^2) and attitude angles (rad^2) at 250 Hz, velocities and rates "
-             f"clean; seeds 0..{args.seeds - 1}; means over seeds.")
+             f"clean; seeds 0..{args.seeds - 1}; means over seeds; {args.link} link.")
     t0 = time.monotonic()
-    rows = run_grid(args)
+    try:
+        rows = run_grid(args)
+    except (SweepError, ValueError) as exc:  # (ValueError: a results store of another version in --out)
+        log.error("%s", exc)
+        return 2
     print_table(rows, setup)
     for p in write_outputs(rows, setup, args.out, args.json):
         print(f"wrote {p}")
-    print(f"{len(rows) * args.seeds} flights in {time.monotonic() - t0:.0f} s")
+    print(f"{len(rows) * args.seeds} flights stored in {args.out / 'results.csv'}; this run took "
+          f"{time.monotonic() - t0:.0f} s")
     return 0
 
 
