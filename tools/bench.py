@@ -55,13 +55,18 @@ TARGETS: dict[str, tuple[float, str, str, str]] = {
     "rotorpy_step_us": (math.nan, "", "us", "RotorPy Multirotor.step, 1 ms step (median)"),
     "rotorpy_step_ratio": (50.0, ">=", "x", "RotorPy step time / ours, same simulated second, same step"),
     "rotorpy_env_rtf": (math.nan, "", "x", "RotorPy simulate() with its SE3 controller, 1 ms step"),
+    "memory_link_speedup": (2.0, ">=", "x", "a sweep flight's wall time, UDP lockstep pair / in-memory link"),
+    "sweep_flights_per_min_1": (math.nan, "", "/min", "quad-sweep flights per minute, LocalCluster, 1 worker"),
+    "sweep_flights_per_min_2": (math.nan, "", "/min", "  same, 2 workers"),
+    "sweep_scaling": (1.8, ">=", "x", "sweep throughput, 2 workers / 1 worker"),
 }
 
 
 #: The keys ``--json`` writes at the top level (quad-bench's contract).
 JSON_KEYS = ("plant_step_us", "physics_rtf", "telemetry_encode_us", "offboard_cycle_us", "lockstep_rtf",
              "rt_cycle_p50_ms", "rt_cycle_p99_ms", "missed_deadline_pct", "rtt_p50_ms", "rtt_p99_ms",
-             "parse_msgs_per_s", "vehicle_cpu_pct", "rotorpy_step_ratio", "rotorpy_env_rtf")
+             "parse_msgs_per_s", "vehicle_cpu_pct", "rotorpy_step_ratio", "rotorpy_env_rtf",
+             "memory_link_speedup", "sweep_flights_per_min_1", "sweep_flights_per_min_2", "sweep_scaling")
 
 
 def _median_us(fn: Callable[[], object], n: int) -> tuple[float, float]:
@@ -406,6 +411,59 @@ def bench_closed_loop(quick: bool) -> dict[str, float]:
 
 
 # ---------------------------------------------------------------------------------------------- RotorPy
+# ---------------------------------------------------------------------------------------------- sweeps
+def _sweep_tasks(n: int, link: str, duration_s: float) -> list:
+    from tools.sweep.spec import build_sweep
+
+    return build_sweep({"noise_var": [0.001]}, {"duration_s": duration_s}, n, name="bench", link=link).tasks()
+
+
+def bench_memory_link(quick: bool) -> dict[str, float]:
+    """The same sweep flight (S2, 1 s tracking, noise 0.001) on the UDP lockstep pair and on the in-memory link,
+    interleaved (udp, memory, udp, memory, ...): the ratio of the medians of the task's wall time (what a sweep
+    pays per flight, process start-up included)."""
+    from tools.sweep.flights import fly
+
+    rounds = 1 if quick else 3
+    walls: dict[str, list[float]] = {"udp": [], "memory": []}
+    with tempfile.TemporaryDirectory(prefix="quad-bench-sweep-") as tmp:
+        for _ in range(rounds):
+            for link in ("udp", "memory"):
+                task = _sweep_tasks(1, link, 1.0)[0]
+                t0 = time.perf_counter()
+                fly(task, Path(tmp))
+                walls[link].append(time.perf_counter() - t0)
+    return {"memory_link_speedup": statistics.median(walls["udp"]) / statistics.median(walls["memory"])}
+
+
+def bench_sweep(quick: bool) -> dict[str, float]:
+    """quad-sweep's throughput on a LocalCluster of 1 and of 2 single-threaded worker processes: flights per
+    minute of wall time from submitting the tasks to the last row (workers started and warmed up first), the
+    memory link, S2 with 1 s tracking and noise 0.001, a different seed per flight."""
+    from dask.distributed import Client, LocalCluster
+
+    from tools.sweep.flights import run_task
+
+    n = 2 if quick else 6
+    out: dict[str, float] = {}
+    with tempfile.TemporaryDirectory(prefix="quad-bench-sweep-") as tmp:
+        for workers in (1, 2):
+            with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                              silence_logs=logging.WARNING) as cluster, Client(cluster) as client:
+                client.wait_for_workers(workers)
+                client.run(lambda: __import__("tools.sweep.memory_link"))  # imports done before the clock starts
+                tasks = _sweep_tasks(n * workers, "memory", 1.0)
+                t0 = time.perf_counter()
+                rows = client.gather(client.map(run_task, tasks, workdir=tmp, retries=0, pure=False))
+                wall = time.perf_counter() - t0
+            bad = [r["error"] for r in rows if r["status"] != "ok"]
+            if bad:
+                raise RuntimeError(f"sweep flights failed: {bad[:2]}")
+            out[f"sweep_flights_per_min_{workers}"] = len(rows) / wall * 60.0
+    out["sweep_scaling"] = out["sweep_flights_per_min_2"] / out["sweep_flights_per_min_1"]
+    return out
+
+
 def bench_rotorpy(quick: bool, ours_step_us: float | None) -> dict[str, float]:
     try:
         import numpy as np
@@ -466,10 +524,11 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="quad-bench", description=__doc__.splitlines()[0])
     ap.add_argument("--json", type=Path, default=None, help="write the metrics to this JSON file")
     ap.add_argument("--quick", action="store_true", help="shorter runs (noisier numbers)")
-    ap.add_argument("--only", default=None, help="comma-separated groups: plant,vehicle,offboard,procs,rotorpy")
+    ap.add_argument("--only", default=None,
+                    help="comma-separated groups: plant,vehicle,offboard,procs,rotorpy,sweep")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
-    groups = set((args.only or "plant,vehicle,offboard,procs,rotorpy").split(","))
+    groups = set((args.only or "plant,vehicle,offboard,procs,rotorpy,sweep").split(","))
     metrics: dict[str, float] = {}
     steps: list[tuple[str, Callable[[], dict[str, float]]]] = []
     q = args.quick
@@ -485,6 +544,8 @@ def main(argv: list[str] | None = None) -> int:
                   ("closed loop", lambda: bench_closed_loop(q))]
     if "rotorpy" in groups:
         steps.append(("RotorPy", lambda: bench_rotorpy(q, metrics.get("plant_step_us"))))
+    if "sweep" in groups:
+        steps += [("memory link", lambda: bench_memory_link(q)), ("sweep throughput", lambda: bench_sweep(q))]
     for name, fn in steps:
         log.info("measuring: %s", name)
         try:
