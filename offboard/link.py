@@ -34,6 +34,8 @@ DEFAULT_CONNECT = "udpin://0.0.0.0:14540"
 DEFAULT_SYSID = 1
 COMPANION_COMPID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
 AUTOPILOT_COMPID = 1
+#: sources (system, component) whose sequence gaps are counted; more are not tracked (a flood of made-up ids)
+MAX_SEQ_SOURCES = 64
 
 Addr = tuple[str, int]
 
@@ -211,6 +213,8 @@ class MavCodec:
         key = (msg.get_srcSystem(), msg.get_srcComponent())
         seq = msg.get_seq()
         last = self._last_seq.get(key)
+        if last is None and len(self._last_seq) >= MAX_SEQ_SOURCES:
+            return  # a flood from ever-new source ids must not grow the table (only our vehicle's gaps matter)
         if last is not None:
             missing = (seq - last - 1) % 256
             if missing < 128:

@@ -20,6 +20,9 @@ Addr = tuple[str, int]
 
 #: A peer heard within this many wall seconds is sent everything the link broadcasts (docs/mavlink.md).
 PEER_TIMEOUT_S = 10.0
+#: at most this many peers per link; a new one beyond them replaces the longest silent (a flood from ever-new
+#: addresses must neither grow the vehicle's memory nor multiply its telemetry)
+MAX_PEERS = 16
 
 
 class Send(NamedTuple):
@@ -55,6 +58,7 @@ class LinkStats:
     bytes_out: int = 0
     wrong_target: int = 0
     handler_errors: int = 0
+    peers_replaced: int = 0  # peers forgotten to make room for a new one (:data:`MAX_PEERS`)
 
 
 #: Highest rate a client may ask for (Hz); the physics runs at 1 kHz.
@@ -157,6 +161,10 @@ class Link:
         peer = self.peers.get(addr)
         new = peer is None
         if peer is None:
+            if len(self.peers) >= MAX_PEERS:
+                stalest = min(self.peers.values(), key=lambda p: p.last_heard_wall_s)
+                del self.peers[stalest.addr]
+                self.stats.peers_replaced += 1
             peer = self.peers[addr] = Peer(addr, wall_s)
             self._peers_changed()
         peer.last_heard_wall_s = wall_s
