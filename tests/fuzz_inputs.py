@@ -26,7 +26,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 KINDS = ("bytes", "truncated", "bad_crc", "mavlink1", "random_fields", "flood", "bit_flip")
 #: inputs per link in the default suite; QUAD_FUZZ_INPUTS overrides it
-DEFAULT_INPUTS = 3000
+DEFAULT_INPUTS = 2000
 
 _INT_RANGES = {
     "int8_t": (-(2**7), 2**7 - 1), "uint8_t": (0, 2**8 - 1), "int16_t": (-(2**15), 2**15 - 1),

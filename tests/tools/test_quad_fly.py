@@ -91,20 +91,25 @@ def test_quad_fly_reports_a_vehicle_that_dies_mid_flight(tmp_path):
     assert "failed" in stderr and "last vehicle log lines" in stderr
 
 
-def test_quad_table2_one_seed_gives_all_eight_rows(tmp_path):
+def test_quad_table2_one_seed_gives_a_row_per_variance_and_estimator(tmp_path):
     js = tmp_path / "rows.json"
-    r = _run(["tools.table2", "--seeds", "1", "--duration", "2", "--out", str(tmp_path / "t2"), "--json", str(js)],
-             tmp_path, timeout=400)
+    r = _run(["tools.table2", "--seeds", "1", "--duration", "2", "--variances", "0,0.009", "--out",
+              str(tmp_path / "t2"), "--json", str(js)], tmp_path, timeout=400)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
     rows = json.loads(js.read_text())
     assert [(row["variance"], row["estimator"]) for row in rows] == [
-        (v, e) for v in (0.0, 0.001, 0.005, 0.009) for e in ("ekf", "none")]
+        (v, e) for v in (0.0, 0.009) for e in ("ekf", "none")]
     for row in rows:
         assert row["seeds"] == 1 and all(row[a] >= 0 for a in ("x", "y", "z", "roll", "pitch", "yaw"))
-    clean, noisy = rows[0], rows[6]
+    clean, noisy = rows[0], rows[2]
     assert clean["x"] < noisy["x"]  # noise makes it worse
-    assert (tmp_path / "t2" / "table2.md").read_text().count("| ekf |") == 4
+    assert noisy["x"] <= 0.0062 and noisy["y"] <= 0.0062  # the paper's EKF cell at 0.009 (Table 2)
+    assert (tmp_path / "t2" / "table2.md").read_text().count("| ekf |") == 2
     assert (tmp_path / "t2" / "table2.csv").exists()
+    assert len((tmp_path / "t2" / "results.csv").read_text().splitlines()) == 1 + 4  # the sweep's rows, kept
+    again = _run(["tools.table2", "--seeds", "1", "--duration", "2", "--variances", "0,0.009", "--out",
+                  str(tmp_path / "t2")], tmp_path, timeout=120)  # re-run: everything stored, nothing flown
+    assert again.returncode == 0 and "4 stored already, 0 to fly" in again.stderr, again.stderr[-2000:]
 
 
 def test_quad_fly_ctrl_c_lands_first_and_keeps_the_logs(tmp_path):
