@@ -139,6 +139,8 @@ class EkfEstimator:
     """
 
     name = "ekf"
+    #: the filter it runs (:class:`offboard.ukf.UkfEstimator` runs the unscented one)
+    filter_class: type[QuadEkf] = QuadEkf
 
     def __init__(
         self,
@@ -174,7 +176,7 @@ class EkfEstimator:
             x0[3:6] = self._first_pos[2]
         if self._fuse_rates and self._first_att[2] is not None:
             x0[9:12] = self._first_att[2]
-        self._ekf = QuadEkf(self._cfg, x0=x0, t0_s=t0)
+        self._ekf = self.filter_class(self._cfg, x0=x0, t0_s=t0)
         self._ekf.set_input_model(*self._input_known)
 
     def _gather(self, t_s: float, blocks: dict[str, ArrayLike]) -> bool:
@@ -267,15 +269,22 @@ def _nan_to_none(x: float) -> float | None:
     return None if not math.isfinite(x) else float(x)
 
 
+def _ukf(config: OffboardConfig) -> Estimator:
+    from offboard.ukf import UkfEstimator  # (it builds on this module)
+
+    return UkfEstimator(config)
+
+
 #: name -> factory(config) of the estimators ``--estimator`` can select. Add an entry to offer a new one by name.
 ESTIMATORS: dict[str, Callable[[OffboardConfig], Estimator]] = {
     "ekf": EkfEstimator,
+    "ukf": _ukf,
     "none": lambda config: RawEstimator(),
 }
 
 
 def make_estimator(name: str, config: OffboardConfig) -> Estimator:
-    """The estimator registered as ``name`` (:data:`ESTIMATORS`: 'ekf' or 'none')."""
+    """The estimator registered as ``name`` (:data:`ESTIMATORS`: 'ekf', 'ukf' or 'none')."""
     factory = ESTIMATORS.get(name)
     if factory is None:
         raise ValueError(f"unknown estimator {name!r}: choose one of {', '.join(ESTIMATORS)}")

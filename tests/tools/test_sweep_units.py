@@ -37,7 +37,7 @@ def test_task_keys_depend_on_the_flight_only() -> None:
 @pytest.mark.parametrize("text, needle", [
     ('[axes]\nnoise = [0]\n', "unknown option 'noise'"),
     ('[axes]\nnoise_var = [-1]\n', "noise_var = -1"),
-    ('[axes]\nestimator = ["kalman"]\n', "choose one of ekf, none"),
+    ('[axes]\nestimator = ["kalman"]\n', "choose one of ekf, ukf, none"),
     ('[axes]\nnoise_var = []\n', "non-empty list"),
     ('[axes]\nnoise_var = [0, 0]\n', "repeats a value"),
     ('[fixed]\nnoise_var = 0\n[axes]\nnoise_var = [0.1]\n', "both an axis and fixed"),
