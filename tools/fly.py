@@ -47,7 +47,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--altitude", type=float, default=None, help="altitude above home (m)")
     p.add_argument("--noise-var", type=float, default=0.0,
                    help="telemetry noise variance (position m^2, attitude rad^2)")
-    p.add_argument("--estimator", choices=("ekf", "none"), default="ekf")
+    p.add_argument("--estimator", choices=("ekf", "ukf", "none"), default="ekf")
     p.add_argument("--controller", choices=("nlqt", "px4"), default="nlqt")
     p.add_argument("--output", choices=("actuators", "attitude"), default="actuators")
     p.add_argument("--airframe", default="paper", help="paper | realistic | PATH")
