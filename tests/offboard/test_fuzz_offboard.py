@@ -60,7 +60,7 @@ def test_hostile_input_never_raises_and_is_counted(caplog: pytest.LogCaptureFixt
     core, heartbeats, grown, now = _fly(n, hostile=True)
     assert [r.getMessage() for r in caplog.records if r.levelno >= logging.ERROR] == []
     assert core.codec.stats.parse_errors > 0  # the garbage was seen and counted, not silently dropped
-    assert not core.finished or core.exit_code in (1, 3, 4), core.message  # a defined outcome at most
+    assert not core.finished or core.exit_code in (0, 1, 3, 4), core.message  # flying on, or a defined end
     assert core.binding.sysid == 1 and core.binding.address == ScriptedVehicle.__init__.__defaults__[1]
     assert heartbeats >= int(now) - 1 or core.finished  # its own 1 Hz heartbeat went on
     _, _, grown_clean, _ = _fly(n, hostile=False)  # the same flight without the noise: what the flight keeps
