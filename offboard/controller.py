@@ -9,8 +9,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -25,10 +24,9 @@ FloatArray = NDArray[np.float64]
 logger = logging.getLogger(__name__)
 
 
-@dataclass(frozen=True)
-class Estimate:
+class Estimate(NamedTuple):
     """Vehicle state as the controller sees it. All (3,): NED m, NED m/s, ZYX [phi, theta, psi] rad, FRD
-    rad/s."""
+    rad/s. (A NamedTuple: built every control tick, a third of a frozen dataclass's construction.)"""
 
     pos_ned_m: FloatArray
     vel_ned_m_s: FloatArray
@@ -57,9 +55,8 @@ class Estimate:
         return out if math.isfinite(total) else None
 
 
-@dataclass(frozen=True)
-class Command:
-    """Controller output.
+class Command(NamedTuple):
+    """Controller output (a NamedTuple, built every control tick).
 
     For the torque path: ``thrust_n`` (U1, N, after rotor-limit clamping) and ``torque_frd_n_m`` (U2, U3,
     U4 N m).

@@ -189,19 +189,20 @@ class QuadEkf:
         """Q (12, 12) of one step of dt_s: per axis q [[h^3/4, h^2/2], [h^2/2, h]] on [position, velocity] and
         [angle, rate] (rank one: a fused velocity / rate corrects position / angle by the same acceleration). Q is
         linear in the three powers of dt: ``dt^3/4 M11 + dt^2/2 M12 + dt M22``, the M's (the noise densities at
-        their places) fixed by the input model (:meth:`set_input_model`)."""
-        m11, m12, m22 = self._q_parts[(self._thrust_known, self._torques_known)]
-        return (dt_s**3 / 4.0) * m11 + (dt_s**2 / 2.0) * m12 + dt_s * m22
+        their places) fixed by the input model (:meth:`set_input_model`); the sum is one product with the M's
+        stacked as rows (3, 144)."""
+        parts = self._q_parts[(self._thrust_known, self._torques_known)]
+        return (np.array([dt_s**3 / 4.0, dt_s**2 / 2.0, dt_s]) @ parts).reshape(N_STATES, N_STATES)
 
-    def _noise_parts(self, thrust_known: bool, torques_known: bool) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """The M11, M12, M22 of :meth:`process_noise` for one input model."""
+    def _noise_parts(self, thrust_known: bool, torques_known: bool) -> FloatArray:
+        """The M11, M12, M22 of :meth:`process_noise` for one input model, as the rows of a (3, 144) array."""
         e = self._cfg
         qa = e.accel_noise_psd_m2_s3 if thrust_known else e.accel_noise_psd_unknown_input_m2_s3
         qw = e.ang_accel_noise_psd_rad2_s3 if torques_known else e.ang_accel_noise_psd_unknown_input_rad2_s3
-        m11, m12, m22 = (np.zeros((N_STATES, N_STATES)) for _ in range(3))
+        m11, m12, m22 = np.zeros((3, N_STATES, N_STATES))
         for i, q in ((0, qa), (1, qa), (2, qa), (6, qw), (7, qw), (8, qw)):
             m11[i, i], m12[i, i + 3], m12[i + 3, i], m22[i + 3, i + 3] = q, q, q, q
-        return m11, m12, m22
+        return np.stack([m11, m12, m22]).reshape(3, N_STATES * N_STATES)
 
     def _set_input(self, u: ArrayLike) -> None:
         """Hold a new commanded input (a non-finite one is counted and ignored); h_z from its rotor speeds."""

@@ -166,7 +166,7 @@ class CovarianceGuard:
         d = P.diagonal().tolist()
         # a non-finite entry of F P F^T + Q or of an update reaches the diagonal too (an inf in a row of F gives
         # F_ik^2 P_kk there), so the diagonal stands for all of P
-        if not (math.isfinite(float(x.sum())) and math.isfinite(sum(d)) and min(d) > 0.0):
+        if not (math.isfinite(sum(x.ravel().tolist())) and math.isfinite(sum(d)) and min(d) > 0.0):
             return self.repair(x_prev, P_prev)
         cap = self._cap
         if max(d) > self._cap_min and any(di > ci for di, ci in zip(d, cap, strict=True)):

@@ -40,6 +40,8 @@ PN, PE, PD, VN, VE, VD, ROLL, PITCH, YAW, RATE_P, RATE_Q, RATE_R = range(N_STATE
 POS, VEL, ANGLES, RATES = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
 #: the smallest |cos(theta)| the kinematics divide by (they are singular at theta = +-90 deg)
 COS_THETA_FLOOR = 1e-6
+#: F's starting point in :func:`taylor_step` (copied: np.eye costs five times a copy)
+_IDENTITY = np.eye(N_STATES)
 
 
 class Partials(NamedTuple):
@@ -170,7 +172,7 @@ def taylor_step(x: ArrayLike, u: ArrayLike, h: float, h_z: float, dm: DesignMode
     sf, cf, st, ct = d.trig
     g_angles, dg_droll, dg_dpitch = euler_kinematics(sf, cf, st, ct, (xdot[RATE_P], xdot[RATE_Q], xdot[RATE_R]))
     hh = 0.5 * h * h
-    F = np.eye(N_STATES)
+    F = _IDENTITY.copy()
     # position and velocity rows: p+ = p + h v + h^2/2 v', v+ = v + h v'
     F[PN, VN] = F[PE, VE] = F[PD, VD] = h
     if d.dacc_dvel is not None:  # (the drag)

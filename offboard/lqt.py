@@ -71,10 +71,11 @@ def _max_scale(base: list[float], d: list[float], lo: float, hi: float) -> float
     """Largest s in [0, 1] with lo <= base_i + s d_i <= hi for every i (base already inside)."""
     s = 1.0
     for b, di in zip(base, d, strict=True):
-        if di > 0.0 and b + di > hi:
-            s = min(s, (hi - b) / di)
-        elif di < 0.0 and b + di < lo:
-            s = min(s, (lo - b) / di)
+        if di > 0.0:
+            if b + di > hi and (hi - b) / di < s:
+                s = (hi - b) / di
+        elif di < 0.0 and b + di < lo and (lo - b) / di < s:
+            s = (lo - b) / di
     return max(s, 0.0)
 
 
@@ -96,10 +97,10 @@ class Mixer:
         """Inverse mixing: rotor speeds (4, rad/s), each Om_i^2 clamped to its limits, and whether any was
         clamped (the plain inverse, no desaturation: see :meth:`desaturate`)."""
         t1, t2, t3 = torque_frd_n_m
-        w2 = [r[0] * thrust_n + r[1] * t1 + r[2] * t2 + r[3] * t3 for r in self._inverse]
+        w2 = [r0 * thrust_n + r1 * t1 + r2 * t2 + r3 * t3 for r0, r1, r2, r3 in self._inverse]
         lo, hi = self._lo, self._hi
         saturated = not (lo <= min(w2) and max(w2) <= hi)  # also True for nan
-        return [math.sqrt(min(max(v, lo), hi)) if v == v else math.sqrt(lo) for v in w2], saturated
+        return [math.sqrt(hi if v > hi else v if v >= lo else lo) for v in w2], saturated  # (nan -> lo)
 
     def rotor_momentum(self, rotor_speed_rad_s: Sequence[float]) -> float:
         """h_z = Jr sum_i s_i Om_i (kg m^2/s, FRD z) of these rotor speeds."""
@@ -125,22 +126,23 @@ class Mixer:
         saturated = not lo <= share * T <= hi
         if saturated:  # thrust outside what four rotors can make: clamp it (only then)
             T = min(max(share * T, lo), hi) / share
-        base = [row[0] * T for row in M]
-        d_rp = [row[1] * t1 + row[2] * t2 for row in M]
+        (m00, m01, m02, m03), (m10, m11, m12, m13), (m20, m21, m22, m23), (m30, m31, m32, m33) = M
+        base = [m00 * T, m10 * T, m20 * T, m30 * T]
+        d_rp = [m01 * t1 + m02 * t2, m11 * t1 + m12 * t2, m21 * t1 + m22 * t2, m31 * t1 + m32 * t2]
         s_rp = _max_scale(base, d_rp, lo, hi)
         base = [b + s_rp * d for b, d in zip(base, d_rp, strict=True)]
-        d_y = [row[3] * t3 for row in M]
+        d_y = [m03 * t3, m13 * t3, m23 * t3, m33 * t3]
         s_y = _max_scale(base, d_y, lo, hi)
-        w0, w1, w2, w3 = (min(max(b + s_y * d, lo), hi) for b, d in zip(base, d_y, strict=True))  # (rounding)
-        return Wrench(T, (s_rp * t1, s_rp * t2, s_y * t3), (w0, w1, w2, w3), saturated or s_rp < 1.0 or s_y < 1.0)
+        w0, w1, w2, w3 = [b + s_y * d for b, d in zip(base, d_y, strict=True)]
+        rotor_speed_sq = (min(max(w0, lo), hi), min(max(w1, lo), hi), min(max(w2, lo), hi), min(max(w3, lo), hi))
+        return Wrench(T, (s_rp * t1, s_rp * t2, s_y * t3), rotor_speed_sq,  # (clamped for rounding only)
+                      saturated or s_rp < 1.0 or s_y < 1.0)  # fmt: skip
 
 
 def rotor_momentum_z(rotor_speed_rad_s: Sequence[float], rotor_inertia_kg_m2: float) -> float:
     """h_z = Jr sum_i s_i Om_i (kg m^2/s, FRD z) from the spin table."""
-    h = 0.0
-    for s, w in zip(SPIN_DIRECTION, rotor_speed_rad_s, strict=True):
-        h += s * w
-    return rotor_inertia_kg_m2 * h
+    (s1, s2, s3, s4), (om1, om2, om3, om4) = SPIN_DIRECTION, rotor_speed_rad_s
+    return rotor_inertia_kg_m2 * (s1 * om1 + s2 * om2 + s3 * om3 + s4 * om4)
 
 
 def body_angular_acceleration(
@@ -234,15 +236,16 @@ class AttitudeLqt:
             )
         else:
             wd = wdd = (0.0, 0.0, 0.0)
-        ka, kr, inertia = self._ka, self._kr, self._ii
-        w = (p, q, r)
-        tau = [ka[i] * eb[i] + kr[i] * (wd[i] - w[i]) + inertia[i] * wdd[i] for i in range(3)]
+        (ka1, ka2, ka3), (kr1, kr2, kr3), (ixx, iyy, izz) = self._ka, self._kr, self._ii
+        tau1 = ka1 * eb[0] + kr1 * (wd[0] - p) + ixx * wdd[0]
+        tau2 = ka2 * eb[1] + kr2 * (wd[1] - q) + iyy * wdd[1]
+        tau3 = ka3 * eb[2] + kr3 * (wd[2] - r) + izz * wdd[2]
         if self._ff_gyro:
-            hx, hy, hz = inertia[0] * p, inertia[1] * q, inertia[2] * r + h_z  # I w + h
-            tau[0] += q * hz - r * hy
-            tau[1] += r * hx - p * hz
-            tau[2] += p * hy - q * hx
-        return AttitudeCommand((tau[0], tau[1], tau[2]), wd)
+            hx, hy, hz = ixx * p, iyy * q, izz * r + h_z  # I w + h
+            tau1 += q * hz - r * hy
+            tau2 += r * hx - p * hz
+            tau3 += p * hy - q * hx
+        return AttitudeCommand((tau1, tau2, tau3), wd)
 
 
 __all__ = [
