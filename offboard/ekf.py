@@ -340,5 +340,6 @@ class QuadEkf:
 
     def _record(self, res: GuardResult) -> None:
         self._kf.x, self._kf.P = res.x, res.P
-        self.stats.covariance_repairs += res.repaired
-        self.stats.covariance_capped += res.capped
+        if res.repaired or res.capped:
+            self.stats.covariance_repairs += res.repaired
+            self.stats.covariance_capped += res.capped

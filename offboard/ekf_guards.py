@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import logging
 import math
+import operator
 from typing import NamedTuple
 
 import numpy as np
@@ -169,7 +170,7 @@ class CovarianceGuard:
         if not (math.isfinite(sum(x.ravel().tolist())) and math.isfinite(sum(d)) and min(d) > 0.0):
             return self.repair(x_prev, P_prev)
         cap = self._cap
-        if max(d) > self._cap_min and any(di > ci for di, ci in zip(d, cap, strict=True)):
+        if max(d) > self._cap_min and any(map(operator.gt, d, cap)):
             sc = np.array([min(1.0, math.sqrt(ci / di)) for di, ci in zip(d, cap, strict=True)])
             return GuardResult(x, condition(P * np.outer(sc, sc)), False, True)
         return GuardResult(x, P, False, False)

@@ -106,7 +106,9 @@ def partials(x: ArrayLike, u: ArrayLike, h_z: float, dm: DesignModel) -> Partial
     db3_dyaw = (-sp * st * cf + cp * sf, cp * st * cf + sp * sf, 0.0)
     k = u1 / m  # thrust acceleration
     acc = [-k * b3[0], -k * b3[1], g - k * b3[2]]
-    dacc_dang = [[-k * db3_droll[i], -k * db3_dpitch[i], -k * db3_dyaw[i]] for i in range(3)]
+    dacc_dang = [[-k * db3_droll[0], -k * db3_dpitch[0], -k * db3_dyaw[0]],
+                 [-k * db3_droll[1], -k * db3_dpitch[1], -k * db3_dyaw[1]],
+                 [-k * db3_droll[2], -k * db3_dpitch[2], -k * db3_dyaw[2]]]  # fmt: skip
     dacc_dvel = None
     c_xy, c_z = dm.drag_xy_n_s_m / m, dm.drag_z_n_s_m / m
     if c_xy != 0.0 or c_z != 0.0:  # drag/m = -(c_xy v + dc b3 (b3 . v))
@@ -203,10 +205,12 @@ def taylor_step(x: ArrayLike, u: ArrayLike, h: float, h_z: float, dm: DesignMode
     F[RATE_P, RATE_Q], F[RATE_P, RATE_R] = h * dpdot_dq, h * dpdot_dr
     F[RATE_Q, RATE_P], F[RATE_Q, RATE_R] = h * dqdot_dp, h * dqdot_dr
     F[RATE_R, RATE_P], F[RATE_R, RATE_Q] = h * drdot_dp, h * drdot_dq
-    x_next = [xi + h * di for xi, di in zip(xs, xdot, strict=True)]
-    for i in range(3):
-        x_next[PN + i] += hh * xdot[VN + i]
-        x_next[ROLL + i] += hh * g_angles[i]
+    pn, pe, pd, vn, ve, vd, roll, pitch, yaw, p, q, r = xs
+    (dpn, dpe, dpd, dvn, dve, dvd, droll, dpitch, dyaw, dp, dq, dr), (g_roll, g_pitch, g_yaw) = xdot, g_angles
+    x_next = [pn + h * dpn + hh * dvn, pe + h * dpe + hh * dve, pd + h * dpd + hh * dvd,
+              vn + h * dvn, ve + h * dve, vd + h * dvd,
+              roll + h * droll + hh * g_roll, pitch + h * dpitch + hh * g_pitch, yaw + h * dyaw + hh * g_yaw,
+              p + h * dp, q + h * dq, r + h * dr]  # fmt: skip
     return x_next, F
 
 

@@ -182,7 +182,7 @@ class EkfEstimator:
         if not t_s >= max(self._ekf.t_s, self._stamp if self._gathered else -math.inf):  # stale (or nan)
             self._stale += 1
             return False
-        if t_s != self._stamp or any(k in self._gathered for k in blocks):
+        if t_s != self._stamp or not self._gathered.keys().isdisjoint(blocks):
             self._fuse_gathered()
         self._stamp = t_s
         self._gathered.update(blocks)

@@ -223,6 +223,7 @@ class NlqtTranslation:
         self._bz_grid = np.linspace(cos_lo / self._m, 1.0 / self._m, nl.z_gain_grid_points)
         wz = [feedforward_weights(nl.q_z, nl.r_z, bz, nl.horizon_s, nl.horizon_nodes) for bz in self._bz_grid]
         self._wz = np.stack([np.stack(w) for w in wz])  # (grid, 2, N+1)
+        self._dwz = np.diff(self._wz, axis=0)  # (grid - 1, 2, N+1): the step to the next grid point
         self._bz_lo, self._bz_hi = float(self._bz_grid[0]), float(self._bz_grid[-1])
         self._bz_steps = self._bz_grid.size - 1
         self._cf_gains: tuple[HarmonicForm, FloatArray, FloatArray] | None = None  # the last form's
@@ -251,7 +252,7 @@ class NlqtTranslation:
         flat = trajectory.sample_flat_outputs(t_s + self._taus)  # (4 orders, N+1 nodes, 4 outputs)
         i, f = self._z_blend(abs_bz)
         W = self._W.copy()
-        W[4:6] = self._wz[i] + f * (self._wz[i + 1] - self._wz[i])
+        W[4:6] = self._wz[i] + f * self._dwz[i]
         R = (W @ flat).tolist()  # (4 orders, 6 rows, 4 outputs): alpha rows on order o, beta rows on order o + 1
         values = [[R[o][0][0] + R[o + 1][1][0], R[o][2][1] + R[o + 1][3][1], R[o][4][2] + R[o + 1][5][2]]
                   for o in range(3)]  # fmt: skip
