@@ -160,10 +160,14 @@ class MavCodec:
         self._enc.srcComponent = compid
 
     def encode(self, messages: list[mavlink.MAVLink_message]) -> bytes:
-        """Pack messages (our sequence numbers) into one datagram, in order, and count them."""
-        out = b"".join([m.pack(self._enc) for m in messages])
+        """Pack messages (our sequence numbers, one per message) into one datagram, in order, and count them."""
+        enc, by_type = self._enc, self.stats.out_by_type
+        frames = []
         for m in messages:
-            self.stats.out_by_type[m.get_type()] += 1
+            frames.append(m.pack(enc))
+            enc.seq = (enc.seq + 1) % 256
+            by_type[m.get_type()] += 1
+        out = b"".join(frames)
         self.stats.datagrams_out += 1
         self.stats.bytes_out += len(out)
         return out

@@ -69,6 +69,9 @@ class Wrench(NamedTuple):
 
 def _max_scale(base: list[float], d: list[float], lo: float, hi: float) -> float:
     """Largest s in [0, 1] with lo <= base_i + s d_i <= hi for every i (base already inside)."""
+    ends = [b + di for b, di in zip(base, d, strict=True)]
+    if lo <= min(ends) and max(ends) <= hi:  # s = 1 fits (the usual case: nothing saturates)
+        return 1.0
     s = 1.0
     for b, di in zip(base, d, strict=True):
         if di > 0.0:
