@@ -32,6 +32,12 @@ logger = logging.getLogger("quad-offboard")
 ATTITUDE_OUTPUT_CONFIG = DEFAULT_CONFIG_PATH.with_name("attitude_output.toml")
 
 
+def px4_api_port(instance: int) -> int:
+    """Where PX4 instance N streams its API (offboard) link: 14540+N up to N = 9, then 14549 for all
+    (docs/mavlink.md "Links and ports")."""
+    return 14540 + instance if instance <= 9 else 14549
+
+
 def _positive(text: str) -> float:
     try:
         v = float(text)
@@ -51,9 +57,12 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="Exit codes: 0 ok, 1 flight failed, 2 usage, 3 no vehicle, 4 link lost, 130 interrupted.",
     )
     p.add_argument("--connect", default=None,
-                   help="udpin://HOST:PORT (listen, default udpin://0.0.0.0:14540+INSTANCE) or udpout:HOST:PORT")
+                   help="udpin://HOST:PORT (listen; default PX4's API port of --instance: udpin://0.0.0.0:14540+N, "
+                        "14549 from N = 10 on, where several vehicles share the port: give --sysid) or "
+                        "udpout:HOST:PORT")
     p.add_argument("--instance", type=int, default=0,
-                   help="vehicle instance N: default --connect port 14540+N (default 0)")
+                   help="vehicle instance N: the default --connect port (PX4's: 14540+N, 14549 for N >= 10; "
+                        "default 0)")
     p.add_argument("--sysid", type=int, default=None,
                    help="fly only the vehicle with this MAVLink system id (1..255; default: the first autopilot "
                         "that answers; instance N is system N+1)")
@@ -118,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
         logger.error("--spin-us must be in [0, %.0f] (one period at --rate %g Hz)", 1e6 / args.rate, args.rate)
         return EXIT_USAGE
     try:
-        endpoint = parse_connect(args.connect or f"udpin://0.0.0.0:{14540 + args.instance}")
+        endpoint = parse_connect(args.connect or f"udpin://0.0.0.0:{px4_api_port(args.instance)}")
         config_path = args.config
         if config_path is None and args.output == "attitude" and args.controller != "px4":
             config_path = ATTITUDE_OUTPUT_CONFIG  # slower translational loop around the vehicle's attitude loop

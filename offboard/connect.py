@@ -161,7 +161,8 @@ class Connector:
             elif now_s - self._t0_s > self.settings.timeout_s:
                 where = f" on {self.settings.where}" if self.settings.where else ""
                 self._fail(EXIT_NO_VEHICLE, f"no vehicle heartbeat{where} within {self.settings.timeout_s:g} s (is "
-                                            "the vehicle running? instance N streams to port 14540+N)")  # fmt: skip
+                                            "the vehicle running? instance N streams to port 14540+N, 14549 "
+                                            "from N = 10)")  # fmt: skip
                 return []
         if self.state == ConnectState.PARAMETERS:
             if self.binding.check_candidate(now_s):

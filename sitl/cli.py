@@ -14,7 +14,7 @@ from pathlib import Path
 from sitl.airframe import AirframeError, load_airframe
 from sitl.geodesy import Home
 from sitl.params import ParamError
-from sitl.runner import LinkPorts, VehicleRunner
+from sitl.runner import LinkAddresses, VehicleRunner
 from sitl.vehicle import Vehicle, VehicleConfig
 from sitl.vehicle_params import make_param_table
 
@@ -31,6 +31,18 @@ def _home(text: str) -> Home:
     return Home(lat, lon, alt)
 
 
+def _address(text: str) -> tuple[str | None, int]:
+    """``HOST:PORT`` or ``PORT`` (host: --host); port 0..65535 (a bind port 0: any free port)."""
+    host, sep, port = text.rpartition(":")
+    try:
+        n = int(port)
+    except ValueError:
+        n = -1
+    if not 0 <= n <= 65535:
+        raise argparse.ArgumentTypeError(f"expected HOST:PORT or PORT (port 0..65535), got {text!r}")
+    return (host or None) if sep else None, n
+
+
 def _positive(text: str) -> float:
     v = float(text)
     if not (v > 0):
@@ -42,9 +54,18 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="quad-sitl",
         description="Simulated quadrotor (the paper's plant) speaking MAVLink 2 like a PX4 SITL vehicle. "
-                    "GCS link: binds 18570+N, streams to 14550+N; offboard link: binds 14580+N, streams to "
-                    "14540+N (N = --instance).")
-    p.add_argument("--instance", type=int, default=0, help="instance N: ports +N, system id N+1 (default 0)")
+                    "PX4's ports (N = --instance): the GCS link binds 18570+N and streams to 14550 (one ground "
+                    "station sees every instance); the API (offboard) link binds 14580+N and streams to 14540+N, "
+                    "14549 from N = 10 on. --gcs-bind/--gcs-remote/--api-bind/--api-remote set any of them.")
+    p.add_argument("--instance", type=int, default=0, help="instance N: PX4's ports of instance N, system id N+1 "
+                                                           "(default 0)")
+    p.add_argument("--sysid", type=int, default=None, help="MAVLink system id 1..255 (default instance + 1)")
+    for link, what in (("gcs", "GCS"), ("api", "API (offboard)")):
+        p.add_argument(f"--{link}-bind", type=_address, default=None, metavar="HOST:PORT",
+                       help=f"where the {what} link binds (port 0: any free port, logged once bound; default "
+                            f"PX4's port of the instance)")
+        p.add_argument(f"--{link}-remote", type=_address, default=None, metavar="HOST:PORT",
+                       help=f"where the {what} link streams before anyone is heard (default PX4's)")
     p.add_argument("--airframe", default="paper", help="paper | realistic | PATH to an airframe TOML")
     p.add_argument("--speedup", type=_positive, default=1.0, help="simulated s per wall s (default 1)")
     p.add_argument("--lockstep", action="store_true",
@@ -55,12 +76,25 @@ def build_parser() -> argparse.ArgumentParser:
                    help="variance added to position (m^2) and attitude (rad^2) telemetry (default 0); "
                         "finer control through SIM_* params")
     p.add_argument("--log", type=Path, default=None, metavar="DIR", help="write a .tlog and a truth CSV to DIR")
+    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="set a parameter at start (repeatable; applied after --param-file)")
     p.add_argument("--param-file", type=Path, default=None,
                    help="load params from this QGC .params file at start (if it exists) and save on exit")
     p.add_argument("--duration", type=float, default=None, help="stop after this many simulated seconds")
-    p.add_argument("--host", default="127.0.0.1", help="address to bind and stream to (default 127.0.0.1)")
+    p.add_argument("--host", default="127.0.0.1",
+                   help="address to bind and stream to where an address gives no host (default 127.0.0.1)")
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     return p
+
+
+def _addresses(args: argparse.Namespace) -> LinkAddresses:
+    """PX4's addresses of the instance, each replaced by the one given on the command line."""
+    px4 = LinkAddresses.for_instance(args.instance, args.host)
+    chosen = {}
+    for name in ("gcs_bind", "gcs_remote", "api_bind", "api_remote"):
+        given = getattr(args, name)
+        chosen[name] = getattr(px4, name) if given is None else (given[0] or args.host, given[1])
+    return LinkAddresses(**chosen)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -78,7 +112,14 @@ def main(argv: list[str] | None = None) -> int:
     except AirframeError as exc:
         log.error("%s", exc)
         return 2
-    sysid = args.instance + 1
+    sysid = args.instance + 1 if args.sysid is None else args.sysid
+    if not 1 <= sysid <= 255:
+        log.error("the system id must be in 1..255 (--sysid, or --instance below 255)")
+        return 2
+    addresses = _addresses(args)
+    if addresses.gcs_remote[1] == 0 or addresses.api_remote[1] == 0:
+        log.error("a remote port must be 1..65535 (port 0 is for binding only)")
+        return 2
     params = make_param_table(airframe, sysid=sysid, seed=args.seed, lockstep=args.lockstep)
     params.set("SIM_POS_NOISE", args.noise_var)
     params.set("SIM_ATT_NOISE", args.noise_var)
@@ -88,10 +129,18 @@ def main(argv: list[str] | None = None) -> int:
         except ParamError as exc:
             log.error("%s", exc)
             return 2
+    for item in args.param:
+        name, sep, value = item.partition("=")
+        try:
+            if not sep:
+                raise ParamError(f"--param {item!r}: expected NAME=VALUE")
+            params.set(name.strip(), float(value))
+        except (ParamError, ValueError) as exc:
+            log.error("--param %s: %s", item, exc)
+            return 2
     vehicle = Vehicle(airframe, params, VehicleConfig(home=args.home, seed=args.seed))
     params.on_change = lambda name, value: vehicle.on_param_change(name, value)
-    runner = VehicleRunner(vehicle, sysid, LinkPorts.for_instance(args.instance), host=args.host,
-                           speedup=args.speedup, lockstep=args.lockstep, log_dir=args.log)
+    runner = VehicleRunner(vehicle, sysid, addresses, speedup=args.speedup, lockstep=args.lockstep, log_dir=args.log)
     log.info("vehicle %d (%s airframe, seed %d, noise var %g)%s", sysid, airframe.name, args.seed, args.noise_var,
              " in lockstep" if args.lockstep else f" at {args.speedup:g}x real time")
 

@@ -31,19 +31,28 @@ BATCH_S = 0.004  # real-time mode: physics steps per wake-up (sim seconds)
 HEARTBEAT_CHECK_S = 0.5  # wall seconds between checks of the heartbeat floor
 
 
-@dataclass(frozen=True)
-class LinkPorts:
-    """Ports of one vehicle instance (PX4 SITL convention: instance N adds N)."""
+#: PX4's ports (``px4-rc.mavlink``, docs/mavlink.md "Links and ports"): instance N adds N to the bind ports
+GCS_BIND_BASE, GCS_REMOTE_PORT, API_BIND_BASE, API_REMOTE_BASE, API_REMOTE_SHARED = 18570, 14550, 14580, 14540, 14549
 
-    gcs_bind: int
-    gcs_dest: int
-    offboard_bind: int
-    offboard_dest: int
+
+@dataclass(frozen=True)
+class LinkAddresses:
+    """Where each link of one vehicle binds and where it streams first (``(host, port)``; a bind port 0 lets
+    the operating system choose one, which the runner logs once bound)."""
+
+    gcs_bind: Addr
+    gcs_remote: Addr
+    api_bind: Addr
+    api_remote: Addr
 
     @classmethod
-    def for_instance(cls, instance: int) -> LinkPorts:
-        """PX4's ports: GCS link binds 18570 and streams to 14550; offboard binds 14580 -> 14540."""
-        return cls(18570 + instance, 14550 + instance, 14580 + instance, 14540 + instance)
+    def for_instance(cls, instance: int, host: str = "127.0.0.1") -> LinkAddresses:
+        """PX4's layout for instance N: the GCS link binds 18570+N and streams to 14550 (every instance: one
+        ground station sees them all, by system id); the API (offboard) link binds 14580+N and streams to
+        14540+N up to N = 9, to 14549 from N = 10 on."""
+        api_remote = API_REMOTE_BASE + instance if instance <= 9 else API_REMOTE_SHARED
+        return cls((host, GCS_BIND_BASE + instance), (host, GCS_REMOTE_PORT), (host, API_BIND_BASE + instance),
+                   (host, api_remote))
 
 
 class _LinkProtocol(asyncio.DatagramProtocol):
@@ -114,21 +123,21 @@ class VehicleRunner:
     Args:
         vehicle: the vehicle.
         sysid: MAVLink system id.
-        ports: the instance's ports.
-        host: the address to bind and to stream to (loopback by default).
+        addresses: where each link binds and streams to (:meth:`LinkAddresses.for_instance`: PX4's).
         speedup: simulated seconds per wall second (real time: 1).
         lockstep: let a lockstep peer drive the clock (:mod:`sitl.mav.lockstep`).
         log_dir: where to write the .tlog and truth CSV (None: no logs).
     """
 
-    def __init__(self, vehicle: Vehicle, sysid: int, ports: LinkPorts, host: str = "127.0.0.1",
-                 speedup: float = 1.0, lockstep: bool = False, log_dir: Path | None = None) -> None:
+    def __init__(self, vehicle: Vehicle, sysid: int, addresses: LinkAddresses, speedup: float = 1.0,
+                 lockstep: bool = False, log_dir: Path | None = None) -> None:
         self.vehicle = vehicle
-        self.ports = ports
-        self.host = host
+        self.addresses = addresses
+        #: link name -> the address it is bound to (known once :meth:`run` has bound the sockets)
+        self.bound: dict[str, Addr] = {}
         self.lockstep = lockstep
         self.log_dir = log_dir
-        dests = {"gcs": (host, ports.gcs_dest), "offboard": (host, ports.offboard_dest)}
+        dests = {"gcs": addresses.gcs_remote, "offboard": addresses.api_remote}
         self.core = VehicleCore(vehicle, sysid, dests, lockstep=lockstep, wall=time.monotonic)
         self.server = self.core.server
         self.clock = RealTimeClock(1.0 if lockstep else speedup)
@@ -163,18 +172,20 @@ class VehicleRunner:
 
     async def _open(self) -> None:
         loop = asyncio.get_running_loop()
-        for name, port in (("gcs", self.ports.gcs_bind), ("offboard", self.ports.offboard_bind)):
+        a = self.addresses
+        for name, label, bind, remote in (("gcs", "GCS", a.gcs_bind, a.gcs_remote),
+                                          ("offboard", "offboard", a.api_bind, a.api_remote)):
             try:
-                tr, _ = await loop.create_datagram_endpoint(lambda n=name: _LinkProtocol(self, n),
-                                                            local_addr=(self.host, port))
+                tr, _ = await loop.create_datagram_endpoint(lambda n=name: _LinkProtocol(self, n), local_addr=bind)
             except OSError as exc:
-                raise OSError(f"cannot bind the {name} link to {self.host}:{port}: {exc.strerror or exc} "
-                              f"(is another vehicle running? use --instance N)") from exc
+                raise OSError(f"cannot bind the {label} link to {bind[0]}:{bind[1]}: {exc.strerror or exc} "
+                              f"(is another vehicle running? use --instance N, or --gcs-bind/--api-bind "
+                              f"HOST:0 for a free port)") from exc
             self._transports[name] = tr  # type: ignore[assignment]
-        log.info("GCS link: bound %s:%d, streaming to %s:%d", self.host, self.ports.gcs_bind, self.host,
-                 self.ports.gcs_dest)
-        log.info("offboard link: bound %s:%d, streaming to %s:%d", self.host, self.ports.offboard_bind,
-                 self.host, self.ports.offboard_dest)
+            host, port = tr.get_extra_info("sockname")[:2]
+            self.bound[name] = (host, port)
+            # Tools and tests wait for these two lines (the offboard one last) and read the bound ports from them.
+            log.info("%s link: bound %s:%d, streaming to %s:%d", label, host, port, *remote)
         if self.log_dir is not None:
             self.log_dir.mkdir(parents=True, exist_ok=True)
             stamp = time.strftime("%Y%m%d-%H%M%S")

@@ -22,10 +22,10 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
-from tools.ports import forget, instance_ports, reserve_instance
+from sitl.testing import LaunchedVehicle, start
 
 log = logging.getLogger("quad-bench")
 
@@ -143,47 +143,15 @@ def bench_offboard_cycle(quick: bool) -> dict[str, float]:
 
 # ---------------------------------------------------------------------------------------------- processes
 @contextlib.contextmanager
-def _vehicle(*args: str):
-    """A vehicle on its own instance (tools/ports.py, 120..159), yielded as (instance, process). Its offboard
-    destination port stays held until the caller binds it: ``_offboard_port(n)`` hands it over."""
-    res = reserve_instance(120, 160)
-    n = res.instance
-    _held[n] = res
-    gcs_bind, _, offboard_bind, _ = instance_ports(n)
+def _vehicle(*args: str) -> Iterator[LaunchedVehicle]:
+    """A vehicle on free ports of its own (:mod:`sitl.testing`): the port its API link streams to stays held
+    until the caller binds it (``v.api_port`` hands it over); its address to speak to is ``v.api_bind``."""
     with tempfile.TemporaryDirectory() as tmp:
-        log_path = Path(tmp) / "vehicle.log"
-        with log_path.open("w") as logf:
-            res.release(gcs_bind, offboard_bind)
-            proc = subprocess.Popen([sys.executable, "-m", "sitl.cli", "--instance", str(n), *args],
-                                    stdout=logf, stderr=subprocess.STDOUT)
-            try:
-                deadline = time.monotonic() + 20
-                while time.monotonic() < deadline and "offboard link: bound" not in log_path.read_text():
-                    if proc.poll() is not None:
-                        raise RuntimeError(log_path.read_text())
-                    time.sleep(0.05)
-                yield n, proc
-            finally:
-                if proc.poll() is None:
-                    proc.send_signal(2)
-                    try:
-                        proc.wait(10)
-                    except subprocess.TimeoutExpired:
-                        proc.kill()
-                res.release()
-                _held.pop(n, None)
-                forget(n)
-
-
-_held: dict = {}  # instance -> its Reservation while its vehicle runs
-
-
-def _offboard_port(n: int) -> int:
-    """Where vehicle ``n`` streams its offboard link, released to the caller who binds it now."""
-    port = instance_ports(n)[3]
-    if n in _held:
-        _held[n].release(port)
-    return port
+        v = start(args=args, log_path=Path(tmp) / "vehicle.log")
+        try:
+            yield v
+        finally:
+            v.stop()
 
 
 def _cpu_s(pid: int) -> float:
@@ -192,7 +160,8 @@ def _cpu_s(pid: int) -> float:
 
 
 def bench_vehicle_cpu(quick: bool) -> dict[str, float]:
-    with _vehicle() as (_, proc):
+    with _vehicle() as v:
+        proc = v.proc
         time.sleep(1.0)
         c0, w0 = _cpu_s(proc.pid), time.monotonic()
         time.sleep(3.0 if quick else 10.0)
@@ -203,14 +172,14 @@ def bench_vehicle_cpu(quick: bool) -> dict[str, float]:
 def bench_rtt(quick: bool) -> dict[str, float]:
     from pymavlink.dialects.v20 import common as mavlink
 
-    with _vehicle() as (n, _):
+    with _vehicle() as v:
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        sock.bind(("127.0.0.1", _offboard_port(n)))
+        sock.bind(("127.0.0.1", v.api_port))
         sock.settimeout(1.0)
         codec = mavlink.MAVLink(None, srcSystem=254, srcComponent=190)
         parser = mavlink.MAVLink(None)
         parser.robust_parsing = True
-        dest = ("127.0.0.1", 14580 + n)
+        dest = v.api_bind
         rtts = []
         for k in range(200 if quick else 1000):
             stamp = 1_000_000 + k
@@ -225,7 +194,7 @@ def bench_rtt(quick: bool) -> dict[str, float]:
                 if addr != dest:
                     continue  # only our vehicle's answers
                 msgs = parser.parse_buffer(data) or []
-                if any(m.get_type() == "TIMESYNC" and m.get_srcSystem() == n + 1 and m.ts1 == stamp and m.tc1 != 0
+                if any(m.get_type() == "TIMESYNC" and m.get_srcSystem() == v.sysid and m.ts1 == stamp and m.tc1 != 0
                        for m in msgs):  # fmt: skip
                     rtts.append(time.perf_counter() - t0)
                     break
@@ -241,17 +210,17 @@ def bench_parse(quick: bool) -> dict[str, float]:
 
     best = 0.0
     for rate in (5000, 10000, 20000, 40000, 80000):
-        with _vehicle() as (n, _):
+        with _vehicle() as v:
             sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            sock.bind(("127.0.0.1", _offboard_port(n)))
+            sock.bind(("127.0.0.1", v.api_port))
             sock.setblocking(False)
             codec = mavlink.MAVLink(None, srcSystem=254, srcComponent=190)
             parser = mavlink.MAVLink(None)
             parser.robust_parsing = True
-            frames = b"".join(codec.set_position_target_local_ned_encode(0, n + 1, 1, 1, 2552, 0, 0, -1, 0, 0, 0,
+            frames = b"".join(codec.set_position_target_local_ned_encode(0, v.sysid, 1, 1, 2552, 0, 0, -1, 0, 0, 0,
                                                                          0, 0, 0, 0, 0).pack(codec)
                               for _ in range(10))
-            dest = ("127.0.0.1", 14580 + n)
+            dest = v.api_bind
             period = 10.0 / rate
             dur = 2.0 if quick else 4.0
             t_start = time.perf_counter()
@@ -270,7 +239,7 @@ def bench_parse(quick: bool) -> dict[str, float]:
                             continue  # only our vehicle's telemetry
                         for m in parser.parse_buffer(data) or []:
                             if m.get_type() == "HEARTBEAT" or not hasattr(m, "time_boot_ms") or \
-                                    m.get_srcSystem() != n + 1:  # fmt: skip
+                                    m.get_srcSystem() != v.sysid:  # fmt: skip
                                 continue
                             if first_sim is None:
                                 first_sim, first_wall = m.time_boot_ms / 1e3, time.perf_counter()
@@ -291,18 +260,18 @@ _TS = struct.Struct("<qq")
 class _MinimalPeer:
     """Registers as lockstep peer and answers every tick, nothing else."""
 
-    def __init__(self, n: int, tick_us: int = 4000) -> None:
+    def __init__(self, v: LaunchedVehicle, tick_us: int = 4000) -> None:
         from pymavlink.dialects.v20 import common as mavlink
 
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", _offboard_port(n)))
+        self.sock.bind(("127.0.0.1", v.api_port))
         self.sock.settimeout(2.0)
-        self.sysid = n + 1
-        self.codec = mavlink.MAVLink(None, srcSystem=n + 1, srcComponent=191)
+        self.sysid = v.sysid
+        self.codec = mavlink.MAVLink(None, srcSystem=v.sysid, srcComponent=191)
         self.parser = mavlink.MAVLink(None)
         self.parser.robust_parsing = True
-        self.dest = ("127.0.0.1", 14580 + n)
-        self.sock.sendto(self.codec.command_long_encode(n + 1, 1, 511, 0, 111, tick_us, 0, 0, 0, 0, 0)
+        self.dest = v.api_bind
+        self.sock.sendto(self.codec.command_long_encode(v.sysid, 1, 511, 0, 111, tick_us, 0, 0, 0, 0, 0)
                          .pack(self.codec), self.dest)
 
     def _timesync_requests(self, data: bytes) -> list[int]:
@@ -361,8 +330,8 @@ class _MinimalPeer:
 def bench_lockstep_peer(quick: bool) -> dict[str, float]:
     out = {}
     for key, poll in (("lockstep_peer_rtf", True), ("lockstep_peer_blocking_rtf", False)):
-        with _vehicle("--lockstep") as (n, _):
-            peer = _MinimalPeer(n)
+        with _vehicle("--lockstep") as v:
+            peer = _MinimalPeer(v)
             out[key] = peer.run(5.0 if quick else 20.0, poll=poll)
             peer.sock.close()
     return out
@@ -373,10 +342,10 @@ def bench_closed_loop(quick: bool) -> dict[str, float]:
     out: dict[str, float] = {}
     with tempfile.TemporaryDirectory() as tmp:
         report = Path(tmp) / "lockstep.json"
-        with _vehicle("--lockstep") as (n, _):
+        with _vehicle("--lockstep") as v:
             t0 = time.perf_counter()
-            _offboard_port(n)
-            r = subprocess.run([sys.executable, "-m", "offboard.cli", "--instance", str(n), "--sysid", str(n + 1),
+            r = subprocess.run([sys.executable, "-m", "offboard.cli", "--connect", v.offboard_connect, "--sysid",
+                                str(v.sysid),
                                 "--trajectory", "circle", "--duration", "5" if quick else "15", "--report",
                                 str(report)], capture_output=True, text=True, timeout=300)  # fmt: skip
             wall = time.perf_counter() - t0
@@ -389,9 +358,9 @@ def bench_closed_loop(quick: bool) -> dict[str, float]:
         else:
             log.warning("lockstep closed loop failed (%d): %s", r.returncode, r.stderr[-500:])
         report = Path(tmp) / "rt.json"
-        with _vehicle() as (n, _):
-            _offboard_port(n)
-            r = subprocess.run([sys.executable, "-m", "offboard.cli", "--instance", str(n), "--sysid", str(n + 1),
+        with _vehicle() as v:
+            r = subprocess.run([sys.executable, "-m", "offboard.cli", "--connect", v.offboard_connect, "--sysid",
+                                str(v.sysid),
                                 "--trajectory", "circle", "--duration", "5" if quick else "15", "--report",
                                 str(report)], capture_output=True, text=True, timeout=300)  # fmt: skip
         if r.returncode == 0 and report.exists():

@@ -1,9 +1,9 @@
 """``quad-fly``: one command flies the paper's experiment.
 
 It starts ``quad-sitl`` and ``quad-offboard`` as two processes on loopback (as a user would; the offboard flies
-only its vehicle, the instance's system id, ``--sysid``), shows a live
-dashboard, and leaves a run folder with the vehicle's .tlog and truth CSV, the offboard's JSON report and
-samples CSV, both processes' logs and (with the ``plot`` extra) PNG plots like the paper's Figs. 4-6.
+only its vehicle, by system id, ``--sysid``), shows a live dashboard, and leaves a run folder with the vehicle's
+.tlog and truth CSV, the offboard's JSON report and samples CSV, both processes' logs and (with the ``plot``
+extra) PNG plots like the paper's Figs. 4-6.
 
 Ctrl-C lands the vehicle (the offboard process lands first, then exits), stops both processes and keeps
 the logs. A child that dies is reported with its last log lines and a non-zero exit code.
@@ -21,8 +21,8 @@ import sys
 import time
 from pathlib import Path
 
+from sitl.testing import LaunchedVehicle, LaunchError, start
 from tools.dashboard import Dashboard
-from tools.ports import free_instance
 
 log = logging.getLogger("quad-fly")
 
@@ -57,7 +57,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--spin-us", type=float, default=None,
                    help="real time: the offboard polls for the last SPIN_US of each period instead of sleeping "
                         "(default the whole period: one CPU core; 0 sleeps)")
-    p.add_argument("--instance", type=int, default=None, help="vehicle instance (default: first free)")
+    p.add_argument("--sysid", type=int, default=1, help="the vehicle's system id (default 1)")
+    p.add_argument("--gcs-remote", default="127.0.0.1:14550", metavar="HOST:PORT",
+                   help="where the vehicle streams its GCS link (default PX4's 127.0.0.1:14550: QGroundControl "
+                        "or MAVProxy there sees the flight); its other ports are free ones of its own")
     p.add_argument("--out", type=Path, default=None, help="run folder (default runs/<date>-<trajectory>)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--dashboard", choices=("auto", "live", "plain"), default="auto",
@@ -65,30 +68,46 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-class Flight:
-    """The two child processes and their supervision."""
+def parse_addr(text: str) -> tuple[str, int]:
+    """``HOST:PORT`` -> ``(host, port)``."""
+    host, _, port = text.rpartition(":")
+    return host or "127.0.0.1", int(port)
 
-    def __init__(self, args: argparse.Namespace, out: Path, instance: int) -> None:
+
+class Flight:
+    """The two child processes and their supervision.
+
+    Args:
+        args: quad-fly's arguments.
+        out: the run folder (the vehicle's logs, the offboard's report, samples, progress and log).
+        sysid: the vehicle's system id (the offboard flies only it).
+        home: the vehicle's ``--home`` (None: the default).
+    """
+
+    def __init__(self, args: argparse.Namespace, out: Path, sysid: int, home: str | None = None) -> None:
         self.args = args
         self.out = out
-        self.instance = instance
-        self.vehicle: subprocess.Popen | None = None
+        self.sysid = sysid
+        self.home = home
+        self.launched: LaunchedVehicle | None = None
         self.offboard: subprocess.Popen | None = None
         self.records = 0
+        self.last: dict = {}
         self._interrupts = 0
 
-    def vehicle_cmd(self) -> list[str]:
+    @property
+    def vehicle(self) -> subprocess.Popen | None:
+        return None if self.launched is None else self.launched.proc
+
+    def vehicle_args(self) -> list[str]:
         a = self.args
-        cmd = [sys.executable, "-m", "sitl.cli", "--instance", str(self.instance), "--airframe", a.airframe,
-               "--seed", str(a.seed), "--noise-var", str(a.noise_var), "--log", str(self.out)]
-        if a.lockstep:
-            cmd.append("--lockstep")
-        return cmd
+        return ["--noise-var", str(a.noise_var)] + ([] if self.home is None else ["--home", self.home])
 
     def offboard_cmd(self) -> list[str]:
         a = self.args
-        cmd = [sys.executable, "-m", "offboard.cli", "--instance", str(self.instance), "--sysid",
-               str(self.instance + 1), "--trajectory", a.trajectory,
+        assert self.launched is not None
+        cmd = [sys.executable, "-m", "offboard.cli", "--connect", self.launched.offboard_connect, "--sysid",
+               str(self.sysid), "--trajectory", a.trajectory,
                "--duration", str(a.duration), "--estimator", a.estimator, "--controller", a.controller,
                "--output", a.output, "--rate", str(a.rate), "--report", str(self.out / "report.json"),
                "--csv", str(self.out / "samples.csv"), "--progress", "-", "--quiet"]
@@ -99,23 +118,24 @@ class Flight:
         return cmd
 
     def start_vehicle(self) -> None:
-        logf = (self.out / "vehicle.log").open("w")
-        self.vehicle = subprocess.Popen(self.vehicle_cmd(), stdout=logf, stderr=subprocess.STDOUT,
-                                        start_new_session=True)
-        deadline = time.monotonic() + 20
-        while time.monotonic() < deadline:
-            if "offboard link: bound" in (self.out / "vehicle.log").read_text(errors="replace"):
-                return
-            if self.vehicle.poll() is not None:
-                raise ChildError("vehicle", self.vehicle.returncode, _tail(self.out / "vehicle.log"))
-            time.sleep(0.05)
-        raise ChildError("vehicle", None, "did not bind its links within 20 s\n" + _tail(self.out / "vehicle.log"))
+        """Start the vehicle on free ports of its own (its GCS link to ``--gcs-remote``) and wait for its links."""
+        a = self.args
+        try:
+            self.launched = start(lockstep=a.lockstep, airframe=a.airframe, seed=a.seed, sysid=self.sysid,
+                                  args=self.vehicle_args(), log_dir=self.out, log_path=self.out / "vehicle.log",
+                                  gcs_remote=parse_addr(a.gcs_remote), start_new_session=True)
+        except LaunchError as exc:
+            raise ChildError("vehicle", None, str(exc)) from None
 
-    def run_offboard(self, dash: Dashboard) -> int:
+    def start_offboard(self) -> subprocess.Popen:
         errf = (self.out / "offboard.log").open("w")
         self.offboard = subprocess.Popen(self.offboard_cmd(), stdout=subprocess.PIPE, stderr=errf, text=True,
                                          start_new_session=True)
-        assert self.offboard.stdout is not None
+        return self.offboard
+
+    def run_offboard(self, dash: Dashboard) -> int:
+        self.start_offboard()
+        assert self.offboard is not None and self.offboard.stdout is not None
         with (self.out / "progress.jsonl").open("w") as prog:
             for line in self.offboard.stdout:
                 prog.write(line)
@@ -124,6 +144,7 @@ class Flight:
                 except json.JSONDecodeError:
                     continue
                 self.records += 1
+                self.last = rec
                 dash.update(rec)
                 if self.vehicle is not None and self.vehicle.poll() is not None:
                     break  # the offboard notices the lost link and exits on its own
@@ -140,17 +161,9 @@ class Flight:
             os.killpg(self.vehicle.pid, signal.SIGINT)
 
     def stop_vehicle(self) -> int | None:
-        v = self.vehicle
-        if v is None:
+        if self.launched is None:
             return None
-        if v.poll() is None:
-            os.killpg(v.pid, signal.SIGINT)
-            try:
-                v.wait(10)
-            except subprocess.TimeoutExpired:
-                os.killpg(v.pid, signal.SIGKILL)
-                v.wait(5)
-        return v.returncode
+        return self.launched.stop()
 
     def kill_all(self) -> None:
         for p in (self.offboard, self.vehicle):
@@ -199,18 +212,16 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
     out = args.out or Path("runs") / f"{time.strftime('%Y%m%d-%H%M%S')}-{Path(args.trajectory).stem}"
     out.mkdir(parents=True, exist_ok=True)
-    try:
-        instance = args.instance if args.instance is not None else free_instance(0, 40)
-    except RuntimeError as exc:
-        log.error("%s", exc)
+    if not 1 <= args.sysid <= 255:
+        log.error("--sysid must be in 1..255")
         return 2
-    flight = Flight(args, out, instance)
+    flight = Flight(args, out, args.sysid)
     old = signal.signal(signal.SIGINT, flight.interrupt)
     signal.signal(signal.SIGTERM, flight.interrupt)
     live = {"auto": None, "live": True, "plain": False}[args.dashboard]
     code = 0
     try:
-        log.info("vehicle instance %d (%s airframe%s); run folder %s", instance, args.airframe,
+        log.info("vehicle %d (%s airframe%s); run folder %s", args.sysid, args.airframe,
                  ", lockstep" if args.lockstep else "", out)
         flight.start_vehicle()
         with Dashboard(live=live) as dash:

@@ -26,7 +26,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from tools.ports import forget, instance_ports, reserve_instance
+from sitl.testing import LaunchError, start
 
 log = logging.getLogger("quad-table2")
 
@@ -52,50 +52,33 @@ class Job:
 
 
 def fly(job: Job, args: argparse.Namespace, workdir: Path) -> dict:
-    """One lockstep flight on its own instance (tools/ports.py, 60..99; the offboard flies only that instance's
+    """One lockstep flight on free ports of its own (:mod:`sitl.testing`; the offboard flies only its vehicle's
     system id); returns the report's tracking RMSE (or raises with the logs' tails)."""
-    res = reserve_instance(60, 100)
-    n = res.instance
     tag = f"v{job.variance:g}-{job.estimator}-s{job.seed}"
     vlog = workdir / f"{tag}-vehicle.log"
     olog = workdir / f"{tag}-offboard.log"
     report = workdir / f"{tag}.json"
-    vcmd = [sys.executable, "-m", "sitl.cli", "--instance", str(n), "--lockstep", "--airframe", args.airframe,
-            "--seed", str(job.seed), "--noise-var", str(job.variance)]
-    ocmd = [sys.executable, "-m", "offboard.cli", "--instance", str(n), "--sysid", str(n + 1),
-            "--trajectory", args.trajectory,
-            "--estimator", job.estimator, "--report", str(report), "--quiet"]
+    try:
+        vehicle = start(lockstep=True, airframe=args.airframe, seed=job.seed, noise_var=job.variance, log_path=vlog)
+    except LaunchError as exc:
+        raise RuntimeError(f"{tag}: {exc}") from None
+    ocmd = [sys.executable, "-m", "offboard.cli", "--connect", vehicle.offboard_connect, "--sysid",
+            str(vehicle.sysid), "--trajectory", args.trajectory, "--estimator", job.estimator, "--report",
+            str(report), "--quiet"]
     if args.duration is not None:
         ocmd += ["--duration", str(args.duration)]
     for flag, val in (("--radius", args.radius), ("--period", args.period), ("--altitude", args.altitude)):
         if val is not None:
             ocmd += [flag, str(val)]
     try:
-        with vlog.open("w") as vf, olog.open("w") as of:
-            gcs_bind, _, offboard_bind, offboard_dest = instance_ports(n)
-            res.release(gcs_bind, offboard_bind)
-            vehicle = subprocess.Popen(vcmd, stdout=vf, stderr=subprocess.STDOUT)
-            try:
-                deadline = time.monotonic() + 20
-                while "offboard link: bound" not in vlog.read_text(errors="replace"):
-                    if vehicle.poll() is not None or time.monotonic() > deadline:
-                        raise RuntimeError(f"{tag}: vehicle did not start:\n{vlog.read_text()[-1500:]}")
-                    time.sleep(0.05)
-                res.release(offboard_dest)
-                code = subprocess.run(ocmd, stdout=of, stderr=subprocess.STDOUT, timeout=600).returncode
-            finally:
-                vehicle.send_signal(2)
-                try:
-                    vehicle.wait(10)
-                except subprocess.TimeoutExpired:
-                    vehicle.kill()
-        if code != 0 or not report.exists():
-            raise RuntimeError(f"{tag}: offboard exit {code}:\n{olog.read_text()[-1500:]}")
-        rep = json.loads(report.read_text())
-        return {a: rep["tracking_rmse"][a] for a in AXES}
+        with olog.open("w") as of:
+            code = subprocess.run(ocmd, stdout=of, stderr=subprocess.STDOUT, timeout=600).returncode
     finally:
-        res.release()
-        forget(n)
+        vehicle.stop()
+    if code != 0 or not report.exists():
+        raise RuntimeError(f"{tag}: offboard exit {code}:\n{olog.read_text()[-1500:]}")
+    rep = json.loads(report.read_text())
+    return {a: rep["tracking_rmse"][a] for a in AXES}
 
 
 def run_grid(args: argparse.Namespace) -> list[dict]:

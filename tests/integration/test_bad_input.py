@@ -21,7 +21,7 @@ def test_garbage_truncated_unknown_wrong_target_nan_and_bad_params(vehicle_facto
     try:
         gcs.heartbeat()
         raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        dest = ("127.0.0.1", 18570 + vp.instance)
+        dest = vp.gcs_bind
         codec = mavlink.MAVLink(None, srcSystem=250, srcComponent=1)
         good = codec.heartbeat_encode(6, 8, 0, 0, 0, 3).pack(codec)
         unknown = bytearray(good)

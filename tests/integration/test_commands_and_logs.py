@@ -96,7 +96,7 @@ def test_bad_param_file_is_refused_with_file_and_line(tmp_path):
 
     bad = tmp_path / "bad.params"
     bad.write_text("1\t1\tMPC_XY_VEL_MAX\t7.5\t9\n1\t1\tNO_SUCH\t1\t9\n")
-    r = subprocess.run([sys.executable, "-m", "sitl.cli", "--instance", "39", "--param-file", str(bad)],
-                       capture_output=True, text=True, timeout=30)
+    r = subprocess.run([sys.executable, "-m", "sitl.cli", "--gcs-bind", ":0", "--api-bind", ":0", "--param-file",
+                        str(bad)], capture_output=True, text=True, timeout=30)
     assert r.returncode == 2
     assert "bad.params:2" in r.stderr and "NO_SUCH" in r.stderr

@@ -41,7 +41,7 @@ def test_mavproxy_gets_every_param_and_takes_off_to_3_m(vehicle_factory, tmp_pat
             time.sleep(0.1)
         return None
 
-    watcher = Gcs(vp.offboard_port)
+    watcher = Gcs(vp.api_port)
     try:
         got = wait_for(r"Received (\d+) parameters", 30)
         assert got, "".join(out)[-2000:]

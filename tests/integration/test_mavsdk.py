@@ -24,7 +24,7 @@ def test_mavsdk_connects_arms_takes_off_reads_telemetry_and_lands(vehicle_factor
     async def main():
         cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
         async with Mavsdk(cfg) as sdk:
-            await sdk.add_any_connection(f"udpin://0.0.0.0:{vp.offboard_port}")
+            await sdk.add_any_connection(f"udpin://0.0.0.0:{vp.api_port}")
             drone = await sdk.first_autopilot(timeout_s=10)
             assert drone is not None, "first_autopilot timed out"
             action, tel = ActionAsync(drone), TelemetryAsync(drone)

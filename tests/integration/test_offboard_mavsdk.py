@@ -47,7 +47,7 @@ def test_position_square_velocity_attitude_and_stop(vehicle_factory):
     vp = vehicle_factory("--speedup", "2")
 
     async def main():
-        sdk, action, tel, off = await connect(vp.offboard_port)
+        sdk, action, tel, off = await connect(vp.api_port)
         try:
             with pytest.raises(OffboardError):
                 await off.start()  # no setpoint yet: refused

@@ -59,7 +59,7 @@ class HoverController:
 
 def test_hover_10_s_on_actuator_controls_alone(vehicle_factory):
     vp = vehicle_factory("--lockstep")
-    peer = LockstepPeer(vp.offboard_port)
+    peer = LockstepPeer(vp.api_port)
     try:
         _start_and_take_off(peer, 2.0)
         assert peer.params["SIM_THRUST_MAX"] == pytest.approx(4 * 2.247e-6 * 1200**2, rel=1e-6)
@@ -100,7 +100,7 @@ def _offboard_position_hold(peer: LockstepPeer, alt_m: float = 2.0):
 
 def test_failsafe_on_setpoint_loss_holds_altitude(vehicle_factory):
     vp = vehicle_factory("--lockstep")
-    peer = LockstepPeer(vp.offboard_port)
+    peer = LockstepPeer(vp.api_port)
     try:
         hold = _offboard_position_hold(peer)
         t1 = peer.t_s + 1.0
@@ -137,7 +137,7 @@ def test_failsafe_on_setpoint_loss_holds_altitude(vehicle_factory):
 
 def test_bad_setpoints_are_rejected_and_the_vehicle_keeps_flying(vehicle_factory):
     vp = vehicle_factory("--lockstep")
-    peer = LockstepPeer(vp.offboard_port)
+    peer = LockstepPeer(vp.api_port)
     try:
         hold = _offboard_position_hold(peer)
         bad = [
@@ -167,7 +167,7 @@ def _scripted_run(vehicle_factory, seed: int = 7) -> tuple[list[bytes], float]:
     """One flight whose every decision is taken at a fixed simulated time, never on a message's arrival
     (heartbeats also go out on wall time, so "wait for the mode in the heartbeat" would not repeat)."""
     vp = vehicle_factory("--lockstep", "--seed", str(seed), "--noise-var", "0.009")
-    peer = LockstepPeer(vp.offboard_port)
+    peer = LockstepPeer(vp.api_port)
 
     def at(t_s: float, on_tick=None) -> None:
         peer.run(lambda p: p.t_s >= t_s - 1e-9, on_tick=on_tick, wall_timeout=60)

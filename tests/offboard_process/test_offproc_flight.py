@@ -1,4 +1,4 @@
-"""quad-offboard against real quad-sitl processes over UDP loopback (each test on its own instance numbers).
+"""quad-offboard against real quad-sitl processes over UDP loopback (each vehicle on free ports of its own).
 
 The vehicle runs as ``python -m sitl.cli`` (tests/conftest.py ``vehicle_factory``, one port allocator that holds
 the ports until each process binds them); the offboard as the ``quad-offboard`` console script (``python -m
@@ -101,7 +101,7 @@ def offboard_factory(tmp_path: Path):
 
 
 def _connect(vp) -> str:
-    return f"udpin://127.0.0.1:{vp.offboard_port}"
+    return f"udpin://127.0.0.1:{vp.api_port}"
 
 
 def _xy(r: dict, key: str = "tracking_rmse") -> tuple[float, float]:
@@ -280,9 +280,9 @@ class TruthProxy(threading.Thread):
 
     def __init__(self, vp, corrupt: bool) -> None:
         super().__init__(daemon=True)
-        self.vehicle_addr = ("127.0.0.1", 14580 + vp.instance)
+        self.vehicle_addr = vp.api_bind
         self.a = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.a.bind(("127.0.0.1", vp.offboard_port))  # where the vehicle streams
+        self.a.bind(("127.0.0.1", vp.api_port))  # where the vehicle streams
         self.b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.b.bind(("127.0.0.1", 0))
         self.port = self.b.getsockname()[1]
@@ -434,7 +434,7 @@ def test_a_flood_of_strangers_leaves_the_lockstep_flight_unchanged(vehicle_facto
     reports, floods = [], []
     for flooded in (False, True):
         vp = vehicle_factory(*noise)
-        port = vp.offboard_port
+        port = vp.api_port
         flood = Flood(port) if flooded else None
         if flood is not None:
             flood.start()

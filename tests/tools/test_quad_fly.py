@@ -19,14 +19,6 @@ def _run(args: list[str], cwd: Path, timeout: float = 240) -> subprocess.Complet
     return subprocess.run([sys.executable, "-m", *args], cwd=cwd, capture_output=True, text=True, timeout=timeout)
 
 
-def _instance() -> str:
-    """A reserved test instance, its ports released now: the tool started next binds them."""
-    from conftest import free_instance
-
-    with free_instance() as res:
-        return str(res.instance)
-
-
 def _reached_fly(progress: Path) -> bool:
     """True once a progress record (JSON lines, offboard.progress) says the flight is in its tracking phase."""
     if not progress.exists():
@@ -42,7 +34,7 @@ def _reached_fly(progress: Path) -> bool:
 
 def test_quad_fly_lockstep_short_run_writes_report_and_plots(tmp_path):
     out = tmp_path / "run"
-    r = _run(["tools.fly", "--lockstep", "--duration", "3", "--out", str(out), "--instance", _instance()], tmp_path)
+    r = _run(["tools.fly", "--lockstep", "--duration", "3", "--out", str(out)], tmp_path)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     rep = json.loads((out / "report.json").read_text())
     assert rep["result"]["ok"] is True
@@ -65,24 +57,22 @@ def test_quad_fly_lockstep_short_run_writes_report_and_plots(tmp_path):
 def test_quad_fly_reports_a_child_that_fails_to_start(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text("name = 'x'\n[body]\nmass_kg = -1\n")
-    r = _run(["tools.fly", "--lockstep", "--airframe", str(bad), "--out", str(tmp_path / "run"),
-              "--instance", _instance()], tmp_path, timeout=60)
+    r = _run(["tools.fly", "--lockstep", "--airframe", str(bad), "--out", str(tmp_path / "run")], tmp_path,
+             timeout=60)
     assert r.returncode != 0
     assert "vehicle process failed" in r.stderr and "bad.toml" in r.stderr
 
 
 def test_quad_fly_reports_a_vehicle_that_dies_mid_flight(tmp_path):
     out = tmp_path / "run"
-    n = _instance()
-    proc = subprocess.Popen([sys.executable, "-m", "tools.fly", "--duration", "20", "--out", str(out),
-                             "--instance", n], cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
+    proc = subprocess.Popen([sys.executable, "-m", "tools.fly", "--duration", "20", "--out", str(out)], cwd=tmp_path,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 40
     while time.monotonic() < deadline and not _reached_fly(out / "progress.jsonl"):
         time.sleep(0.2)
     assert _reached_fly(out / "progress.jsonl"), "never reached the tracking phase"
-    # Kill the vehicle (found by its instance argument) the hard way.
-    pids = subprocess.run(["pgrep", "-f", f"sitl.cli --instance {n} "], capture_output=True, text=True).stdout.split()
+    # Kill the vehicle (found by its run folder, its --log argument) the hard way.
+    pids = subprocess.run(["pgrep", "-f", f"sitl.cli .*--log {out}"], capture_output=True, text=True).stdout.split()
     assert pids, "vehicle process not found"
     for pid in pids:
         os.kill(int(pid), signal.SIGKILL)
@@ -109,9 +99,8 @@ def test_quad_table2_one_seed_gives_all_eight_rows(tmp_path):
 
 def test_quad_fly_ctrl_c_lands_first_and_keeps_the_logs(tmp_path):
     out = tmp_path / "run"
-    proc = subprocess.Popen([sys.executable, "-m", "tools.fly", "--duration", "30", "--out", str(out),
-                             "--instance", _instance()], cwd=tmp_path, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen([sys.executable, "-m", "tools.fly", "--duration", "30", "--out", str(out)], cwd=tmp_path,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     prog = out / "progress.jsonl"
     deadline = time.monotonic() + 40
     while time.monotonic() < deadline and not _reached_fly(prog):

@@ -11,28 +11,23 @@
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import json
 import logging
 import os
 import subprocess
 import sys
-import tempfile
 import time
 import traceback
-from collections.abc import Iterator
 from functools import cache
 from pathlib import Path
 from typing import Any
 
+from sitl.testing import LaunchError, start
 from tools.sweep.spec import OPTIONS, Task
 from tools.sweep.store import metrics_from_report
 
 log = logging.getLogger(__name__)
 
-#: vehicle instances the udp link uses (fewer than 10 apart, so no two share a port under PX4's "+N" layout)
-UDP_INSTANCES = range(160, 170)
-LOCK_DIR = Path(tempfile.gettempdir()) / "quad-sweep-instances"
 FLIGHT_TIMEOUT_S = 900.0
 LOG_TAIL_CHARS = 2000
 
@@ -83,30 +78,6 @@ def offboard_args(task: Task) -> list[str]:
     return args
 
 
-@contextlib.contextmanager
-def _instance() -> Iterator[int]:
-    """A vehicle instance no other sweep flight on this machine holds (a lock file per instance)."""
-    LOCK_DIR.mkdir(parents=True, exist_ok=True)
-    deadline = time.monotonic() + 600
-    while True:
-        for n in UDP_INSTANCES:
-            fh = (LOCK_DIR / f"{n}.lock").open("w")
-            try:
-                fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except OSError:
-                fh.close()
-                continue
-            try:
-                yield n
-                return
-            finally:
-                fcntl.flock(fh, fcntl.LOCK_UN)
-                fh.close()
-        if time.monotonic() > deadline:
-            raise FlightError(f"no free vehicle instance in {UDP_INSTANCES.start}..{UDP_INSTANCES.stop - 1}")
-        time.sleep(0.2)
-
-
 def _tail(*paths: Path) -> str:
     parts = []
     for p in paths:
@@ -119,30 +90,19 @@ def fly_udp(task: Task, workdir: Path) -> dict[str, Any]:
     """The flight as two processes over loopback; returns the offboard's report."""
     tag = task.key
     vlog, olog, report = workdir / f"{tag}-vehicle.log", workdir / f"{tag}-offboard.log", workdir / f"{tag}.json"
-    with _instance() as n:
-        vcmd = [sys.executable, "-m", "sitl.cli", "--instance", str(n), *vehicle_args(task)]
-        ocmd = [sys.executable, "-m", "offboard.cli", "--instance", str(n), "--report", str(report),
-                *offboard_args(task)]
-        with vlog.open("w") as vf, olog.open("w") as of:
-            vehicle = subprocess.Popen(vcmd, stdout=vf, stderr=subprocess.STDOUT)
-            try:
-                deadline = time.monotonic() + 30
-                while "offboard link: bound" not in vlog.read_text(errors="replace"):
-                    if vehicle.poll() is not None or time.monotonic() > deadline:
-                        raise FlightError("the vehicle did not start", _tail(vlog))
-                    time.sleep(0.05)
-                try:
-                    code = subprocess.run(ocmd, stdout=of, stderr=subprocess.STDOUT,
-                                          timeout=FLIGHT_TIMEOUT_S).returncode
-                except subprocess.TimeoutExpired:
-                    raise FlightError(f"the flight took over {FLIGHT_TIMEOUT_S:g} s", _tail(vlog, olog)) from None
-            finally:
-                vehicle.send_signal(2)
-                try:
-                    vehicle.wait(10)
-                except subprocess.TimeoutExpired:
-                    vehicle.kill()
-                    vehicle.wait(5)
+    try:  # on free ports of its own (sitl.testing), so any number of flights run side by side
+        vehicle = start(log_path=vlog, args=vehicle_args(task), startup_timeout_s=30)
+    except LaunchError as exc:
+        raise FlightError("the vehicle did not start", _tail(vlog)) from exc
+    ocmd = [sys.executable, "-m", "offboard.cli", "--connect", vehicle.offboard_connect, "--sysid",
+            str(vehicle.sysid), "--report", str(report), *offboard_args(task)]
+    try:
+        with olog.open("w") as of:
+            code = subprocess.run(ocmd, stdout=of, stderr=subprocess.STDOUT, timeout=FLIGHT_TIMEOUT_S).returncode
+    except subprocess.TimeoutExpired:
+        raise FlightError(f"the flight took over {FLIGHT_TIMEOUT_S:g} s", _tail(vlog, olog)) from None
+    finally:
+        vehicle.stop()
     if code != 0 or not report.exists():
         raise FlightError(f"quad-offboard exited with {code}", _tail(olog, vlog))
     return json.loads(report.read_text())
