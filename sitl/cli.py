@@ -14,7 +14,8 @@ from pathlib import Path
 from sitl.airframe import AirframeError, load_airframe
 from sitl.geodesy import Home
 from sitl.params import ParamError
-from sitl.runner import LinkAddresses, VehicleRunner
+from sitl.ports import LinkAddresses
+from sitl.runner import VehicleRunner
 from sitl.vehicle import Vehicle, VehicleConfig
 from sitl.vehicle_params import make_param_table
 

@@ -14,13 +14,13 @@ import logging
 import struct
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 
 from sitl.clock import RealTimeClock
 from sitl.core import VehicleCore
 from sitl.mav.links import Addr
 from sitl.mav.lockstep import WaitKind
+from sitl.ports import LinkAddresses
 from sitl.vehicle import Vehicle
 
 log = logging.getLogger(__name__)
@@ -29,30 +29,6 @@ LOCKSTEP_SPIN_S = 0.002  # poll this long for the peer's reply before sleeping (
 LOCKSTEP_POLL_S = 0.005  # while holding at t = 0 for a peer to register
 BATCH_S = 0.004  # real-time mode: physics steps per wake-up (sim seconds)
 HEARTBEAT_CHECK_S = 0.5  # wall seconds between checks of the heartbeat floor
-
-
-#: PX4's ports (``px4-rc.mavlink``, docs/mavlink.md "Links and ports"): instance N adds N to the bind ports
-GCS_BIND_BASE, GCS_REMOTE_PORT, API_BIND_BASE, API_REMOTE_BASE, API_REMOTE_SHARED = 18570, 14550, 14580, 14540, 14549
-
-
-@dataclass(frozen=True)
-class LinkAddresses:
-    """Where each link of one vehicle binds and where it streams first (``(host, port)``; a bind port 0 lets
-    the operating system choose one, which the runner logs once bound)."""
-
-    gcs_bind: Addr
-    gcs_remote: Addr
-    api_bind: Addr
-    api_remote: Addr
-
-    @classmethod
-    def for_instance(cls, instance: int, host: str = "127.0.0.1") -> LinkAddresses:
-        """PX4's layout for instance N: the GCS link binds 18570+N and streams to 14550 (every instance: one
-        ground station sees them all, by system id); the API (offboard) link binds 14580+N and streams to
-        14540+N up to N = 9, to 14549 from N = 10 on."""
-        api_remote = API_REMOTE_BASE + instance if instance <= 9 else API_REMOTE_SHARED
-        return cls((host, GCS_BIND_BASE + instance), (host, GCS_REMOTE_PORT), (host, API_BIND_BASE + instance),
-                   (host, api_remote))
 
 
 class _LinkProtocol(asyncio.DatagramProtocol):

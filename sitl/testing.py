@@ -31,7 +31,7 @@ from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from sitl.ports import Addr, HeldPort, hold_port
+from sitl.ports import Addr, HeldPort, LinkAddresses, hold_port
 
 log = logging.getLogger(__name__)
 
@@ -143,11 +143,11 @@ def _addr(a: Addr) -> str:
 
 
 def start(*, lockstep: bool = False, speedup: float | None = None, airframe: str = "paper", seed: int = 0,
-          sysid: int = 1, params: Mapping[str, float] | None = None, noise_var: float | None = None,
-          args: Sequence[str] = (), log_dir: Path | None = None, log_path: Path | None = None,
-          gcs_remote: Addr | None = None, api_remote: Addr | None = None, host: str = "127.0.0.1",
-          startup_timeout_s: float = 20.0, env: Mapping[str, str] | None = None, cwd: Path | None = None,
-          start_new_session: bool = False) -> LaunchedVehicle:
+          sysid: int | None = None, instance: int | None = None, params: Mapping[str, float] | None = None,
+          noise_var: float | None = None, args: Sequence[str] = (), log_dir: Path | None = None,
+          log_path: Path | None = None, gcs_remote: Addr | None = None, api_remote: Addr | None = None,
+          host: str = "127.0.0.1", startup_timeout_s: float = 20.0, env: Mapping[str, str] | None = None,
+          cwd: Path | None = None, start_new_session: bool = False) -> LaunchedVehicle:
     """Start a vehicle process and wait until its links are bound; the caller stops it (:func:`launch` does).
 
     Args:
@@ -155,7 +155,9 @@ def start(*, lockstep: bool = False, speedup: float | None = None, airframe: str
         speedup: simulated s per wall s in real time (default 1).
         airframe: ``paper``, ``realistic`` or a TOML path.
         seed: the noise seed.
-        sysid: its MAVLink system id (1..255).
+        sysid: its MAVLink system id (1..255; default 1, or N+1 for ``instance`` N).
+        instance: PX4's fixed ports of instance N instead of free ones (18570+N -> 14550, 14580+N -> 14540+N or
+            14549 from N = 10): for whoever needs PX4's defaults; such vehicles clash with others on those ports.
         params: parameters set at start (``--param NAME=VALUE``).
         noise_var: telemetry noise variance (``--noise-var``).
         args: further ``quad-sitl`` arguments.
@@ -173,6 +175,14 @@ def start(*, lockstep: bool = False, speedup: float | None = None, airframe: str
         LaunchError: it exited or did not bind within ``startup_timeout_s`` (with its log's end).
     """
     holds: dict[str, HeldPort] = {}
+    if instance is not None:
+        px4 = LinkAddresses.for_instance(instance, host)
+        sysid = instance + 1 if sysid is None else sysid
+        binds = [px4.gcs_bind, px4.api_bind]
+        gcs_remote, api_remote = gcs_remote or px4.gcs_remote, api_remote or px4.api_remote
+    else:
+        sysid = 1 if sysid is None else sysid
+        binds = [(host, 0), (host, 0)]
     if gcs_remote is None:
         holds["gcs"] = hold_port(host)
         gcs_remote = holds["gcs"].addr
@@ -180,7 +190,7 @@ def start(*, lockstep: bool = False, speedup: float | None = None, airframe: str
         holds["api"] = hold_port(host)
         api_remote = holds["api"].addr
     cmd = [sys.executable, "-m", "sitl.cli", "--sysid", str(sysid), "--airframe", airframe, "--seed", str(seed),
-           "--host", host, "--gcs-bind", f"{host}:0", "--api-bind", f"{host}:0",
+           "--host", host, "--gcs-bind", _addr(binds[0]), "--api-bind", _addr(binds[1]),
            "--gcs-remote", _addr(gcs_remote), "--api-remote", _addr(api_remote)]
     if lockstep:
         cmd.append("--lockstep")
