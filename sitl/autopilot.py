@@ -208,19 +208,23 @@ class Autopilot:
 
 
 def _position_setpoint(t: PositionTarget, state: PlantState) -> Setpoint:
-    """Resolve BODY_NED / *_OFFSET_NED frames (PX4 semantics) to a local NED :class:`Setpoint`."""
+    """Resolve BODY_NED / *_OFFSET_NED frames (PX4 semantics) to a local NED :class:`Setpoint`, axis by axis (an
+    ignored axis stays NaN; in a body frame an ignored horizontal axis beside a used one counts as 0)."""
     pos, vel, acc = t.pos_ned_m, t.vel_ned_m_s, t.acc_ned_m_s2
     if t.frame in (FRAME_BODY_NED, FRAME_BODY_OFFSET_NED):
         psi = euler_from_quat(state.quat_wxyz)[2]
         c, s = math.cos(psi), math.sin(psi)
 
         def rot(v: Vec3) -> Vec3:
-            return (c * v[0] - s * v[1], s * v[0] + c * v[1], v[2])
+            x, y = v[0], v[1]
+            if x != x and y != y:
+                return v
+            x, y = (0.0 if x != x else x), (0.0 if y != y else y)
+            return (c * x - s * y, s * x + c * y, v[2])
 
         pos, vel, acc = rot(pos), rot(vel), rot(acc)
-    if t.frame != FRAME_LOCAL_NED and math.isfinite(pos[0]):
+    if t.frame != FRAME_LOCAL_NED:
         p0 = state.pos_ned_m
-        pos = (p0[0] + pos[0], p0[1] + pos[1], p0[2] + pos[2])
+        pos = (p0[0] + pos[0], p0[1] + pos[1], p0[2] + pos[2])  # NaN (ignored) stays NaN
     return Setpoint(pos_ned_m=pos, vel_ned_m_s=vel, acc_ned_m_s2=acc, yaw_rad=t.yaw_rad,
                     yaw_rate_rad_s=t.yaw_rate_rad_s)
-
