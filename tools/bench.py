@@ -52,6 +52,9 @@ TARGETS: dict[str, tuple[float, str, str, str]] = {
     "rtt_p99_ms": (1.0, "<=", "ms", "TIMESYNC round trip, p99"),
     "parse_msgs_per_s": (20000.0, ">=", "msg/s", "setpoints/s the real-time vehicle takes in and keeps up"),
     "vehicle_cpu_pct": (25.0, "<=", "%", "vehicle CPU (one core) in real time, default streams"),
+    "fleet_vehicles_rt": (10.0, ">=", "pairs", "quad-fleet: most vehicle + offboard pairs (up to 10) in real time, "
+                                               "each < 1 % missed deadlines, cycle p99 within its period"),
+    "fleet_worst_missed_pct": (1.0, "<", "%", "  that fleet's worst vehicle: missed deadlines"),
     "rotorpy_step_us": (math.nan, "", "us", "RotorPy Multirotor.step, 1 ms step (median)"),
     "rotorpy_step_ratio": (50.0, ">=", "x", "RotorPy step time / ours, same simulated second, same step"),
     "rotorpy_env_rtf": (math.nan, "", "x", "RotorPy simulate() with its SE3 controller, 1 ms step"),
@@ -61,7 +64,7 @@ TARGETS: dict[str, tuple[float, str, str, str]] = {
 #: The keys ``--json`` writes at the top level (quad-bench's contract).
 JSON_KEYS = ("plant_step_us", "physics_rtf", "telemetry_encode_us", "offboard_cycle_us", "lockstep_rtf",
              "rt_cycle_p50_ms", "rt_cycle_p99_ms", "missed_deadline_pct", "rtt_p50_ms", "rtt_p99_ms",
-             "parse_msgs_per_s", "vehicle_cpu_pct", "rotorpy_step_ratio", "rotorpy_env_rtf")
+             "parse_msgs_per_s", "vehicle_cpu_pct", "fleet_vehicles_rt", "rotorpy_step_ratio", "rotorpy_env_rtf")
 
 
 def _median_us(fn: Callable[[], object], n: int) -> tuple[float, float]:
@@ -374,6 +377,41 @@ def bench_closed_loop(quick: bool) -> dict[str, float]:
     return out
 
 
+def fleet_holds_real_time(n: int, duration_s: float, rate_hz: float | None = None) -> tuple[bool, dict]:
+    """Fly ``quad-fleet --vehicles n`` in real time (the fleet's own offboard rate and loop mode unless
+    ``rate_hz``); whether every pair kept real time (flight ok, < 1 % missed deadlines, cycle p99 within the
+    period), and the fleet summary."""
+    from tools.fleet import FLEET_RATE_HZ, MISSED_LIMIT
+
+    rate = rate_hz or FLEET_RATE_HZ
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "fleet"
+        cmd = [sys.executable, "-m", "tools.fleet", "--vehicles", str(n), "--duration", str(duration_s), "--rate",
+               str(rate), "--no-plots", "--dashboard", "plain", "--out", str(out), "--gcs-remote", "127.0.0.1:9"]
+        r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+        path = out / "fleet.json"
+        if not path.exists():
+            log.warning("fleet of %d wrote no summary (exit %d): %s", n, r.returncode, r.stderr[-500:])
+            return False, {}
+        doc = json.loads(path.read_text())
+    rows = doc["vehicles"]
+    ok = r.returncode == 0 and all(v["ok"] and v["missed_pct"] is not None and v["missed_pct"] < 100 * MISSED_LIMIT
+                                   and (v["cycle_p99_us"] or math.inf) < 1e6 / rate for v in rows)
+    worst = max((v["missed_pct"] or 0.0) for v in rows) if rows else math.nan
+    log.info("fleet of %d: %s (worst missed deadlines %.2f %%)", n, "real time" if ok else "NOT real time", worst)
+    return ok, doc
+
+
+def bench_fleet(quick: bool) -> dict[str, float]:
+    """``fleet_vehicles_rt``: the largest fleet (of 10, 8, 6, 4, 3, 2, 1; quick: 10, 5, 2, 1) that holds real time."""
+    for n in (10, 5, 2, 1) if quick else (10, 8, 6, 4, 3, 2, 1):
+        ok, doc = fleet_holds_real_time(n, 3.0 if quick else 8.0)
+        if ok:
+            worst = max(v["missed_pct"] for v in doc["vehicles"])
+            return {"fleet_vehicles_rt": float(n), "fleet_worst_missed_pct": worst}
+    return {"fleet_vehicles_rt": 0.0}
+
+
 # ---------------------------------------------------------------------------------------------- RotorPy
 def bench_rotorpy(quick: bool, ours_step_us: float | None) -> dict[str, float]:
     try:
@@ -435,10 +473,10 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="quad-bench", description=__doc__.splitlines()[0])
     ap.add_argument("--json", type=Path, default=None, help="write the metrics to this JSON file")
     ap.add_argument("--quick", action="store_true", help="shorter runs (noisier numbers)")
-    ap.add_argument("--only", default=None, help="comma-separated groups: plant,vehicle,offboard,procs,rotorpy")
+    ap.add_argument("--only", default=None, help="comma-separated groups: plant,vehicle,offboard,procs,fleet,rotorpy")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
-    groups = set((args.only or "plant,vehicle,offboard,procs,rotorpy").split(","))
+    groups = set((args.only or "plant,vehicle,offboard,procs,fleet,rotorpy").split(","))
     metrics: dict[str, float] = {}
     steps: list[tuple[str, Callable[[], dict[str, float]]]] = []
     q = args.quick
@@ -452,6 +490,8 @@ def main(argv: list[str] | None = None) -> int:
         steps += [("vehicle CPU", lambda: bench_vehicle_cpu(q)), ("TIMESYNC RTT", lambda: bench_rtt(q)),
                   ("parse rate", lambda: bench_parse(q)), ("lockstep minimal peer", lambda: bench_lockstep_peer(q)),
                   ("closed loop", lambda: bench_closed_loop(q))]
+    if "fleet" in groups:
+        steps.append(("fleet in real time", lambda: bench_fleet(q)))
     if "rotorpy" in groups:
         steps.append(("RotorPy", lambda: bench_rotorpy(q, metrics.get("plant_step_us"))))
     for name, fn in steps:

@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import os
 import signal
 import subprocess
@@ -52,11 +53,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--output", choices=("actuators", "attitude"), default="actuators")
     p.add_argument("--airframe", default="paper", help="paper | realistic | PATH")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--rate", type=float, default=250.0, help="control and telemetry rate (Hz)")
+    p.add_argument("--rate", type=float, default=None,
+                   help="control and telemetry rate (Hz; default 250, with --vehicles N > 1: 50)")
     p.add_argument("--config", default=None, help="offboard design-model TOML")
     p.add_argument("--spin-us", type=float, default=None,
                    help="real time: the offboard polls for the last SPIN_US of each period instead of sleeping "
-                        "(default the whole period: one CPU core; 0 sleeps)")
+                        "(default the whole period: one CPU core; 0 sleeps; with --vehicles N > 1 default 0)")
+    p.add_argument("--vehicles", type=int, default=1,
+                   help="fly N vehicles at once, each with its own offboard, in formation (quad-fleet; default 1)")
+    p.add_argument("--spacing", type=float, default=2.0, help="with --vehicles: the formation's grid spacing (m)")
     p.add_argument("--sysid", type=int, default=1, help="the vehicle's system id (default 1)")
     p.add_argument("--gcs-remote", default="127.0.0.1:14550", metavar="HOST:PORT",
                    help="where the vehicle streams its GCS link (default PX4's 127.0.0.1:14550: QGroundControl "
@@ -210,11 +215,21 @@ def summary(report: dict, out: Path, plots: list[Path]) -> None:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
-    out = args.out or Path("runs") / f"{time.strftime('%Y%m%d-%H%M%S')}-{Path(args.trajectory).stem}"
+    fleet = f"-fleet{args.vehicles}" if args.vehicles > 1 else ""
+    out = args.out or Path("runs") / f"{time.strftime('%Y%m%d-%H%M%S')}-{Path(args.trajectory).stem}{fleet}"
     out.mkdir(parents=True, exist_ok=True)
     if not 1 <= args.sysid <= 255:
         log.error("--sysid must be in 1..255")
         return 2
+    if not 1 <= args.vehicles <= 100 or not (math.isfinite(args.spacing) and args.spacing >= 0):
+        log.error("--vehicles must be in 1..100 and --spacing a distance >= 0")
+        return 2
+    if args.vehicles > 1:
+        from tools.fleet import run_fleet
+
+        return run_fleet(args, out)
+    if args.rate is None:
+        args.rate = 250.0
     flight = Flight(args, out, args.sysid)
     old = signal.signal(signal.SIGINT, flight.interrupt)
     signal.signal(signal.SIGTERM, flight.interrupt)
