@@ -100,8 +100,7 @@ def position_target(msg: mavlink.MAVLink_message) -> Parsed:
     """
     frame = msg.coordinate_frame
     if frame not in LOCAL_FRAMES:
-        return f"SET_POSITION_TARGET_LOCAL_NED: unsupported frame {frame} (LOCAL_NED 1, LOCAL_OFFSET_NED 7, " \
-               f"BODY_NED 8, BODY_OFFSET_NED 9)"
+        return f"unsupported frame {frame}"  # (LOCAL_NED 1, LOCAL_OFFSET_NED 7, BODY_NED 8, BODY_OFFSET_NED 9)
     mask = msg.type_mask
     pos = _axes(mask, 0, (msg.x, msg.y, msg.z), "position", MAX_POSITION_M)
     return _target(frame, mask, pos, (msg.vx, msg.vy, msg.vz), (msg.afx, msg.afy, msg.afz), msg.yaw,
@@ -166,7 +165,7 @@ def attitude_target(msg: mavlink.MAVLink_message) -> Parsed:
     else:
         thrust = msg.thrust
     if not (math.isfinite(thrust) and 0.0 <= thrust <= 1.0):
-        return "thrust must be finite and in [0, 1] (thrust_body z in [-1, 0])"
+        return "thrust must be given, finite and in [0, 1]"  # (thrust_body z in [-1, 0])
     if not use_att and not use_rates:
         return "type_mask ignores attitude and rates"
     q = tuple(msg.q)
