@@ -24,7 +24,7 @@ R_EARTH = 6378137.0
 def test_formation_is_a_grid_row_by_row():
     assert formation(1, 2.0) == [(0.0, 0.0)]
     assert formation(3, 2.0) == [(0.0, 0.0), (0.0, 2.0), (2.0, 0.0)]
-    assert formation(10, 1.5)[9] == (4.5, 1.5) and len(set(formation(10, 1.5))) == 10
+    assert formation(10, 1.5)[9] == (3.0, 1.5) and len(set(formation(10, 1.5))) == 10  # 4 columns: row 2, col 1
 
 
 def test_three_vehicles_fly_in_formation_seen_by_one_ground_station(tmp_path):
