@@ -14,13 +14,13 @@ import logging
 import struct
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 
 from sitl.clock import RealTimeClock
 from sitl.core import VehicleCore
 from sitl.mav.links import Addr
 from sitl.mav.lockstep import WaitKind
+from sitl.ports import LinkAddresses
 from sitl.vehicle import Vehicle
 
 log = logging.getLogger(__name__)
@@ -29,21 +29,6 @@ LOCKSTEP_SPIN_S = 0.002  # poll this long for the peer's reply before sleeping (
 LOCKSTEP_POLL_S = 0.005  # while holding at t = 0 for a peer to register
 BATCH_S = 0.004  # real-time mode: physics steps per wake-up (sim seconds)
 HEARTBEAT_CHECK_S = 0.5  # wall seconds between checks of the heartbeat floor
-
-
-@dataclass(frozen=True)
-class LinkPorts:
-    """Ports of one vehicle instance (PX4 SITL convention: instance N adds N)."""
-
-    gcs_bind: int
-    gcs_dest: int
-    offboard_bind: int
-    offboard_dest: int
-
-    @classmethod
-    def for_instance(cls, instance: int) -> LinkPorts:
-        """PX4's ports: GCS link binds 18570 and streams to 14550; offboard binds 14580 -> 14540."""
-        return cls(18570 + instance, 14550 + instance, 14580 + instance, 14540 + instance)
 
 
 class _LinkProtocol(asyncio.DatagramProtocol):
@@ -114,21 +99,21 @@ class VehicleRunner:
     Args:
         vehicle: the vehicle.
         sysid: MAVLink system id.
-        ports: the instance's ports.
-        host: the address to bind and to stream to (loopback by default).
+        addresses: where each link binds and streams to (:meth:`LinkAddresses.for_instance`: PX4's).
         speedup: simulated seconds per wall second (real time: 1).
         lockstep: let a lockstep peer drive the clock (:mod:`sitl.mav.lockstep`).
         log_dir: where to write the .tlog and truth CSV (None: no logs).
     """
 
-    def __init__(self, vehicle: Vehicle, sysid: int, ports: LinkPorts, host: str = "127.0.0.1",
-                 speedup: float = 1.0, lockstep: bool = False, log_dir: Path | None = None) -> None:
+    def __init__(self, vehicle: Vehicle, sysid: int, addresses: LinkAddresses, speedup: float = 1.0,
+                 lockstep: bool = False, log_dir: Path | None = None) -> None:
         self.vehicle = vehicle
-        self.ports = ports
-        self.host = host
+        self.addresses = addresses
+        #: link name -> the address it is bound to (known once :meth:`run` has bound the sockets)
+        self.bound: dict[str, Addr] = {}
         self.lockstep = lockstep
         self.log_dir = log_dir
-        dests = {"gcs": (host, ports.gcs_dest), "offboard": (host, ports.offboard_dest)}
+        dests = {"gcs": addresses.gcs_remote, "offboard": addresses.api_remote}
         self.core = VehicleCore(vehicle, sysid, dests, lockstep=lockstep, wall=time.monotonic)
         self.server = self.core.server
         self.clock = RealTimeClock(1.0 if lockstep else speedup)
@@ -163,18 +148,20 @@ class VehicleRunner:
 
     async def _open(self) -> None:
         loop = asyncio.get_running_loop()
-        for name, port in (("gcs", self.ports.gcs_bind), ("offboard", self.ports.offboard_bind)):
+        a = self.addresses
+        for name, label, bind, remote in (("gcs", "GCS", a.gcs_bind, a.gcs_remote),
+                                          ("offboard", "offboard", a.api_bind, a.api_remote)):
             try:
-                tr, _ = await loop.create_datagram_endpoint(lambda n=name: _LinkProtocol(self, n),
-                                                            local_addr=(self.host, port))
+                tr, _ = await loop.create_datagram_endpoint(lambda n=name: _LinkProtocol(self, n), local_addr=bind)
             except OSError as exc:
-                raise OSError(f"cannot bind the {name} link to {self.host}:{port}: {exc.strerror or exc} "
-                              f"(is another vehicle running? use --instance N)") from exc
+                raise OSError(f"cannot bind the {label} link to {bind[0]}:{bind[1]}: {exc.strerror or exc} "
+                              f"(is another vehicle running? use --instance N, or --gcs-bind/--api-bind "
+                              f"HOST:0 for a free port)") from exc
             self._transports[name] = tr  # type: ignore[assignment]
-        log.info("GCS link: bound %s:%d, streaming to %s:%d", self.host, self.ports.gcs_bind, self.host,
-                 self.ports.gcs_dest)
-        log.info("offboard link: bound %s:%d, streaming to %s:%d", self.host, self.ports.offboard_bind,
-                 self.host, self.ports.offboard_dest)
+            host, port = tr.get_extra_info("sockname")[:2]
+            self.bound[name] = (host, port)
+            # Tools and tests wait for these two lines (the offboard one last) and read the bound ports from them.
+            log.info("%s link: bound %s:%d, streaming to %s:%d", label, host, port, *remote)
         if self.log_dir is not None:
             self.log_dir.mkdir(parents=True, exist_ok=True)
             stamp = time.strftime("%Y%m%d-%H%M%S")

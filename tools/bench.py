@@ -22,10 +22,10 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
-from tools.ports import forget, instance_ports, reserve_instance
+from sitl.testing import LaunchedVehicle, start
 
 log = logging.getLogger("quad-bench")
 
@@ -52,6 +52,9 @@ TARGETS: dict[str, tuple[float, str, str, str]] = {
     "rtt_p99_ms": (1.0, "<=", "ms", "TIMESYNC round trip, p99"),
     "parse_msgs_per_s": (20000.0, ">=", "msg/s", "setpoints/s the real-time vehicle takes in and keeps up"),
     "vehicle_cpu_pct": (25.0, "<=", "%", "vehicle CPU (one core) in real time, default streams"),
+    "fleet_vehicles_rt": (10.0, ">=", "pairs", "quad-fleet: most vehicle + offboard pairs (up to 10) in real time, "
+                                               "each < 1 % missed deadlines, cycle p99 within its period"),
+    "fleet_worst_missed_pct": (1.0, "<", "%", "  that fleet's worst vehicle: missed deadlines"),
     "rotorpy_step_us": (math.nan, "", "us", "RotorPy Multirotor.step, 1 ms step (median)"),
     "rotorpy_step_ratio": (50.0, ">=", "x", "RotorPy step time / ours, same simulated second, same step"),
     "rotorpy_env_rtf": (math.nan, "", "x", "RotorPy simulate() with its SE3 controller, 1 ms step"),
@@ -65,7 +68,7 @@ TARGETS: dict[str, tuple[float, str, str, str]] = {
 #: The keys ``--json`` writes at the top level (quad-bench's contract).
 JSON_KEYS = ("plant_step_us", "physics_rtf", "telemetry_encode_us", "offboard_cycle_us", "lockstep_rtf",
              "rt_cycle_p50_ms", "rt_cycle_p99_ms", "missed_deadline_pct", "rtt_p50_ms", "rtt_p99_ms",
-             "parse_msgs_per_s", "vehicle_cpu_pct", "rotorpy_step_ratio", "rotorpy_env_rtf",
+             "parse_msgs_per_s", "vehicle_cpu_pct", "fleet_vehicles_rt", "rotorpy_step_ratio", "rotorpy_env_rtf",
              "memory_link_speedup", "sweep_flights_per_min_1", "sweep_flights_per_min_2", "sweep_scaling")
 
 
@@ -148,47 +151,15 @@ def bench_offboard_cycle(quick: bool) -> dict[str, float]:
 
 # ---------------------------------------------------------------------------------------------- processes
 @contextlib.contextmanager
-def _vehicle(*args: str):
-    """A vehicle on its own instance (tools/ports.py, 120..159), yielded as (instance, process). Its offboard
-    destination port stays held until the caller binds it: ``_offboard_port(n)`` hands it over."""
-    res = reserve_instance(120, 160)
-    n = res.instance
-    _held[n] = res
-    gcs_bind, _, offboard_bind, _ = instance_ports(n)
+def _vehicle(*args: str) -> Iterator[LaunchedVehicle]:
+    """A vehicle on free ports of its own (:mod:`sitl.testing`): the port its API link streams to stays held
+    until the caller binds it (``v.api_port`` hands it over); its address to speak to is ``v.api_bind``."""
     with tempfile.TemporaryDirectory() as tmp:
-        log_path = Path(tmp) / "vehicle.log"
-        with log_path.open("w") as logf:
-            res.release(gcs_bind, offboard_bind)
-            proc = subprocess.Popen([sys.executable, "-m", "sitl.cli", "--instance", str(n), *args],
-                                    stdout=logf, stderr=subprocess.STDOUT)
-            try:
-                deadline = time.monotonic() + 20
-                while time.monotonic() < deadline and "offboard link: bound" not in log_path.read_text():
-                    if proc.poll() is not None:
-                        raise RuntimeError(log_path.read_text())
-                    time.sleep(0.05)
-                yield n, proc
-            finally:
-                if proc.poll() is None:
-                    proc.send_signal(2)
-                    try:
-                        proc.wait(10)
-                    except subprocess.TimeoutExpired:
-                        proc.kill()
-                res.release()
-                _held.pop(n, None)
-                forget(n)
-
-
-_held: dict = {}  # instance -> its Reservation while its vehicle runs
-
-
-def _offboard_port(n: int) -> int:
-    """Where vehicle ``n`` streams its offboard link, released to the caller who binds it now."""
-    port = instance_ports(n)[3]
-    if n in _held:
-        _held[n].release(port)
-    return port
+        v = start(args=args, log_path=Path(tmp) / "vehicle.log")
+        try:
+            yield v
+        finally:
+            v.stop()
 
 
 def _cpu_s(pid: int) -> float:
@@ -197,7 +168,8 @@ def _cpu_s(pid: int) -> float:
 
 
 def bench_vehicle_cpu(quick: bool) -> dict[str, float]:
-    with _vehicle() as (_, proc):
+    with _vehicle() as v:
+        proc = v.proc
         time.sleep(1.0)
         c0, w0 = _cpu_s(proc.pid), time.monotonic()
         time.sleep(3.0 if quick else 10.0)
@@ -208,14 +180,14 @@ def bench_vehicle_cpu(quick: bool) -> dict[str, float]:
 def bench_rtt(quick: bool) -> dict[str, float]:
     from pymavlink.dialects.v20 import common as mavlink
 
-    with _vehicle() as (n, _):
+    with _vehicle() as v:
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        sock.bind(("127.0.0.1", _offboard_port(n)))
+        sock.bind(("127.0.0.1", v.api_port))
         sock.settimeout(1.0)
         codec = mavlink.MAVLink(None, srcSystem=254, srcComponent=190)
         parser = mavlink.MAVLink(None)
         parser.robust_parsing = True
-        dest = ("127.0.0.1", 14580 + n)
+        dest = v.api_bind
         rtts = []
         for k in range(200 if quick else 1000):
             stamp = 1_000_000 + k
@@ -230,7 +202,7 @@ def bench_rtt(quick: bool) -> dict[str, float]:
                 if addr != dest:
                     continue  # only our vehicle's answers
                 msgs = parser.parse_buffer(data) or []
-                if any(m.get_type() == "TIMESYNC" and m.get_srcSystem() == n + 1 and m.ts1 == stamp and m.tc1 != 0
+                if any(m.get_type() == "TIMESYNC" and m.get_srcSystem() == v.sysid and m.ts1 == stamp and m.tc1 != 0
                        for m in msgs):  # fmt: skip
                     rtts.append(time.perf_counter() - t0)
                     break
@@ -246,17 +218,17 @@ def bench_parse(quick: bool) -> dict[str, float]:
 
     best = 0.0
     for rate in (5000, 10000, 20000, 40000, 80000):
-        with _vehicle() as (n, _):
+        with _vehicle() as v:
             sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            sock.bind(("127.0.0.1", _offboard_port(n)))
+            sock.bind(("127.0.0.1", v.api_port))
             sock.setblocking(False)
             codec = mavlink.MAVLink(None, srcSystem=254, srcComponent=190)
             parser = mavlink.MAVLink(None)
             parser.robust_parsing = True
-            frames = b"".join(codec.set_position_target_local_ned_encode(0, n + 1, 1, 1, 2552, 0, 0, -1, 0, 0, 0,
+            frames = b"".join(codec.set_position_target_local_ned_encode(0, v.sysid, 1, 1, 2552, 0, 0, -1, 0, 0, 0,
                                                                          0, 0, 0, 0, 0).pack(codec)
                               for _ in range(10))
-            dest = ("127.0.0.1", 14580 + n)
+            dest = v.api_bind
             period = 10.0 / rate
             dur = 2.0 if quick else 4.0
             t_start = time.perf_counter()
@@ -275,7 +247,7 @@ def bench_parse(quick: bool) -> dict[str, float]:
                             continue  # only our vehicle's telemetry
                         for m in parser.parse_buffer(data) or []:
                             if m.get_type() == "HEARTBEAT" or not hasattr(m, "time_boot_ms") or \
-                                    m.get_srcSystem() != n + 1:  # fmt: skip
+                                    m.get_srcSystem() != v.sysid:  # fmt: skip
                                 continue
                             if first_sim is None:
                                 first_sim, first_wall = m.time_boot_ms / 1e3, time.perf_counter()
@@ -296,18 +268,18 @@ _TS = struct.Struct("<qq")
 class _MinimalPeer:
     """Registers as lockstep peer and answers every tick, nothing else."""
 
-    def __init__(self, n: int, tick_us: int = 4000) -> None:
+    def __init__(self, v: LaunchedVehicle, tick_us: int = 4000) -> None:
         from pymavlink.dialects.v20 import common as mavlink
 
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", _offboard_port(n)))
+        self.sock.bind(("127.0.0.1", v.api_port))
         self.sock.settimeout(2.0)
-        self.sysid = n + 1
-        self.codec = mavlink.MAVLink(None, srcSystem=n + 1, srcComponent=191)
+        self.sysid = v.sysid
+        self.codec = mavlink.MAVLink(None, srcSystem=v.sysid, srcComponent=191)
         self.parser = mavlink.MAVLink(None)
         self.parser.robust_parsing = True
-        self.dest = ("127.0.0.1", 14580 + n)
-        self.sock.sendto(self.codec.command_long_encode(n + 1, 1, 511, 0, 111, tick_us, 0, 0, 0, 0, 0)
+        self.dest = v.api_bind
+        self.sock.sendto(self.codec.command_long_encode(v.sysid, 1, 511, 0, 111, tick_us, 0, 0, 0, 0, 0)
                          .pack(self.codec), self.dest)
 
     def _timesync_requests(self, data: bytes) -> list[int]:
@@ -366,8 +338,8 @@ class _MinimalPeer:
 def bench_lockstep_peer(quick: bool) -> dict[str, float]:
     out = {}
     for key, poll in (("lockstep_peer_rtf", True), ("lockstep_peer_blocking_rtf", False)):
-        with _vehicle("--lockstep") as (n, _):
-            peer = _MinimalPeer(n)
+        with _vehicle("--lockstep") as v:
+            peer = _MinimalPeer(v)
             out[key] = peer.run(5.0 if quick else 20.0, poll=poll)
             peer.sock.close()
     return out
@@ -378,10 +350,10 @@ def bench_closed_loop(quick: bool) -> dict[str, float]:
     out: dict[str, float] = {}
     with tempfile.TemporaryDirectory() as tmp:
         report = Path(tmp) / "lockstep.json"
-        with _vehicle("--lockstep") as (n, _):
+        with _vehicle("--lockstep") as v:
             t0 = time.perf_counter()
-            _offboard_port(n)
-            r = subprocess.run([sys.executable, "-m", "offboard.cli", "--instance", str(n), "--sysid", str(n + 1),
+            r = subprocess.run([sys.executable, "-m", "offboard.cli", "--connect", v.offboard_connect, "--sysid",
+                                str(v.sysid),
                                 "--trajectory", "circle", "--duration", "5" if quick else "15", "--report",
                                 str(report)], capture_output=True, text=True, timeout=300)  # fmt: skip
             wall = time.perf_counter() - t0
@@ -394,9 +366,9 @@ def bench_closed_loop(quick: bool) -> dict[str, float]:
         else:
             log.warning("lockstep closed loop failed (%d): %s", r.returncode, r.stderr[-500:])
         report = Path(tmp) / "rt.json"
-        with _vehicle() as (n, _):
-            _offboard_port(n)
-            r = subprocess.run([sys.executable, "-m", "offboard.cli", "--instance", str(n), "--sysid", str(n + 1),
+        with _vehicle() as v:
+            r = subprocess.run([sys.executable, "-m", "offboard.cli", "--connect", v.offboard_connect, "--sysid",
+                                str(v.sysid),
                                 "--trajectory", "circle", "--duration", "5" if quick else "15", "--report",
                                 str(report)], capture_output=True, text=True, timeout=300)  # fmt: skip
         if r.returncode == 0 and report.exists():
@@ -408,6 +380,41 @@ def bench_closed_loop(quick: bool) -> dict[str, float]:
         else:
             log.warning("real-time closed loop failed (%d): %s", r.returncode, r.stderr[-500:])
     return out
+
+
+def fleet_holds_real_time(n: int, duration_s: float, rate_hz: float | None = None) -> tuple[bool, dict]:
+    """Fly ``quad-fleet --vehicles n`` in real time (the fleet's own offboard rate and loop mode unless
+    ``rate_hz``); whether every pair kept real time (flight ok, < 1 % missed deadlines, cycle p99 within the
+    period), and the fleet summary."""
+    from tools.fleet import FLEET_RATE_HZ, MISSED_LIMIT
+
+    rate = rate_hz or FLEET_RATE_HZ
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "fleet"
+        cmd = [sys.executable, "-m", "tools.fleet", "--vehicles", str(n), "--duration", str(duration_s), "--rate",
+               str(rate), "--no-plots", "--dashboard", "plain", "--out", str(out), "--gcs-remote", "127.0.0.1:9"]
+        r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+        path = out / "fleet.json"
+        if not path.exists():
+            log.warning("fleet of %d wrote no summary (exit %d): %s", n, r.returncode, r.stderr[-500:])
+            return False, {}
+        doc = json.loads(path.read_text())
+    rows = doc["vehicles"]
+    ok = r.returncode == 0 and all(v["ok"] and v["missed_pct"] is not None and v["missed_pct"] < 100 * MISSED_LIMIT
+                                   and (v["cycle_p99_us"] or math.inf) < 1e6 / rate for v in rows)
+    worst = max((v["missed_pct"] or 0.0) for v in rows) if rows else math.nan
+    log.info("fleet of %d: %s (worst missed deadlines %.2f %%)", n, "real time" if ok else "NOT real time", worst)
+    return ok, doc
+
+
+def bench_fleet(quick: bool) -> dict[str, float]:
+    """``fleet_vehicles_rt``: the largest fleet (of 10, 8, 6, 4, 3, 2, 1; quick: 10, 5, 2, 1) that holds real time."""
+    for n in (10, 5, 2, 1) if quick else (10, 8, 6, 4, 3, 2, 1):
+        ok, doc = fleet_holds_real_time(n, 3.0 if quick else 8.0)
+        if ok:
+            worst = max(v["missed_pct"] for v in doc["vehicles"])
+            return {"fleet_vehicles_rt": float(n), "fleet_worst_missed_pct": worst}
+    return {"fleet_vehicles_rt": 0.0}
 
 
 # ---------------------------------------------------------------------------------------------- RotorPy
@@ -525,10 +532,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", type=Path, default=None, help="write the metrics to this JSON file")
     ap.add_argument("--quick", action="store_true", help="shorter runs (noisier numbers)")
     ap.add_argument("--only", default=None,
-                    help="comma-separated groups: plant,vehicle,offboard,procs,rotorpy,sweep")
+                    help="comma-separated groups: plant,vehicle,offboard,procs,fleet,rotorpy,sweep")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
-    groups = set((args.only or "plant,vehicle,offboard,procs,rotorpy,sweep").split(","))
+    groups = set((args.only or "plant,vehicle,offboard,procs,fleet,rotorpy,sweep").split(","))
     metrics: dict[str, float] = {}
     steps: list[tuple[str, Callable[[], dict[str, float]]]] = []
     q = args.quick
@@ -542,6 +549,8 @@ def main(argv: list[str] | None = None) -> int:
         steps += [("vehicle CPU", lambda: bench_vehicle_cpu(q)), ("TIMESYNC RTT", lambda: bench_rtt(q)),
                   ("parse rate", lambda: bench_parse(q)), ("lockstep minimal peer", lambda: bench_lockstep_peer(q)),
                   ("closed loop", lambda: bench_closed_loop(q))]
+    if "fleet" in groups:
+        steps.append(("fleet in real time", lambda: bench_fleet(q)))
     if "rotorpy" in groups:
         steps.append(("RotorPy", lambda: bench_rotorpy(q, metrics.get("plant_step_us"))))
     if "sweep" in groups:

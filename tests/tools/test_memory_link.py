@@ -35,12 +35,12 @@ def test_memory_flight_equals_the_udp_lockstep_flight(vehicle_factory, tmp_path:
                                                       offboard_args: tuple) -> None:
     vp = vehicle_factory("--lockstep", *vehicle_args)
     udp_csv, mem_csv = tmp_path / "udp.csv", tmp_path / "mem.csv"
-    udp = subprocess.run([sys.executable, "-m", "offboard.cli", "--connect", f"udpin://127.0.0.1:{vp.offboard_port}",
+    udp = subprocess.run([sys.executable, "-m", "offboard.cli", "--connect", vp.offboard_connect,
                           *FLIGHT, *offboard_args, "--csv", str(udp_csv), "--report", str(tmp_path / "udp.json")],
                          capture_output=True, text=True, timeout=300)  # fmt: skip
     assert udp.returncode == 0, udp.stderr[-3000:]
 
-    flight = MemoryLink(["--instance", str(vp.instance), *vehicle_args],
+    flight = MemoryLink(["--sysid", str(vp.sysid), *vehicle_args],
                         [*FLIGHT, *offboard_args, "--csv", str(mem_csv)]).fly()
     assert flight.outcome.exit_code == 0, flight.outcome.message
 
