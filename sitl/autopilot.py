@@ -25,6 +25,8 @@ from sitl.control.land_detector import LandDetector
 from sitl.control.params import PARAM_SPECS, ControlParams
 from sitl.control.rate import ActuatorScale
 from sitl.dynamics import PlantState, euler_from_quat
+from sitl.navigator.mission import Locate, MissionRun, MissionTask
+from sitl.navigator.plan import PlanItem
 
 Vec3 = tuple[float, float, float]
 
@@ -63,6 +65,7 @@ class ActuatorTarget:
 
 
 OffboardTarget = PositionTarget | AttitudeTarget | ActuatorTarget
+Task = HoldTask | LandTask | PositionTask | RtlTask | TakeoffTask | MissionTask
 
 
 def _control_values(params: Mapping[str, float]) -> dict[str, float]:
@@ -85,7 +88,7 @@ class Autopilot:
         self.cascade = Cascade(airframe, self.cp)
         self.scale = ActuatorScale.from_airframe(airframe)
         self.land_detector = LandDetector(self.cp, landed=True)
-        self.task: HoldTask | LandTask | PositionTask | RtlTask | TakeoffTask | None = None
+        self.task: Task | None = None
         self.offboard_active = False
         self.offboard_sp: Setpoint | AttitudeSetpoint | TorqueSetpoint | None = None
         self.task_done = False
@@ -116,9 +119,16 @@ class Autopilot:
         """Descend and land where we are."""
         self._task(LandTask(self.cp, state))
 
-    def rtl(self, state: PlantState, return_alt_m: float) -> None:
-        """Return to home (the origin) at ``return_alt_m`` above it (or higher, if already higher), and land."""
-        self._task(RtlTask(self.cp, state, (0.0, 0.0, 0.0), return_alt_m))
+    def rtl(self, state: PlantState, return_alt_m: float, home_ned_m: Vec3 = (0.0, 0.0, 0.0)) -> None:
+        """Return to ``home_ned_m`` at ``return_alt_m`` above it (or higher, if already higher), and land."""
+        self._task(RtlTask(self.cp, state, home_ned_m, return_alt_m))
+
+    def mission(self, state: PlantState, items: tuple[PlanItem, ...], run: MissionRun, locate: Locate,
+                landed: bool) -> MissionTask:
+        """Fly the mission from ``run.seq`` (AUTO.MISSION)."""
+        task = MissionTask(self.cp, state, items, run, locate, landed)
+        self._task(task)
+        return task
 
     def goto(self, state: PlantState, pos_ned_m: Vec3, yaw_rad: float) -> None:
         """Fly to a position and hold it (DO_REPOSITION)."""
@@ -130,7 +140,7 @@ class Autopilot:
         self.task = None
         self.task_done = False
 
-    def _task(self, task: HoldTask | LandTask | PositionTask | RtlTask | TakeoffTask) -> None:
+    def _task(self, task: Task) -> None:
         self.task = task
         self.task_done = False
         self.offboard_active = False
@@ -138,6 +148,8 @@ class Autopilot:
     @property
     def wants_climb(self) -> bool:
         """The current goal needs the vehicle off the ground (takeoff, reposition, offboard)."""
+        if isinstance(self.task, MissionTask):
+            return self.task.wants_climb
         return self.offboard_active or isinstance(self.task, TakeoffTask | PositionTask)
 
     @property
@@ -145,6 +157,8 @@ class Autopilot:
         """Landing (AUTO.LAND, or RTL's final phases)."""
         if isinstance(self.task, LandTask):
             return True
+        if isinstance(self.task, MissionTask):
+            return self.task.descending
         return isinstance(self.task, RtlTask) and self.task.phase in ("descend", "land")
 
     # ------------------------------------------------------------------ offboard

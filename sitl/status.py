@@ -84,6 +84,16 @@ class Counters(NamedTuple):
     saturations: int = 0
 
 
+class MissionProgress(NamedTuple):
+    """MISSION_CURRENT's fields: the current item, the number of items (65535: no mission), MISSION_STATE and
+    mission_mode (1 in AUTO.MISSION, 2 suspended)."""
+
+    seq: int = 0
+    total: int = 65535
+    state: int = 1
+    mode: int = 0
+
+
 class VehicleStatus(NamedTuple):
     """The vehicle at one instant, as the outside world may see it (a NamedTuple: one is built every tick).
 
@@ -100,6 +110,8 @@ class VehicleStatus(NamedTuple):
         position_target: the trajectory setpoint tracked last (NaN where unset).
         rotor_speed_max_rad_s: the airframe's rotor speed limit (outputs are reported as fractions of it).
         counters: the vehicle's counters.
+        mission: the mission's progress.
+        home_ned_m: home in the local frame (m; DO_SET_HOME moves it, the frame's origin stays).
     """
 
     truth: TrueState
@@ -117,6 +129,8 @@ class VehicleStatus(NamedTuple):
     position_target: Setpoint
     rotor_speed_max_rad_s: float
     counters: Counters
+    mission: MissionProgress = MissionProgress()
+    home_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     @property
     def t_s(self) -> float:

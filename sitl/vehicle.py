@@ -25,6 +25,10 @@ from sitl.airframe import Airframe
 from sitl.autopilot import ActuatorTarget, AttitudeTarget, Autopilot, PositionTarget
 from sitl.dynamics import PlantState, Quadrotor
 from sitl.geodesy import Home
+from sitl.navigator.geofence import GF_HOLD, GF_LAND, GF_NONE, GF_RETURN, GF_TERMINATE, GF_WARN
+from sitl.navigator.mission import MissionTask
+from sitl.navigator.navigator import Navigator
+from sitl.navigator.plan import MISSION
 from sitl.params import ParamTable
 from sitl.simulation import Simulation
 from sitl.status import (
@@ -35,6 +39,7 @@ from sitl.status import (
     LANDED_ON_GROUND,
     LANDED_TAKEOFF,
     SEV_CRITICAL,
+    SEV_ERROR,
     SEV_INFO,
     SEV_WARNING,
     UNSUPPORTED,
@@ -52,6 +57,8 @@ OBL_ACT_RETURN, OBL_ACT_LAND = 3, 4
 OFFBOARD_ENTRY_S = 0.5
 #: Takeoff altitudes (m above home) the vehicle accepts.
 TAKEOFF_ALT_RANGE_M = (0.1, 1000.0)
+#: The geofence is checked every this many control ticks (10 Hz at 250 Hz).
+FENCE_EVERY = 25
 
 
 @dataclass
@@ -93,6 +100,12 @@ class Vehicle:
         self._armed_t_s = 0.0
         self._landed_since_s: float | None = 0.0
         self._takeoff_alt_m: float | None = None
+        #: the plans (kept across a reboot, as PX4 keeps them in its storage)
+        self.navigator = Navigator(self.home)
+        self.navigator.on_change = self._plan_changed
+        #: home in the local frame (DO_SET_HOME moves it; the frame's origin, ``home``, stays)
+        self.home_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self._fence_breach = ""
         self.autopilot.hold(self.plant.snapshot())
 
     def on_param_change(self, name: str, value: float) -> None:
@@ -124,7 +137,8 @@ class Vehicle:
             battery_low=battery.remaining_frac <= p["BAT_LOW_THR"],
             battery_critical=battery.remaining_frac <= p["BAT_CRIT_THR"], control=ap.last_output,
             collective_norm=ap.collective_norm(), position_target=ap.last_position_sp,
-            rotor_speed_max_rad_s=self.airframe.rotor.speed_max_rad_s, counters=self.counters)
+            rotor_speed_max_rad_s=self.airframe.rotor.speed_max_rad_s, counters=self.counters,
+            mission=self.navigator.progress(self.mode == Mode.MISSION), home_ned_m=self.home_ned_m)
 
     def say(self, severity: int, text: str) -> None:
         """Queue a STATUSTEXT (max 50 characters are sent per chunk)."""
@@ -156,6 +170,8 @@ class Vehicle:
             self.autopilot.hold(self.plant.snapshot())
         elif self.mode == Mode.TAKEOFF:
             self._start_takeoff()
+        elif self.mode == Mode.MISSION:
+            self._start_mission()
         self.say(SEV_INFO, "Armed by external command")
         return CommandResult(ACCEPTED)
 
@@ -167,9 +183,19 @@ class Vehicle:
             return "battery low"
         if self.mode == Mode.OFFBOARD and not self.offboard_fresh(self.params["COM_OF_LOSS_T"]):
             return "no offboard signal"
-        if self.mode == Mode.MISSION:
+        if self.mode == Mode.MISSION and not self.navigator.mission:
             return "no mission"
+        if self.fence_violation(predict=False):
+            return f"geofence: {self.fence_violation(predict=False)}"
         return ""
+
+    def fence_violation(self, predict: bool) -> str:
+        """Why the vehicle is (``predict``: is about to be) outside the geofence; '' if it is inside."""
+        p = self.params
+        st = self.plant.snapshot()
+        return self.navigator.fence_violation(
+            st.pos_ned_m, st.vel_ned_m_s, self.home_ned_m, p["GF_MAX_HOR_DIST"], p["GF_MAX_VER_DIST"], predict,
+            p["MPC_ACC_HOR"], p["MPC_ACC_DOWN_MAX"])
 
     def disarm(self, force: bool = False, reason: str = "external command") -> CommandResult:
         """Disarm; refused in the air unless forced."""
@@ -181,7 +207,8 @@ class Vehicle:
         self.armed = False
         self.plant.command_speeds((0.0, 0.0, 0.0, 0.0))
         self.say(SEV_INFO, f"Disarmed by {reason}")
-        if self.mode in (Mode.LAND, Mode.RTL, Mode.TAKEOFF):
+        if self.mode in (Mode.LAND, Mode.RTL, Mode.TAKEOFF) or (self.mode == Mode.MISSION
+                                                                and self.autopilot.descending):
             self._set_mode(Mode.LOITER)
         return CommandResult(ACCEPTED)
 
@@ -233,7 +260,7 @@ class Vehicle:
         if mode == Mode.OFFBOARD and not self.offboard_fresh(OFFBOARD_ENTRY_S):
             self.say(SEV_CRITICAL, "Switching to Offboard is currently not available: no setpoints")
             return CommandResult(DENIED, "no offboard setpoints")
-        if mode == Mode.MISSION:
+        if mode == Mode.MISSION and not self.navigator.mission:
             self.say(SEV_CRITICAL, "Mission mode denied: no valid mission")
             return CommandResult(DENIED, "no mission")
         if mode == Mode.TAKEOFF:
@@ -260,7 +287,12 @@ class Vehicle:
         elif mode == Mode.LAND:
             self.autopilot.land(state)
         elif mode == Mode.RTL:
-            self.autopilot.rtl(state, self.params["RTL_RETURN_ALT"])
+            dest = self.navigator.return_destination(state.pos_ned_m, self.home_ned_m)
+            if dest != self.home_ned_m:
+                self.say(SEV_INFO, "Return: to the closest rally point")
+            self.autopilot.rtl(state, self.params["RTL_RETURN_ALT"], dest)
+        elif mode == Mode.MISSION and self.armed:
+            self._start_mission()
         elif mode == Mode.OFFBOARD:
             self.autopilot.offboard()
 
@@ -315,7 +347,7 @@ class Vehicle:
             self._landed_since_s = None
             if self.mode == Mode.TAKEOFF and self.armed:
                 self.landed_state = LANDED_TAKEOFF
-            elif self.mode == Mode.LAND or (self.mode == Mode.RTL and self.autopilot.descending):
+            elif self.mode == Mode.LAND or (self.mode in (Mode.RTL, Mode.MISSION) and self.autopilot.descending):
                 self.landed_state = LANDED_LANDING
             else:
                 self.landed_state = LANDED_IN_AIR
@@ -327,7 +359,8 @@ class Vehicle:
             preflight = self.params["COM_DISARM_PRFLT"]
             on_ground_s = t - self._landed_since_s
             armed_s = t - self._armed_t_s
-            if self.mode in (Mode.LAND, Mode.RTL) and after_land > 0 and on_ground_s >= after_land and armed_s > 1:
+            landing = self.mode in (Mode.LAND, Mode.RTL) or (self.mode == Mode.MISSION and self.autopilot.descending)
+            if landing and after_land > 0 and on_ground_s >= after_land and armed_s > 1:
                 self.disarm(force=True, reason="auto disarm on land")
                 return
             if (self.mode not in (Mode.TAKEOFF, Mode.OFFBOARD) and not self.autopilot.wants_climb
@@ -339,10 +372,70 @@ class Vehicle:
             self._set_mode(Mode.LOITER)
         elif self.mode == Mode.RTL and self.autopilot.task_done and self.landed:
             self._set_mode(Mode.LOITER)
+        elif self.mode == Mode.MISSION and isinstance(self.autopilot.task, MissionTask):
+            task = self.autopilot.task
+            if task.wants_rtl:
+                self.say(SEV_INFO, "Mission: return to launch")
+                self._set_mode(Mode.RTL)
+            elif task.descending and self.landed:
+                task.landed(state)
+        if self._step_count // self._control_every % FENCE_EVERY == 0:
+            self._check_fence()
         if self.mode == Mode.OFFBOARD:
             loss_t = self.params["COM_OF_LOSS_T"]
             if not self.offboard_fresh(loss_t):
                 self._offboard_failsafe(loss_t)
+
+    # ------------------------------------------------------------------ mission, geofence
+    def _start_mission(self) -> None:
+        nav = self.navigator
+        self.autopilot.mission(self.plant.snapshot(), nav.mission, nav.run, nav.locate, self.landed)
+        self.say(SEV_INFO, f"Mission: flying item {nav.run.seq} of {len(nav.mission)}")
+
+    def _plan_changed(self, mission_type: int) -> None:
+        """A new plan: a new mission replaces the one being flown (from its first item), an empty one holds."""
+        if mission_type != MISSION or self.mode != Mode.MISSION:
+            return
+        if not self.navigator.mission:
+            self.say(SEV_WARNING, "Mission cleared: holding")
+            self._set_mode(Mode.LOITER)
+        elif self.armed:
+            self._start_mission()
+
+    def _check_fence(self) -> None:
+        """GF_ACTION once per breach (a breach ends when the vehicle is back inside), while flying."""
+        if not self.armed or self.landed:
+            self._fence_breach = ""
+            return
+        why = self.fence_violation(predict=self.params["GF_PREDICT"] == 1)
+        if not why or self._fence_breach:
+            self._fence_breach = why
+            return
+        self._fence_breach = why
+        action = int(self.params["GF_ACTION"])
+        self.count("failsafes")
+        if action == GF_NONE:
+            log.info("geofence breached (%s): GF_ACTION none", why)
+            return
+        name = {GF_WARN: "warning only", GF_HOLD: "Hold", GF_RETURN: "Return", GF_LAND: "Land",
+                GF_TERMINATE: "flight termination"}.get(action, "Hold")
+        self.say(SEV_CRITICAL if action != GF_WARN else SEV_WARNING, f"Geofence breached ({why}): {name}")
+        if action == GF_WARN:
+            return
+        if action == GF_TERMINATE:
+            self.terminate("geofence")
+        elif action == GF_RETURN:
+            self._set_mode(Mode.RTL)
+        elif action == GF_LAND:
+            self._set_mode(Mode.LAND)
+        else:
+            self._set_mode(Mode.LOITER)
+
+    def terminate(self, why: str) -> CommandResult:
+        """Flight termination: the motors stop at once and the vehicle disarms (it falls)."""
+        self.say(SEV_ERROR, f"Flight termination ({why})")
+        self.disarm(force=True, reason=f"flight termination ({why})")
+        return CommandResult(ACCEPTED)
 
     def _offboard_failsafe(self, loss_t: float) -> None:
         """COM_OBL_RC_ACT: 3 Return, 4 Land, anything else Hold (PX4's 0 Position and 5 Hold without RC); on the

@@ -103,6 +103,10 @@ CONTROL_PARAMS: tuple[ParamSpec, ...] = (
     _p("RTL_RETURN_ALT", 60.0, 0.0, 150.0, "m", "RTL: climb to this altitude above home before returning"),
     _p("RTL_DESCEND_ALT", 30.0, 2.0, 100.0, "m", "RTL: descend to this altitude above home, then land"),
     _p("NAV_ACC_RAD", 10.0, 0.05, 200.0, "m", "Acceptance radius: a position target counts as reached"),
+    _p("NAV_MC_ALT_RAD", 0.8, 0.05, 200.0, "m", "Vertical acceptance radius of mission items"),
+    _p("MPC_VEL_MANUAL", 10.0, 3.0, 20.0, "m/s", "POSCTL: horizontal speed at full stick"),
+    _p("MPC_MAN_Y_MAX", 150.0, 0.0, 400.0, "deg/s", "POSCTL: yaw rate at full stick"),
+    _p("MC_ORBIT_RAD_MAX", 1000.0, 1.0, 10000.0, "m", "Largest orbit radius (DO_ORBIT)"),
     # ---- land detector (land_detector)
     _p("LNDMC_Z_VEL_MAX", 0.25, 0.1, 10.0, "m/s", "Land detector: maximum vertical speed when landed"),
     _p("LNDMC_XY_VEL_MAX", 1.5, 0.1, 10.0, "m/s", "Land detector: maximum horizontal speed when landed"),
@@ -177,6 +181,10 @@ class ControlParams:
     rtl_return_alt: float = 60.0
     rtl_descend_alt: float = 30.0
     nav_acc_rad: float = 10.0
+    nav_mc_alt_rad: float = 0.8
+    mpc_vel_manual: float = 10.0
+    mpc_man_y_max: float = 150.0
+    mc_orbit_rad_max: float = 1000.0
     lndmc_z_vel_max: float = 0.25
     lndmc_xy_vel_max: float = 1.5
     lndmc_rot_max: float = 20.0

@@ -24,12 +24,16 @@ MAV_STATE_STANDBY, MAV_STATE_ACTIVE, MAV_STATE_CRITICAL = 3, 4, 5
 
 # MAV_PROTOCOL_CAPABILITY bits we really implement.
 CAPABILITIES = (
-    4  # MISSION_INT (the mission protocol is answered with MISSION_ITEM_INT semantics)
+    1  # MISSION_FLOAT (the legacy MISSION_REQUEST / MISSION_ITEM are answered)
+    | 4  # MISSION_INT (MISSION_REQUEST_INT / MISSION_ITEM_INT)
     | 8  # COMMAND_INT
     | 16  # PARAM_ENCODE_BYTEWISE
     | 64  # SET_ATTITUDE_TARGET
     | 128  # SET_POSITION_TARGET_LOCAL_NED
+    | 2048  # FLIGHT_TERMINATION (DO_FLIGHTTERMINATION, GF_ACTION 4)
     | 8192  # MAVLINK2
+    | 16384  # MISSION_FENCE (mission_type 1)
+    | 32768  # MISSION_RALLY (mission_type 2)
 )
 PX4_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | 255  # v1.15.0, release
 STATUSTEXT_CHUNK = 50  # bytes of text per STATUSTEXT

@@ -73,10 +73,12 @@ class MavServer:
              ids.PROTOCOL_VERSION: protocol_version},
             vehicle.status, lambda: vehicle.t_s, vehicle.say, {ids.TIMESYNC: self.lockstep.set_interval})
         vehicle_commands = VehicleCommands(vehicle)
-        self.commands = CommandService(_merged(vehicle_commands.table, self.streams.commands), vehicle)
+        self.missions = MissionService(vehicle, wall)
+        self.commands = CommandService(
+            _merged(vehicle_commands.table, self.streams.commands, self.missions.commands), vehicle)
         self.handlers: dict[str, Handler] = _merged(
             self.identity.handlers, self.parameters.handlers, self.commands.handlers, vehicle_commands.handlers,
-            SetpointService(vehicle).handlers, MissionService(vehicle.say).handlers, FtpService().handlers,
+            SetpointService(vehicle).handlers, self.missions.handlers, FtpService().handlers,
             self.lockstep.handlers)
         self.last_heartbeat_wall = -1e9
         self._ticks = 0
@@ -172,9 +174,14 @@ class MavServer:
             self._ticks += 1
             if self._ticks % HOUSEKEEPING_EVERY == 0:
                 self._expire_peers()
+                for link_name, send in self.missions.poll():
+                    self.send(self.links[link_name], send.msg, send.to)
             while v.statustext:
                 severity, text = v.statustext.popleft()
                 for msg in self.identity.statustext(severity, text):
+                    self.send_all_links(msg)
+            if v.navigator.reports:
+                for msg in self.missions.reports():
                     self.send_all_links(msg)
             now = v.plant.t_s
             t = now + 1e-9

@@ -16,7 +16,7 @@ from sitl.mav import streams as ids
 from sitl.mav.codec import MAV, Message
 from sitl.mav.identity import heartbeat
 from sitl.mav.streams import Builder
-from sitl.status import VehicleStatus
+from sitl.status import MissionProgress, VehicleStatus
 
 # SYS_STATUS sensor bits (MAV_SYS_STATUS_SENSOR).
 _GYRO, _ACCEL, _MAG, _BARO, _GPS = 1, 2, 4, 8, 32
@@ -129,10 +129,12 @@ def battery_status(s: VehicleStatus) -> Message:
 
 
 def home_position(s: VehicleStatus) -> Message:
-    h = s.home
+    """Home: geodetic, and in the local frame (the frame's origin is where home was at boot)."""
+    x, y, z = s.home_ned_m
+    lat, lon, alt = s.home.to_geodetic(s.home_ned_m)
     return MAV.MAVLink_home_position_message(
-        latitude=int(round(h.lat_deg * 1e7)), longitude=int(round(h.lon_deg * 1e7)),
-        altitude=int(round(h.alt_amsl_m * 1000)), x=0.0, y=0.0, z=0.0, q=(1.0, 0.0, 0.0, 0.0), approach_x=0.0,
+        latitude=int(round(lat * 1e7)), longitude=int(round(lon * 1e7)),
+        altitude=int(round(alt * 1000)), x=x, y=y, z=z, q=(1.0, 0.0, 0.0, 0.0), approach_x=0.0,
         approach_y=0.0, approach_z=0.0, time_usec=int(s.t_s * 1e6))
 
 
@@ -221,6 +223,15 @@ def actuator_output_status(s: VehicleStatus) -> Message:
     return MAV.MAVLink_actuator_output_status_message(time_usec=int(s.t_s * 1e6), active=0b1111, actuator=out)
 
 
+def mission_current(p: MissionProgress) -> Message:
+    """MISSION_CURRENT from the mission's progress (streamed, and sent at once when the current item changes)."""
+    return MAV.MAVLink_mission_current_message(seq=p.seq, total=p.total, mission_state=p.state, mission_mode=p.mode)
+
+
+def mission_current_status(s: VehicleStatus) -> Message:
+    return mission_current(s.mission)
+
+
 #: message id -> builder, for every message the vehicle streams.
 BUILDERS: Mapping[int, Builder] = {
     ids.HEARTBEAT: heartbeat,
@@ -242,4 +253,5 @@ BUILDERS: Mapping[int, Builder] = {
     ids.POSITION_TARGET_LOCAL_NED: position_target_local_ned,
     ids.SERVO_OUTPUT_RAW: servo_output_raw,
     ids.ACTUATOR_OUTPUT_STATUS: actuator_output_status,
+    ids.MISSION_CURRENT: mission_current_status,
 }

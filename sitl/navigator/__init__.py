@@ -1,0 +1,1 @@
+"""The navigator: plans (mission, geofence, rally), the mission sequencer, the fence (all pure)."""
