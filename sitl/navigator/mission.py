@@ -12,7 +12,8 @@ NAV_WAYPOINT        fly there at the mission speed; reached within the acceptanc
 NAV_LOITER_TIME     as a waypoint held for param1 s
 NAV_LOITER_UNLIM    fly there and hold for ever (reached on arrival)
 NAV_LAND            fly there, descend and land (AUTO.LAND's profile); the vehicle disarms after landing
-NAV_RETURN_TO_LAUNCH  reached at once; the vehicle switches to AUTO.RTL (:attr:`MissionTask.wants_rtl`)
+NAV_RETURN_TO_LAUNCH  reached at once, the mission complete; the vehicle switches to AUTO.RTL
+                    (:attr:`MissionTask.wants_rtl`)
 DO_CHANGE_SPEED     param2 m/s (-1: unchanged) for the following legs
 DO_JUMP             to item param1, param2 times (its counter kept in :attr:`MissionRun.jumps`)
 DO_SET_ROI_LOCATION / DO_SET_ROI_NONE   yaw toward the location until cleared
@@ -163,8 +164,9 @@ class MissionTask(_Task):
             self._hold_left_s = item.param1 if cmd in (NAV_WAYPOINT, NAV_LOITER_TIME) else 0.0
             self._item_yaw = math.radians(item.param4) if cmd == NAV_WAYPOINT and math.isfinite(item.param4) else NAN
             here = tuple(state.pos_ned_m)
-            if cmd == NAV_RTL:
+            if cmd == NAV_RTL:  # the mission ends in AUTO.RTL (complete: the vehicle lands at home)
                 run.reports.append(("reached", seq))
+                run.finished = True
                 self.wants_rtl = True
                 self._target = here  # type: ignore[assignment]
                 return
