@@ -107,9 +107,9 @@ class Autopilot:
         """Forget integrators (on arming)."""
         self.cascade.reset()
 
-    def hold(self, state: PlantState) -> None:
-        """Hold the current position (AUTO.LOITER)."""
-        self._task(HoldTask(self.cp, state))
+    def hold(self, state: PlantState, pos_ned_m: Vec3 | None = None) -> None:
+        """Hold the current position (AUTO.LOITER), or ``pos_ned_m``."""
+        self._task(HoldTask(self.cp, state, pos_ned_m))
 
     def takeoff(self, state: PlantState, altitude_m: float) -> None:
         """Climb to ``altitude_m`` above home."""

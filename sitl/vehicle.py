@@ -25,7 +25,7 @@ from sitl.airframe import Airframe
 from sitl.autopilot import ActuatorTarget, AttitudeTarget, Autopilot, PositionTarget
 from sitl.dynamics import PlantState, Quadrotor
 from sitl.geodesy import Home
-from sitl.navigator.geofence import GF_HOLD, GF_LAND, GF_NONE, GF_RETURN, GF_TERMINATE, GF_WARN
+from sitl.navigator.geofence import GF_HOLD, GF_LAND, GF_NONE, GF_RETURN, GF_TERMINATE, GF_WARN, stopping_point
 from sitl.navigator.mission import MissionTask
 from sitl.navigator.navigator import Navigator
 from sitl.navigator.plan import MISSION
@@ -428,8 +428,11 @@ class Vehicle:
             self._set_mode(Mode.RTL)
         elif action == GF_LAND:
             self._set_mode(Mode.LAND)
-        else:
-            self._set_mode(Mode.LOITER)
+        else:  # Hold where the vehicle comes to rest braking now
+            st = self.plant.snapshot()
+            self._set_mode(Mode.LOITER, hold=False)
+            self.autopilot.hold(st, stopping_point(st.pos_ned_m, st.vel_ned_m_s, self.params["MPC_ACC_HOR"],
+                                                   self.params["MPC_ACC_DOWN_MAX"]))
 
     def terminate(self, why: str) -> CommandResult:
         """Flight termination: the motors stop at once and the vehicle disarms (it falls)."""

@@ -5,7 +5,8 @@ PX4's rules (its navigator's geofence): a position is inside when it lies in at 
 is any) and in no exclusion area, no further than ``GF_MAX_HOR_DIST`` from home and no higher than
 ``GF_MAX_VER_DIST`` above it (0: no limit). With ``GF_PREDICT`` the breach is predicted: the position tested is
 where the vehicle would come to rest braking at ``MPC_ACC_HOR`` (horizontally) and ``MPC_ACC_DOWN_MAX``
-(climbing), so the action starts before the line is crossed; without it, on crossing.
+(climbing), looking :data:`PREDICT_LEAD_S` ahead, so the action starts before the line is crossed; without
+it, on crossing. A Hold for a breach stops at :func:`stopping_point`.
 """
 
 from __future__ import annotations
@@ -106,6 +107,17 @@ class Fence:
         if self.has_inclusion and not any(a.inclusion and a.contains(p) for a in self.areas):
             return "outside the inclusion area"
         return ""
+
+
+#: The prediction looks this much further ahead (s): the check interval and the controller's lag, so that the
+#: vehicle, braking at once, comes to rest inside the fence.
+PREDICT_LEAD_S = 0.5
+
+
+def predicted_breach_point(pos_ned_m: Vec3, vel_ned_m_s: Vec3, acc_hor_m_s2: float, acc_ver_m_s2: float) -> Vec3:
+    """The position GF_PREDICT tests: the stopping point of :data:`PREDICT_LEAD_S` from now."""
+    ahead = tuple(p + v * PREDICT_LEAD_S for p, v in zip(pos_ned_m, vel_ned_m_s, strict=True))
+    return stopping_point(ahead, vel_ned_m_s, acc_hor_m_s2, acc_ver_m_s2)  # type: ignore[arg-type]
 
 
 def stopping_point(pos_ned_m: Vec3, vel_ned_m_s: Vec3, acc_hor_m_s2: float, acc_ver_m_s2: float) -> Vec3:

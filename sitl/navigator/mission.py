@@ -11,7 +11,7 @@ NAV_WAYPOINT        fly there at the mission speed; reached within the acceptanc
                     (0: pass through, the next leg starts at once); yaw param4 (NaN: toward the waypoint)
 NAV_LOITER_TIME     as a waypoint held for param1 s
 NAV_LOITER_UNLIM    fly there and hold for ever (reached on arrival)
-NAV_LAND            fly there, descend and land (AUTO.LAND's profile); the vehicle disarms after landing
+NAV_LAND            fly there (within :data:`LAND_APPROACH_M`), descend and land (AUTO.LAND's profile); the vehicle disarms after landing
 NAV_RETURN_TO_LAUNCH  reached at once, the mission complete; the vehicle switches to AUTO.RTL
                     (:attr:`MissionTask.wants_rtl`)
 DO_CHANGE_SPEED     param2 m/s (-1: unchanged) for the following legs
@@ -53,6 +53,8 @@ from sitl.navigator.plan import (
 Vec3 = tuple[float, float, float]
 #: item -> its local NED position, given where the vehicle is (see :func:`sitl.navigator.plan.local_position`)
 Locate = Callable[[PlanItem, Vec3], Vec3]
+#: NAV_LAND descends once this close to its position horizontally (m; ours: PX4 lands exactly there too).
+LAND_APPROACH_M = 0.5
 #: DO commands chained without a navigation item in between, at most (a DO_JUMP loop guard).
 MAX_DO_CHAIN = 1000
 
@@ -233,7 +235,10 @@ class MissionTask(_Task):
         t, pos = self._target, state.pos_ned_m
         if item.command == NAV_TAKEOFF:
             return abs(pos[2] - t[2]) < p.nav_mc_alt_rad
-        radius = item.param2 if item.command == NAV_WAYPOINT and item.param2 > 0 else p.nav_acc_rad
+        if item.command == NAV_LAND:
+            radius = LAND_APPROACH_M
+        else:
+            radius = item.param2 if item.command == NAV_WAYPOINT and item.param2 > 0 else p.nav_acc_rad
         return math.hypot(pos[0] - t[0], pos[1] - t[1]) < radius and abs(pos[2] - t[2]) < p.nav_mc_alt_rad
 
     def _yaw(self, state: StateLike) -> float:

@@ -14,7 +14,7 @@ from collections import deque
 from collections.abc import Callable, Sequence
 
 from sitl.geodesy import Home
-from sitl.navigator.geofence import Fence, stopping_point
+from sitl.navigator.geofence import Fence, predicted_breach_point
 from sitl.navigator.mission import MissionRun
 from sitl.navigator.plan import (
     DENIED,
@@ -128,7 +128,7 @@ class Navigator:
                         max_ver_m: float, predict: bool, acc_hor_m_s2: float, acc_ver_m_s2: float) -> str:
         """Why the vehicle breaches (or, with ``predict``, is about to breach) the fence; '' if it does not."""
         if predict:
-            pos_ned_m = stopping_point(pos_ned_m, vel_ned_m_s, acc_hor_m_s2, acc_ver_m_s2)
+            pos_ned_m = predicted_breach_point(pos_ned_m, vel_ned_m_s, acc_hor_m_s2, acc_ver_m_s2)
         return self.fence.violation(pos_ned_m, home_ned_m, max_hor_m, max_ver_m)
 
     def return_destination(self, pos_ned_m: Vec3, home_ned_m: Vec3) -> Vec3:
