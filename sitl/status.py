@@ -31,6 +31,7 @@ class Mode(enum.Enum):
     """PX4 flight modes as (main, sub) custom-mode pairs."""
 
     POSCTL = (3, 0)
+    ORBIT = (3, 1)
     TAKEOFF = (4, 2)
     LOITER = (4, 3)
     MISSION = (4, 4)
@@ -57,7 +58,8 @@ class Mode(enum.Enum):
     @property
     def label(self) -> str:
         """PX4's name of the mode."""
-        return {"POSCTL": "POSCTL", "TAKEOFF": "AUTO.TAKEOFF", "LOITER": "AUTO.LOITER", "MISSION": "AUTO.MISSION",
+        return {"POSCTL": "POSCTL", "ORBIT": "POSCTL.ORBIT", "TAKEOFF": "AUTO.TAKEOFF", "LOITER": "AUTO.LOITER",
+                "MISSION": "AUTO.MISSION",
                 "RTL": "AUTO.RTL", "LAND": "AUTO.LAND", "OFFBOARD": "OFFBOARD"}[self.name]
 
 

@@ -25,10 +25,8 @@ from sitl.airframe import Airframe
 from sitl.autopilot import ActuatorTarget, AttitudeTarget, Autopilot, PositionTarget
 from sitl.dynamics import PlantState, Quadrotor
 from sitl.geodesy import Home
-from sitl.navigator.geofence import GF_HOLD, GF_LAND, GF_NONE, GF_RETURN, GF_TERMINATE, GF_WARN, stopping_point
 from sitl.navigator.mission import MissionTask
 from sitl.navigator.navigator import Navigator
-from sitl.navigator.plan import MISSION
 from sitl.params import ParamTable
 from sitl.simulation import Simulation
 from sitl.status import (
@@ -39,7 +37,6 @@ from sitl.status import (
     LANDED_ON_GROUND,
     LANDED_TAKEOFF,
     SEV_CRITICAL,
-    SEV_ERROR,
     SEV_INFO,
     SEV_WARNING,
     UNSUPPORTED,
@@ -48,6 +45,7 @@ from sitl.status import (
     Mode,
     VehicleStatus,
 )
+from sitl.vehicle_nav import NavigationMixin
 
 log = logging.getLogger(__name__)
 
@@ -71,8 +69,8 @@ class VehicleConfig:
     control_rate_hz: float = 250.0
 
 
-class Vehicle:
-    """One simulated PX4-like quadrotor.
+class Vehicle(NavigationMixin):
+    """One simulated PX4-like quadrotor (its mission, geofence and fly-view behaviours: :mod:`sitl.vehicle_nav`).
 
     Args:
         airframe: the plant's airframe.
@@ -106,6 +104,9 @@ class Vehicle:
         #: home in the local frame (DO_SET_HOME moves it; the frame's origin, ``home``, stays)
         self.home_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self._fence_breach = ""
+        self._manual_t_s = -math.inf
+        self._motor_test: tuple[int, float, float] | None = None  # (rotor index, speed fraction, until t)
+        self.boots = 1
         self.autopilot.hold(self.plant.snapshot())
 
     def on_param_change(self, name: str, value: float) -> None:
@@ -189,14 +190,6 @@ class Vehicle:
             return f"geofence: {self.fence_violation(predict=False)}"
         return ""
 
-    def fence_violation(self, predict: bool) -> str:
-        """Why the vehicle is (``predict``: is about to be) outside the geofence; '' if it is inside."""
-        p = self.params
-        st = self.plant.snapshot()
-        return self.navigator.fence_violation(
-            st.pos_ned_m, st.vel_ned_m_s, self.home_ned_m, p["GF_MAX_HOR_DIST"], p["GF_MAX_VER_DIST"], predict,
-            p["MPC_ACC_HOR"], p["MPC_ACC_DOWN_MAX"])
-
     def disarm(self, force: bool = False, reason: str = "external command") -> CommandResult:
         """Disarm; refused in the air unless forced."""
         if not self.armed:
@@ -265,6 +258,9 @@ class Vehicle:
             return CommandResult(DENIED, "no mission")
         if mode == Mode.TAKEOFF:
             return self.takeoff(None)
+        if mode == Mode.ORBIT:
+            self.say(SEV_CRITICAL, "Orbit mode: use DO_ORBIT (it needs a centre and a radius)")
+            return CommandResult(DENIED, "orbit needs DO_ORBIT")
         self._set_mode(mode)
         return CommandResult(ACCEPTED)
 
@@ -325,7 +321,7 @@ class Vehicle:
         state = self.plant.snapshot()
         self._supervise(state)
         if not self.armed:
-            self.plant.command_speeds((0.0, 0.0, 0.0, 0.0))
+            self.plant.command_speeds(self._motor_test_speeds() if self._motor_test else (0.0, 0.0, 0.0, 0.0))
             return
         idle = self.landed and self.mode not in (Mode.TAKEOFF, Mode.OFFBOARD) and not self.autopilot.wants_climb
         out = self.autopilot.update(dt_s, state, idle=idle)
@@ -381,64 +377,12 @@ class Vehicle:
                 task.landed(state)
         if self._step_count // self._control_every % FENCE_EVERY == 0:
             self._check_fence()
+        if self.mode == Mode.POSCTL:
+            self._manual_watchdog()
         if self.mode == Mode.OFFBOARD:
             loss_t = self.params["COM_OF_LOSS_T"]
             if not self.offboard_fresh(loss_t):
                 self._offboard_failsafe(loss_t)
-
-    # ------------------------------------------------------------------ mission, geofence
-    def _start_mission(self) -> None:
-        nav = self.navigator
-        self.autopilot.mission(self.plant.snapshot(), nav.mission, nav.run, nav.locate, self.landed)
-        self.say(SEV_INFO, f"Mission: flying item {nav.run.seq} of {len(nav.mission)}")
-
-    def _plan_changed(self, mission_type: int) -> None:
-        """A new plan: a new mission replaces the one being flown (from its first item), an empty one holds."""
-        if mission_type != MISSION or self.mode != Mode.MISSION:
-            return
-        if not self.navigator.mission:
-            self.say(SEV_WARNING, "Mission cleared: holding")
-            self._set_mode(Mode.LOITER)
-        elif self.armed:
-            self._start_mission()
-
-    def _check_fence(self) -> None:
-        """GF_ACTION once per breach (a breach ends when the vehicle is back inside), while flying."""
-        if not self.armed or self.landed:
-            self._fence_breach = ""
-            return
-        why = self.fence_violation(predict=self.params["GF_PREDICT"] == 1)
-        if not why or self._fence_breach:
-            self._fence_breach = why
-            return
-        self._fence_breach = why
-        action = int(self.params["GF_ACTION"])
-        self.count("failsafes")
-        if action == GF_NONE:
-            log.info("geofence breached (%s): GF_ACTION none", why)
-            return
-        name = {GF_WARN: "warning only", GF_HOLD: "Hold", GF_RETURN: "Return", GF_LAND: "Land",
-                GF_TERMINATE: "flight termination"}.get(action, "Hold")
-        self.say(SEV_CRITICAL if action != GF_WARN else SEV_WARNING, f"Geofence breached ({why}): {name}")
-        if action == GF_WARN:
-            return
-        if action == GF_TERMINATE:
-            self.terminate("geofence")
-        elif action == GF_RETURN:
-            self._set_mode(Mode.RTL)
-        elif action == GF_LAND:
-            self._set_mode(Mode.LAND)
-        else:  # Hold where the vehicle comes to rest braking now
-            st = self.plant.snapshot()
-            self._set_mode(Mode.LOITER, hold=False)
-            self.autopilot.hold(st, stopping_point(st.pos_ned_m, st.vel_ned_m_s, self.params["MPC_ACC_HOR"],
-                                                   self.params["MPC_ACC_DOWN_MAX"]))
-
-    def terminate(self, why: str) -> CommandResult:
-        """Flight termination: the motors stop at once and the vehicle disarms (it falls)."""
-        self.say(SEV_ERROR, f"Flight termination ({why})")
-        self.disarm(force=True, reason=f"flight termination ({why})")
-        return CommandResult(ACCEPTED)
 
     def _offboard_failsafe(self, loss_t: float) -> None:
         """COM_OBL_RC_ACT: 3 Return, 4 Land, anything else Hold (PX4's 0 Position and 5 Hold without RC); on the

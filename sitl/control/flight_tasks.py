@@ -21,6 +21,7 @@ RtlTask        climb to ``RTL_RETURN_ALT`` if lower, fly home at ``MPC_XY_CRUISE
                ``RTL_DESCEND_ALT``, land (AUTO.RTL)
 PositionTask   fly to a position and hold it (DO_REPOSITION; POSCTL without RC)
 VelocityTask   follow a velocity with limited acceleration
+ManualTask     POSCTL with a (virtual) joystick: stick velocities, hold when centred
 =============  ==========================================================================================
 
 Heights are "above home": ``home_down_m - down``; the ground is at ``home_down_m`` (0 in the simulator).
@@ -314,3 +315,45 @@ class RtlTask(_Task):
                 self._land.yaw_rad = self.yaw_rad
                 self._land.shaper = self.shaper
         return TaskOutput(sp)
+
+
+class ManualTask(_Task):
+    """POSCTL with sticks (MANUAL_CONTROL, a virtual joystick): PX4's position mode.
+
+    Sticks are -1..1 (throttle 0..1, 0.5 centred); outside :data:`STICK_DEADZONE` the horizontal sticks ask for
+    a velocity in the heading frame (forward, right) of up to ``MPC_VEL_MANUAL``, the throttle for a climb or
+    descent rate of up to ``MPC_Z_VEL_MAX_UP`` / ``_DN``, the yaw stick for a yaw rate of up to ``MPC_MAN_Y_MAX``.
+    Sticks centred: the vehicle brakes and holds where it comes to rest.
+    """
+
+    STICK_DEADZONE = 0.05
+
+    def __init__(self, params: ControlParams, state: StateLike) -> None:
+        super().__init__(params, state)
+        self.sticks = (0.0, 0.0, 0.5, 0.0)
+        self._hold: Vec3 | None = tuple(state.pos_ned_m)  # type: ignore[assignment]
+
+    def set_sticks(self, forward: float, right: float, throttle: float, yaw: float) -> None:
+        """The latest stick positions (forward/right/yaw -1..1, throttle 0..1)."""
+        self.sticks = (forward, right, throttle, yaw)
+
+    def update(self, dt_s: float, state: StateLike, ground_contact: bool = False) -> TaskOutput:
+        """Velocity from the sticks, or hold."""
+        p = self.params
+        dz = self.STICK_DEADZONE
+        fwd, right, thr, yaw = (0.0 if abs(x) < dz else x for x in
+                                (self.sticks[0], self.sticks[1], self.sticks[2] - 0.5, self.sticks[3]))
+        self.yaw_rad += math.radians(p.mpc_man_y_max) * yaw * dt_s
+        if fwd == right == thr == 0.0:
+            if self._hold is None:  # released: hold where braking at MPC_ACC_HOR brings the reference to rest
+                sp, sv = self.shaper.p, self.shaper.v
+                k = math.hypot(sv[0], sv[1]) / (2.0 * _BRAKE * p.mpc_acc_hor)
+                self._hold = (sp[0] + sv[0] * k, sp[1] + sv[1] * k, sp[2])
+            return TaskOutput(self._goto(dt_s, self._hold, p.mpc_xy_cruise, p.mpc_z_v_auto_up, p.mpc_z_v_auto_dn))
+        self._hold = None
+        c, s = math.cos(self.yaw_rad), math.sin(self.yaw_rad)
+        vf, vr = fwd * p.mpc_vel_manual, right * p.mpc_vel_manual
+        vz = -2.0 * thr * (p.mpc_z_vel_max_up if thr > 0 else p.mpc_z_vel_max_dn)
+        pos, vel, acc = self.shaper.to_velocity(dt_s, (c * vf - s * vr, s * vf + c * vr, vz), p.mpc_acc_hor_max,
+                                                min(p.mpc_acc_up_max, p.mpc_acc_down_max))
+        return TaskOutput(Setpoint(pos_ned_m=pos, vel_ned_m_s=vel, acc_ned_m_s2=acc, yaw_rad=self.yaw_rad))

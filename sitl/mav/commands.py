@@ -6,7 +6,8 @@ ACK without acting again, runs the handler the table names for the command id (U
 ACKs its :class:`Outcome` to the sender, with any messages the outcome carries (before or after the ACK).
 A handler is ``handler(cmd: Command) -> Outcome``: adding a command is one function and one table entry. The
 microservices bring their own entries (:mod:`sitl.mav.streams`: message intervals and requests); this module
-holds the vehicle's own: arm/disarm, takeoff, land, return, mode (and the SET_MODE message), reposition.
+holds the vehicle's own: arm/disarm, takeoff, land, return, mode (and the SET_MODE message); the fly view's
+are :mod:`sitl.mav.flyview`'s.
 """
 
 from __future__ import annotations
@@ -19,7 +20,6 @@ from dataclasses import dataclass
 from sitl.geodesy import Home
 from sitl.mav.codec import MAV, Message
 from sitl.mav.links import Command, CommandHandler, Handler, Link, Outcome, Peer, Send, refuse
-from sitl.mav.setpoints import MAX_POSITION_M
 from sitl.status import ACCEPTED, FAILED, SEV_ERROR, UNSUPPORTED
 from sitl.vehicle import Vehicle
 
@@ -107,7 +107,6 @@ class VehicleCommands:
             21: lambda cmd: Outcome.of(vehicle.land()),  # NAV_LAND
             20: lambda cmd: Outcome.of(vehicle.return_to_launch()),  # NAV_RETURN_TO_LAUNCH
             176: self.set_mode,  # DO_SET_MODE
-            192: self.reposition,  # DO_REPOSITION
         }
         self.handlers: dict[str, Handler] = {"SET_MODE": self.on_set_mode}
 
@@ -144,30 +143,6 @@ class VehicleCommands:
             return []
         self.vehicle.set_mode((msg.custom_mode >> 16) & 0xFF, (msg.custom_mode >> 24) & 0xFF)
         return []
-
-    def reposition(self, cmd: Command) -> Outcome:
-        """p4 yaw (deg, NaN: keep), p5/p6 lat/lon (NaN or 0/0: here), p7 altitude (NaN: keep) in ``cmd.frame``."""
-        v = self.vehicle
-        p = cmd.params
-        is_int = cmd.frame is not None
-        frame = cmd.frame if is_int else FRAME_GLOBAL
-        lat = p[4] * 1e-7 if is_int else p[4]
-        lon = p[5] * 1e-7 if is_int else p[5]
-        here = v.home.to_geodetic(v.status().readings.pos_ned_m.values)  # type: ignore[arg-type]
-        lat = lat if math.isfinite(lat) and (lat != 0 or lon != 0) else here[0]
-        lon = lon if math.isfinite(lon) and (lat != 0 or lon != 0) else here[1]
-        alt = p[6]
-        if not math.isfinite(alt):
-            alt = here[2]
-        elif frame in (FRAME_GLOBAL_RELATIVE_ALT, FRAME_GLOBAL_RELATIVE_ALT_INT):
-            alt = v.home.alt_amsl_m + alt
-        if not (-90 <= lat <= 90 and -180 <= lon <= 180):
-            return self._refuse("Reposition refused: latitude/longitude out of range")
-        n, e, d = v.home.to_local(lat, lon, alt)
-        if max(abs(n), abs(e)) > MAX_POSITION_M:
-            return self._refuse("Reposition refused: target too far")
-        yaw = math.radians(p[3]) if math.isfinite(p[3]) else math.nan
-        return Outcome.of(v.reposition((n, e, d), yaw))
 
 
 def takeoff_altitude(p7: float, frame: int | None, home: Home) -> float | None:

@@ -42,7 +42,7 @@ STATUSTEXT_CHUNK = 50  # bytes of text per STATUSTEXT
 def base_mode(s: VehicleStatus) -> int:
     """HEARTBEAT base_mode: custom mode enabled, PX4's stabilize/guided/auto flags, armed."""
     flags = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | MAV_MODE_FLAG_STABILIZE_ENABLED | MAV_MODE_FLAG_GUIDED_ENABLED
-    if s.mode not in (Mode.POSCTL, Mode.OFFBOARD):
+    if s.mode not in (Mode.POSCTL, Mode.ORBIT, Mode.OFFBOARD):
         flags |= MAV_MODE_FLAG_AUTO_ENABLED
     if s.armed:
         flags |= MAV_MODE_FLAG_SAFETY_ARMED

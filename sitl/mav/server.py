@@ -22,6 +22,7 @@ from collections.abc import Callable, Mapping
 from sitl.mav import streams as ids
 from sitl.mav.codec import MAV, Encoder, Message
 from sitl.mav.commands import CommandService, VehicleCommands
+from sitl.mav.flyview import FlyViewCommands
 from sitl.mav.ftp import FtpService
 from sitl.mav.identity import Identity, autopilot_version_builder, protocol_version
 from sitl.mav.links import Addr, Handler, Link, Send, StreamTable
@@ -74,12 +75,13 @@ class MavServer:
             vehicle.status, lambda: vehicle.t_s, vehicle.say, {ids.TIMESYNC: self.lockstep.set_interval})
         vehicle_commands = VehicleCommands(vehicle)
         self.missions = MissionService(vehicle, wall)
+        flyview = FlyViewCommands(vehicle, on_reboot=self._rebooted)
         self.commands = CommandService(
-            _merged(vehicle_commands.table, self.streams.commands, self.missions.commands), vehicle)
+            _merged(vehicle_commands.table, self.streams.commands, self.missions.commands, flyview.table), vehicle)
         self.handlers: dict[str, Handler] = _merged(
             self.identity.handlers, self.parameters.handlers, self.commands.handlers, vehicle_commands.handlers,
             SetpointService(vehicle).handlers, self.missions.handlers, FtpService().handlers,
-            self.lockstep.handlers)
+            self.lockstep.handlers, flyview.handlers)
         self.last_heartbeat_wall = -1e9
         self._ticks = 0
         self._next_due_s = 0.0  # the earliest simulated time tick() has something to send (s)
@@ -214,6 +216,14 @@ class MavServer:
         if self.parameters.pacing:
             return -math.inf
         return min(link.streams.next_due_s for link in self._links)
+
+    def _rebooted(self) -> None:
+        """After the vehicle's reboot: every link streams its defaults again, transfers are forgotten (the links,
+        their sockets and peers stay: the vehicle comes back on the same ports)."""
+        for link in self._links:
+            link.streams = StreamTable(DEFAULT_RATES_HZ[link.name], set(BUILDERS))
+        self.missions.protocol.upload = None
+        self.missions.protocol.downloads.clear()
 
     def _expire_peers(self) -> None:
         now = self.wall()

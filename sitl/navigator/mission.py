@@ -11,7 +11,8 @@ NAV_WAYPOINT        fly there at the mission speed; reached within the acceptanc
                     (0: pass through, the next leg starts at once); yaw param4 (NaN: toward the waypoint)
 NAV_LOITER_TIME     as a waypoint held for param1 s
 NAV_LOITER_UNLIM    fly there and hold for ever (reached on arrival)
-NAV_LAND            fly there (within :data:`LAND_APPROACH_M`), descend and land (AUTO.LAND's profile); the vehicle disarms after landing
+NAV_LAND            fly there (within :data:`LAND_APPROACH_M`), descend and land (AUTO.LAND's profile); the
+                    vehicle disarms after landing
 NAV_RETURN_TO_LAUNCH  reached at once, the mission complete; the vehicle switches to AUTO.RTL
                     (:attr:`MissionTask.wants_rtl`)
 DO_CHANGE_SPEED     param2 m/s (-1: unchanged) for the following legs

@@ -9,27 +9,16 @@ import math
 import numpy as np
 import pytest
 from shapely.geometry import Point, Polygon
+from test_vehicle import _vehicle as vehicle
 
-from sitl.airframe import load_airframe
 from sitl.control.attitude import yaw_of
 from sitl.geodesy import Home
 from sitl.navigator.geofence import Area, Fence, point_in_polygon, stopping_point
 from sitl.navigator.plan import MISSION, RALLY, PlanItem
 from sitl.vehicle import Mode, Vehicle
-from sitl.vehicle_params import make_param_table
 
 HOME = Home()
 NAN = math.nan
-
-
-def vehicle(**params: float) -> Vehicle:
-    af = load_airframe("paper")
-    table = make_param_table(af)
-    for name, value in params.items():
-        table.set(name, value)
-    v = Vehicle(af, table)
-    table.on_change = v.on_param_change
-    return v
 
 
 def item(seq: int, command: int, n: float = NAN, e: float = NAN, alt: float = 5.0, p1: float = 0.0, p2: float = 1.0,
