@@ -193,3 +193,24 @@ def test_a_fence_is_built_checked_and_refuses_a_mission_outside_it():
     tri = [wp(i, n, e, command=5001, mission_type=FENCE, param1=4) for i, (n, e) in enumerate([(0, 0), (9, 0), (0, 9)])]
     assert b.upload(tri, mission_type=FENCE) == R.MAV_MISSION_INVALID
     assert len(b.nav.items(FENCE)) == 4
+
+
+def test_the_capabilities_claimed_are_the_ones_implemented_and_the_new_parameters_are_read():
+    from pathlib import Path
+
+    from sitl.airframe import load_airframe
+    from sitl.mav.identity import CAPABILITIES
+    from sitl.vehicle_params import make_param_table
+
+    for bit in ("MISSION_FLOAT", "MISSION_INT", "MISSION_FENCE", "MISSION_RALLY", "FLIGHT_TERMINATION"):
+        assert CAPABILITIES & getattr(mavlink, f"MAV_PROTOCOL_CAPABILITY_{bit}"), bit
+    for bit in ("FTP", "TERRAIN", "SET_POSITION_TARGET_GLOBAL_INT"):
+        assert not CAPABILITIES & getattr(mavlink, f"MAV_PROTOCOL_CAPABILITY_{bit}"), bit
+    # every geofence, mission, return and navigation parameter is read by the code (not only declared)
+    root = Path(__file__).resolve().parents[2] / "sitl"
+    code = "\n".join(p.read_text() for p in root.rglob("*.py") if p.name not in ("vehicle_params.py", "params.py"))
+    names = [n for n in make_param_table(load_airframe("paper")).specs
+             if n.split("_")[0] in ("GF", "MIS", "RTL", "NAV") and n not in ("NAV_RCL_ACT", "NAV_DLL_ACT")]
+    assert len(names) >= 9
+    for name in names:
+        assert f'"{name}"' in code or f".{name.lower()}" in code, f"{name} is declared but never read"
