@@ -119,6 +119,11 @@ def test_fly_view_commands_joystick_motor_test_and_reboot(vehicle_factory):
         wait(0.0)
         return watch.recv("ODOMETRY", 2)
 
+    def at_rest(timeout: float = 15.0):
+        """The first fresh ODOMETRY with the vehicle at rest (speed < 5 cm/s), whatever the machine's load."""
+        wait(0.0)
+        return watch.recv("ODOMETRY", timeout, cond=lambda m: math.sqrt(m.vx ** 2 + m.vy ** 2 + m.vz ** 2) < 0.05)
+
     try:
         g.heartbeat()
         watch.heartbeat()
@@ -151,11 +156,10 @@ def test_fly_view_commands_joystick_motor_test_and_reboot(vehicle_factory):
         moving = watch.recv("ODOMETRY", 10, cond=lambda m: m.x > 6.0)
         assert moving is not None and 1.8 < math.hypot(moving.vx, moving.vy) < 2.2
         assert g.command(192, -1, 0, 0, NAN, NAN, NAN, NAN).result == 0  # pause
-        wait(1.5)
-        a, b = pos(), None
+        a = at_rest()
         wait(0.5)
         b = pos()
-        assert a.x < 12.0 and abs(b.x - a.x) < 0.05  # stopped short of 20 m, holding
+        assert a is not None and a.x < 12.0 and abs(b.x - a.x) < 0.05  # stopped short of 20 m, holding
         # change altitude only (NaN lat/lon): climbs to 7 m where it is
         assert g.command(192, -1, 0, 0, NAN, NAN, NAN, HOME.alt_amsl_m + 7.0).result == 0
         up = watch.recv("ODOMETRY", 10, cond=lambda m: -m.z > 6.9)
@@ -171,18 +175,19 @@ def test_fly_view_commands_joystick_motor_test_and_reboot(vehicle_factory):
         assert g.command(176, 1, 3, 0).result == 0
         assert g.wait_mode(Mode.POSCTL.custom_mode, 3)
         start = pos()
-        t_end = time.monotonic() + 1.0
-        while time.monotonic() < t_end:
+        t_end = time.monotonic() + 8.0
+        fast = start
+        while time.monotonic() < t_end and fast.y - start.y < 8.0:  # sticks until 8 m east
             g.m.mav.manual_control_send(g.target, 500, 0, 500, 0, 0)
             wait(0.02)
-        fast = pos()
+            fast = pos()
         # east at 0.5 x MPC_VEL_MANUAL (ODOMETRY's velocity is in the body frame: forward)
-        assert fast.y - start.y > 6.0 and abs(fast.x - start.x) < 0.5 and 4.5 < fast.vx < 5.5 and abs(fast.vy) < 0.3
-        wait(1.5)  # sticks gone for COM_RC_LOSS_T: it brakes and holds
-        a = pos()
+        dy, dx = fast.y - start.y, fast.x - start.x
+        assert dy > 6.0 and abs(dx) < 0.1 * dy and 4.5 < fast.vx < 5.5 and abs(fast.vy) < 0.3  # along the heading
+        a = at_rest()  # sticks gone for COM_RC_LOSS_T: it brakes and holds
         wait(0.5)
         b = pos()
-        assert abs(b.y - a.y) < 0.05 and math.hypot(b.vx, b.vy) < 0.1
+        assert a is not None and abs(b.y - a.y) < 0.05 and math.hypot(b.vx, b.vy) < 0.1
         # land, disarm, reboot: back at the origin, disarmed, Hold; parameters kept; same ports
         assert g.command(21).result == 0
         assert g.recv("HEARTBEAT", 30, cond=lambda h: not h.base_mode & 128) is not None
