@@ -31,6 +31,7 @@ class Mode(enum.Enum):
     """PX4 flight modes as (main, sub) custom-mode pairs."""
 
     POSCTL = (3, 0)
+    ORBIT = (3, 1)
     TAKEOFF = (4, 2)
     LOITER = (4, 3)
     MISSION = (4, 4)
@@ -57,7 +58,8 @@ class Mode(enum.Enum):
     @property
     def label(self) -> str:
         """PX4's name of the mode."""
-        return {"POSCTL": "POSCTL", "TAKEOFF": "AUTO.TAKEOFF", "LOITER": "AUTO.LOITER", "MISSION": "AUTO.MISSION",
+        return {"POSCTL": "POSCTL", "ORBIT": "POSCTL.ORBIT", "TAKEOFF": "AUTO.TAKEOFF", "LOITER": "AUTO.LOITER",
+                "MISSION": "AUTO.MISSION",
                 "RTL": "AUTO.RTL", "LAND": "AUTO.LAND", "OFFBOARD": "OFFBOARD"}[self.name]
 
 
@@ -84,6 +86,16 @@ class Counters(NamedTuple):
     saturations: int = 0
 
 
+class MissionProgress(NamedTuple):
+    """MISSION_CURRENT's fields: the current item, the number of items (65535: no mission), MISSION_STATE and
+    mission_mode (1 in AUTO.MISSION, 2 suspended)."""
+
+    seq: int = 0
+    total: int = 65535
+    state: int = 1
+    mode: int = 0
+
+
 class VehicleStatus(NamedTuple):
     """The vehicle at one instant, as the outside world may see it (a NamedTuple: one is built every tick).
 
@@ -100,6 +112,8 @@ class VehicleStatus(NamedTuple):
         position_target: the trajectory setpoint tracked last (NaN where unset).
         rotor_speed_max_rad_s: the airframe's rotor speed limit (outputs are reported as fractions of it).
         counters: the vehicle's counters.
+        mission: the mission's progress.
+        home_ned_m: home in the local frame (m; DO_SET_HOME moves it, the frame's origin stays).
     """
 
     truth: TrueState
@@ -117,6 +131,8 @@ class VehicleStatus(NamedTuple):
     position_target: Setpoint
     rotor_speed_max_rad_s: float
     counters: Counters
+    mission: MissionProgress = MissionProgress()
+    home_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     @property
     def t_s(self) -> float:

@@ -25,6 +25,8 @@ from sitl.airframe import Airframe
 from sitl.autopilot import ActuatorTarget, AttitudeTarget, Autopilot, PositionTarget
 from sitl.dynamics import PlantState, Quadrotor
 from sitl.geodesy import Home
+from sitl.navigator.mission import MissionTask
+from sitl.navigator.navigator import Navigator
 from sitl.params import ParamTable
 from sitl.simulation import Simulation
 from sitl.status import (
@@ -43,6 +45,7 @@ from sitl.status import (
     Mode,
     VehicleStatus,
 )
+from sitl.vehicle_nav import NavigationMixin
 
 log = logging.getLogger(__name__)
 
@@ -52,6 +55,8 @@ OBL_ACT_RETURN, OBL_ACT_LAND = 3, 4
 OFFBOARD_ENTRY_S = 0.5
 #: Takeoff altitudes (m above home) the vehicle accepts.
 TAKEOFF_ALT_RANGE_M = (0.1, 1000.0)
+#: The geofence is checked every this many control ticks (10 Hz at 250 Hz).
+FENCE_EVERY = 25
 
 
 @dataclass
@@ -64,8 +69,8 @@ class VehicleConfig:
     control_rate_hz: float = 250.0
 
 
-class Vehicle:
-    """One simulated PX4-like quadrotor.
+class Vehicle(NavigationMixin):
+    """One simulated PX4-like quadrotor (its mission, geofence and fly-view behaviours: :mod:`sitl.vehicle_nav`).
 
     Args:
         airframe: the plant's airframe.
@@ -93,6 +98,15 @@ class Vehicle:
         self._armed_t_s = 0.0
         self._landed_since_s: float | None = 0.0
         self._takeoff_alt_m: float | None = None
+        #: the plans (kept across a reboot, as PX4 keeps them in its storage)
+        self.navigator = Navigator(self.home)
+        self.navigator.on_change = self._plan_changed
+        #: home in the local frame (DO_SET_HOME moves it; the frame's origin, ``home``, stays)
+        self.home_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self._fence_breach = ""
+        self._manual_t_s = -math.inf
+        self._motor_test: tuple[int, float, float] | None = None  # (rotor index, speed fraction, until t)
+        self.boots = 1
         self.autopilot.hold(self.plant.snapshot())
 
     def on_param_change(self, name: str, value: float) -> None:
@@ -124,7 +138,8 @@ class Vehicle:
             battery_low=battery.remaining_frac <= p["BAT_LOW_THR"],
             battery_critical=battery.remaining_frac <= p["BAT_CRIT_THR"], control=ap.last_output,
             collective_norm=ap.collective_norm(), position_target=ap.last_position_sp,
-            rotor_speed_max_rad_s=self.airframe.rotor.speed_max_rad_s, counters=self.counters)
+            rotor_speed_max_rad_s=self.airframe.rotor.speed_max_rad_s, counters=self.counters,
+            mission=self.navigator.progress(self.mode == Mode.MISSION), home_ned_m=self.home_ned_m)
 
     def say(self, severity: int, text: str) -> None:
         """Queue a STATUSTEXT (max 50 characters are sent per chunk)."""
@@ -156,6 +171,8 @@ class Vehicle:
             self.autopilot.hold(self.plant.snapshot())
         elif self.mode == Mode.TAKEOFF:
             self._start_takeoff()
+        elif self.mode == Mode.MISSION:
+            self._start_mission()
         self.say(SEV_INFO, "Armed by external command")
         return CommandResult(ACCEPTED)
 
@@ -167,8 +184,10 @@ class Vehicle:
             return "battery low"
         if self.mode == Mode.OFFBOARD and not self.offboard_fresh(self.params["COM_OF_LOSS_T"]):
             return "no offboard signal"
-        if self.mode == Mode.MISSION:
+        if self.mode == Mode.MISSION and not self.navigator.mission:
             return "no mission"
+        if self.fence_violation(predict=False):
+            return f"geofence: {self.fence_violation(predict=False)}"
         return ""
 
     def disarm(self, force: bool = False, reason: str = "external command") -> CommandResult:
@@ -181,7 +200,8 @@ class Vehicle:
         self.armed = False
         self.plant.command_speeds((0.0, 0.0, 0.0, 0.0))
         self.say(SEV_INFO, f"Disarmed by {reason}")
-        if self.mode in (Mode.LAND, Mode.RTL, Mode.TAKEOFF):
+        if self.mode in (Mode.LAND, Mode.RTL, Mode.TAKEOFF) or (self.mode == Mode.MISSION
+                                                                and self.autopilot.descending):
             self._set_mode(Mode.LOITER)
         return CommandResult(ACCEPTED)
 
@@ -233,11 +253,14 @@ class Vehicle:
         if mode == Mode.OFFBOARD and not self.offboard_fresh(OFFBOARD_ENTRY_S):
             self.say(SEV_CRITICAL, "Switching to Offboard is currently not available: no setpoints")
             return CommandResult(DENIED, "no offboard setpoints")
-        if mode == Mode.MISSION:
+        if mode == Mode.MISSION and not self.navigator.mission:
             self.say(SEV_CRITICAL, "Mission mode denied: no valid mission")
             return CommandResult(DENIED, "no mission")
         if mode == Mode.TAKEOFF:
             return self.takeoff(None)
+        if mode == Mode.ORBIT:
+            self.say(SEV_CRITICAL, "Orbit mode: use DO_ORBIT (it needs a centre and a radius)")
+            return CommandResult(DENIED, "orbit needs DO_ORBIT")
         self._set_mode(mode)
         return CommandResult(ACCEPTED)
 
@@ -260,7 +283,12 @@ class Vehicle:
         elif mode == Mode.LAND:
             self.autopilot.land(state)
         elif mode == Mode.RTL:
-            self.autopilot.rtl(state, self.params["RTL_RETURN_ALT"])
+            dest = self.navigator.return_destination(state.pos_ned_m, self.home_ned_m)
+            if dest != self.home_ned_m:
+                self.say(SEV_INFO, "Return: to the closest rally point")
+            self.autopilot.rtl(state, self.params["RTL_RETURN_ALT"], dest)
+        elif mode == Mode.MISSION and self.armed:
+            self._start_mission()
         elif mode == Mode.OFFBOARD:
             self.autopilot.offboard()
 
@@ -293,7 +321,7 @@ class Vehicle:
         state = self.plant.snapshot()
         self._supervise(state)
         if not self.armed:
-            self.plant.command_speeds((0.0, 0.0, 0.0, 0.0))
+            self.plant.command_speeds(self._motor_test_speeds() if self._motor_test else (0.0, 0.0, 0.0, 0.0))
             return
         idle = self.landed and self.mode not in (Mode.TAKEOFF, Mode.OFFBOARD) and not self.autopilot.wants_climb
         out = self.autopilot.update(dt_s, state, idle=idle)
@@ -315,7 +343,7 @@ class Vehicle:
             self._landed_since_s = None
             if self.mode == Mode.TAKEOFF and self.armed:
                 self.landed_state = LANDED_TAKEOFF
-            elif self.mode == Mode.LAND or (self.mode == Mode.RTL and self.autopilot.descending):
+            elif self.mode == Mode.LAND or (self.mode in (Mode.RTL, Mode.MISSION) and self.autopilot.descending):
                 self.landed_state = LANDED_LANDING
             else:
                 self.landed_state = LANDED_IN_AIR
@@ -327,7 +355,8 @@ class Vehicle:
             preflight = self.params["COM_DISARM_PRFLT"]
             on_ground_s = t - self._landed_since_s
             armed_s = t - self._armed_t_s
-            if self.mode in (Mode.LAND, Mode.RTL) and after_land > 0 and on_ground_s >= after_land and armed_s > 1:
+            landing = self.mode in (Mode.LAND, Mode.RTL) or (self.mode == Mode.MISSION and self.autopilot.descending)
+            if landing and after_land > 0 and on_ground_s >= after_land and armed_s > 1:
                 self.disarm(force=True, reason="auto disarm on land")
                 return
             if (self.mode not in (Mode.TAKEOFF, Mode.OFFBOARD) and not self.autopilot.wants_climb
@@ -339,6 +368,17 @@ class Vehicle:
             self._set_mode(Mode.LOITER)
         elif self.mode == Mode.RTL and self.autopilot.task_done and self.landed:
             self._set_mode(Mode.LOITER)
+        elif self.mode == Mode.MISSION and isinstance(self.autopilot.task, MissionTask):
+            task = self.autopilot.task
+            if task.wants_rtl:
+                self.say(SEV_INFO, "Mission: return to launch")
+                self._set_mode(Mode.RTL)
+            elif task.descending and self.landed:
+                task.landed(state)
+        if self._step_count // self._control_every % FENCE_EVERY == 0:
+            self._check_fence()
+        if self.mode == Mode.POSCTL:
+            self._manual_watchdog()
         if self.mode == Mode.OFFBOARD:
             loss_t = self.params["COM_OF_LOSS_T"]
             if not self.offboard_fresh(loss_t):
