@@ -57,7 +57,7 @@ class Client(Gcs):
 
 def test_bad_transfers_get_the_right_ack_and_the_stored_mission_stays(vehicle_factory):
     vp = vehicle_factory()
-    a, b = Client(vp.gcs_port), Client(vp.offboard_port, sysid=254)
+    a, b = Client(vp.gcs_port), Client(vp.api_port, sysid=254)
     try:
         a.heartbeat()
         b.heartbeat()

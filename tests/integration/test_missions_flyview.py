@@ -42,7 +42,7 @@ def fit_circle(pts: np.ndarray) -> tuple[float, float, float]:
 def test_mavsdk_orbit_flies_the_commanded_circle(vehicle_factory):
     vp = vehicle_factory("--speedup", "3")
     centre, radius, speed = (10.0, 5.0), 8.0, 3.0
-    truth = Gcs(vp.offboard_port)  # the ground truth (ODOMETRY) comes on the offboard link
+    truth = Gcs(vp.api_port)  # the ground truth (ODOMETRY) comes on the offboard link
 
     async def main():
         async with Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION)) as sdk:
@@ -89,7 +89,7 @@ def test_mavsdk_orbit_flies_the_commanded_circle(vehicle_factory):
 
 def test_fly_view_commands_joystick_motor_test_and_reboot(vehicle_factory):
     vp = vehicle_factory("--speedup", "4")
-    g, watch = Gcs(vp.gcs_port), Gcs(vp.offboard_port)
+    g, watch = Gcs(vp.gcs_port), Gcs(vp.api_port)
 
     def said(words: str, timeout: float = 2.0) -> bool:
         deadline = time.monotonic() + timeout
@@ -156,10 +156,13 @@ def test_fly_view_commands_joystick_motor_test_and_reboot(vehicle_factory):
         moving = watch.recv("ODOMETRY", 10, cond=lambda m: m.x > 6.0)
         assert moving is not None and 1.8 < math.hypot(moving.vx, moving.vy) < 2.2
         assert g.command(192, -1, 0, 0, NAN, NAN, NAN, NAN).result == 0  # pause
+        first = at_rest()  # (speed crosses zero at the brake's overshoot too: settle, then check the hold)
+        assert first is not None and first.x < 12.0  # stopped short of 20 m
+        wait(1.5)
         a = at_rest()
         wait(0.5)
         b = pos()
-        assert a is not None and a.x < 12.0 and abs(b.x - a.x) < 0.05  # stopped short of 20 m, holding
+        assert a is not None and abs(a.x - first.x) < 0.5 and abs(b.x - a.x) < 0.05  # holding there
         # change altitude only (NaN lat/lon): climbs to 7 m where it is
         assert g.command(192, -1, 0, 0, NAN, NAN, NAN, HOME.alt_amsl_m + 7.0).result == 0
         up = watch.recv("ODOMETRY", 10, cond=lambda m: -m.z > 6.9)

@@ -104,7 +104,7 @@ def test_mavproxy_loads_lists_and_flies_a_mission_and_loads_and_lists_fence_and_
     rally_rows = [(0, 3, 5100, 0, 0, 0, 0, *at(30, 30), 10.0, 0)]
     (tmp_path / "rally.txt").write_text(wpl(rally_rows))
     mp = MavProxy(vp.gcs_port, tmp_path)
-    watcher = Gcs(vp.offboard_port)
+    watcher = Gcs(vp.api_port)
     try:
         mp.wait_for(r"Received \d+ parameters", 30)
         for kind, n, what in (("fence", 4, "fence"), ("rally", 1, "rally"), ("wp", 5, "waypoints")):

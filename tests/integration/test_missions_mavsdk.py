@@ -68,7 +68,7 @@ def test_mavsdk_mission_plugin_uploads_downloads_flies_returns_and_lands(vehicle
     plan = [item(15, 0, 5.0), item(15, 15, 3.0), item(0, 15, 5.0)]
 
     async def main():
-        sdk, drone = await connect(vp.offboard_port)
+        sdk, drone = await connect(vp.api_port)
         try:
             mission, action, tel = MissionAsync(drone), ActionAsync(drone), TelemetryAsync(drone)
             await action.set_return_to_launch_altitude(6.0)
@@ -116,7 +116,7 @@ def test_mavsdk_mission_raw_uploads_downloads_identical_flies_to_the_end_and_ret
              raw(3, 16, 12, 8), raw(4, 20, frame=2, alt=0.0, p=(0.0, 0.0, 0.0, 0.0))]
 
     async def main():
-        sdk, drone = await connect(vp.offboard_port)
+        sdk, drone = await connect(vp.api_port)
         try:
             mr, action, tel = MissionRawAsync(drone), ActionAsync(drone), TelemetryAsync(drone)
             await ParamAsync(drone).set_param_float("RTL_RETURN_ALT", 6.0)
@@ -174,7 +174,7 @@ def test_a_qgc_plan_imported_with_mission_raw_uploads_with_fence_and_rally_and_g
     path.write_text(json.dumps(qgc_plan()))
 
     async def main():
-        sdk, drone = await connect(vp.offboard_port)
+        sdk, drone = await connect(vp.api_port)
         try:
             mr = MissionRawAsync(drone)
             imported = await mr.import_qgroundcontrol_mission(str(path))
