@@ -125,6 +125,9 @@ def test_lockstep_s2_circle_paper_airframe_no_noise(vehicle_factory, offboard_fa
     assert r["link"]["parse_errors"] == 0 and r["link"]["messages_out"]["SET_ACTUATOR_CONTROL_TARGET"] > 3000
 
 
+@pytest.mark.slow  # covered in the default run: EKF < raw under noise in every seed (tests/tools/test_sweep_dask.py),
+# the 0.009 EKF cell (tests/tools/test_quad_fly.py's Table 2 run), the NIS and the fused blocks
+# (tests/tools/test_memory_link.py); the in-memory flight is this one sample for sample (the same test)
 def test_lockstep_noise_ekf_beats_raw_measurements(vehicle_factory, offboard_factory):
     """S2 (15 s), noise variance 0.009 on position and attitude telemetry at 250 Hz (velocities and rates clean,
     as the vehicle sends them). The EKF fuses position + velocity and angles + rates (R from the vehicle's
@@ -365,6 +368,8 @@ def test_corrupting_truth_changes_scores_and_nothing_in_the_flight(vehicle_facto
     assert math.isfinite(r1["tracking_rmse"]["x"])
 
 
+@pytest.mark.slow  # covered in the default run: the flood test compares two same-seed flights figure for figure,
+# and tests/tools/test_memory_link.py two flights sample for sample
 def test_lockstep_flights_with_one_seed_repeat_exactly(vehicle_factory, offboard_factory):
     """The vehicle's lockstep contract, end to end with our own offboard: same seed, same inputs -> the same
     tracking error to the last bit, and the same number of setpoints."""

@@ -53,6 +53,11 @@ def test_memory_flight_equals_the_udp_lockstep_flight(vehicle_factory, tmp_path:
     assert flight.report["control"] == ur["control"]
     assert flight.report["estimator"] == ur["estimator"]
     assert [p["phase"] for p in flight.report["result"]["phases"]] == [p["phase"] for p in ur["result"]["phases"]]
+    est = ur["estimator"]
+    if offboard_args[-1] == "ekf":  # R = the true noise (the vehicle's SIM_* params): a consistent filter's NIS ~ 3
+        assert est["fused"] == {"position": True, "velocity": True, "attitude": True, "rate": True}
+        assert 2.7 < est["nis_mean"]["position"] < 3.3 and 2.7 < est["nis_mean"]["attitude"] < 3.3, est["nis_mean"]
+        assert ur["settings"]["ekf_meas_var"]["velocity_m2_s2"] == pytest.approx(1e-6)  # SIM_VEL_NOISE 0, floored
 
 
 def test_bad_arguments_are_refused_with_the_clis_message() -> None:

@@ -77,10 +77,10 @@ def dask_cluster(tmp_path: Path):
         fh.close()
 
 
-def test_sweep_interrupted_resumes_and_an_external_cluster_stores_the_same_rows(tmp_path: Path,
-                                                                                dask_cluster: str) -> None:
+def _local_sweep_interrupted_and_resumed(tmp_path: Path) -> list[dict[str, str]]:
+    """The sweep on a LocalCluster, interrupted (Ctrl-C) once a few flights are stored, then run again: only the
+    missing flights fly. Returns the twelve rows."""
     local = tmp_path / "local"
-    # 1. LocalCluster, interrupted (Ctrl-C) once a few flights are stored: those stay, the run says so
     first = _sweep(local, tmp_path / "first.log", "--workers", "2")
     deadline = time.monotonic() + 600
     while len(_rows(local)) < 3:
@@ -93,7 +93,6 @@ def test_sweep_interrupted_resumes_and_an_external_cluster_stores_the_same_rows(
     kept = _rows(local)
     assert 3 <= len(kept) < N_FLIGHTS and all(r["status"] == "ok" for r in kept), out1[-3000:]
 
-    # 2. the same command again: only the missing flights fly, then the summary of all twelve
     second = _sweep(local, tmp_path / "second.log", "--workers", "2")
     out2 = _finish(second, tmp_path / "second.log", 900)
     assert second.returncode == 0, out2[-3000:]
@@ -105,14 +104,35 @@ def test_sweep_interrupted_resumes_and_an_external_cluster_stores_the_same_rows(
     assert "mean ± 95 % CI over seeds" in out2 and (local / "summary.md").exists()
     summary = (local / "summary.csv").read_text()
     assert summary.count("\n") == 1 + 4  # header + one line per cell
+    # the figures a user reads: the EKF is better than raw telemetry under noise in every seed
+    by = {(r["noise_var"], r["estimator"], r["seed"]): float(r["x"]) for r in rows}
+    assert all(by[("0.004", "ekf", s)] < by[("0.004", "none", s)] for s in ("0", "1", "2"))
+    return rows
 
-    # 3. the same sweep on the external cluster: the same rows
+
+def test_sweep_interrupted_resumes_and_an_external_cluster_stores_the_same_rows(tmp_path: Path,
+                                                                                dask_cluster: str) -> None:
+    """The LocalCluster's twelve flights; on the external cluster the noisy cell's flights of seed 0 (both
+    estimators) must give the same rows (all twelve: the slow test below)."""
+    rows = _local_sweep_interrupted_and_resumed(tmp_path)
+    remote = tmp_path / "remote"
+    third = subprocess.Popen([sys.executable, "-m", "tools.sweep.cli", "--axis", "estimator=ekf,none", "--set",
+                              "noise_var=0.004", "--seeds", "1", "--set", "duration_s=0.5", "--no-plots",
+                              "--out", str(remote), "--scheduler", dask_cluster],
+                             stdout=(tmp_path / "third.log").open("w"), stderr=subprocess.STDOUT)  # fmt: skip
+    out3 = _finish(third, tmp_path / "third.log", 900)
+    assert third.returncode == 0, out3[-3000:]
+    remote_rows = _flight_columns(_rows(remote))
+    assert len(remote_rows) == 2
+    local_rows = _flight_columns(rows)
+    assert {k: local_rows[k] for k in remote_rows} == remote_rows  # the same tasks (keys), the same figures
+
+
+@pytest.mark.slow  # the default run checks the external cluster on two of these flights (above)
+def test_the_whole_sweep_on_an_external_cluster_stores_the_same_rows(tmp_path: Path, dask_cluster: str) -> None:
+    rows = _local_sweep_interrupted_and_resumed(tmp_path)
     remote = tmp_path / "remote"
     third = _sweep(remote, tmp_path / "third.log", "--scheduler", dask_cluster)
     out3 = _finish(third, tmp_path / "third.log", 900)
     assert third.returncode == 0, out3[-3000:]
     assert _flight_columns(_rows(remote)) == _flight_columns(rows)
-
-    # the figures a user reads: the EKF is better than raw telemetry under noise in every seed
-    by = {(r["noise_var"], r["estimator"], r["seed"]): float(r["x"]) for r in rows}
-    assert all(by[("0.004", "ekf", s)] < by[("0.004", "none", s)] for s in ("0", "1", "2"))
