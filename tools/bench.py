@@ -3,6 +3,10 @@
 Every figure is measured on this machine in this run; ratios against RotorPy are taken in the same run.
 Targets (the issues that own them say more) are printed beside the numbers; a missed target is shown, not
 hidden. ``--json FILE`` writes exactly the metric keys (numbers), plus machine info and the date.
+
+One module on purpose: one function per group of figures (plant, vehicle, offboard, processes, fleet, RotorPy,
+sweeps), each short and independent, and one table of targets, so that a reader sees every figure the project
+promises and how it is measured in one place.
 """
 
 from __future__ import annotations
