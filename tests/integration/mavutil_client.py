@@ -42,10 +42,16 @@ class Gcs:
                 return msg
         return None
 
-    def command(self, cmd: int, *params: float, timeout: float = 3.0):
+    def command(self, cmd: int, *params: float, timeout: float = 3.0, attempts: int = 3):
+        """COMMAND_LONG and its ACK, resent (same confirmation: the vehicle answers a resend without acting
+        twice) as a ground station does when no ACK comes within timeout / attempts."""
         p = list(params) + [math.nan] * (7 - len(params))
-        self.m.mav.command_long_send(self.target, 1, cmd, 0, *p)
-        return self.recv("COMMAND_ACK", timeout, cond=lambda a: a.command == cmd)
+        for _ in range(attempts):
+            self.m.mav.command_long_send(self.target, 1, cmd, 0, *p)
+            ack = self.recv("COMMAND_ACK", timeout / attempts, cond=lambda a: a.command == cmd)
+            if ack is not None:
+                return ack
+        return None
 
     def param_set(self, name: str, value: float, ptype: int = 9):
         self.m.mav.param_set_send(self.target, 1, name.encode(), value, ptype)
