@@ -75,6 +75,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--altitude", type=_positive, default=None, help="altitude above home (m, default 1)")
     p.add_argument("--duration", type=_positive, default=None,
                    help="tracking time (s; default the trajectory's own length)")
+    p.add_argument("--end", choices=("land", "hover"), default="land",
+                   help="after tracking: land and disarm (default), or finish hovering in OFFBOARD (sweeps: "
+                        "only the tracking window is scored; the vehicle's offboard-loss failsafe follows)")
     p.add_argument("--estimator", choices=tuple(ESTIMATORS), default="ekf",
                    help="ekf (default), none (raw telemetry straight to the controller), or one registered in "
                         "offboard.estimation.ESTIMATORS")
@@ -143,7 +146,7 @@ def build_options(args: argparse.Namespace) -> tuple[RunOptions, dict]:
     duration = args.duration if args.duration is not None else traj.duration_s
     traj = with_duration(traj, duration)
     settings = SessionSettings(controller=args.controller, output=args.output, track_duration_s=duration,
-                               attitude_rates=args.attitude_rates)  # fmt: skip
+                               attitude_rates=args.attitude_rates, end=args.end)  # fmt: skip
     options = RunOptions(endpoint=endpoint, config=config, trajectory=traj, session=settings,
                          estimator=args.estimator, rate_hz=args.rate,
                          spin_s=None if args.spin_us is None else args.spin_us * 1e-6,
@@ -154,7 +157,7 @@ def build_options(args: argparse.Namespace) -> tuple[RunOptions, dict]:
         "connect": str(endpoint), "trajectory": args.trajectory, "radius_m": args.radius,
         "period_s": args.period, "altitude_m": args.altitude, "duration_s": duration,
         "estimator": args.estimator, "ekf_noise": args.ekf_noise, "ekf_fuse": args.ekf_fuse,
-        "controller": args.controller, "output": args.output,
+        "controller": args.controller, "output": args.output, "end": args.end,
         "attitude_rates": args.attitude_rates, "rate_hz": args.rate, "spin_us": args.spin_us,
         "config": config.source, "sysid": args.sysid,
         "lockstep_requested": not args.no_lockstep, "timeout_s": args.timeout,

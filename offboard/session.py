@@ -65,7 +65,8 @@ class SessionSettings:
     controller: 'px4' (stream the reference to the vehicle's own cascade) or a key of
     :data:`offboard.controller.CONTROLLERS` ('nlqt'); output: 'actuators' or 'attitude' (our controllers only);
     track_duration_s: the tracking phase; attitude_rates: send the desired body rates as feedforward with
-    --output attitude.
+    --output attitude; end: 'land' (NAV_LAND, then wait for the disarm) or 'hover' (finish when the plan ends,
+    the vehicle left holding its last setpoint in OFFBOARD: for sweeps, which score only the tracking window).
     """
 
     controller: str = "nlqt"
@@ -78,6 +79,7 @@ class SessionSettings:
     settle_after_s: float = 0.5
     land_timeout_s: float = 60.0
     hold_s: float = 0.5
+    end: str = "land"
 
 
 @dataclass
@@ -360,7 +362,10 @@ class FlightSession:
                              f"the vehicle left OFFBOARD (now {self.vehicle.mode_name}) at t={t_s:.2f} s; "
                              "not fighting it")  # fmt: skip
             elif t_s >= self.plan.t_end_s + s.settle_after_s:
-                self._enter(Phase.LAND, t_s)
+                if s.end == "hover":
+                    self._finish(Phase.DONE, EXIT_OK, "flight complete: tracking done, left hovering (--end hover)")
+                else:
+                    self._enter(Phase.LAND, t_s)
         elif self.phase == Phase.LAND:
             if not self._land_sent:
                 self._land_sent = True

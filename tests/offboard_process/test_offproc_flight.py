@@ -163,7 +163,7 @@ def test_realistic_airframe_nlqt_at_most_half_the_px4_baseline_on_s2(vehicle_fac
     its error, and within the paper's noise-free cells although the design model is not the plant."""
     va = vehicle_factory("--lockstep", "--airframe", "realistic")
     vb = vehicle_factory("--lockstep", "--airframe", "realistic")
-    common = ("--trajectory", "circle", "--quiet")
+    common = ("--trajectory", "circle", "--end", "hover", "--quiet")  # (landing is checked elsewhere)
     nl = offboard_factory("real_nlqt", "--connect", _connect(va), *common)
     px = offboard_factory("real_px4", "--connect", _connect(vb), "--controller", "px4", *common)
     assert nl.wait() == 0, nl.log()[-3000:]
@@ -347,7 +347,7 @@ def test_corrupting_truth_changes_scores_and_nothing_in_the_flight(vehicle_facto
     p1.start()
     p2.start()
     try:
-        common = ("--duration", "3", "--quiet")
+        common = ("--duration", "3", "--end", "hover", "--quiet")  # (landing is checked elsewhere)
         o1 = offboard_factory("clean", "--connect", f"udpout:127.0.0.1:{p1.port}", *common)
         o2 = offboard_factory("corrupt", "--connect", f"udpout:127.0.0.1:{p2.port}", *common)
         assert o1.wait() == 0, o1.log()[-3000:]

@@ -80,12 +80,12 @@ class ScriptedVehicle:
         return out
 
 
-def fly(vehicle: ScriptedVehicle, estimator: str = "none", seconds: float = 20.0):
+def fly(vehicle: ScriptedVehicle, estimator: str = "none", seconds: float = 20.0, end: str = "land"):
     """Run a session against the scripted vehicle; returns (session, every message the session sent)."""
     codec = MavCodec()
     traj = make_trajectory("circle")
     est = RawEstimator() if estimator == "none" else make_estimator(estimator, CFG)
-    s = FlightSession(codec.mav, 1, CFG, traj, est, SCALE, SessionSettings(track_duration_s=2.0))
+    s = FlightSession(codec.mav, 1, CFG, traj, est, SCALE, SessionSettings(track_duration_s=2.0, end=end))
     sent_all: list = []
     t = 0.0
     for _ in range(int(seconds / DT)):
@@ -120,6 +120,19 @@ def test_whole_flight_phase_sequence():
     # setpoints stream before DO_SET_MODE OFFBOARD (the vehicle refuses OFFBOARD otherwise)
     i_mode = next(i for i, m in enumerate(sent) if getattr(m, "command", None) == 176)
     assert any(m.get_type() == "SET_ACTUATOR_CONTROL_TARGET" for m in sent[:i_mode])
+
+
+def test_end_hover_finishes_after_tracking_without_landing():
+    """--end hover (a sweep's default): done once the plan and its settle time are over, no NAV_LAND sent,
+    the vehicle still armed in OFFBOARD."""
+    vehicle = ScriptedVehicle()
+    s, sent = fly(vehicle, end="hover")
+    assert [p for _, p in s.phase_log] == ["wait_data", "arm", "takeoff", "offboard", "fly", "done"]
+    assert s.exit_code == EXIT_OK
+    cmds = [m.command for m in sent if m.get_type() in ("COMMAND_LONG", "COMMAND_INT")]
+    assert cmds == [400, 22, 176]
+    assert vehicle.armed and vehicle.mode == msgs.MODE_OFFBOARD
+    assert s.phase_log[-1][0] >= s.plan.t_end_s + s.settings.settle_after_s
 
 
 def test_arming_denied_fails_with_the_vehicles_reason():

@@ -51,7 +51,8 @@ class Option:
 
     Attributes:
         kind: the Python type of its values (float, int or str).
-        default: the value a flight takes when the sweep does not set it (the CLIs' defaults).
+        default: the value a flight takes when the sweep does not set it (the CLIs' defaults, except that a
+            sweep flight ends hovering: only its tracking window is scored).
         side: which process takes it: 'vehicle' (``quad-sitl``) or 'offboard' (``quad-offboard``).
         flag: the command-line flag that carries it (``--noise-var``).
         choices: the allowed values of a str option (empty: any, e.g. a trajectory file).
@@ -101,6 +102,9 @@ OPTIONS: dict[str, Option] = {
                          choices=("nlqt", "px4")),
     "output": Option(str, "actuators", "offboard", "--output", "the NLQT's setpoint message",
                      choices=("actuators", "attitude")),
+    "end": Option(str, "hover", "offboard", "--end",
+                  "after tracking: hover (a sweep's default: only tracking is scored, a third less to fly) or land",
+                  choices=("hover", "land")),
     "rate_hz": Option(float, 250.0, "offboard", "--rate", "control and telemetry rate (Hz)", check=_positive),
 }
 
