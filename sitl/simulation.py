@@ -60,6 +60,7 @@ class Simulation:
             sensor.set_variance(p[variance])
             sensor.period_s = 1.0 / p[rate]
         self.sensors.next_due_s = self.plant.t_s  # re-plan the schedule at the next step
+        self._battery_dt_s = self.plant.dt_s * BATTERY_EVERY * p["SIM_BAT_MULT"]  # charge drawn per update
 
     def step(self) -> None:
         """Advance one physics step: plant, the sensors that are due, the battery."""
@@ -69,7 +70,7 @@ class Simulation:
         if plant.t_s + 1e-9 >= self.sensors.next_due_s:
             self.readings = self.sensors.sample(self.truth(), self.readings)
         if self.steps % BATTERY_EVERY == 0:
-            self.battery_reading = self.battery.update(plant.dt_s * BATTERY_EVERY, plant.shaft_power_w())
+            self.battery_reading = self.battery.update(self._battery_dt_s, plant.shaft_power_w())
 
     def truth(self) -> TrueState:
         """The true state after the latest step, computed once per step however many readers ask (a state written

@@ -22,7 +22,7 @@ from sitl.sensors import SensorReadings
 # MAV_RESULT
 ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
 # MAV_SEVERITY
-SEV_CRITICAL, SEV_ERROR, SEV_WARNING, SEV_NOTICE, SEV_INFO = 2, 3, 4, 5, 6
+SEV_EMERGENCY, SEV_CRITICAL, SEV_ERROR, SEV_WARNING, SEV_NOTICE, SEV_INFO = 0, 2, 3, 4, 5, 6
 # MAV_LANDED_STATE
 LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING = 1, 2, 3, 4
 
@@ -114,6 +114,10 @@ class VehicleStatus(NamedTuple):
         counters: the vehicle's counters.
         mission: the mission's progress.
         home_ned_m: home in the local frame (m; DO_SET_HOME moves it, the frame's origin stays).
+        failsafe: a failsafe flies the vehicle (Hold or worse; HEARTBEAT's system_status is CRITICAL).
+        battery_warning: 0 none, 1 low, 2 critical, 3 emergency (BAT_LOW_THR, BAT_CRIT_THR, BAT_EMERGEN_THR).
+        unhealthy: MAV_SYS_STATUS_SENSOR bits to clear in SYS_STATUS's health (failed sensors, motors, fence).
+        silent: names of the injected-off sensors (``gps``, ``gyro``, ``accel``): their messages are not sent.
     """
 
     truth: TrueState
@@ -133,6 +137,10 @@ class VehicleStatus(NamedTuple):
     counters: Counters
     mission: MissionProgress = MissionProgress()
     home_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    failsafe: bool = False
+    battery_warning: int = 0
+    unhealthy: int = 0
+    silent: frozenset[str] = frozenset()
 
     @property
     def t_s(self) -> float:

@@ -45,18 +45,19 @@ from sitl.status import (
     Mode,
     VehicleStatus,
 )
+from sitl.vehicle_failsafe import FailsafeMixin
 from sitl.vehicle_nav import NavigationMixin
 
 log = logging.getLogger(__name__)
 
-#: COM_OBL_RC_ACT values (PX4): what the vehicle does when offboard setpoints stop.
-OBL_ACT_RETURN, OBL_ACT_LAND = 3, 4
 #: Offboard setpoints must have arrived this recently (s) to enter OFFBOARD (PX4's and MAVSDK's rule).
 OFFBOARD_ENTRY_S = 0.5
 #: Takeoff altitudes (m above home) the vehicle accepts.
 TAKEOFF_ALT_RANGE_M = (0.1, 1000.0)
 #: The geofence is checked every this many control ticks (10 Hz at 250 Hz).
 FENCE_EVERY = 25
+#: MAV_SYS_STATUS_SENSOR_GEOFENCE: cleared in SYS_STATUS's health during a breach
+GEOFENCE_BIT = 1 << 20
 
 
 @dataclass
@@ -69,8 +70,9 @@ class VehicleConfig:
     control_rate_hz: float = 250.0
 
 
-class Vehicle(NavigationMixin):
-    """One simulated PX4-like quadrotor (its mission, geofence and fly-view behaviours: :mod:`sitl.vehicle_nav`).
+class Vehicle(NavigationMixin, FailsafeMixin):
+    """One simulated PX4-like quadrotor (its mission, geofence and fly-view behaviours: :mod:`sitl.vehicle_nav`;
+    its failsafes and injected failures: :mod:`sitl.vehicle_failsafe`).
 
     Args:
         airframe: the plant's airframe.
@@ -103,10 +105,10 @@ class Vehicle(NavigationMixin):
         self.navigator.on_change = self._plan_changed
         #: home in the local frame (DO_SET_HOME moves it; the frame's origin, ``home``, stays)
         self.home_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
-        self._fence_breach = ""
         self._manual_t_s = -math.inf
         self._motor_test: tuple[int, float, float] | None = None  # (rotor index, speed fraction, until t)
         self.boots = 1
+        self._failsafe_init()
         self.autopilot.hold(self.plant.snapshot())
 
     def on_param_change(self, name: str, value: float) -> None:
@@ -132,14 +134,19 @@ class Vehicle(NavigationMixin):
         p = self.params
         battery = self.sim.battery_reading
         ap = self.autopilot
+        failures = self.failures
+        readings = failures.readings(self.sim.readings) if failures.sensors else self.sim.readings
+        unhealthy = failures.unhealthy | (GEOFENCE_BIT if self._fence_why else 0)
         return VehicleStatus(
-            truth=self.sim.truth(), readings=self.sim.readings, home=self.home, mode=self.mode, armed=self.armed,
+            truth=self.sim.truth(), readings=readings, home=self.home, mode=self.mode, armed=self.armed,
             landed_state=self.landed_state, prearm_failure=self.prearm_failure(), battery=battery,
             battery_low=battery.remaining_frac <= p["BAT_LOW_THR"],
             battery_critical=battery.remaining_frac <= p["BAT_CRIT_THR"], control=ap.last_output,
             collective_norm=ap.collective_norm(), position_target=ap.last_position_sp,
             rotor_speed_max_rad_s=self.airframe.rotor.speed_max_rad_s, counters=self.counters,
-            mission=self.navigator.progress(self.mode == Mode.MISSION), home_ned_m=self.home_ned_m)
+            mission=self.navigator.progress(self.mode == Mode.MISSION), home_ned_m=self.home_ned_m,
+            failsafe=self.armed and self._decision.active, battery_warning=self.battery_warning,
+            unhealthy=unhealthy, silent=failures.silent)
 
     def say(self, severity: int, text: str) -> None:
         """Queue a STATUSTEXT (max 50 characters are sent per chunk)."""
@@ -166,6 +173,7 @@ class Vehicle(NavigationMixin):
                 return CommandResult(DENIED, reason)
         self.armed = True
         self._armed_t_s = self.t_s
+        self.attitude_detector.reset()
         self.autopilot.reset()
         if self.mode in (Mode.LOITER, Mode.POSCTL):
             self.autopilot.hold(self.plant.snapshot())
@@ -188,6 +196,10 @@ class Vehicle(NavigationMixin):
             return "no mission"
         if self.fence_violation(predict=False):
             return f"geofence: {self.fence_violation(predict=False)}"
+        if self.params["NAV_DLL_ACT"] != 0 and self.gcs_lost():
+            return "no connection to the ground station (NAV_DLL_ACT is set)"
+        if self.failures.any:
+            return "injected failure in force (restore it with FAILURE_TYPE_OK)"
         return ""
 
     def disarm(self, force: bool = False, reason: str = "external command") -> CommandResult:
@@ -203,6 +215,7 @@ class Vehicle(NavigationMixin):
         if self.mode in (Mode.LAND, Mode.RTL, Mode.TAKEOFF) or (self.mode == Mode.MISSION
                                                                 and self.autopilot.descending):
             self._set_mode(Mode.LOITER)
+        self.user_mode = self.mode  # a failsafe's mode stays the mode once disarmed
         return CommandResult(ACCEPTED)
 
     def takeoff(self, alt_rel_m: float | None = None) -> CommandResult:
@@ -220,9 +233,11 @@ class Vehicle(NavigationMixin):
             # PX4 accepts takeoff in the air by holding; keep it simple and explicit.
             self.say(SEV_WARNING, "Takeoff: already flying, holding position")
             self._set_mode(Mode.LOITER)
+            self._requested(Mode.LOITER)
             return CommandResult(ACCEPTED)
         self._takeoff_alt_m = alt_rel_m
         self._set_mode(Mode.TAKEOFF)
+        self._requested(Mode.TAKEOFF)
         if self.armed:
             self._start_takeoff()
         return CommandResult(ACCEPTED)
@@ -235,11 +250,13 @@ class Vehicle(NavigationMixin):
     def land(self) -> CommandResult:
         """Switch to AUTO.LAND."""
         self._set_mode(Mode.LAND)
+        self._requested(Mode.LAND)
         return CommandResult(ACCEPTED)
 
     def return_to_launch(self) -> CommandResult:
         """Switch to AUTO.RTL."""
         self._set_mode(Mode.RTL)
+        self._requested(Mode.RTL)
         return CommandResult(ACCEPTED)
 
     def set_mode(self, main: int, sub: int) -> CommandResult:
@@ -249,6 +266,7 @@ class Vehicle(NavigationMixin):
             self.say(SEV_CRITICAL, f"Mode change denied: unsupported mode {main}/{sub}")
             return CommandResult(UNSUPPORTED, "unsupported mode")
         if mode == self.mode:
+            self._requested(mode)
             return CommandResult(ACCEPTED)
         if mode == Mode.OFFBOARD and not self.offboard_fresh(OFFBOARD_ENTRY_S):
             self.say(SEV_CRITICAL, "Switching to Offboard is currently not available: no setpoints")
@@ -262,6 +280,7 @@ class Vehicle(NavigationMixin):
             self.say(SEV_CRITICAL, "Orbit mode: use DO_ORBIT (it needs a centre and a radius)")
             return CommandResult(DENIED, "orbit needs DO_ORBIT")
         self._set_mode(mode)
+        self._requested(mode)
         return CommandResult(ACCEPTED)
 
     def reposition(self, pos_ned_m: tuple[float, float, float], yaw_rad: float) -> CommandResult:
@@ -270,13 +289,17 @@ class Vehicle(NavigationMixin):
             self.say(SEV_CRITICAL, "Reposition denied: not flying")
             return CommandResult(DENIED, "not flying")
         self._set_mode(Mode.LOITER, hold=False)
+        self._requested(Mode.LOITER)
         self.autopilot.goto(self.plant.snapshot(), pos_ned_m, yaw_rad)
         return CommandResult(ACCEPTED)
 
-    def _set_mode(self, mode: Mode, hold: bool = True) -> None:
+    def _set_mode(self, mode: Mode, hold: bool = True, failsafe: bool = False) -> None:
+        """Fly ``mode``; unless a failsafe sets it or flies the vehicle, it becomes the user's mode too."""
         if mode != self.mode:
             log.info("mode %s -> %s", self.mode.label, mode.label)
         self.mode = mode
+        if not failsafe and not self._decision.active:
+            self.user_mode = mode
         state = self.plant.snapshot()
         if mode in (Mode.LOITER, Mode.POSCTL) and hold:
             self.autopilot.hold(state)
@@ -327,7 +350,8 @@ class Vehicle(NavigationMixin):
         out = self.autopilot.update(dt_s, state, idle=idle)
         if out.saturated:
             self.count("saturations")
-        self.plant.command_speeds(out.rotor_speed_cmd_rad_s)
+        speeds = out.rotor_speed_cmd_rad_s
+        self.plant.command_speeds(self.failures.rotor_commands(speeds) if self.failures.motors_off else speeds)
 
     def _supervise(self, state: PlantState) -> None:
         """Land detection, auto-disarm, takeoff completion, offboard loss."""
@@ -347,6 +371,8 @@ class Vehicle(NavigationMixin):
                 self.landed_state = LANDED_LANDING
             else:
                 self.landed_state = LANDED_IN_AIR
+        fence_due = self._step_count // self._control_every % FENCE_EVERY == 0
+        self._run_failsafes(state, fence_due)
         if not self.armed:
             return
         # Auto-disarm after landing (COM_DISARM_LAND) and when never taking off (COM_DISARM_PRFLT); <= 0: off.
@@ -375,25 +401,5 @@ class Vehicle(NavigationMixin):
                 self._set_mode(Mode.RTL)
             elif task.descending and self.landed:
                 task.landed(state)
-        if self._step_count // self._control_every % FENCE_EVERY == 0:
-            self._check_fence()
         if self.mode == Mode.POSCTL:
             self._manual_watchdog()
-        if self.mode == Mode.OFFBOARD:
-            loss_t = self.params["COM_OF_LOSS_T"]
-            if not self.offboard_fresh(loss_t):
-                self._offboard_failsafe(loss_t)
-
-    def _offboard_failsafe(self, loss_t: float) -> None:
-        """COM_OBL_RC_ACT: 3 Return, 4 Land, anything else Hold (PX4's 0 Position and 5 Hold without RC); on the
-        ground every action but Return lands (it disarms there)."""
-        action = int(self.params["COM_OBL_RC_ACT"])
-        self.count("failsafes")
-        if action == OBL_ACT_LAND or (self.landed and action != OBL_ACT_RETURN):
-            target, name = Mode.LAND, "Land"
-        elif action == OBL_ACT_RETURN:
-            target, name = Mode.RTL, "Return"
-        else:
-            target, name = Mode.LOITER, "Hold"
-        self.say(SEV_CRITICAL, f"Failsafe: offboard lost {loss_t:.1f} s, switching to {name}")
-        self._set_mode(target)

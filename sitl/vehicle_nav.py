@@ -1,7 +1,8 @@
 """The vehicle's navigation and fly-view behaviours (a mixin of :class:`sitl.vehicle.Vehicle`, kept apart so
-each module stays readable): the mission mode, the geofence's actions, flight termination, DO_ORBIT,
-DO_SET_HOME, CONDITION_YAW, speed changes, the virtual joystick (MANUAL_CONTROL in POSCTL), the motor test on
-the ground and the reboot. Sans-IO like the vehicle; :mod:`sitl.mav.flyview` translates the commands.
+each module stays readable): the mission mode, the geofence's test (its actions are failsafes:
+:mod:`sitl.vehicle_failsafe`), flight termination, DO_ORBIT, DO_SET_HOME, CONDITION_YAW, speed changes, the
+virtual joystick (MANUAL_CONTROL in POSCTL), the motor test on the ground and the reboot. Sans-IO like the
+vehicle; :mod:`sitl.mav.flyview` translates the commands.
 """
 
 from __future__ import annotations
@@ -14,7 +15,6 @@ import numpy as np
 
 from sitl.autopilot import Autopilot
 from sitl.control.flight_tasks import HoldTask, ManualTask, PositionTask
-from sitl.navigator.geofence import GF_HOLD, GF_LAND, GF_NONE, GF_RETURN, GF_TERMINATE, GF_WARN, stopping_point
 from sitl.navigator.mission import MissionRun
 from sitl.navigator.orbit import OrbitTask
 from sitl.navigator.plan import MISSION
@@ -67,38 +67,6 @@ class NavigationMixin:
         elif self.armed:
             self._start_mission()
 
-    def _check_fence(self) -> None:
-        """GF_ACTION once per breach (a breach ends when the vehicle is back inside), while flying."""
-        if not self.armed or self.landed:
-            self._fence_breach = ""
-            return
-        why = self.fence_violation(predict=self.params["GF_PREDICT"] == 1)
-        if not why or self._fence_breach:
-            self._fence_breach = why
-            return
-        self._fence_breach = why
-        action = int(self.params["GF_ACTION"])
-        self.count("failsafes")
-        if action == GF_NONE:
-            log.info("geofence breached (%s): GF_ACTION none", why)
-            return
-        name = {GF_WARN: "warning only", GF_HOLD: "Hold", GF_RETURN: "Return", GF_LAND: "Land",
-                GF_TERMINATE: "flight termination"}.get(action, "Hold")
-        self.say(SEV_CRITICAL if action != GF_WARN else SEV_WARNING, f"Geofence breached ({why}): {name}")
-        if action == GF_WARN:
-            return
-        if action == GF_TERMINATE:
-            self.terminate("geofence")
-        elif action == GF_RETURN:
-            self._set_mode(Mode.RTL)
-        elif action == GF_LAND:
-            self._set_mode(Mode.LAND)
-        else:  # Hold where the vehicle comes to rest braking now
-            st = self.plant.snapshot()
-            self._set_mode(Mode.LOITER, hold=False)
-            self.autopilot.hold(st, stopping_point(st.pos_ned_m, st.vel_ned_m_s, self.params["MPC_ACC_HOR"],
-                                                   self.params["MPC_ACC_DOWN_MAX"]))
-
     def terminate(self, why: str) -> CommandResult:
         """Flight termination: the motors stop at once and the vehicle disarms (it falls)."""
         self.say(SEV_ERROR, f"Flight termination ({why})")
@@ -124,6 +92,7 @@ class NavigationMixin:
         if not 1.0 <= radius_m <= self.params["MC_ORBIT_RAD_MAX"]:
             return self._denied(f"Orbit denied: radius {radius_m:g} m outside [1, {self.params['MC_ORBIT_RAD_MAX']:g}]")
         self._set_mode(Mode.ORBIT, hold=False)
+        self._requested(Mode.ORBIT)
         st = self.plant.snapshot()
         task = OrbitTask(self.autopilot.cp, st, centre_ne_m, radius_m, speed_m_s, down_m, yaw_behaviour)
         self.autopilot._task(task)
@@ -215,7 +184,7 @@ class NavigationMixin:
         self._armed_t_s, self._landed_since_s, self._takeoff_alt_m = t, t, None
         self._last_setpoint_t_s = -math.inf
         self._motor_test = None
-        self._fence_breach = ""
+        self._failsafe_init()
         self.home_ned_m = (0.0, 0.0, 0.0)
         self.navigator.run = MissionRun(reports=self.navigator.reports)
         self.autopilot.hold(self.plant.snapshot())

@@ -20,7 +20,9 @@ MAV_MODE_FLAG_STABILIZE_ENABLED = 16
 MAV_MODE_FLAG_GUIDED_ENABLED = 8
 MAV_MODE_FLAG_AUTO_ENABLED = 4
 MAV_MODE_FLAG_SAFETY_ARMED = 128
-MAV_STATE_STANDBY, MAV_STATE_ACTIVE, MAV_STATE_CRITICAL = 3, 4, 5
+MAV_STATE_STANDBY, MAV_STATE_ACTIVE, MAV_STATE_CRITICAL, MAV_STATE_EMERGENCY = 3, 4, 5, 6
+MAV_TYPE_GCS = 6
+BATTERY_EMERGENCY = 3  # VehicleStatus.battery_warning
 
 # MAV_PROTOCOL_CAPABILITY bits we really implement.
 CAPABILITIES = (
@@ -50,10 +52,13 @@ def base_mode(s: VehicleStatus) -> int:
 
 
 def heartbeat(s: VehicleStatus) -> Message:
-    """HEARTBEAT: standby / active when armed / critical on a critical battery."""
+    """HEARTBEAT: standby / active when armed / critical on a critical battery or while a failsafe flies the
+    vehicle / emergency on an emergency battery level."""
     status = MAV_STATE_ACTIVE if s.armed else MAV_STATE_STANDBY
-    if s.battery_critical:
+    if s.battery_critical or s.failsafe:
         status = MAV_STATE_CRITICAL
+    if s.battery_warning >= BATTERY_EMERGENCY:
+        status = MAV_STATE_EMERGENCY
     return MAV.MAVLink_heartbeat_message(type=MAV_TYPE_QUADROTOR, autopilot=MAV_AUTOPILOT_PX4, base_mode=base_mode(s),
                                          custom_mode=s.mode.custom_mode, system_status=status, mavlink_version=3)
 
@@ -78,14 +83,22 @@ def protocol_version(s: VehicleStatus) -> Message:
 
 
 class Identity:
-    """HEARTBEAT and PING in; STATUSTEXT out."""
+    """HEARTBEAT and PING in; STATUSTEXT out.
 
-    def __init__(self) -> None:
+    Args:
+        on_gcs_heartbeat: called for every ground station's HEARTBEAT (MAV_TYPE_GCS): the data link is alive.
+    """
+
+    def __init__(self, on_gcs_heartbeat: Callable[[], None] | None = None) -> None:
+        self.on_gcs_heartbeat = on_gcs_heartbeat
         self._text_id = 0  # the id of the latest chunked STATUSTEXT (1..65535; 0: not chunked)
         self.handlers: dict[str, Handler] = {"HEARTBEAT": self.on_heartbeat, "PING": self.on_ping}
 
     def on_heartbeat(self, link: Link, peer: Peer, msg: Message) -> list[Send]:
-        """A client's heartbeat: nothing to answer (the link has noted the peer)."""
+        """A client's heartbeat: nothing to answer (the link has noted the peer); a ground station's keeps the data
+        link alive."""
+        if msg.type == MAV_TYPE_GCS and self.on_gcs_heartbeat is not None:
+            self.on_gcs_heartbeat()
         return []
 
     def on_ping(self, link: Link, peer: Peer, msg: Message) -> list[Send]:

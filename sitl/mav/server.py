@@ -22,6 +22,7 @@ from collections.abc import Callable, Mapping
 from sitl.mav import streams as ids
 from sitl.mav.codec import MAV, Encoder, Message
 from sitl.mav.commands import CommandService, VehicleCommands
+from sitl.mav.failure_injection import FailureCommands
 from sitl.mav.flyview import FlyViewCommands
 from sitl.mav.ftp import FtpService
 from sitl.mav.identity import Identity, autopilot_version_builder, protocol_version
@@ -67,7 +68,7 @@ class MavServer:
             for name, dest in dests.items()}
         self._links = tuple(self.links.values())
         self.lockstep = lockstep or Lockstep(False, lambda: vehicle.t_s, wall, vehicle.say)
-        self.identity = Identity()
+        self.identity = Identity(on_gcs_heartbeat=vehicle.heard_gcs)
         self.parameters = ParameterService(vehicle.params, vehicle.say)
         self.streams = StreamService(
             {**BUILDERS, ids.AUTOPILOT_VERSION: autopilot_version_builder(sysid),
@@ -77,7 +78,8 @@ class MavServer:
         self.missions = MissionService(vehicle, wall)
         flyview = FlyViewCommands(vehicle, on_reboot=self._rebooted)
         self.commands = CommandService(
-            _merged(vehicle_commands.table, self.streams.commands, self.missions.commands, flyview.table), vehicle)
+            _merged(vehicle_commands.table, self.streams.commands, self.missions.commands, flyview.table,
+                    FailureCommands(vehicle).table), vehicle)
         self.handlers: dict[str, Handler] = _merged(
             self.identity.handlers, self.parameters.handlers, self.commands.handlers, vehicle_commands.handlers,
             SetpointService(vehicle).handlers, self.missions.handlers, FtpService().handlers,
@@ -90,6 +92,8 @@ class MavServer:
     def receive(self, link_name: str, addr: Addr, data: bytes) -> None:
         """One datagram from ``addr`` on ``link_name``. Never raises."""
         link = self.links[link_name]
+        if link_name in self.vehicle.cut_links:  # an injected link failure: nothing gets through
+            return
         link.stats.datagrams_in += 1
         if self.tap is not None:
             self.tap(data)
@@ -127,6 +131,8 @@ class MavServer:
 
     def _send(self, link: Link, msgs: list[Message], addr: Addr | None) -> None:
         """Encode ``msgs`` on ``link`` and hand them to ``transmit`` at once, in order."""
+        if link.name in self.vehicle.cut_links:  # an injected link failure: nothing gets out
+            return
         encode = link.encoder.encode
         frames = []
         size = 0
@@ -201,7 +207,8 @@ class MavServer:
                             if status is None:
                                 status = v.status()
                             msg = built[msg_id] = BUILDERS[msg_id](status)
-                        msgs.append(msg)
+                        if msg is not None:  # None: its sensor is off (an injected failure)
+                            msgs.append(msg)
                     if msgs:
                         self._send(link, msgs, None)
                 if pacing:

@@ -15,7 +15,7 @@ from collections.abc import Callable, Mapping
 
 from sitl.mav.codec import MAV, Message
 from sitl.mav.links import Command, CommandHandler, Outcome, refuse
-from sitl.status import ACCEPTED, DENIED, UNSUPPORTED, VehicleStatus
+from sitl.status import ACCEPTED, DENIED, TEMPORARILY_REJECTED, UNSUPPORTED, VehicleStatus
 
 # Message ids (common dialect).
 HEARTBEAT = 0
@@ -61,7 +61,7 @@ DEFAULT_RATES_HZ: dict[str, dict[int, float]] = {
 }
 
 #: ``build(status) -> message``: one message of the vehicle's state.
-Builder = Callable[[VehicleStatus], Message]
+Builder = Callable[[VehicleStatus], Message | None]  # None: nothing to send now (its sensor is off)
 #: ``hook(cmd, interval_us) -> outcome``: SET_MESSAGE_INTERVAL for a message id that is not a stream.
 IntervalHook = Callable[[Command, float], Outcome]
 
@@ -126,4 +126,7 @@ class StreamService:
         build = self.requestable.get(msg_id)
         if build is None:
             return Outcome(UNSUPPORTED, f"message {msg_id} not available")
-        return Outcome(ACCEPTED, replies=(build(self.status()),))
+        msg = build(self.status())
+        if msg is None:  # its sensor is off (an injected failure)
+            return Outcome(TEMPORARILY_REJECTED, f"message {msg_id} not available: its sensor is off")
+        return Outcome(ACCEPTED, replies=(msg,))

@@ -22,9 +22,11 @@ from sitl.status import MissionProgress, VehicleStatus
 _GYRO, _ACCEL, _MAG, _BARO, _GPS = 1, 2, 4, 8, 32
 _ANGULAR_RATE_CONTROL, _ATTITUDE_STAB, _YAW_POSITION = 1 << 10, 1 << 11, 1 << 12
 _Z_ALTITUDE_CONTROL, _XY_POSITION_CONTROL, _MOTOR_OUTPUTS = 1 << 13, 1 << 14, 1 << 15
-_AHRS, _BATTERY, _PREARM_CHECK = 1 << 21, 1 << 25, 1 << 28
+_GEOFENCE, _AHRS, _BATTERY, _PREARM_CHECK = 1 << 20, 1 << 21, 1 << 25, 1 << 28
 SENSORS_PRESENT = (_GYRO | _ACCEL | _MAG | _BARO | _GPS | _ANGULAR_RATE_CONTROL | _ATTITUDE_STAB | _YAW_POSITION
-                   | _Z_ALTITUDE_CONTROL | _XY_POSITION_CONTROL | _MOTOR_OUTPUTS | _AHRS | _BATTERY | _PREARM_CHECK)
+                   | _Z_ALTITUDE_CONTROL | _XY_POSITION_CONTROL | _MOTOR_OUTPUTS | _GEOFENCE | _AHRS | _BATTERY
+                   | _PREARM_CHECK)
+GPS_NO_FIX = 1
 _NAN21 = (math.nan,) + (0.0,) * 20  # a covariance that is not known
 GPS_FIX_3D, GPS_EPH_CM, GPS_EPV_CM, GPS_SATELLITES = 3, 70, 90, 12
 
@@ -40,7 +42,9 @@ def _cm(x: float) -> int:
 
 
 def sys_status(s: VehicleStatus) -> Message:
-    health = SENSORS_PRESENT
+    """Present and enabled: every sensor and controller; health: cleared for a failed one (an injected failure),
+    the geofence during a breach, the battery at BAT_LOW_THR, the pre-arm check while it fails."""
+    health = SENSORS_PRESENT & ~s.unhealthy
     if s.prearm_failure and s.landed and not s.armed:
         health &= ~_PREARM_CHECK
     if s.battery_low:
@@ -53,14 +57,18 @@ def sys_status(s: VehicleStatus) -> Message:
         drop_rate_comm=0, errors_comm=0, errors_count1=0, errors_count2=0, errors_count3=0, errors_count4=0)
 
 
-def attitude(s: VehicleStatus) -> Message:
+def attitude(s: VehicleStatus) -> Message | None:
+    if "gyro" in s.silent:
+        return None
     t, e = s.readings.euler_rad
     w = s.readings.rate_frd_rad_s.values
     return MAV.MAVLink_attitude_message(time_boot_ms=_ms(t), roll=e[0], pitch=e[1], yaw=e[2], rollspeed=w[0],
                                         pitchspeed=w[1], yawspeed=w[2])
 
 
-def attitude_quaternion(s: VehicleStatus) -> Message:
+def attitude_quaternion(s: VehicleStatus) -> Message | None:
+    if "gyro" in s.silent:
+        return None
     t, e = s.readings.euler_rad
     w = s.readings.rate_frd_rad_s.values
     q = quat_from_euler(*e)
@@ -68,14 +76,18 @@ def attitude_quaternion(s: VehicleStatus) -> Message:
                                                    rollspeed=w[0], pitchspeed=w[1], yawspeed=w[2])
 
 
-def local_position_ned(s: VehicleStatus) -> Message:
+def local_position_ned(s: VehicleStatus) -> Message | None:
+    if "gps" in s.silent:
+        return None
     t, p = s.readings.pos_ned_m
     v = s.readings.vel_ned_m_s.values
     return MAV.MAVLink_local_position_ned_message(time_boot_ms=_ms(t), x=p[0], y=p[1], z=p[2], vx=v[0], vy=v[1],
                                                   vz=v[2])
 
 
-def global_position_int(s: VehicleStatus) -> Message:
+def global_position_int(s: VehicleStatus) -> Message | None:
+    if "gps" in s.silent:
+        return None
     t, p = s.readings.pos_ned_m
     v = s.readings.vel_ned_m_s.values
     lat, lon, alt = s.home.to_geodetic(p)  # type: ignore[arg-type]
@@ -91,10 +103,12 @@ def gps_raw_int(s: VehicleStatus) -> Message:
     v = s.readings.vel_ned_m_s.values
     gs = math.hypot(v[0], v[1])
     cog = int(round(math.degrees(math.atan2(v[1], v[0])) % 360 * 100)) % 36000 if gs > 0.1 else 65535
+    off = "gps" in s.silent
     return MAV.MAVLink_gps_raw_int_message(
-        time_usec=int(s.t_s * 1e6), fix_type=GPS_FIX_3D, lat=int(round(lat * 1e7)), lon=int(round(lon * 1e7)),
+        time_usec=int(s.t_s * 1e6), fix_type=GPS_NO_FIX if off else GPS_FIX_3D, lat=int(round(lat * 1e7)),
+        lon=int(round(lon * 1e7)),
         alt=int(round(alt * 1000)), eph=GPS_EPH_CM, epv=GPS_EPV_CM, vel=int(gs * 100), cog=cog,
-        satellites_visible=GPS_SATELLITES)
+        satellites_visible=0 if off else GPS_SATELLITES)
 
 
 def vfr_hud(s: VehicleStatus) -> Message:
@@ -138,7 +152,9 @@ def home_position(s: VehicleStatus) -> Message:
         approach_y=0.0, approach_z=0.0, time_usec=int(s.t_s * 1e6))
 
 
-def highres_imu(s: VehicleStatus) -> Message:
+def highres_imu(s: VehicleStatus) -> Message | None:
+    if "gyro" in s.silent or "accel" in s.silent:
+        return None
     t, a = s.readings.accel_frd_m_s2
     g = s.readings.gyro_frd_rad_s.values
     alt = s.home.alt_amsl_m - s.readings.pos_ned_m.values[2]
