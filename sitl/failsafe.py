@@ -67,7 +67,7 @@ class Clear(enum.Enum):
 TAKEOVER_ACTIONS = (Action.HOLD, Action.RTL, Action.LAND)
 
 # Causes (the keys of the entries).
-OFFBOARD_LOSS, GCS_LOSS, GEOFENCE, ATTITUDE = "offboard", "gcs", "geofence", "attitude"
+OFFBOARD_LOSS, GCS_LOSS, GEOFENCE, ATTITUDE, CRASH = "offboard", "gcs", "geofence", "attitude", "crash"
 #: one cause per battery level (a new level's entry replaces the previous one's, which clears)
 BATTERY_CAUSES = ("", "battery low", "battery critical", "battery emergency")
 
@@ -86,6 +86,10 @@ OBL_RETURN, OBL_LAND, OBL_TERMINATE, OBL_DISARM = 3, 4, 6, 7
 _GF_ACTIONS = {0: Action.NONE, 1: Action.WARN, 2: Action.HOLD, 3: Action.RTL, 4: Action.TERMINATE, 5: Action.LAND}
 #: CBRK_FLIGHTTERM's value that disables flight termination by the failure detector (PX4's circuit breaker).
 CBRK_FLIGHTTERM_KEY = 121212
+#: A touchdown faster than this (m/s, down) is a crash: the vehicle disarms. Not a PX4 check (PX4 relies on the
+#: attitude check; a plus-frame quadrotor that loses one rotor here yaws down without flipping and hits the
+#: ground at 3.5 m/s from 3 m, 6-8 m/s from 10 m, where a landing touches down at MPC_LAND_SPEED, ~0.3 m/s).
+CRASH_IMPACT_M_S = 2.0
 #: The failure detector disarms (rather than terminates) this long after arming plus COM_SPOOLUP_TIME (s).
 EARLY_TAKEOFF_S = 3.0
 _AUTO_MODES = (Mode.LOITER, Mode.TAKEOFF, Mode.LAND, Mode.RTL, Mode.ORBIT)
@@ -113,6 +117,8 @@ class Conditions:
         geofence: why the vehicle is (about to be) outside the geofence ('' inside).
         attitude_failure: the failure detector's verdict (roll or pitch beyond FD_FAIL_R / FD_FAIL_P long
             enough).
+        crash_impact_m_s: the vehicle hit the ground at this speed (m/s, above :data:`CRASH_IMPACT_M_S`) in this
+            update; None otherwise.
     """
 
     offboard_lost_s: float | None = None
@@ -120,12 +126,13 @@ class Conditions:
     battery_warning: int = BAT_NONE
     geofence: str = ""
     attitude_failure: bool = False
+    crash_impact_m_s: float | None = None
 
     @property
     def any(self) -> bool:
         """Something is failing."""
         return (self.offboard_lost_s is not None or self.gcs_lost or self.battery_warning != BAT_NONE
-                or bool(self.geofence) or self.attitude_failure)
+                or bool(self.geofence) or self.attitude_failure or self.crash_impact_m_s is not None)
 
 
 @dataclass(frozen=True)
@@ -368,6 +375,9 @@ class Failsafe:
         act = int(p["COM_LOW_BAT_ACT"]) if level > self._battery_at_arming else LOW_BAT_WARN
         for lv in (BAT_LOW, BAT_CRITICAL, BAT_EMERGENCY):
             yield BATTERY_CAUSES[lv], battery_rule(act, lv) if lv == level else None
+        yield CRASH, (Rule(Action.DISARM, Clear.NEVER, f"Failsafe: crash detected (ground hit at "
+                                f"{cond.crash_impact_m_s:.1f} m/s), Disarm") if cond.crash_impact_m_s is not None
+                      and ctx.armed else None)
         yield ATTITUDE, (attitude_rule(ctx.armed_for_s, p["COM_SPOOLUP_TIME"], int(p["CBRK_FLIGHTTERM"]))
                          if cond.attitude_failure and ctx.armed else None)
 

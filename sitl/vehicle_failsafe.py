@@ -3,10 +3,11 @@ module stays readable).
 
 Every control tick the vehicle measures its conditions (offboard setpoints stale in OFFBOARD, no ground-station
 heartbeat within COM_DL_LOSS_T, the battery level, the geofence at 10 Hz, the failure detector's attitude
-check), :class:`sitl.failsafe.Failsafe` arbitrates them by PX4's rules, and this module flies the decision: Hold,
-Return, Land (mode changes a ground station sees in the HEARTBEAT), Disarm or flight termination, each announced
-in STATUSTEXT. The user's mode commands reach the arbitration through :meth:`FailsafeMixin._requested`.
-MAV_CMD_INJECT_FAILURE (:mod:`sitl.failure`) lands in :meth:`FailsafeMixin.inject_failure`.
+check, a touchdown faster than a landing's, i.e. a crash); :class:`sitl.failsafe.Failsafe` arbitrates them by
+PX4's rules, and this module flies the decision: Hold, Return, Land (mode changes a ground station sees in the
+HEARTBEAT), Disarm or flight termination, each announced in STATUSTEXT. The user's mode commands reach the
+arbitration through :meth:`FailsafeMixin._requested`. MAV_CMD_INJECT_FAILURE (:mod:`sitl.failure`) lands in
+:meth:`FailsafeMixin.inject_failure`.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import math
 from typing import TYPE_CHECKING
 
 from sitl.failsafe import (
+    CRASH_IMPACT_M_S,
     GEOFENCE,
     Action,
     AttitudeDetector,
@@ -52,6 +54,7 @@ class FailsafeMixin:
         self._gcs_heard_t_s = -math.inf
         self._gcs_lost_said = False
         self._fence_why = ""
+        self._air_down_m_s: float | None = None  # vertical speed at the previous tick while in the air
         #: links whose traffic is cut (an injected MAVLINK_SIGNAL failure); the MAVLink server reads it
         self.cut_links: frozenset[str] = frozenset()
         self._decision = Decision()
@@ -92,8 +95,15 @@ class FailsafeMixin:
         loss_t = p["COM_OF_LOSS_T"]
         offboard_lost = self.user_mode == Mode.OFFBOARD and not self.offboard_fresh(loss_t)
         attitude_bad = self.armed and self.attitude_detector.update(state.t_s, state.quat_wxyz, p)
+        impact = None
+        if state.on_ground:
+            if self._air_down_m_s is not None and self._air_down_m_s > CRASH_IMPACT_M_S:
+                impact = self._air_down_m_s
+            self._air_down_m_s = None
+        else:
+            self._air_down_m_s = state.vel_ned_m_s[2]
         cond = Conditions(loss_t if offboard_lost else None, gcs_lost and self.armed, self.battery_warning,
-                          self._fence_why, attitude_bad)
+                          self._fence_why, attitude_bad, impact)
         ctx = Context(self.armed, self.landed, self.user_mode, self._user_request,
                       self.t_s - self._armed_t_s if self.armed else 0.0)
         self._user_request = False
