@@ -11,7 +11,8 @@ Phases: WAIT_DATA -> ARM -> TAKEOFF (the vehicle's AUTO.TAKEOFF to the reference
 holds) -> OFFBOARD (stream setpoints at the hover point, then DO_SET_MODE OFFBOARD, as a PX4 user does) ->
 FLY (:class:`offboard.plan.FlightPlan`: hold, smooth transfer to the reference start, track, smooth stop)
 -> LAND (NAV_LAND, wait for disarm) -> DONE; or FAILED with a message. :meth:`request_land` (Ctrl-C) jumps to
-LAND when airborne.
+LAND when airborne, and so does a lost or stuck position or attitude stream in OFFBOARD or FLY
+(:mod:`offboard.sensor_health`; the flight then ends FAILED, landed).
 
 Data flow (the separation the tests check): LOCAL_POSITION_NED / ATTITUDE -> estimator -> controller
 (:class:`offboard.setpoint.SetpointCycle`) -> setpoint; ODOMETRY / SIM_STATE -> :class:`offboard.scoring.Scorer`
@@ -37,6 +38,7 @@ from offboard.estimation import Estimator
 from offboard.plan import FlightPlan, HoldReference
 from offboard.reference import Trajectory
 from offboard.scoring import ControlStats, Scorer, reference_rows
+from offboard.sensor_health import SensorHealth
 from offboard.setpoint import SetpointCycle
 
 logger = logging.getLogger(__name__)
@@ -167,6 +169,7 @@ class FlightSession:
         self.ticks = 0
         self.setpoints_sent = 0
         self.last_setpoint: mavlink.MAVLink_message | None = None
+        self.sensor_health = SensorHealth()
 
     # ------------------------------------------------------------------ inputs
     @property
@@ -184,7 +187,11 @@ class FlightSession:
         mtype = msg.get_type()
         if mtype == "LOCAL_POSITION_NED":
             self.estimator.on_position(msg.time_boot_ms * 1e-3, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz))
+            self.sensor_health.on_sample("position", msg.time_boot_ms * 1e-3,
+                                         (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz))
         elif mtype == "ATTITUDE":
+            self.sensor_health.on_sample("attitude", msg.time_boot_ms * 1e-3, (
+                msg.roll, msg.pitch, msg.yaw, msg.rollspeed, msg.pitchspeed, msg.yawspeed))
             self.estimator.on_attitude(
                 msg.time_boot_ms * 1e-3,
                 (msg.roll, msg.pitch, msg.yaw),
@@ -256,6 +263,7 @@ class FlightSession:
             for result in self.commands.results():
                 self._on_result(result, t_s)
             self._phase_logic(t_s)
+            self._check_sensors(t_s)
             out.extend(self.commands.poll(t_s))
             if self.phase in (Phase.OFFBOARD, Phase.FLY) and self.estimator.ready():
                 out.extend(self._control_cycle(t_s))
@@ -282,6 +290,18 @@ class FlightSession:
         self._denied_t_s = None
         if phase == Phase.LAND:
             self.offboard_active = False
+        if phase == Phase.OFFBOARD:
+            self.sensor_health.restart(t_s)  # judged from the climb-out on (not on the ground, not before)
+
+    def _check_sensors(self, t_s: float) -> None:
+        """In OFFBOARD and FLY: a lost or stuck measurement stream ends the flight by landing (the vehicle's
+        AUTO.LAND flies on its own estimate; the exit code says the flight failed, and why)."""
+        if self.phase not in (Phase.OFFBOARD, Phase.FLY):
+            return
+        fault = self.sensor_health.check(t_s)
+        if fault:
+            self.result_message = f"{fault}: landing"
+            self._enter(Phase.LAND, t_s)
 
     def _finish(self, phase: Phase, code: int, message: str) -> None:
         if not self.finished:
