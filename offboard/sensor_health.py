@@ -3,10 +3,12 @@ values repeat exactly while their time stamps move on.
 
 The estimator fuses whatever arrives; this watch tells the flight that what arrives can no longer be trusted,
 so it stops flying on it (:meth:`offboard.session.FlightSession` lands: the vehicle's own AUTO.LAND takes over,
-flying on its own estimate). A real sensor's noise, and a flying vehicle's motion, change at least one value of
-every sample: six identical float32 values (position and velocity, or attitude and rates) for
-:data:`STUCK_AFTER_S` of flight do not happen but by a fault. Only airborne samples are judged (a vehicle at
-rest on the ground without noise repeats its position exactly).
+flying on its own estimate). A real sensor's noise, and a moving vehicle's motion, change at least one value of
+every sample: six identical float32 values (position and velocity, or attitude and rates) with a non-zero
+velocity (rate) for :data:`STUCK_AFTER_S` do not happen but by a fault. Values frozen at exact rest (all three
+velocities, or rates, exactly 0) cannot be told from a still, noise-free vehicle and are not judged stuck (a
+noise-free hover converges until its float32 velocities underflow to 0). Only samples after
+:meth:`SensorHealth.restart` (the climb-out) count.
 """
 
 from __future__ import annotations
@@ -54,8 +56,8 @@ class SensorHealth:
         if not t_s > ch.last_t_s:
             return
         vals = tuple(values)
-        if vals != ch.values or math.isnan(ch.same_since_s):
-            ch.same_since_s = t_s
+        if vals != ch.values or math.isnan(ch.same_since_s) or not any(vals[3:]):
+            ch.same_since_s = t_s  # changed (or at exact rest: not judged)
         ch.values = vals
         ch.last_t_s = t_s
 

@@ -2,9 +2,10 @@
 
 Lockstep (the peer on the offboard link drives simulated time, so the simulated timings are exact): failure
 injection refused while SYS_FAILURE_EN = 0, GPS off and back on (LOCAL_POSITION_NED stops and SYS_STATUS
-clears the GPS bit), a motor off in flight ends disarmed by the crash/flip detection; a lost ground station does
-nothing with NAV_DLL_ACT = 0 (but say so) and lands the vehicle once it is 3; the battery drains through critical (Return) and
-emergency (Land). Real time: the offboard link cut, and restored from the GCS link.
+clears the GPS bit), a motor off in flight ends disarmed by the crash/flip detection; a lost ground station
+does nothing with NAV_DLL_ACT = 0 (but is reported) and lands the vehicle once NAV_DLL_ACT is 3; the battery
+drains through critical (Return) and emergency (Land). Real time: the offboard link cut, restored from the GCS
+link.
 """
 
 from __future__ import annotations

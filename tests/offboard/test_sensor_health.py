@@ -54,6 +54,17 @@ def test_identical_values_with_moving_stamps_are_stuck():
     assert math.isclose(t - DT - stuck_from, STUCK_AFTER_S, abs_tol=DT + 1e-9)
 
 
+def test_values_frozen_at_exact_rest_are_not_judged_stuck():
+    h = SensorHealth()
+    h.restart(0.0)
+    t = 0.0
+    while t < 3.0:
+        h.on_sample("position", t, (0.0, 0.0, -1.0, 0.0, 0.0, 0.0))  # a noise-free hover, settled
+        h.on_sample("attitude", t, (0.0, 0.0, 0.2, 0.0, 0.0, 0.0))
+        assert h.check(t) == ""
+        t += DT
+
+
 def test_a_repeated_stamp_is_not_a_new_sample_and_restart_forgets_the_ground():
     h = SensorHealth()
     for _ in range(1000):  # on the ground: one sample, re-sent (nothing judged before restart matters)
