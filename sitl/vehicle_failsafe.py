@@ -39,6 +39,7 @@ log = logging.getLogger("sitl.vehicle")
 
 #: MAV_TYPE of a ground station's HEARTBEAT (only these keep the data link alive, as in PX4).
 MAV_TYPE_GCS = 6
+_CUT, _NOT_CUT = frozenset({CUT_LINK}), frozenset()
 
 
 class FailsafeMixin:
@@ -54,6 +55,8 @@ class FailsafeMixin:
         self._gcs_heard_t_s = -math.inf
         self._gcs_lost_said = False
         self._fence_why = ""
+        self._battery_seen: object = None
+        self._battery_level = 0
         self._air_down_m_s: float | None = None  # vertical speed at the previous tick while in the air
         #: links whose traffic is cut (an injected MAVLINK_SIGNAL failure); the MAVLink server reads it
         self.cut_links: frozenset[str] = frozenset()
@@ -83,18 +86,21 @@ class FailsafeMixin:
 
     # ------------------------------------------------------------------ each control tick
     def _run_failsafes(self: Vehicle, state: PlantState, fence_due: bool) -> None:
-        """Measure the conditions, arbitrate, fly the decision."""
+        """Measure the conditions, arbitrate, fly the decision (at once back when nothing fails: every tick)."""
         p = self.params
+        armed = self.armed
+        if self.cut_links != (_CUT if self.failures.link_cut else _NOT_CUT):  # an injection since the last tick
+            self.cut_links = _CUT if self.failures.link_cut else _NOT_CUT
         if fence_due:
-            self._fence_why = (self.fence_violation(predict=p["GF_PREDICT"] == 1)
-                               if self.armed and not self.landed else "")
-        gcs_lost = self.gcs_lost()
+            self._fence_why = self.fence_violation(predict=p["GF_PREDICT"] == 1) if armed and not self.landed else ""
+        t = state.t_s
+        gcs_lost = t - self._gcs_heard_t_s > p["COM_DL_LOSS_T"]
         if gcs_lost and not self._gcs_lost_said and self._gcs_heard_t_s > -math.inf:
             self._gcs_lost_said = True
             self.say(SEV_WARNING, "Connection to ground station lost")
         loss_t = p["COM_OF_LOSS_T"]
-        offboard_lost = self.user_mode == Mode.OFFBOARD and not self.offboard_fresh(loss_t)
-        attitude_bad = self.armed and self.attitude_detector.update(state.t_s, state.quat_wxyz, p)
+        offboard_lost = self.user_mode is Mode.OFFBOARD and t - self._last_setpoint_t_s > loss_t
+        attitude_bad = armed and self.attitude_detector.update(t, state.quat_wxyz, p)
         impact = None
         if state.on_ground:
             if self._air_down_m_s is not None and self._air_down_m_s > CRASH_IMPACT_M_S:
@@ -102,8 +108,15 @@ class FailsafeMixin:
             self._air_down_m_s = None
         else:
             self._air_down_m_s = state.vel_ned_m_s[2]
-        cond = Conditions(loss_t if offboard_lost else None, gcs_lost and self.armed, self.battery_warning,
-                          self._fence_why, attitude_bad, impact)
+        battery = self.sim.battery_reading
+        if battery is not self._battery_seen:  # a new reading (100 Hz)
+            self._battery_seen, self._battery_level = battery, battery_level(battery.remaining_frac, p)
+        level = self._battery_level
+        if (not (offboard_lost or (gcs_lost and armed) or level or self._fence_why or attitude_bad
+                 or impact is not None or self._user_request) and self.failsafe.idle(armed)):
+            return  # nothing failing, nothing active: the common case, every control tick
+        cond = Conditions(loss_t if offboard_lost else None, gcs_lost and armed, level, self._fence_why,
+                          attitude_bad, impact)
         ctx = Context(self.armed, self.landed, self.user_mode, self._user_request,
                       self.t_s - self._armed_t_s if self.armed else 0.0)
         self._user_request = False
@@ -111,7 +124,6 @@ class FailsafeMixin:
         self._decision = decision
         if decision.said or decision.changed:
             self._fly_decision(decision, state)
-        self.cut_links = frozenset({CUT_LINK}) if self.failures.link_cut else frozenset()
 
     def _fly_decision(self: Vehicle, d: Decision, state: PlantState) -> None:
         for severity, text in d.said:
