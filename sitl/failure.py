@@ -69,17 +69,29 @@ class Failures:
         sensors: sensor name -> failure type (OFF, STUCK, GARBAGE).
         motors_off: indices (0..3) of the rotors switched off.
         link_cut: the offboard link is cut.
+        silent: the sensors switched off (their messages are not sent).
+        unhealthy: the MAV_SYS_STATUS_SENSOR bits the failures clear.
     """
 
     seed: int = 0
     sensors: dict[str, int] = field(default_factory=dict)
     motors_off: frozenset[int] = frozenset()
     link_cut: bool = False
+    silent: frozenset[str] = frozenset()
+    unhealthy: int = 0
     _stuck: dict[str, tuple[float, ...]] = field(default_factory=dict)
     _rng: random.Random = field(init=False)
 
     def __post_init__(self) -> None:
         self._rng = random.Random(self.seed)
+
+    def _changed(self) -> None:
+        """Recompute what the telemetry reads of the failures (once per injection, not per message)."""
+        self.silent = frozenset(s for s, t in self.sensors.items() if t == TYPE_OFF)
+        bits = HEALTH_MOTOR_OUTPUTS if self.motors_off else 0
+        for sensor in self.sensors:
+            bits |= _HEALTH[sensor]
+        self.unhealthy = bits
 
     @property
     def any(self) -> bool:
@@ -89,6 +101,11 @@ class Failures:
     def inject(self, unit: int, ftype: int, instance: int, latest: SensorReadings) -> Injected:
         """MAV_CMD_INJECT_FAILURE (SYS_FAILURE_EN checked by the caller). ``latest``: the readings now (STUCK
         repeats them)."""
+        out = self._inject(unit, ftype, instance, latest)
+        self._changed()
+        return out
+
+    def _inject(self, unit: int, ftype: int, instance: int, latest: SensorReadings) -> Injected:
         name = TYPE_NAMES.get(ftype)
         if unit in SENSORS:
             sensor, fields = SENSORS[unit]
@@ -129,6 +146,7 @@ class Failures:
         self._stuck.clear()
         self.motors_off = frozenset()
         self.link_cut = False
+        self._changed()
 
     # ------------------------------------------------------------------ effects
     def readings(self, r: SensorReadings) -> SensorReadings:
@@ -148,21 +166,6 @@ class Failures:
                 else:  # STUCK (and OFF: nothing is sent, but what is read stays put)
                     changes[f] = Reading(t, self._stuck[f])
         return r._replace(**changes)
-
-    @property
-    def silent(self) -> frozenset[str]:
-        """The sensors switched off (their messages are not sent)."""
-        return frozenset(s for s, t in self.sensors.items() if t == TYPE_OFF)
-
-    @property
-    def unhealthy(self) -> int:
-        """MAV_SYS_STATUS_SENSOR bits the failures clear."""
-        bits = 0
-        for sensor in self.sensors:
-            bits |= _HEALTH[sensor]
-        if self.motors_off:
-            bits |= HEALTH_MOTOR_OUTPUTS
-        return bits
 
     def rotor_commands(self, speeds_rad_s: tuple[float, float, float, float]) -> tuple[float, float, float, float]:
         """Rotor speed commands with the failed motors at zero."""

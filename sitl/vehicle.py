@@ -145,7 +145,7 @@ class Vehicle(NavigationMixin, FailsafeMixin):
             collective_norm=ap.collective_norm(), position_target=ap.last_position_sp,
             rotor_speed_max_rad_s=self.airframe.rotor.speed_max_rad_s, counters=self.counters,
             mission=self.navigator.progress(self.mode == Mode.MISSION), home_ned_m=self.home_ned_m,
-            failsafe=self.armed and self._decision.active, battery_warning=self.battery_warning,
+            failsafe=self.armed and self._decision.active, battery_warning=self._battery_level,
             unhealthy=unhealthy, silent=failures.silent)
 
     def say(self, severity: int, text: str) -> None:

@@ -112,11 +112,12 @@ class FailsafeMixin:
         if battery is not self._battery_seen:  # a new reading (100 Hz)
             self._battery_seen, self._battery_level = battery, battery_level(battery.remaining_frac, p)
         level = self._battery_level
-        if (not (offboard_lost or (gcs_lost and armed) or level or self._fence_why or attitude_bad
-                 or impact is not None or self._user_request) and self.failsafe.idle(armed)):
+        gcs_failsafe = gcs_lost and armed and p["NAV_DLL_ACT"] != 0  # (0: reported above, no failsafe)
+        if (not (offboard_lost or gcs_failsafe or level or self._fence_why or attitude_bad or impact is not None
+                 or self._user_request) and self.failsafe.idle(armed)):
             return  # nothing failing, nothing active: the common case, every control tick
-        cond = Conditions(loss_t if offboard_lost else None, gcs_lost and armed, level, self._fence_why,
-                          attitude_bad, impact)
+        cond = Conditions(loss_t if offboard_lost else None, gcs_failsafe, level, self._fence_why, attitude_bad,
+                          impact)
         ctx = Context(self.armed, self.landed, self.user_mode, self._user_request,
                       self.t_s - self._armed_t_s if self.armed else 0.0)
         self._user_request = False
