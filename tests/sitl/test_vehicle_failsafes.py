@@ -1,48 +1,24 @@
-"""The vehicle's failsafes and injected failures without MAVLink: a motor off in flight flips the vehicle and
-the failure detector disarms it; the battery drains through low, critical and emergency with Return then Land;
-a lost ground station lands the vehicle (and NAV_DLL_ACT = 0 does nothing); a user's mode change takes over;
-sensors off, stuck and garbage as the telemetry sees them; SYS_FAILURE_EN = 0 refuses everything."""
+"""The vehicle's failsafes and injected failures without MAVLink: two motors off in flight flip the vehicle and
+the attitude failure detector disarms it, one motor off brings it down spinning and the crash is detected; the
+battery drains through low, critical and emergency with Return then Land; a lost ground station lands the
+vehicle (and NAV_DLL_ACT = 0 does nothing); a user's mode change takes over; sensors off, stuck and garbage as
+the telemetry sees them; SYS_FAILURE_EN = 0 refuses everything."""
 
 from __future__ import annotations
 
 import math
 
-from sitl.airframe import load_airframe
+from test_vehicle import _airborne, _run, _vehicle
+
 from sitl.dynamics import euler_from_quat
 from sitl.failure import TYPE_GARBAGE, TYPE_OFF, TYPE_OK, TYPE_STUCK, UNIT_GPS, UNIT_MAVLINK_SIGNAL, UNIT_MOTOR
 from sitl.mav.identity import heartbeat
 from sitl.mav.telemetry import gps_raw_int, local_position_ned, sys_status
 from sitl.status import ACCEPTED, DENIED, UNSUPPORTED
 from sitl.vehicle import Mode, Vehicle
-from sitl.vehicle_params import make_param_table
 
 GPS_BIT, MOTORS_BIT, BATTERY_BIT = 32, 1 << 15, 1 << 25
 MAV_STATE_ACTIVE, MAV_STATE_CRITICAL, MAV_STATE_EMERGENCY = 4, 5, 6
-
-
-def _vehicle(**params: float) -> Vehicle:
-    af = load_airframe("paper")
-    table = make_param_table(af)
-    for name, value in params.items():
-        table.set(name, value)
-    v = Vehicle(af, table)
-    table.on_change = v.on_param_change
-    return v
-
-
-def _run(v: Vehicle, seconds: float, until=lambda v: False, each=None) -> bool:
-    for _ in range(round(seconds / v.plant.dt_s)):
-        if each is not None:
-            each(v)
-        v.step()
-        if until(v):
-            return True
-    return False
-
-
-def _airborne(v: Vehicle, alt_m: float = 3.0) -> None:
-    assert v.arm().ok and v.takeoff(alt_m).ok
-    assert _run(v, 10, lambda v: v.mode == Mode.LOITER)
 
 
 def _said(v: Vehicle, words: str) -> bool:
