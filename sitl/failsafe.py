@@ -24,7 +24,8 @@ the mode fallbacks for a lost estimate (the onboard control flies on the true st
 
 :class:`Failsafe` is the state machine (:meth:`Failsafe.update` once per control tick: the caller applies the
 :class:`Decision`); the functions ``*_rule`` map PX4's parameters to entries. Nothing here knows about the
-vehicle, MAVLink or time sources: time is an argument (simulated seconds).
+vehicle, MAVLink or time sources: time is an argument (simulated seconds). The module is a little over 400
+lines so that the whole arbitration, its rules and the parameters' meanings read in one place.
 """
 
 from __future__ import annotations
