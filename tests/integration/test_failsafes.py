@@ -131,7 +131,7 @@ def test_gcs_loss_nothing_with_nav_dll_act_0_land_with_3(vehicle_factory):
     try:
         _connect(peer)
         peer.run(lambda p: p.t_s > 1.2, on_tick=beat)
-        _take_off(peer, 2.0, each=beat)
+        _take_off(peer, 1.0, each=beat)
         # NAV_DLL_ACT = 0 (the default): the loss is reported, nothing else happens
         beating[0] = False
         t_quiet = last_beat[0]
@@ -154,6 +154,9 @@ def test_gcs_loss_nothing_with_nav_dll_act_0_land_with_3(vehicle_factory):
         peer.close()
 
 
+@pytest.mark.slow  # ~9 s wall (a drained battery's flight); covered in the default run by
+# tests/sitl/test_vehicle_failsafes.py::test_battery_low_critical_emergency_return_then_land (the same flight and
+# texts, HEARTBEAT and SYS_STATUS built from the vehicle's status, without the sockets)
 def test_battery_critical_returns_and_emergency_lands(vehicle_factory):
     params = {"SIM_BAT_MULT": 40, "BAT_LOW_THR": 0.5, "BAT_CRIT_THR": 0.45, "BAT_EMERGEN_THR": 0.4,
               "COM_LOW_BAT_ACT": 3, "RTL_RETURN_ALT": 2}

@@ -5,6 +5,7 @@ reason. The same over UDP with quad-sitl and quad-offboard is tests/integration/
 
 from __future__ import annotations
 
+import pytest
 from test_offproc_session import ScriptedVehicle, fly
 
 from offboard import messages as msgs
@@ -56,6 +57,9 @@ def test_lost_position_lands_and_fails_with_the_reason():
     assert LOST_AFTER_S - 0.005 <= _land_sent_t(sent, s) - v.fail_t <= LOST_AFTER_S + 0.01  # from the last sample
 
 
+@pytest.mark.slow  # a second whole session flight (~7 s); covered in the default run by
+# tests/offboard/test_sensor_health.py::test_identical_values_with_moving_stamps_are_stuck (the detection) and
+# test_lost_position_lands_and_fails_with_the_reason above (the session's landing on a sensor fault)
 def test_stuck_position_lands_and_fails_with_the_reason():
     v = FailingGps(stuck=True)
     s, _ = fly(v)

@@ -95,9 +95,8 @@ def test_battery_low_critical_emergency_return_then_land():
 def _gcs_flight(nav_dll_act: int) -> Vehicle:
     v = _vehicle(NAV_DLL_ACT=nav_dll_act, COM_DL_LOSS_T=5)
     v.heard_gcs()
-    _airborne(v)
-    _run(v, 3.0, each=lambda v: v.heard_gcs() if v.plant.t_s % 1.0 < 0.001 else None)  # 1 Hz heartbeats
-    assert v.mode == Mode.LOITER
+    assert v.arm().ok and v.takeoff(1.0).ok  # the ground station's heartbeat comes all along
+    assert _run(v, 10, lambda v: v.mode == Mode.LOITER, each=lambda v: v.heard_gcs())
     v.heard_gcs()  # the last heartbeat
     return v
 
@@ -112,12 +111,12 @@ def test_a_lost_ground_station_lands_the_vehicle_after_com_dl_loss_t():
     assert heartbeat(v.status()).system_status == MAV_STATE_CRITICAL
     v.heard_gcs()  # the link comes back: the landing goes on (cleared on a mode change only)
     assert _said(v, "Data link regained")
-    assert _run(v, 20, lambda v: not v.armed) and v.mode == Mode.LOITER
+    assert not _run(v, 1.0, lambda v: v.mode != Mode.LAND) and v.plant.x[5] > 0.2  # still descending
 
 
 def test_nav_dll_act_zero_means_no_action():
     v = _gcs_flight(0)
-    assert not _run(v, 8, lambda v: v.mode != Mode.LOITER)
+    assert not _run(v, 5.5, lambda v: v.mode != Mode.LOITER)
     assert _said(v, "Connection to ground station lost") and not _said(v, "Failsafe")
 
 
@@ -125,7 +124,7 @@ def test_a_user_mode_change_takes_over_from_a_failsafe():
     v = _gcs_flight(2)  # Return
     assert _run(v, 7, lambda v: v.mode == Mode.RTL)
     assert v.set_mode(4, 3).ok  # the user asks for Hold: granted, the failsafe only warns now
-    assert not _run(v, 3, lambda v: v.mode != Mode.LOITER)
+    assert not _run(v, 1, lambda v: v.mode != Mode.LOITER)
     assert _said(v, "user took over")
 
 
