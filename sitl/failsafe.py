@@ -276,8 +276,6 @@ class AttitudeDetector:
     def __init__(self) -> None:
         self._roll_since_s: float | None = None
         self._pitch_since_s: float | None = None
-        self._limits = (math.nan, math.nan)
-        self._cos_tilt = 1.0
 
     def reset(self) -> None:
         """Forget the timers (on arming)."""
@@ -286,16 +284,6 @@ class AttitudeDetector:
     def update(self, t_s: float, quat_wxyz: tuple[float, float, float, float], params: Mapping[str, float]) -> bool:
         """True while the attitude has been beyond a limit long enough."""
         w, x, y, z = quat_wxyz
-        limits = (params["FD_FAIL_R"], params["FD_FAIL_P"])
-        if limits != self._limits:
-            self._limits = limits
-            on = [lim for lim in limits if lim > 0]
-            self._cos_tilt = math.cos(math.radians(min(on))) if on else -2.0
-        # |roll| and |pitch| never exceed the tilt (cos tilt = cos roll cos pitch): within the smaller limit's
-        # tilt no axis can have failed (the common case, without the trigonometry)
-        if 1.0 - 2.0 * (x * x + y * y) > self._cos_tilt:
-            self._roll_since_s = self._pitch_since_s = None
-            return False
         roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
         pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
         max_r, max_p = params["FD_FAIL_R"], params["FD_FAIL_P"]

@@ -55,8 +55,7 @@ class FailsafeMixin:
         self._gcs_heard_t_s = -math.inf
         self._gcs_lost_said = False
         self._fence_why = ""
-        self._battery_seen: object = None
-        self._battery_level = 0
+        self._battery_level = 0  # the latest control tick's battery warning level
         self._air_down_m_s: float | None = None  # vertical speed at the previous tick while in the air
         #: links whose traffic is cut (an injected MAVLINK_SIGNAL failure); the MAVLink server reads it
         self.cut_links: frozenset[str] = frozenset()
@@ -108,10 +107,7 @@ class FailsafeMixin:
             self._air_down_m_s = None
         else:
             self._air_down_m_s = state.vel_ned_m_s[2]
-        battery = self.sim.battery_reading
-        if battery is not self._battery_seen:  # a new reading (100 Hz)
-            self._battery_seen, self._battery_level = battery, battery_level(battery.remaining_frac, p)
-        level = self._battery_level
+        level = self._battery_level = battery_level(self.sim.battery_reading.remaining_frac, p)
         gcs_failsafe = gcs_lost and armed and p["NAV_DLL_ACT"] != 0  # (0: reported above, no failsafe)
         if (not (offboard_lost or gcs_failsafe or level or self._fence_why or attitude_bad or impact is not None
                  or self._user_request) and self.failsafe.idle(armed)):
