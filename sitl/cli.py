@@ -67,6 +67,11 @@ def build_parser() -> argparse.ArgumentParser:
                             f"PX4's port of the instance)")
         p.add_argument(f"--{link}-remote", type=_address, default=None, metavar="HOST:PORT",
                        help=f"where the {what} link streams before anyone is heard (default PX4's)")
+    p.add_argument("--gcs-streams", choices=("always", "when-heard"), default="always",
+                   help="always (PX4's, default): the GCS link streams its default telemetry from the start; "
+                        "when-heard: only HEARTBEAT until a ground station is heard on it (QGroundControl, "
+                        "MAVProxy and MAVSDK send heartbeats), which spares many vehicles the CPU of telemetry "
+                        "nobody reads (quad-fleet uses it)")
     p.add_argument("--airframe", default="paper", help="paper | realistic | PATH to an airframe TOML")
     p.add_argument("--speedup", type=_positive, default=1.0, help="simulated s per wall s (default 1)")
     p.add_argument("--lockstep", action="store_true",
@@ -155,7 +160,8 @@ def main(argv: list[str] | None = None) -> int:
         log.error("%s", exc)
         return 2
     params, airframe = vehicle.params, vehicle.airframe
-    runner = VehicleRunner(vehicle, sysid, addresses, speedup=args.speedup, lockstep=args.lockstep, log_dir=args.log)
+    runner = VehicleRunner(vehicle, sysid, addresses, speedup=args.speedup, lockstep=args.lockstep, log_dir=args.log,
+                           gcs_quiet=args.gcs_streams == "when-heard")
     log.info("vehicle %d (%s airframe, seed %d, noise var %g)%s", sysid, airframe.name, args.seed, args.noise_var,
              " in lockstep" if args.lockstep else f" at {args.speedup:g}x real time")
 

@@ -39,14 +39,15 @@ class VehicleCore:
         dests: link name -> default destination.
         lockstep: whether a lockstep peer may drive its clock.
         wall: wall clock (s).
+        quiet_links: links that stream only HEARTBEAT until a peer is heard (:class:`MavServer`).
     """
 
     def __init__(self, vehicle: Vehicle, sysid: int, dests: Mapping[str, Addr], lockstep: bool,
-                 wall: Callable[[], float]) -> None:
+                 wall: Callable[[], float], quiet_links: frozenset[str] = frozenset()) -> None:
         self.vehicle = vehicle
         self.wall = wall
         self.lockstep = Lockstep(lockstep, lambda: vehicle.t_s, wall, vehicle.say)
-        self.server = MavServer(vehicle, sysid, dests, self._queue, wall, self.lockstep)
+        self.server = MavServer(vehicle, sysid, dests, self._queue, wall, self.lockstep, quiet_links)
         self._outbox: dict[tuple[str, Addr], list[bytes]] = {}
 
     def start(self) -> None:

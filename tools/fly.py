@@ -106,7 +106,10 @@ class Flight:
 
     def vehicle_args(self) -> list[str]:
         a = self.args
-        return ["--noise-var", str(a.noise_var)] + ([] if self.home is None else ["--home", self.home])
+        # A fleet's GCS link streams telemetry once a ground station is heard (HEARTBEAT before): ten vehicles'
+        # telemetry to a port nobody reads costs the cores the fleet needs (quad-sitl --gcs-streams).
+        quiet = ["--gcs-streams", "when-heard"] if a.vehicles > 1 else []
+        return ["--noise-var", str(a.noise_var), *quiet] + ([] if self.home is None else ["--home", self.home])
 
     def offboard_cmd(self) -> list[str]:
         a = self.args

@@ -52,18 +52,23 @@ class MavServer:
         transmit: ``transmit(link, frames, addr)``: frames (in order) for ``addr`` on ``link``.
         wall: wall clock (s), for peer time-outs and the heartbeat floor.
         lockstep: the lockstep state (default: lockstep disabled; TIMESYNC requests are still answered).
+        quiet_links: links that stream only HEARTBEAT until a first peer is heard on them, then their defaults
+            (a ground station announces itself with its own HEARTBEAT; telemetry nobody reads costs a fleet's
+            vehicles CPU). PX4 streams from the start: the default is no quiet link.
     """
 
     def __init__(self, vehicle: Vehicle, sysid: int, dests: Mapping[str, Addr], transmit: Transmit,
-                 wall: Callable[[], float], lockstep: Lockstep | None = None) -> None:
+                 wall: Callable[[], float], lockstep: Lockstep | None = None,
+                 quiet_links: frozenset[str] = frozenset()) -> None:
         self.vehicle = vehicle
         self.sysid = sysid
         self.compid = COMPID
         self.transmit = transmit
         self.wall = wall
         self.tap: Callable[[bytes], None] | None = None  # sees every datagram in and every frame out (tlog)
+        self._quiet = set(quiet_links)  # quiet links no peer has been heard on yet
         self.links: dict[str, Link] = {
-            name: Link(name, dest, StreamTable(DEFAULT_RATES_HZ[name], set(BUILDERS)), Encoder(sysid, COMPID))
+            name: Link(name, dest, self._default_streams(name), Encoder(sysid, COMPID))
             for name, dest in dests.items()}
         self._links = tuple(self.links.values())
         self.lockstep = lockstep or Lockstep(False, lambda: vehicle.t_s, wall, vehicle.say)
@@ -96,6 +101,10 @@ class MavServer:
         peer, new = link.heard(addr, self.wall())
         if new:
             log.info("%s link: new peer %s:%d", link_name, *addr)
+            if link_name in self._quiet:
+                self._quiet.discard(link_name)
+                link.streams = self._default_streams(link_name)
+                log.info("%s link: a peer is heard, streaming the default telemetry", link_name)
         for msg in peer.parser.parse(data):
             link.stats.messages_in += 1
             peer.sysid, peer.compid = msg.get_srcSystem(), msg.get_srcComponent()
@@ -221,9 +230,16 @@ class MavServer:
         """After the vehicle's reboot: every link streams its defaults again, transfers are forgotten (the links,
         their sockets and peers stay: the vehicle comes back on the same ports)."""
         for link in self._links:
-            link.streams = StreamTable(DEFAULT_RATES_HZ[link.name], set(BUILDERS))
+            link.streams = self._default_streams(link.name)
         self.missions.protocol.upload = None
         self.missions.protocol.downloads.clear()
+
+    def _default_streams(self, link_name: str) -> StreamTable:
+        """A link's default schedule: docs/mavlink.md's rates, or HEARTBEAT alone on a quiet link not yet heard."""
+        rates = DEFAULT_RATES_HZ[link_name]
+        if link_name in self._quiet:
+            rates = {ids.HEARTBEAT: rates[ids.HEARTBEAT]}
+        return StreamTable(rates, set(BUILDERS) | set(DEFAULT_RATES_HZ[link_name]))
 
     def _expire_peers(self) -> None:
         now = self.wall()
