@@ -216,36 +216,12 @@ class DatagramParser:
         self.stats.datagrams += 1
         out: list[Message] = []
         mav = self.mav
-        frames = whole_frames(data) if FRAME_DATAGRAMS else None
-        if frames is not None:  # pymavlink's decode, frame by frame (what its parse_buffer calls for each)
-            msgs = []
-            for frame in frames:
-                try:
-                    msgs.append(mav.decode(frame))
-                except mavlink.MAVError as exc:
-                    msgs.append(mavlink.MAVLink_bad_data(frame, exc.message))
-            self.stats.messages += self._keep(msgs, out)
-            return out
         try:
             msgs = mav.parse_buffer(data) or []
         except Exception as exc:  # pymavlink can raise on pathological input even when robust
             log.debug("parser error: %s", exc)
             msgs = []
             self.stats.bad_data += 1
-        self._keep(msgs, out)
-        if len(mav.buf) - mav.buf_index > 0:
-            self.stats.truncated += 1
-        # A datagram holds whole frames: drop any unfinished remainder.
-        mav.buf = bytearray()
-        mav.buf_index = 0
-        mav.expected_length = mavlink.HEADER_LEN_V1 + 2
-        mav.have_prefix_error = False
-        self.stats.messages += len(out)
-        return out
-
-    def _keep(self, msgs: list[Message], out: list[Message]) -> int:
-        """Append the usable ``msgs`` to ``out`` (bad data and unknown ids counted); how many were kept."""
-        n = len(out)
         for msg in msgs:
             if isinstance(msg, mavlink.MAVLink_bad_data):
                 if "unknown MAVLink message ID" in str(msg.reason):
@@ -257,37 +233,15 @@ class DatagramParser:
                 self.stats.unknown_ids += 1
                 continue
             out.append(msg)
-        return len(out) - n
-
-
-#: Decode a datagram of whole MAVLink 2 frames frame by frame (:func:`whole_frames`); False: always through
-#: pymavlink's byte-stream parser (the A/B switch of the measurement in :func:`whole_frames`' docstring).
-FRAME_DATAGRAMS = True
-
-
-def whole_frames(data: bytes) -> list[bytearray] | None:
-    """``data`` cut into its MAVLink 2 frames when it is nothing but whole, unsigned or signed MAVLink 2 frames
-    (each frame's length from its header, pymavlink's ``HEADER_LEN_V2`` and signature block); None for anything
-    else (MAVLink 1, garbage, a truncated frame, unknown incompat flags), which pymavlink's parser then sorts out.
-
-    pymavlink's ``parse_buffer`` is a byte-stream state machine (for serial links); a UDP datagram carries whole
-    frames, so cutting it by the length bytes and handing each frame to pymavlink's own ``decode`` (what
-    ``parse_buffer`` calls for each frame, CRC and signature checks included) gives the same messages for less:
-    it buys the lockstep tick (one TIMESYNC reply, and a setpoint while flying) about 9 % of the vehicle's
-    instructions per flying tick, measured with and without it (``FRAME_DATAGRAMS``) in docs/performance.md.
-    """
-    frames = []
-    i, n = 0, len(data)
-    head = mavlink.HEADER_LEN_V2 + 2  # header and CRC around the payload
-    while i < n:
-        if n - i < head or data[i] != mavlink.PROTOCOL_MARKER_V2 or data[i + 2] & ~mavlink.MAVLINK_IFLAG_SIGNED:
-            return None
-        size = head + data[i + 1] + (mavlink.MAVLINK_SIGNATURE_BLOCK_LEN if data[i + 2] else 0)
-        if i + size > n:
-            return None
-        frames.append(bytearray(data[i:i + size]))
-        i += size
-    return frames
+        if len(mav.buf) - mav.buf_index > 0:
+            self.stats.truncated += 1
+        # A datagram holds whole frames: drop any unfinished remainder.
+        mav.buf = bytearray()
+        mav.buf_index = 0
+        mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+        mav.have_prefix_error = False
+        self.stats.messages += len(out)
+        return out
 
 
 def _robust(mav: mavlink.MAVLink) -> mavlink.MAVLink:
