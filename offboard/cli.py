@@ -15,7 +15,7 @@ import math
 import sys
 from pathlib import Path
 
-from offboard.config import DEFAULT_CONFIG_PATH, ConfigError, load_config
+from offboard.config import DEFAULT_CONFIG_PATH, ConfigError, OffboardConfig, load_config
 from offboard.controller import CONTROLLERS
 from offboard.core import RunOptions, RunOutcome
 from offboard.estimation import ESTIMATORS
@@ -93,6 +93,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--attitude-rates", action="store_true",
                    help="with --output attitude: send desired body rates as feedforward (type_mask 0)")
     p.add_argument("--config", type=Path, default=None, help="design-model / gains TOML (offboard/config)")
+    p.add_argument("--disturbance-observer", type=float, default=None, metavar="RAD_S",
+                   help="the NLQT cancels an estimated unmodelled acceleration (wind, drag, mass error; "
+                        "offboard/disturbance.py) with this observer bandwidth (rad/s, e.g. 4; 0 off; default the "
+                        "config's [controller] disturbance_bandwidth_rad_s, 0)")
+    p.add_argument("--model-mass-scale", type=float, default=1.0, metavar="K",
+                   help="scale the design model's mass by K (0.5..2; model-mismatch studies, default 1)")
+    p.add_argument("--model-inertia-scale", type=float, default=1.0, metavar="K",
+                   help="scale the design model's Ixx, Iyy, Izz by K (0.5..2; default 1)")
     p.add_argument("--rate", type=_positive, default=250.0, help="control and telemetry rate (Hz, default 250)")
     p.add_argument("--spin-us", type=float, default=None,
                    help="real time: poll the socket for the last SPIN_US of each period instead of sleeping "
@@ -112,6 +120,30 @@ def build_parser() -> argparse.ArgumentParser:
 
 class UsageError(ValueError):
     """A command-line value the offboard cannot run with (the message says which and why)."""
+
+
+def _adjusted(config: OffboardConfig, args: argparse.Namespace) -> OffboardConfig:
+    """``config`` with the command line's disturbance observer and design-model scales (mass, inertia) applied.
+
+    Raises:
+        ConfigError: a value out of range.
+    """
+    for flag, k in (("--model-mass-scale", args.model_mass_scale), ("--model-inertia-scale", args.model_inertia_scale)):
+        if not (math.isfinite(k) and 0.5 <= k <= 2.0):
+            raise ConfigError(f"{flag} {k:g}: must be in [0.5, 2]")
+    bw = args.disturbance_observer
+    if bw is not None and not (math.isfinite(bw) and 0.0 <= bw <= 100.0):
+        raise ConfigError(f"--disturbance-observer {bw:g}: must be in [0, 100] rad/s")
+    dm = config.design_model
+    if args.model_mass_scale != 1.0 or args.model_inertia_scale != 1.0:
+        ki = args.model_inertia_scale
+        dm = dataclasses.replace(dm, mass_kg=dm.mass_kg * args.model_mass_scale, ixx_kg_m2=dm.ixx_kg_m2 * ki,
+                                 iyy_kg_m2=dm.iyy_kg_m2 * ki, izz_kg_m2=dm.izz_kg_m2 * ki)
+        if dm.thrust_max_n <= dm.mass_kg * dm.gravity_m_s2:
+            raise ConfigError(f"--model-mass-scale {args.model_mass_scale:g}: the design model's rotors cannot lift "
+                              f"{dm.mass_kg:.3f} kg")
+    ctl = config.controller if bw is None else dataclasses.replace(config.controller, disturbance_bandwidth_rad_s=bw)
+    return dataclasses.replace(config, design_model=dm, controller=ctl)
 
 
 def build_options(args: argparse.Namespace) -> tuple[RunOptions, dict]:
@@ -136,7 +168,7 @@ def build_options(args: argparse.Namespace) -> tuple[RunOptions, dict]:
         if config_path is None and args.output == "attitude" and args.controller != "px4":
             config_path = ATTITUDE_OUTPUT_CONFIG  # slower translational loop around the vehicle's attitude loop
             logger.info("--output attitude: using %s (override with --config)", config_path)
-        config = load_config(config_path)
+        config = _adjusted(load_config(config_path), args)
         traj = make_trajectory(args.trajectory, args.radius, args.period, args.altitude)
     except (LinkError, ConfigError, TrajectoryError) as exc:
         raise UsageError(str(exc)) from exc
@@ -157,6 +189,8 @@ def build_options(args: argparse.Namespace) -> tuple[RunOptions, dict]:
         "controller": args.controller, "output": args.output,
         "attitude_rates": args.attitude_rates, "rate_hz": args.rate, "spin_us": args.spin_us,
         "config": config.source, "sysid": args.sysid,
+        "disturbance_bandwidth_rad_s": config.controller.disturbance_bandwidth_rad_s,
+        "model_mass_scale": args.model_mass_scale, "model_inertia_scale": args.model_inertia_scale,
         "lockstep_requested": not args.no_lockstep, "timeout_s": args.timeout,
         "trajectory_object": repr(traj)[:300],
     }  # fmt: skip

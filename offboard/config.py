@@ -111,9 +111,10 @@ class EkfConfig:
 
 @dataclass(frozen=True)
 class ControllerConfig:
-    """Loop-wrapper settings."""
+    """Loop-wrapper settings; see design_model.toml."""
 
     dt_max_s: float
+    disturbance_bandwidth_rad_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -177,6 +178,7 @@ _BOUNDS: dict[tuple[str, str], tuple[float, float, bool]] = {
     ("ekf", "gate_probability"): (0.5, 1.0, True),
     ("ekf", "max_step_s"): (1.0e-5, 0.1, True),
     ("controller", "dt_max_s"): (1.0e-4, 1.0, True),
+    ("controller", "disturbance_bandwidth_rad_s"): (0.0, 100.0, True),
 }
 
 _SECTIONS: dict[str, type] = {

@@ -11,7 +11,8 @@ drives the offboard there is no other) and returns what to send. Its states:
    EXIT_FLIGHT_FAILED.
 3. ``STREAMS``: SET_MESSAGE_INTERVAL, one after the other (:class:`offboard.commands.CommandSender`):
    ATTITUDE, LOCAL_POSITION_NED and ODOMETRY at the control rate, SIM_STATE (the scorer's truth only without
-   ODOMETRY: at the control rate then, else at :data:`SIM_STATE_RATE_HZ`), HEARTBEAT at
+   ODOMETRY: at the control rate then, else at :data:`SIM_STATE_RATE_HZ`), WIND_COV (the true wind, scorer
+   only) at :data:`WIND_RATE_HZ`, HEARTBEAT at
    :data:`HEARTBEAT_RATE_HZ` (mode changes seen quickly), and the streams we never read stopped
    (:data:`UNUSED_STREAMS`, lighter lockstep ticks).
 4. ``LOCKSTEP``: if SIM_LOCKSTEP = 1 (and not ``--no-lockstep``), register as the lockstep peer:
@@ -50,6 +51,7 @@ PARAM_NAMES = PARAM_NAMES_INFO + PARAM_NAMES_REQUIRED_ACTUATORS
 PARAM_TIMEOUT_S = 3.0
 HEARTBEAT_RATE_HZ = 10.0
 SIM_STATE_RATE_HZ = 50.0  # while ODOMETRY carries the truth at the control rate
+WIND_RATE_HZ = 10.0  # WIND_COV, the true wind (scorer only; a vehicle without it refuses: a warning, no more)
 #: Streams of the offboard link we never read: stopped (SET_MESSAGE_INTERVAL -1) to lighten the lockstep tick.
 UNUSED_STREAMS = {"ATTITUDE_QUATERNION": 31, "GLOBAL_POSITION_INT": 33, "HIGHRES_IMU": 105,
                   "SERVO_OUTPUT_RAW": 36, "ACTUATOR_OUTPUT_STATUS": 375, "ATTITUDE_TARGET": 83,
@@ -202,6 +204,7 @@ class Connector:
                               ("LOCAL_POSITION_NED", msgs.MSG_LOCAL_POSITION_NED, lambda: rate),
                               ("ODOMETRY", msgs.MSG_ODOMETRY, lambda: rate),
                               ("SIM_STATE", msgs.MSG_SIM_STATE, sim_state_rate),
+                              ("WIND_COV", msgs.MSG_WIND_COV, lambda: WIND_RATE_HZ),
                               ("HEARTBEAT", 0, lambda: HEARTBEAT_RATE_HZ)])  # fmt: skip
         self._streams.extend((name, mid, lambda: None) for name, mid in UNUSED_STREAMS.items())
 

@@ -1,7 +1,9 @@
 """Controller contract and the NLQT (translation) + LQT (attitude) controller wrapper.
 
 The wrapper validates its inputs, clamps dt and fails safe: it never raises inside the loop. A non-finite
-estimate or reference gives a level hover-thrust command with ``fallback=True``.
+estimate or reference gives a level hover-thrust command with ``fallback=True``. With
+``[controller] disturbance_bandwidth_rad_s`` > 0 a disturbance observer (:mod:`offboard.disturbance`) estimates
+the unmodelled acceleration (wind, drag, mass error) and the NLQT cancels it.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from offboard.config import DesignModel, OffboardConfig, load_config
+from offboard.disturbance import DisturbanceObserver, model_acceleration
 from offboard.frames import euler_to_quat
 from offboard.lqt import AttitudeLqt, Mixer
 from offboard.nlqt import NlqtTranslation
@@ -74,6 +77,7 @@ class Command(NamedTuple):
     fallback: bool = False  # invalid input: safe hover-ish command
     dt_s: float = 0.0  # step used (clamped), s
     reference_flat: FloatArray | None = None  # (4, 4) flat outputs of the reference at t_s the step tracked
+    disturbance_ned_m_s2: tuple[float, float, float] | None = None  # the observer's estimate (offboard.disturbance)
 
     @classmethod
     def hover(cls, t_s: float, dm: DesignModel, yaw_rad: float = 0.0, dt_s: float = 0.0) -> Command:
@@ -120,14 +124,23 @@ class NlqtController:
         self._t_prev: float | None = None
         self._h_z = 0.0
         self._yaw_hold = 0.0
+        bw = self.config.controller.disturbance_bandwidth_rad_s
+        #: the disturbance observer (None: off)
+        self.disturbance = DisturbanceObserver(bw, self.config.controller.dt_max_s) if bw > 0 else None
+        self._thrust_prev_n: float | None = None
 
     def reset(self) -> None:
-        """Forget the previous step (time, rotor momentum)."""
+        """Forget the previous step (time, rotor momentum, disturbance estimate)."""
         self._t_prev = None
         self._h_z = 0.0
+        self._thrust_prev_n = None
+        if self.disturbance is not None:
+            self.disturbance.reset()
 
     def _fallback(self, t_s: float, dt: float) -> Command:
-        return Command.hover(t_s, self.config.design_model, self._yaw_hold, dt)
+        cmd = Command.hover(t_s, self.config.design_model, self._yaw_hold, dt)
+        self._thrust_prev_n = cmd.thrust_n
+        return cmd
 
     def update(self, t_s: float, estimate: Estimate, reference_trajectory: Trajectory) -> Command:
         """One step. Never raises for bad numbers: returns a fallback command instead (logged)."""
@@ -145,8 +158,13 @@ class NlqtController:
             logger.warning("controller: invalid estimate at t=%.3f s, fallback command", t_s)
             return self._fallback(t_s, dt)
         pos, vel, eul, rate = est
+        d_hat = None
+        if self.disturbance is not None and self._thrust_prev_n is not None:
+            dm = self.config.design_model
+            a_model = model_acceleration(eul, self._thrust_prev_n, dm.mass_kg, dm.gravity_m_s2)
+            d_hat = self.disturbance.update(t_s, vel, a_model)
         try:
-            nl = self._nlqt.step(t_s, pos, vel, eul, reference_trajectory)
+            nl = self._nlqt.step(t_s, pos, vel, eul, reference_trajectory, d_hat)
         except (ValueError, ArithmeticError) as exc:
             logger.warning("controller: reference/NLQT failed at t=%.3f s (%s), fallback command", t_s, exc)
             return self._fallback(t_s, dt)
@@ -158,6 +176,7 @@ class NlqtController:
         # saturation: keep U1 (the altitude loop's), shrink the torques (roll/pitch first, then yaw)
         wrench = self._mixer.desaturate(nl.thrust_n, att.torque_frd_n_m)
         self._h_z = self._mixer.rotor_momentum([math.sqrt(w2) for w2 in wrench.rotor_speed_sq])
+        self._thrust_prev_n = wrench.thrust_n
         return Command(
             t_s=t_s,
             thrust_n=wrench.thrust_n,
@@ -168,6 +187,7 @@ class NlqtController:
             tilt_clamped=nl.clamped,
             dt_s=dt,
             reference_flat=nl.reference_flat,
+            disturbance_ned_m_s2=d_hat,
         )
 
 

@@ -146,6 +146,9 @@ class QuadEkf:
         self._q_parts = {(tk, qk): self._noise_parts(tk, qk) for tk in (True, False) for qk in (True, False)}
         self._last_stamp = dict.fromkeys(BLOCKS, -math.inf)
         self.stats = EkfStats()
+        #: a known additive acceleration (NED, m/s^2) the prediction adds (the NLQT's disturbance estimate,
+        #: :mod:`offboard.disturbance`); None: none
+        self.external_accel_ned_m_s2: tuple[float, float, float] | None = None
 
     # ----------------------------------------------------------------------------------------------- state
     @property
@@ -244,6 +247,12 @@ class QuadEkf:
         x_prev, P_prev = kf.x, kf.P  # predict rebinds both: no copies needed
         kf.Q = self.process_noise(dt)
         kf.predict(u=_Step(dt, u_mean, self._h_z))
+        d = self.external_accel_ned_m_s2
+        if d is not None:  # a known additive acceleration (state-independent: F unchanged)
+            x = kf.x
+            for i in range(3):
+                x[i] += 0.5 * d[i] * dt * dt
+                x[i + 3] += d[i] * dt
         self._t = float(t_s)
         self._apply_guard(x_prev, P_prev)
         return True

@@ -240,6 +240,12 @@ class EkfEstimator:
             ekf.set_input_model(*self._input_known)
             ekf.predict_to(t_s, u)
 
+    def set_disturbance(self, accel_ned_m_s2: tuple[float, float, float] | None) -> None:
+        """An estimated unmodelled acceleration (NED, m/s^2; None: none) the process model adds from now on
+        (:attr:`offboard.ekf.QuadEkf.external_accel_ned_m_s2`)."""
+        if self._ekf is not None:
+            self._ekf.external_accel_ned_m_s2 = accel_ned_m_s2
+
     def stats_dict(self) -> dict:
         if self._ekf is None:
             return {"started": False, "non_finite": self._pre_non_finite}

@@ -330,12 +330,15 @@ class NlqtTranslation:
         vel_ned_m_s: Sequence[float],
         euler_rad: Sequence[float],
         trajectory: Trajectory,
+        disturbance_ned_m_s2: Sequence[float] | None = None,
     ) -> NlqtStep:
         """One control step (eq 22 per axis, then the inversion).
 
         Args:
             t_s: time, s. pos_ned_m, vel_ned_m_s: estimate (3). euler_rad: estimated [phi, theta, psi] (3).
             trajectory: the known reference (previewed over the horizon; its yaw is the desired yaw).
+            disturbance_ned_m_s2: an estimated unmodelled acceleration (3, NED, m/s^2; :mod:`offboard.disturbance`),
+                subtracted from the desired acceleration before the inversion; None: none.
         """
         phi, theta = euler_rad[0], euler_rad[1]
         # eq 25 (z only, NED sign): state-dependent input gain at the current estimate.
@@ -358,6 +361,9 @@ class NlqtTranslation:
         du1_dot = -k1z * vz - k2z * az - ff[1][2]
         du1_ddot = -k1z * az - k2z * b_z * du1_dot - ff[2][2]
         acc[2], jerk[2], snap[2] = az, b_z * du1_dot, b_z * du1_ddot
+        if disturbance_ned_m_s2 is not None:  # cancel the unmodelled acceleration: the vehicle gets acc net of it
+            acc = [acc[0] - disturbance_ned_m_s2[0], acc[1] - disturbance_ned_m_s2[1],
+                   acc[2] - disturbance_ned_m_s2[2]]
         limits = (self._m, self._g, self._tilt_max, self._min_vert)
         inv = invert_thrust_attitude(acc, yaw, *limits)
         # attitude-reference derivatives: the inversion along a(t+s) = a + s a' + s^2/2 a'' at s = +-h

@@ -99,6 +99,8 @@ class Scorer:
     _est: list[list[float]] = field(default_factory=list)
     _ref_t: list[float] = field(default_factory=list)
     _ref: list[list[float]] = field(default_factory=list)
+    _wind_t: list[float] = field(default_factory=list)
+    _wind: list[list[float]] = field(default_factory=list)
     rejected_truth: int = 0
 
     # ------------------------------------------------------------------ inputs
@@ -121,6 +123,13 @@ class Scorer:
             return
         self._truth_t.append(float(t_s))
         self._truth.append(row)
+
+    def add_wind(self, t_s: float, wind_ned_m_s: ArrayLike) -> None:
+        """The true wind at the vehicle from WIND_COV (NED, m/s), kept for the flight's summary."""
+        w = np.asarray(wind_ned_m_s, dtype=float).reshape(3).tolist()
+        if math.isfinite(t_s) and all(map(math.isfinite, w)):
+            self._wind_t.append(float(t_s))
+            self._wind.append(w)
 
     def add_sim_state(self, t_s: float, euler_rad: ArrayLike) -> None:
         """Truth attitude from SIM_STATE (no usable mm position there), stamped by the caller's vehicle time."""
@@ -179,7 +188,12 @@ class Scorer:
         ia, ib = pair_by_stamp(est_t[ew], tt, self.pair_tolerance_s)
         estimate = rmse_by_axis(est[ew][ia] - tr[ib]) if ia.size else dict.fromkeys(AXES)
         source = "ODOMETRY" if self._truth_t else ("SIM_STATE (attitude only)" if self._ss_t else "none")
+        wt = np.asarray(self._wind_t)
+        wind = np.asarray(self._wind).reshape(-1, 3)[(wt >= t_start_s - 1e-9) & (wt <= t_end_s + 1e-9)]
         return {
+            # the true wind over the window (WIND_COV; None when the vehicle sent none): mean and std per axis
+            "wind_ned_m_s": ({"mean": wind.mean(axis=0).tolist(), "std": wind.std(axis=0).tolist(),
+                              "samples": int(len(wind))} if len(wind) else None),
             "tracking_rmse": {k: (None if v is None or math.isnan(v) else v) for k, v in tracking.items()},
             "estimate_rmse": {k: (None if v is None or math.isnan(v) else v) for k, v in estimate.items()},
             "max_abs_error_m": (

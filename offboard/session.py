@@ -193,6 +193,8 @@ class FlightSession:
         elif mtype == "ODOMETRY":  # ground truth: scorer only
             if msg.frame_id == msgs.FRAME_LOCAL_NED:
                 self.scorer.add_odometry(msg.time_usec * 1e-6, (msg.x, msg.y, msg.z), tuple(msg.q))
+        elif mtype == "WIND_COV":  # the true wind (the vehicle's ground truth): scorer only
+            self.scorer.add_wind(msg.time_usec * 1e-6, (msg.wind_x, msg.wind_y, msg.wind_z))
         elif mtype == "SIM_STATE":  # ground truth: scorer only
             if t_vehicle_s is not None:
                 self.scorer.add_sim_state(t_vehicle_s, (msg.roll, msg.pitch, msg.yaw))

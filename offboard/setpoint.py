@@ -65,6 +65,9 @@ class SetpointCycle:
                 clamped = thrust != cmd.thrust_n / self.scale.thrust_max_n
                 msg = msgs.attitude_target(self.mav, self.target, t_s, cmd.attitude_d_wxyz, thrust,
                                            cmd.rate_d_frd_rad_s if self.attitude_rates else None)  # fmt: skip
+            if cmd.disturbance_ned_m_s2 is not None and hasattr(self.estimator, "set_disturbance"):
+                # the EKF's process model then knows what the NLQT cancels (offboard.disturbance)
+                self.estimator.set_disturbance(cmd.disturbance_ned_m_s2 if offboard_active else None)
             self.estimator.set_input(t_s, *self._estimator_input(cmd, offboard_active))
             if tracking:
                 self.control.add(cmd.thrust_n, cmd.torque_frd_n_m, cmd.saturated, clamped, cmd.tilt_clamped,

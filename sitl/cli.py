@@ -21,6 +21,17 @@ from sitl.vehicle_params import make_param_table
 
 log = logging.getLogger("quad-sitl")
 
+#: ``--noise-profile`` -> the SIM_* values it sets besides SIM_POS_NOISE = SIM_ATT_NOISE = --noise-var.
+#: paper: noise on position and attitude angles only (the paper's setting; velocity and body rates clean).
+#: full: also velocity noise (sigma 0.1 m/s, a GNSS receiver's typical velocity accuracy) and body-rate noise
+#: (sigma 0.01 rad/s, a MEMS gyro's white noise at 250 Hz), all at 250 Hz.
+#: full-50hz: full with position and velocity at 50 Hz (a fast RTK / motion-capture rate; attitude stays 250 Hz).
+NOISE_PROFILES: dict[str, dict[str, float]] = {
+    "paper": {"SIM_VEL_NOISE": 0.0, "SIM_GYR_NOISE": 0.0},
+    "full": {"SIM_VEL_NOISE": 0.01, "SIM_GYR_NOISE": 1e-4},
+    "full-50hz": {"SIM_VEL_NOISE": 0.01, "SIM_GYR_NOISE": 1e-4, "SIM_POS_RATE": 50.0},
+}
+
 
 def _home(text: str) -> Home:
     try:
@@ -76,6 +87,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--noise-var", type=float, default=0.0,
                    help="variance added to position (m^2) and attitude (rad^2) telemetry (default 0); "
                         "finer control through SIM_* params")
+    p.add_argument("--noise-profile", choices=tuple(NOISE_PROFILES), default="paper",
+                   help="which signals are noised: paper (position and attitude angles, the paper's setting; "
+                        "default), full (also velocity, variance 0.01 (m/s)^2, and body rates, 1e-4 (rad/s)^2), "
+                        "full-50hz (full with position and velocity at 50 Hz); --param overrides any of them")
+    p.add_argument("--wind-speed", type=float, default=None, metavar="M_S",
+                   help="mean wind speed (m/s; sets SIM_WIND_SPD, default 0); acts through the airframe's drag "
+                        "(the realistic airframe has drag, the paper's none)")
+    p.add_argument("--wind-dir", type=float, default=None, metavar="DEG",
+                   help="direction the wind blows FROM (deg, 0 north, 90 east; sets SIM_WIND_DIR)")
+    p.add_argument("--wind-turb", type=float, default=None, metavar="M_S",
+                   help="Dryden turbulence intensity sigma_w (m/s; sets SIM_WIND_TURB; MIL-F-8785C light 0.77, "
+                        "moderate 1.54, severe 2.31)")
     p.add_argument("--log", type=Path, default=None, metavar="DIR", help="write a .tlog and a truth CSV to DIR")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="set a parameter at start (repeatable; applied after --param-file)")
@@ -124,6 +147,15 @@ def build_vehicle(args: argparse.Namespace) -> tuple[Vehicle, int]:
     params = make_param_table(airframe, sysid=sysid, seed=args.seed, lockstep=args.lockstep)
     params.set("SIM_POS_NOISE", args.noise_var)
     params.set("SIM_ATT_NOISE", args.noise_var)
+    for name, value in NOISE_PROFILES[args.noise_profile].items():
+        params.set(name, value)
+    for flag, name in (("wind_speed", "SIM_WIND_SPD"), ("wind_dir", "SIM_WIND_DIR"), ("wind_turb", "SIM_WIND_TURB")):
+        value = getattr(args, flag)
+        if value is not None:
+            try:
+                params.set(name, value % 360.0 if name == "SIM_WIND_DIR" and math.isfinite(value) else value)
+            except ParamError as exc:
+                raise UsageError(f"--{flag.replace('_', '-')} {value:g}: {exc}") from exc
     if args.param_file is not None and args.param_file.exists():
         try:
             params.load(args.param_file)
@@ -156,7 +188,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     params, airframe = vehicle.params, vehicle.airframe
     runner = VehicleRunner(vehicle, sysid, addresses, speedup=args.speedup, lockstep=args.lockstep, log_dir=args.log)
-    log.info("vehicle %d (%s airframe, seed %d, noise var %g)%s", sysid, airframe.name, args.seed, args.noise_var,
+    log.info("vehicle %d (%s airframe, seed %d, noise var %g, %s profile, wind %g m/s from %g deg, turbulence %g "
+             "m/s)%s", sysid, airframe.name, args.seed, args.noise_var, args.noise_profile, params["SIM_WIND_SPD"],
+             params["SIM_WIND_DIR"], params["SIM_WIND_TURB"],
              " in lockstep" if args.lockstep else f" at {args.speedup:g}x real time")
 
     async def amain() -> None:

@@ -16,7 +16,9 @@ over each step (``time_constant_s = 0`` makes them follow instantly).
 
 Equations (docs/paper.md, paper eqs 1-6 converted to NED/FRD, no small-angle shortcut):
 
-* ``m a = [0, 0, m g] + R(q) [0, 0, -U1] + R(q) F_drag_body``
+* ``m a = [0, 0, m g] + R(q) [0, 0, -U1] + R(q) F_drag_body``, ``F_drag_body = -diag(c) R(q)^T (v - w)``: linear
+  drag on the air-relative velocity, ``w`` the wind in NED (:meth:`Quadrotor.set_wind`, :mod:`sitl.wind`); an
+  airframe without drag (the paper's) feels no wind
 * ``I w' = tau - w x (I w) - w x (0, 0, h_z)``, ``tau = (U2, U3, U4)``, ``h_z = Jr sum(s_i Om_i)``
   (the gyroscopic term, signs from the spin table in :mod:`sitl.mixer`)
 * ``q' = 1/2 q (x) [0, p, q, r]``
@@ -65,12 +67,14 @@ class TrueState(NamedTuple):
         euler_rad: ZYX Euler angles (phi, theta, psi) of ``state.quat_wxyz`` (rad).
         specific_force_frd_m_s2: what an ideal accelerometer reads, ``R^T (a - g)`` (m/s^2, body FRD).
         vel_frd_m_s: the velocity in body FRD axes, ``R^T v`` (m/s).
+        wind_ned_m_s: the wind at the vehicle, NED (m/s): where the air moves (mean + turbulence).
     """
 
     state: PlantState
     euler_rad: tuple[float, float, float]
     specific_force_frd_m_s2: tuple[float, float, float]
     vel_frd_m_s: tuple[float, float, float]
+    wind_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
 def quat_from_euler(phi: float, theta: float, psi: float) -> tuple[float, float, float, float]:
@@ -120,12 +124,14 @@ def euler_from_quat(q: Sequence[float]) -> tuple[float, float, float]:
 
 
 def _rigid_body_derivative(mass_kg: float, gravity_m_s2: float, ixx: float, iyy: float, izz: float,
-                           drag_per_mass: tuple[float, float, float] | None) -> Callable[..., tuple[float, ...]]:
+                           drag_per_mass: tuple[float, float, float] | None,
+                           wind_ned_m_s: list[float] | None = None) -> Callable[..., tuple[float, ...]]:
     """The derivative of (vel, quat, rates) for one airframe, shape (10,): the plant's hot path.
 
     ``f(vn, ve, vd, qw, qx, qy, qz, p, q, r, wrench)`` with ``wrench`` = (U1, U2, U3, U4, h_z). The airframe's
     constants are bound in a closure (no attribute look-ups per call) and the drag branch is chosen once
     (``drag_per_mass`` = -c/m per body axis, None without drag); the arithmetic is the same either way.
+    ``wind_ned_m_s`` (3,) is read at every call (the plant writes it in place): the drag acts on ``v - wind``.
     """
     m, g = mass_kg, gravity_m_s2
     iyy_izz, izz_ixx, ixx_iyy = iyy - izz, izz - ixx, ixx - iyy
@@ -151,11 +157,13 @@ def _rigid_body_derivative(mass_kg: float, gravity_m_s2: float, ixx: float, iyy:
     if drag_per_mass is None:
         return f
     kx, ky, kz = drag_per_mass
+    wind = wind_ned_m_s if wind_ned_m_s is not None else [0.0, 0.0, 0.0]
 
     def f_drag(vn: float, ve: float, vd: float, qw: float, qx: float, qy: float, qz: float,
                p: float, q: float, r: float, wrench: Sequence[float]) -> tuple[float, ...]:
         base = f(vn, ve, vd, qw, qx, qy, qz, p, q, r, wrench)
-        # Linear body-frame drag: a += R diag(-c/m) R^T v.
+        # Linear body-frame drag on the air-relative velocity: a += R diag(-c/m) R^T (v - wind).
+        vn, ve, vd = vn - wind[0], ve - wind[1], vd - wind[2]
         r11 = 1.0 - 2.0 * (qy * qy + qz * qz)
         r12 = 2.0 * (qx * qy - qw * qz)
         r13 = 2.0 * (qx * qz + qw * qy)
@@ -222,8 +230,11 @@ class Quadrotor:
         self._drag = tuple(airframe.drag.linear_n_s_m)
         self._has_drag = any(c != 0.0 for c in self._drag)
         self._drag_per_mass = tuple(-c / body.mass_kg for c in self._drag)
+        #: the wind at the vehicle, NED (m/s); written in place by :meth:`set_wind`, read by the drag
+        self.wind_ned_m_s: list[float] = [0.0, 0.0, 0.0]
         self._f = _rigid_body_derivative(self._m, self._g, self._ixx, self._iyy, self._izz,
-                                         self._drag_per_mass if self._has_drag else None)  # type: ignore[arg-type]
+                                         self._drag_per_mass if self._has_drag else None,  # type: ignore[arg-type]
+                                         self.wind_ned_m_s)
         self._tau = rotor.time_constant_s
         self._w_lo, self._w_hi = rotor.speed_min_rad_s, rotor.speed_max_rad_s
         self.on_ground = ground and self.x[2] >= 0.0
@@ -239,6 +250,17 @@ class Quadrotor:
             self._lag_full = math.exp(-dt_s / self._tau)
         else:
             self._lag_half = self._lag_full = 0.0
+
+    @property
+    def has_drag(self) -> bool:
+        """True when the airframe has aerodynamic drag (and so feels the wind)."""
+        return self._has_drag
+
+    def set_wind(self, wind_ned_m_s: Sequence[float]) -> None:
+        """The wind at the vehicle from now on, NED (m/s): the drag acts on the air-relative velocity. An
+        airframe without drag (the paper's) feels no wind."""
+        w = self.wind_ned_m_s
+        w[0], w[1], w[2] = (float(c) for c in wind_ned_m_s)
 
     # ------------------------------------------------------------------ physics (pure)
     def wrench(self, speeds: Sequence[float]) -> tuple[float, float, float, float, float]:
@@ -418,7 +440,8 @@ class Quadrotor:
         an, ae, ad = self.accel_ned_m_s2
         return TrueState(state=self.snapshot(), euler_rad=euler_from_quat(x[6:10]),
                          specific_force_frd_m_s2=_transpose_times(r, (an, ae, ad - self._g)),
-                         vel_frd_m_s=_transpose_times(r, x[3:6]))
+                         vel_frd_m_s=_transpose_times(r, x[3:6]),
+                         wind_ned_m_s=(self.wind_ned_m_s[0], self.wind_ned_m_s[1], self.wind_ned_m_s[2]))
 
     def body_to_ned(self) -> tuple[float, ...]:
         """``R(q)`` of the current attitude, row-major (:func:`rotation_matrix`)."""

@@ -2,11 +2,16 @@
 
 Each :meth:`Simulation.step` integrates the plant (RK4), samples the sensors that are due from the true state
 (noise from the seeded generator the caller passes in) and, every :data:`BATTERY_EVERY` steps, draws the
-rotors' shaft power from the battery. The SIM_* parameters (noise variances, sensor rates) configure it
-(:meth:`Simulation.apply_params`). It knows nothing of modes, control or MAVLink.
+rotors' shaft power from the battery; with a wind set, every :data:`WIND_EVERY` steps it advances the wind
+(:mod:`sitl.wind`: a mean wind plus Dryden turbulence, its own seeded generator) and hands it to the plant, whose
+drag acts on the air-relative velocity. The SIM_* parameters (noise variances, sensor rates, SIM_WIND_SPD,
+SIM_WIND_DIR, SIM_WIND_DIR_Z, SIM_WIND_TURB as in ArduPilot's SITL) configure it (:meth:`Simulation.apply_params`).
+It knows nothing of modes, control or MAVLink.
 """
 
 from __future__ import annotations
+
+import logging
 
 import numpy as np
 
@@ -15,9 +20,17 @@ from sitl.battery import Battery, BatteryReading
 from sitl.dynamics import Quadrotor, TrueState
 from sitl.params import ParamTable
 from sitl.sensors import SensorConfig, SensorReadings, SensorSpec, SensorSuite
+from sitl.wind import Wind, WindConfig
+
+log = logging.getLogger(__name__)
 
 #: Physics steps per battery update (100 Hz at the default 1 kHz).
 BATTERY_EVERY = 10
+#: Physics steps per wind update (100 Hz at the default 1 kHz: Dryden's bandwidth at a quadrotor's heights is a
+#: few Hz; the wind is held in between).
+WIND_EVERY = 10
+#: The wind's generator is seeded with SIM_SEED + this (its own stream: the sensor noise stays as without wind).
+WIND_SEED_OFFSET = 7919
 
 #: sensor -> (SIM_* variance parameter, SIM_* rate parameter)
 SENSOR_PARAMS: dict[str, tuple[str, str]] = {
@@ -50,6 +63,9 @@ class Simulation:
         self.steps = 0
         self._truth: TrueState | None = None
         self._truth_step = -1
+        #: the wind (None: calm, and the plant's wind stays zero)
+        self.wind: Wind | None = None
+        self._wind_config: WindConfig | None = None
         self.apply_params()
 
     def apply_params(self) -> None:
@@ -60,6 +76,26 @@ class Simulation:
             sensor.set_variance(p[variance])
             sensor.period_s = 1.0 / p[rate]
         self.sensors.next_due_s = self.plant.t_s  # re-plan the schedule at the next step
+        self._apply_wind()
+
+    def _apply_wind(self) -> None:
+        """Adopt SIM_WIND_SPD / _DIR / _DIR_Z / _TURB (a changed wind restarts its turbulence)."""
+        p = self.params
+        config = WindConfig(speed_m_s=p["SIM_WIND_SPD"], direction_deg=p["SIM_WIND_DIR"],
+                            turbulence_m_s=p["SIM_WIND_TURB"], seed=int(p["SIM_SEED"]) + WIND_SEED_OFFSET,
+                            elevation_deg=p["SIM_WIND_DIR_Z"])
+        if config == self._wind_config:
+            return
+        self._wind_config = config
+        if config.calm:
+            self.wind = None
+            self.plant.set_wind((0.0, 0.0, 0.0))
+            return
+        if not self.plant.has_drag:
+            log.warning("wind set on the %s airframe, which has no drag: the wind has no effect on it",
+                        self.plant.airframe.name)
+        self.wind = Wind(config, self.plant.dt_s * WIND_EVERY)
+        self.plant.set_wind(self.wind.step(-self.plant.x[2]))
 
     def step(self) -> None:
         """Advance one physics step: plant, the sensors that are due, the battery."""
@@ -68,6 +104,9 @@ class Simulation:
         plant.step()
         if plant.t_s + 1e-9 >= self.sensors.next_due_s:
             self.readings = self.sensors.sample(self.truth(), self.readings)
+        wind = self.wind
+        if wind is not None and self.steps % WIND_EVERY == 0:
+            plant.set_wind(wind.step(-plant.x[2]))  # height above the ground (down = 0)
         if self.steps % BATTERY_EVERY == 0:
             self.battery_reading = self.battery.update(plant.dt_s * BATTERY_EVERY, plant.shaft_power_w())
 

@@ -1,9 +1,11 @@
 """Wind: a mean wind plus Dryden turbulence (MIL-F-8785C / MIL-HDBK-1797, low-altitude form), seeded, pure.
 
 The wind in NED is ``mean + R_w g``: ``mean`` blows from ``direction_deg`` (the meteorological convention:
-0 = from the north, so it pushes the vehicle south) at ``speed_m_s``; ``g`` = (u, v, w) is the turbulence in the
-wind's own axes (u along the mean wind, v across it, w down), rotated into NED by ``R_w``. It acts on the
-vehicle through the airframe's drag model (the drag force is taken on the air-relative velocity).
+0 = from the north, so it pushes the vehicle south) at ``speed_m_s``, at ``elevation_deg`` above the horizontal
+(ArduPilot's SIM_WIND_DIR_Z: +90 a pure updraft, i.e. NED down component ``-speed sin(elevation)``);
+``g`` = (u, v, w) is the turbulence in the wind's own axes (u along the mean wind, v across it, w down),
+rotated into NED by ``R_w``. It acts on the vehicle through the airframe's drag model (the drag force is
+taken on the air-relative velocity).
 
 Dryden's spectra (frozen turbulence convected past the vehicle at the mean wind speed V, Taylor's hypothesis):
 
@@ -50,12 +52,14 @@ class WindConfig:
         direction_deg: where the mean wind blows FROM (deg, 0 = north, 90 = east).
         turbulence_m_s: Dryden vertical intensity sigma_w (m/s, >= 0; 0: no turbulence).
         seed: the turbulence's random seed.
+        elevation_deg: the mean wind's angle above the horizontal (deg, -90..90; +90: updraft).
     """
 
     speed_m_s: float = 0.0
     direction_deg: float = 0.0
     turbulence_m_s: float = 0.0
     seed: int = 0
+    elevation_deg: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("speed_m_s", "turbulence_m_s"):
@@ -64,6 +68,8 @@ class WindConfig:
                 raise WindError(f"{name} = {v!r}: a finite number in [0, 50] m/s")
         if not math.isfinite(self.direction_deg):
             raise WindError(f"direction_deg = {self.direction_deg!r}: a finite angle in degrees")
+        if not (math.isfinite(self.elevation_deg) and -90 <= self.elevation_deg <= 90):
+            raise WindError(f"elevation_deg = {self.elevation_deg!r}: an angle in [-90, 90] degrees")
 
     @property
     def calm(self) -> bool:
@@ -138,7 +144,10 @@ class Wind:
         self._rng = np.random.default_rng(config.seed)
         frm = math.radians(config.direction_deg)
         self._axis = (-math.cos(frm), -math.sin(frm))  # the direction the wind blows TO (north, east)
-        self.mean_ned_m_s = (config.speed_m_s * self._axis[0], config.speed_m_s * self._axis[1], 0.0)
+        elev = math.radians(config.elevation_deg)
+        horizontal = config.speed_m_s * math.cos(elev)
+        self.mean_ned_m_s = (horizontal * self._axis[0], horizontal * self._axis[1],
+                             -config.speed_m_s * math.sin(elev))
         self._u = 0.0
         self._xv = (0.0, 0.0)
         self._xw = (0.0, 0.0)
@@ -166,7 +175,7 @@ class Wind:
         self._xw, w = _advance(self._w, self._xw, n3, n4)
         u = self._u
         self.turbulence_uvw_m_s = (u, v, w)
-        an, ae = self._axis if self.config.speed_m_s > 0 else (1.0, 0.0)
+        an, ae = self._axis if self.mean_ned_m_s[:2] != (0.0, 0.0) else (1.0, 0.0)
         m = self.mean_ned_m_s
         # u along the mean wind, v to its right (90 deg clockwise seen from above), w down.
         return (m[0] + an * u - ae * v, m[1] + ae * u + an * v, m[2] + w)

@@ -41,8 +41,10 @@ ODOMETRY = 331
 ACTUATOR_OUTPUT_STATUS = 375
 PROTOCOL_VERSION = 300
 MISSION_CURRENT = 42
+WIND_COV = 231
 
-#: Default rates (Hz) per link, docs/mavlink.md's telemetry table. ODOMETRY on the offboard link carries the
+#: Default rates (Hz) per link, docs/mavlink.md's telemetry table. WIND_COV (the true wind) is streamed only
+#: on request (SET_MESSAGE_INTERVAL; quad-offboard asks for it). ODOMETRY on the offboard link carries the
 #: ground truth with float32 local position (SIM_STATE's lat/lon cannot resolve millimetres).
 DEFAULT_RATES_HZ: dict[str, dict[int, float]] = {
     "gcs": {

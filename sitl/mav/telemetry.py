@@ -3,7 +3,9 @@
 Noisy channels (ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED, GLOBAL_POSITION_INT, HIGHRES_IMU) use the
 latest sensor readings, stamped with their sample time. SIM_STATE and ODOMETRY (estimator_type MOCAP) carry
 the ground truth, never noised: ODOMETRY's float32 local position resolves sub-millimetre errors, which
-SIM_STATE's lat/lon cannot. Every message is built with keyword fields; the link's encoder packs it.
+SIM_STATE's lat/lon cannot. WIND_COV carries the true wind at the vehicle (NED m/s, mean + turbulence; its
+variances and accuracies 0: it is the truth, not an estimate), streamed on request only.
+Every message is built with keyword fields; the link's encoder packs it.
 """
 
 from __future__ import annotations
@@ -172,6 +174,14 @@ def odometry_truth(s: VehicleStatus) -> Message:
         velocity_covariance=_NAN21, reset_counter=0, estimator_type=6, quality=100)
 
 
+def wind_cov(s: VehicleStatus) -> Message:
+    """The true wind at the vehicle (NED, m/s) at the altitude it flies (m AMSL)."""
+    w = s.truth.wind_ned_m_s
+    return MAV.MAVLink_wind_cov_message(
+        time_usec=int(round(s.t_s * 1e6)), wind_x=w[0], wind_y=w[1], wind_z=w[2], var_horiz=0.0, var_vert=0.0,
+        wind_alt=s.home.alt_amsl_m - s.truth.state.pos_ned_m[2], horiz_accuracy=0.0, vert_accuracy=0.0)
+
+
 def attitude_target(s: VehicleStatus) -> Message:
     o = s.control
     mask = 0
@@ -249,6 +259,7 @@ BUILDERS: Mapping[int, Builder] = {
     ids.HIGHRES_IMU: highres_imu,
     ids.SIM_STATE: sim_state,
     ids.ODOMETRY: odometry_truth,
+    ids.WIND_COV: wind_cov,
     ids.ATTITUDE_TARGET: attitude_target,
     ids.POSITION_TARGET_LOCAL_NED: position_target_local_ned,
     ids.SERVO_OUTPUT_RAW: servo_output_raw,

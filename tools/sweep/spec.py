@@ -102,6 +102,19 @@ OPTIONS: dict[str, Option] = {
     "output": Option(str, "actuators", "offboard", "--output", "the NLQT's setpoint message",
                      choices=("actuators", "attitude")),
     "rate_hz": Option(float, 250.0, "offboard", "--rate", "control and telemetry rate (Hz)", check=_positive),
+    "noise_profile": Option(str, "paper", "vehicle", "--noise-profile", "which signals the vehicle noises",
+                            choices=("paper", "full", "full-50hz")),
+    "wind_speed_m_s": Option(float, None, "vehicle", "--wind-speed", "mean wind speed (m/s)", check=_non_negative),
+    "wind_dir_deg": Option(float, None, "vehicle", "--wind-dir", "direction the wind blows FROM (deg)"),
+    "wind_turb_m_s": Option(float, None, "vehicle", "--wind-turb", "Dryden turbulence sigma_w (m/s)",
+                            check=_non_negative),
+    "disturbance_observer": Option(float, None, "offboard", "--disturbance-observer",
+                                   "disturbance observer bandwidth (rad/s, 0 off)", check=_non_negative),
+    "model_mass_scale": Option(float, 1.0, "offboard", "--model-mass-scale", "design-model mass scale",
+                               check=_positive),
+    "model_inertia_scale": Option(float, 1.0, "offboard", "--model-inertia-scale", "design-model inertia scale",
+                                  check=_positive),
+    "config": Option(str, None, "offboard", "--config", "the offboard's design-model / gains TOML"),
 }
 
 
