@@ -59,3 +59,49 @@ def test_the_estimate_is_clamped() -> None:
 def test_bad_bandwidth_is_refused() -> None:
     with pytest.raises(ValueError, match="bandwidth"):
         DisturbanceObserver(0.0)
+
+
+def test_the_command_line_scales_the_design_model_and_enables_the_observer() -> None:
+    from offboard.cli import UsageError, build_options, build_parser
+    from offboard.config import load_config
+
+    base = load_config().design_model
+    opts, settings = build_options(build_parser().parse_args(
+        ["--model-mass-scale", "1.2", "--model-inertia-scale", "0.8", "--disturbance-observer", "4"]))
+    dm = opts.config.design_model
+    assert dm.mass_kg == pytest.approx(1.2 * base.mass_kg)
+    assert dm.inertia_kg_m2 == pytest.approx(tuple(0.8 * i for i in base.inertia_kg_m2))
+    assert opts.config.controller.disturbance_bandwidth_rad_s == 4.0
+    assert settings["model_mass_scale"] == 1.2 and settings["disturbance_bandwidth_rad_s"] == 4.0
+    with pytest.raises(UsageError, match="--model-mass-scale"):
+        build_options(build_parser().parse_args(["--model-mass-scale", "3"]))
+    with pytest.raises(UsageError, match="--disturbance-observer"):
+        build_options(build_parser().parse_args(["--disturbance-observer", "-1"]))
+
+
+def test_the_controller_cancels_what_the_observer_estimates() -> None:
+    """NlqtController with the observer on a hovering vehicle whose velocity stays 0 while the design model says
+    its thrust alone accelerates it: the observer's estimate becomes that acceleration with the sign reversed,
+    and the NLQT's command leans against it: the roll that holds the vehicle still against d_hat is the roll it
+    has (without the observer the NLQT would level it)."""
+    import dataclasses
+
+    from offboard.config import load_config
+    from offboard.controller import Estimate, NlqtController
+    from offboard.trajectories import make_trajectory
+
+    cfg = load_config()
+    cfg = dataclasses.replace(cfg, controller=dataclasses.replace(cfg.controller, disturbance_bandwidth_rad_s=4.0))
+    ctl = NlqtController(cfg)
+    traj = make_trajectory("hover", None, None, None)
+    z = np.zeros(3)
+    start = traj.sample(0.0).pos_ned_m
+    cmd = None
+    for k in range(1500):  # 6 s at 250 Hz; the estimate held at the reference with a constant 0.1 rad roll
+        est = Estimate(np.asarray(start, dtype=float), z.copy(), np.array([0.1, 0.0, 0.0]), z.copy())
+        cmd = ctl.update(k * 0.004, est, traj)
+    assert cmd is not None and cmd.disturbance_ned_m_s2 is not None
+    # rolled right by 0.1 rad the model accelerates east (+y); the vehicle did not move, so d_hat_y < 0
+    assert cmd.disturbance_ned_m_s2[1] < -0.5
+    assert cmd.euler_d_rad[0] == pytest.approx(0.1, abs=0.01)  # +y model acceleration cancels d_hat_y
+    assert cmd.disturbance_ned_m_s2[1] == pytest.approx(-math.tan(0.1) * cfg.design_model.gravity_m_s2, rel=0.02)
