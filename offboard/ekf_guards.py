@@ -100,6 +100,10 @@ class GateVerdict(NamedTuple):
     reopen: bool
 
 
+#: the three verdicts (built once: the gate answers four times a control tick)
+_ACCEPT, _REJECT, _REJECT_REOPEN = GateVerdict(True, False), GateVerdict(False, False), GateVerdict(False, True)
+
+
 class ChiSquareGate:
     """Chi-square gate on 3-vector NIS values, with a per-block count of consecutive rejections.
 
@@ -116,14 +120,14 @@ class ChiSquareGate:
         """Verdict for one NIS of ``block``; the MAX_CONSECUTIVE_GATED-th rejection in a row asks to re-open."""
         if nis_value <= self.threshold:
             self._consecutive[block] = 0
-            return GateVerdict(True, False)
+            return _ACCEPT
         self._consecutive[block] += 1
         if self._consecutive[block] >= MAX_CONSECUTIVE_GATED:
             logger.warning("EKF: %d consecutive %s measurements gated; re-opening covariance",
                            MAX_CONSECUTIVE_GATED, block)  # fmt: skip
             self._consecutive[block] = 0
-            return GateVerdict(False, True)
-        return GateVerdict(False, False)
+            return _REJECT_REOPEN
+        return _REJECT
 
 
 def condition(P: FloatArray) -> FloatArray:

@@ -42,6 +42,18 @@ POS, VEL, ANGLES, RATES = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
 COS_THETA_FLOOR = 1e-6
 #: F's starting point in :func:`taylor_step` (copied: np.eye costs five times a copy)
 _IDENTITY = np.eye(N_STATES)
+#: the entries (row, column) of F that :func:`taylor_step` writes besides the identity's zeros and ones, in the
+#: order of its list of values (written with one indexed assignment: 41 scalar writes cost 4 us a step)
+_F_ENTRIES = (
+    (PN, VN), (PE, VE), (PD, VD),
+    (PN, ROLL), (PN, PITCH), (PN, YAW), (PE, ROLL), (PE, PITCH), (PE, YAW), (PD, ROLL), (PD, PITCH), (PD, YAW),
+    (VN, ROLL), (VN, PITCH), (VN, YAW), (VE, ROLL), (VE, PITCH), (VE, YAW), (VD, ROLL), (VD, PITCH), (VD, YAW),
+    (ROLL, ROLL), (PITCH, ROLL), (YAW, ROLL), (ROLL, PITCH), (YAW, PITCH),
+    (ROLL, RATE_P), (ROLL, RATE_Q), (ROLL, RATE_R), (PITCH, RATE_P), (PITCH, RATE_Q), (PITCH, RATE_R),
+    (YAW, RATE_P), (YAW, RATE_Q), (YAW, RATE_R),
+    (RATE_P, RATE_Q), (RATE_P, RATE_R), (RATE_Q, RATE_P), (RATE_Q, RATE_R), (RATE_R, RATE_P), (RATE_R, RATE_Q),
+)  # fmt: skip
+_F_ENTRIES_FLAT = np.array([r * N_STATES + c for r, c in _F_ENTRIES])
 
 
 class Partials(NamedTuple):
@@ -174,37 +186,47 @@ def taylor_step(x: ArrayLike, u: ArrayLike, h: float, h_z: float, dm: DesignMode
     sf, cf, st, ct = d.trig
     g_angles, dg_droll, dg_dpitch = euler_kinematics(sf, cf, st, ct, (xdot[RATE_P], xdot[RATE_Q], xdot[RATE_R]))
     hh = 0.5 * h * h
+    (dvn_droll, dvn_dpitch, dvn_dyaw), (dve_droll, dve_dpitch, dve_dyaw), (dvd_droll, dvd_dpitch, dvd_dyaw) = \
+        d.dacc_dang  # fmt: skip
+    (_, dpdot_dq, dpdot_dr), (dqdot_dp, _, dqdot_dr), (drdot_dp, drdot_dq, _) = d.drate_drate
+    (w_rp, w_rq, w_rr), (w_pp, w_pq, w_pr), (w_yp, w_yq, w_yr) = d.W  # W's rows: roll, pitch, yaw
     F = _IDENTITY.copy()
-    # position and velocity rows: p+ = p + h v + h^2/2 v', v+ = v + h v'
-    F[PN, VN] = F[PE, VE] = F[PD, VD] = h
-    if d.dacc_dvel is not None:  # (the drag)
+    F.reshape(-1)[_F_ENTRIES_FLAT] = [  # the entries of _F_ENTRIES, in its order (one write instead of 41)
+        # position rows: p+ = p + h v + h^2/2 v'
+        h, h, h,
+        hh * dvn_droll, hh * dvn_dpitch, hh * dvn_dyaw,
+        hh * dve_droll, hh * dve_dpitch, hh * dve_dyaw,
+        hh * dvd_droll, hh * dvd_dpitch, hh * dvd_dyaw,
+        # velocity rows: v+ = v + h v'
+        h * dvn_droll, h * dvn_dpitch, h * dvn_dyaw,
+        h * dve_droll, h * dve_dpitch, h * dve_dyaw,
+        h * dvd_droll, h * dvd_dpitch, h * dvd_dyaw,
+        # angle rows on the angles: eta+ = eta + h W w + h^2/2 W w' (eta' depends on roll and pitch, not yaw)
+        1.0 + (h * d.deta_droll[0] + hh * dg_droll[0]),
+        h * d.deta_droll[1] + hh * dg_droll[1],
+        h * d.deta_droll[2] + hh * dg_droll[2],
+        h * d.deta_dpitch[0] + hh * dg_dpitch[0],
+        h * d.deta_dpitch[2] + hh * dg_dpitch[2],
+        # angle rows on the rates: h W + h^2/2 W dw'/dw
+        h * w_rp + hh * (w_rq * dqdot_dp + w_rr * drdot_dp),
+        h * w_rq + hh * (w_rp * dpdot_dq + w_rr * drdot_dq),
+        h * w_rr + hh * (w_rp * dpdot_dr + w_rq * dqdot_dr),
+        h * w_pp + hh * (w_pq * dqdot_dp + w_pr * drdot_dp),
+        h * w_pq + hh * (w_pp * dpdot_dq + w_pr * drdot_dq),
+        h * w_pr + hh * (w_pp * dpdot_dr + w_pq * dqdot_dr),
+        h * w_yp + hh * (w_yq * dqdot_dp + w_yr * drdot_dp),
+        h * w_yq + hh * (w_yp * dpdot_dq + w_yr * drdot_dq),
+        h * w_yr + hh * (w_yp * dpdot_dr + w_yq * dqdot_dr),
+        # rate rows: w+ = w + h w'
+        h * dpdot_dq, h * dpdot_dr,
+        h * dqdot_dp, h * dqdot_dr,
+        h * drdot_dp, h * drdot_dq,
+    ]  # fmt: skip
+    if d.dacc_dvel is not None:  # (the drag) on the position and velocity rows' velocity columns
         for i, row in enumerate(d.dacc_dvel):
             for j, dv_dv in enumerate(row):
                 F[PN + i, VN + j] += hh * dv_dv
                 F[VN + i, VN + j] += h * dv_dv
-    (dvn_droll, dvn_dpitch, dvn_dyaw), (dve_droll, dve_dpitch, dve_dyaw), (dvd_droll, dvd_dpitch, dvd_dyaw) = \
-        d.dacc_dang  # fmt: skip
-    F[PN, ROLL], F[PN, PITCH], F[PN, YAW] = hh * dvn_droll, hh * dvn_dpitch, hh * dvn_dyaw
-    F[PE, ROLL], F[PE, PITCH], F[PE, YAW] = hh * dve_droll, hh * dve_dpitch, hh * dve_dyaw
-    F[PD, ROLL], F[PD, PITCH], F[PD, YAW] = hh * dvd_droll, hh * dvd_dpitch, hh * dvd_dyaw
-    F[VN, ROLL], F[VN, PITCH], F[VN, YAW] = h * dvn_droll, h * dvn_dpitch, h * dvn_dyaw
-    F[VE, ROLL], F[VE, PITCH], F[VE, YAW] = h * dve_droll, h * dve_dpitch, h * dve_dyaw
-    F[VD, ROLL], F[VD, PITCH], F[VD, YAW] = h * dvd_droll, h * dvd_dpitch, h * dvd_dyaw
-    # angle rows: eta+ = eta + h W w + h^2/2 W w' (eta' depends on roll and pitch, not yaw)
-    F[ROLL, ROLL] += h * d.deta_droll[0] + hh * dg_droll[0]
-    F[PITCH, ROLL] = h * d.deta_droll[1] + hh * dg_droll[1]
-    F[YAW, ROLL] = h * d.deta_droll[2] + hh * dg_droll[2]
-    F[ROLL, PITCH] = h * d.deta_dpitch[0] + hh * dg_dpitch[0]
-    F[YAW, PITCH] = h * d.deta_dpitch[2] + hh * dg_dpitch[2]
-    (_, dpdot_dq, dpdot_dr), (dqdot_dp, _, dqdot_dr), (drdot_dp, drdot_dq, _) = d.drate_drate
-    for row, (w_p, w_q, w_r) in zip((ROLL, PITCH, YAW), d.W, strict=True):  # h W + h^2/2 W dw'/dw
-        F[row, RATE_P] = h * w_p + hh * (w_q * dqdot_dp + w_r * drdot_dp)
-        F[row, RATE_Q] = h * w_q + hh * (w_p * dpdot_dq + w_r * drdot_dq)
-        F[row, RATE_R] = h * w_r + hh * (w_p * dpdot_dr + w_q * dqdot_dr)
-    # rate rows: w+ = w + h w'
-    F[RATE_P, RATE_Q], F[RATE_P, RATE_R] = h * dpdot_dq, h * dpdot_dr
-    F[RATE_Q, RATE_P], F[RATE_Q, RATE_R] = h * dqdot_dp, h * dqdot_dr
-    F[RATE_R, RATE_P], F[RATE_R, RATE_Q] = h * drdot_dp, h * drdot_dq
     pn, pe, pd, vn, ve, vd, roll, pitch, yaw, p, q, r = xs
     (dpn, dpe, dpd, dvn, dve, dvd, droll, dpitch, dyaw, dp, dq, dr), (g_roll, g_pitch, g_yaw) = xdot, g_angles
     x_next = [pn + h * dpn + hh * dvn, pe + h * dpe + hh * dve, pd + h * dpd + hh * dvd,
