@@ -49,8 +49,9 @@ def wrap_state_angles(x: FloatArray) -> None:
     """Roll and yaw of a state (12,) or (12, 1) wrapped to [-pi, pi) in place (pitch stays in its range)."""
     flat = x.reshape(-1)
     for i in (ROLL, YAW):
-        if not -math.pi <= flat[i] < math.pi:
-            flat[i] = wrap_pi(float(flat[i]))
+        angle = flat.item(i)  # (a Python float: compared without numpy scalars)
+        if not -math.pi <= angle < math.pi:
+            flat[i] = wrap_pi(angle)
 
 
 def innovation(z: list[float], predicted: list[float], angles: bool) -> list[float]:
