@@ -132,15 +132,9 @@ class Mixer:
         (m00, m01, m02, m03), (m10, m11, m12, m13), (m20, m21, m22, m23), (m30, m31, m32, m33) = M
         base = [m00 * T, m10 * T, m20 * T, m30 * T]
         d_rp = [m01 * t1 + m02 * t2, m11 * t1 + m12 * t2, m21 * t1 + m22 * t2, m31 * t1 + m32 * t2]
-        d_y = [m03 * t3, m13 * t3, m23 * t3, m33 * t3]
-        # the usual case: every rotor fits the whole wrench (both scales 1; the floats of the general path)
-        p0, p1, p2, p3 = base[0] + d_rp[0], base[1] + d_rp[1], base[2] + d_rp[2], base[3] + d_rp[3]
-        if lo <= p0 <= hi and lo <= p1 <= hi and lo <= p2 <= hi and lo <= p3 <= hi:
-            w0, w1, w2, w3 = p0 + d_y[0], p1 + d_y[1], p2 + d_y[2], p3 + d_y[3]
-            if lo <= w0 <= hi and lo <= w1 <= hi and lo <= w2 <= hi and lo <= w3 <= hi:
-                return Wrench(T, (t1, t2, t3), (w0, w1, w2, w3), saturated)
         s_rp = _max_scale(base, d_rp, lo, hi)
         base = [b + s_rp * d for b, d in zip(base, d_rp, strict=True)]
+        d_y = [m03 * t3, m13 * t3, m23 * t3, m33 * t3]
         s_y = _max_scale(base, d_y, lo, hi)
         w0, w1, w2, w3 = [b + s_y * d for b, d in zip(base, d_y, strict=True)]
         rotor_speed_sq = (min(max(w0, lo), hi), min(max(w1, lo), hi), min(max(w2, lo), hi), min(max(w3, lo), hi))
