@@ -75,6 +75,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--altitude", type=_positive, default=None, help="altitude above home (m, default 1)")
     p.add_argument("--duration", type=_positive, default=None,
                    help="tracking time (s; default the trajectory's own length)")
+    p.add_argument("--hold", type=float, default=0.5,
+                   help="hold at the OFFBOARD start point before the transfer to the reference (s, default 0.5): "
+                        "time flown on our own commands before tracking, in which the EKF converges")
     p.add_argument("--estimator", choices=tuple(ESTIMATORS), default="ekf",
                    help="ekf (default), none (raw telemetry straight to the controller), or one registered in "
                         "offboard.estimation.ESTIMATORS")
@@ -142,8 +145,10 @@ def build_options(args: argparse.Namespace) -> tuple[RunOptions, dict]:
         raise UsageError(str(exc)) from exc
     duration = args.duration if args.duration is not None else traj.duration_s
     traj = with_duration(traj, duration)
+    if not (math.isfinite(args.hold) and 0.0 <= args.hold <= 600.0):
+        raise UsageError("--hold must be in [0, 600] s")
     settings = SessionSettings(controller=args.controller, output=args.output, track_duration_s=duration,
-                               attitude_rates=args.attitude_rates)  # fmt: skip
+                               attitude_rates=args.attitude_rates, hold_s=args.hold)  # fmt: skip
     options = RunOptions(endpoint=endpoint, config=config, trajectory=traj, session=settings,
                          estimator=args.estimator, rate_hz=args.rate,
                          spin_s=None if args.spin_us is None else args.spin_us * 1e-6,
@@ -152,7 +157,7 @@ def build_options(args: argparse.Namespace) -> tuple[RunOptions, dict]:
                          ekf_fuse=args.ekf_fuse, sysid=args.sysid)  # fmt: skip
     run_settings = {
         "connect": str(endpoint), "trajectory": args.trajectory, "radius_m": args.radius,
-        "period_s": args.period, "altitude_m": args.altitude, "duration_s": duration,
+        "period_s": args.period, "altitude_m": args.altitude, "duration_s": duration, "hold_s": args.hold,
         "estimator": args.estimator, "ekf_noise": args.ekf_noise, "ekf_fuse": args.ekf_fuse,
         "controller": args.controller, "output": args.output,
         "attitude_rates": args.attitude_rates, "rate_hz": args.rate, "spin_us": args.spin_us,

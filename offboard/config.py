@@ -107,6 +107,7 @@ class EkfConfig:
     fuse_rates: bool = True
     accel_noise_psd_unknown_input_m2_s3: float = 10.0
     ang_accel_noise_psd_unknown_input_rad2_s3: float = 100.0
+    input_delay_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -176,6 +177,7 @@ _BOUNDS: dict[tuple[str, str], tuple[float, float, bool]] = {
     ("ekf", "init_rate_std_rad_s"): (0.0, 100.0, False),
     ("ekf", "gate_probability"): (0.5, 1.0, True),
     ("ekf", "max_step_s"): (1.0e-5, 0.1, True),
+    ("ekf", "input_delay_s"): (0.0, 0.5, True),
     ("controller", "dt_max_s"): (1.0e-4, 1.0, True),
 }
 

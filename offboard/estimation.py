@@ -12,6 +12,7 @@ duplicate or out-of-order sample is dropped (the last good one is held) and coun
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -155,10 +156,13 @@ class EkfEstimator:
         self._fuse_rates = config.ekf.fuse_rates if fuse_rates is None else bool(fuse_rates)
         self._fuse_vel = config.ekf.fuse_velocity if fuse_velocity is None else bool(fuse_velocity)
         self._pre_non_finite = 0
-        self._input_known = (not self._fuse_vel, not self._fuse_rates)  # until told: the vehicle's controller flies
+        self._input_known = (False, False)  # until told: the vehicle's own controller flies
         self._stamp = math.nan  # of the gathered measurements
         self._gathered: dict[str, ArrayLike] = {}
         self._stale = 0  # samples older than the filter (or the gathered stamp): dropped at once
+        self._input_delay_s = config.ekf.input_delay_s
+        # commanded inputs not yet applied by the vehicle: (t_s it acts from, u, (thrust known, torques known))
+        self._pending: deque[tuple[float, list[float], tuple[bool, bool]]] = deque()
 
     @property
     def ekf(self) -> QuadEkf | None:
@@ -192,8 +196,21 @@ class EkfEstimator:
 
     def _fuse_gathered(self) -> None:
         if self._gathered and self._ekf is not None:
+            self._apply_inputs(self._stamp)
             self._ekf.update(self._stamp, self._gathered)
         self._gathered = {}
+
+    def _apply_inputs(self, t_s: float) -> None:
+        """Hand the filter, in order, every commanded input that acts by t_s (s): the filter propagates with the
+        previous input up to the instant each one acts ([ekf] input_delay_s after the tick that commanded it),
+        then with it."""
+        ekf = self._ekf
+        assert ekf is not None
+        while self._pending and self._pending[0][0] <= t_s:
+            t_act, u, known = self._pending.popleft()
+            ekf.predict_to(t_act)  # (False, and nothing done, for an instant already passed: it acts from now)
+            ekf.set_input_model(*known)
+            ekf.predict_to(max(t_act, ekf.t_s), u)
 
     def on_position(self, t_s: float, pos_ned_m: ArrayLike, vel_ned_m_s: ArrayLike) -> bool:
         if self._ekf is None:
@@ -225,20 +242,16 @@ class EkfEstimator:
     def estimate(self, t_s: float) -> Estimate:
         assert self._ekf is not None
         self._fuse_gathered()
+        self._apply_inputs(t_s)
         self._ekf.predict_to(t_s)
         return self._ekf.estimate()
 
     def set_input(self, t_s: float, u: ArrayLike, thrust_known: bool = True, torques_known: bool = True) -> None:
-        # the unknown-input noise densities only where the fused velocity / rates carry the motion; without them
-        # (the paper's position + angles) they would let P blow up and the gate reject good data
-        self._input_known = (bool(thrust_known) or not self._fuse_vel, bool(torques_known) or not self._fuse_rates)
-        ekf = self._ekf
-        if ekf is not None:
+        self._input_known = (bool(thrust_known), bool(torques_known))
+        if self._ekf is not None:
             self._fuse_gathered()
-            if t_s != ekf.t_s:
-                ekf.predict_to(t_s)  # the old input up to now
-            ekf.set_input_model(*self._input_known)
-            ekf.predict_to(t_s, u)
+            self._pending.append((t_s + self._input_delay_s, list(np.ravel(u)), self._input_known))
+            self._apply_inputs(t_s)
 
     def stats_dict(self) -> dict:
         if self._ekf is None:

@@ -259,7 +259,8 @@ class FlightSession:
             out.extend(self.commands.poll(t_s))
             if self.phase in (Phase.OFFBOARD, Phase.FLY) and self.estimator.ready():
                 out.extend(self._control_cycle(t_s))
-            elif self.estimator.ready():
+            elif self.estimator.ready():  # the vehicle's own controller flies (take-off, landing): input unknown
+                self.estimator.set_input(t_s, self.setpoints.hover_u, thrust_known=False, torques_known=False)
                 self.estimator.estimate(t_s)  # keep the filter moving
         except Exception as exc:  # a bug must not leave the vehicle without setpoints silently
             logger.exception("control tick failed at t=%.3f s", t_s)

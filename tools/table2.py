@@ -40,6 +40,10 @@ PAPER_EKF = {
     0.005: (0.0056, 0.0053, 0.0123, 1.1e-2, 7e-5, 0.0),
     0.009: (0.0062, 0.0062, 0.0123, 1.5e-2, 9e-5, 0.0),
 }
+#: what the EKF fuses under each --ekf-fuse (for the table's caption)
+FUSED = {"paper": "position and angles only (the paper's setting)",
+         "all": "position, velocity, angles and body rates",
+         "config": "what the offboard TOML says (packaged: position, velocity, angles and body rates)"}
 #: The paper's conclusion, variance 0.009 without the EKF: x 0.0099 m, y 0.0095 m (other axes not given).
 PAPER_NONE = {0.009: (0.0099, 0.0095, None, None, None, None)}
 
@@ -47,6 +51,10 @@ PAPER_NONE = {0.009: (0.0099, 0.0095, None, None, None, None)}
 def table2_sweep(args: argparse.Namespace) -> Sweep:
     """The paper's axes with this command line's reference, airframe, seeds and link."""
     fixed: dict = {"trajectory": args.trajectory, "airframe": args.airframe}
+    if args.ekf_fuse != "config":
+        fixed["ekf_fuse"] = args.ekf_fuse
+    if args.hold is not None:
+        fixed["hold_s"] = args.hold
     for name, value in (("duration_s", args.duration), ("radius_m", args.radius), ("period_s", args.period),
                         ("altitude_m", args.altitude)):
         if value is not None:
@@ -170,6 +178,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--period", type=float, default=None)
     ap.add_argument("--altitude", type=float, default=None)
     ap.add_argument("--airframe", default="paper")
+    ap.add_argument("--ekf-fuse", choices=("config", "all", "paper"), default="config",
+                    help="what the EKF fuses: paper = position and angles only (the paper's setting), all = also the "
+                         "velocities and body rates, config = the offboard TOML's choice (default; it fuses all)")
+    ap.add_argument("--hold", type=float, default=None,
+                    help="hold before the transfer to the reference, s (quad-offboard --hold; default its 0.5): "
+                         "time on the offboard's own commands in which the EKF converges before tracking")
     ap.add_argument("--variances", type=lambda s: tuple(float(x) for x in s.split(",")), default=VARIANCES,
                     help="comma-separated (default 0,0.001,0.005,0.009)")
     ap.add_argument("--workers", "--jobs", type=int, default=None,
@@ -187,8 +201,9 @@ def main(argv: list[str] | None = None) -> int:
     for noisy in ("distributed", "tornado", "bokeh"):
         logging.getLogger(noisy).setLevel(logging.WARNING)
     if (args.seeds < 1 or (args.workers is not None and args.workers < 1) or args.retries < 0
-            or any(not (math.isfinite(v) and 0 <= v <= 1) for v in args.variances)):
-        log.error("--seeds and --workers must be >= 1, --retries >= 0, variances in [0, 1]")
+            or any(not (math.isfinite(v) and 0 <= v <= 1) for v in args.variances)
+            or (args.hold is not None and not (math.isfinite(args.hold) and 0 <= args.hold <= 600))):
+        log.error("--seeds and --workers must be >= 1, --retries >= 0, variances in [0, 1], --hold in [0, 600] s")
         return 2
     if args.duration is None:
         from offboard.trajectories import make_trajectory
@@ -198,7 +213,8 @@ def main(argv: list[str] | None = None) -> int:
              + (f" r={args.radius} m" if args.radius else "") + (f" period={args.period} s" if args.period else "")
              + f", {args.duration:g} s tracking; airframe {args.airframe}; lockstep, 250 Hz control "
              f"and telemetry; noise on position (m^2) and attitude angles (rad^2) at 250 Hz, velocities and rates "
-             f"clean; seeds 0..{args.seeds - 1}; means over seeds; {args.link} link.")
+             f"clean; the EKF fuses {FUSED[args.ekf_fuse]}; hold {0.5 if args.hold is None else args.hold:g} s "
+             f"before the transfer; seeds 0..{args.seeds - 1}; means over seeds; {args.link} link.")
     t0 = time.monotonic()
     try:
         rows = run_grid(args)

@@ -91,6 +91,8 @@ OPTIONS: dict[str, Option] = {
     "period_s": Option(float, None, "offboard", "--period", "circle / figure-8 period (s)", check=_positive),
     "altitude_m": Option(float, None, "offboard", "--altitude", "altitude above home (m)", check=_positive),
     "duration_s": Option(float, None, "offboard", "--duration", "tracking time (s)", check=_positive),
+    "hold_s": Option(float, 0.5, "offboard", "--hold", "hold before the transfer to the reference (s)",
+                     check=_non_negative),
     "estimator": Option(str, "ekf", "offboard", "--estimator", "the offboard's estimator",
                         choices=("ekf", "ukf", "none")),
     "ekf_fuse": Option(str, "config", "offboard", "--ekf-fuse", "what the EKF fuses",
