@@ -31,6 +31,8 @@ logger = logging.getLogger("quad-offboard")
 
 #: Gains overlay used for --output attitude when no --config is given (see the file's header).
 ATTITUDE_OUTPUT_CONFIG = DEFAULT_CONFIG_PATH.with_name("attitude_output.toml")
+#: --ekf-fuse paper's design (position and angles only: the model trusted while our commands fly; its comments)
+PAPER_SETTING_CONFIG = DEFAULT_CONFIG_PATH.with_name("paper_setting.toml")
 
 
 def px4_api_port(instance: int) -> int:
@@ -78,6 +80,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--end", choices=("land", "hover"), default="land",
                    help="after tracking: land and disarm (default), or finish hovering in OFFBOARD (sweeps: "
                         "only the tracking window is scored; the vehicle's offboard-loss failsafe follows)")
+    p.add_argument("--hold", type=float, default=0.5,
+                   help="hold at the OFFBOARD start point before the transfer to the reference (s, default 0.5): "
+                        "time flown on our own commands before tracking, in which the EKF converges")
     p.add_argument("--estimator", choices=tuple(ESTIMATORS), default="ekf",
                    help="ekf (default), none (raw telemetry straight to the controller), or one registered in "
                         "offboard.estimation.ESTIMATORS")
@@ -86,8 +91,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "(floored at 1e-6; the simulation's sensor datasheet), config = the TOML's (default vehicle)")
     p.add_argument("--ekf-fuse", choices=("config", "all", "paper"), default="config",
                    help="EKF measurements: all = position + velocity and angles + rates, paper = position and "
-                        "angles only (the paper's setting), config = the TOML's [ekf] fuse_velocity / fuse_rates "
-                        "(default config; the packaged TOML fuses all)")
+                        "angles only (the paper's setting; without --config it uses offboard/config/"
+                        "paper_setting.toml, the process-noise design for it), config = the TOML's [ekf] "
+                        "fuse_velocity / fuse_rates (default config; the packaged TOML fuses all)")
     p.add_argument("--controller", choices=(*CONTROLLERS, "px4"), default="nlqt",
                    help="nlqt: the paper's NLQT + LQT; px4: stream the reference to the vehicle's cascade; or one "
                         "registered in offboard.controller.CONTROLLERS")
@@ -171,14 +177,19 @@ def build_options(args: argparse.Namespace) -> tuple[RunOptions, dict]:
         if config_path is None and args.output == "attitude" and args.controller != "px4":
             config_path = ATTITUDE_OUTPUT_CONFIG  # slower translational loop around the vehicle's attitude loop
             logger.info("--output attitude: using %s (override with --config)", config_path)
+        elif config_path is None and args.ekf_fuse == "paper":
+            config_path = PAPER_SETTING_CONFIG  # the process-noise design for position and angles only
+            logger.info("--ekf-fuse paper: using %s (override with --config)", config_path)
         config = _adjusted(load_config(config_path), args)
         traj = make_trajectory(args.trajectory, args.radius, args.period, args.altitude)
     except (LinkError, ConfigError, TrajectoryError) as exc:
         raise UsageError(str(exc)) from exc
     duration = args.duration if args.duration is not None else traj.duration_s
     traj = with_duration(traj, duration)
+    if not (math.isfinite(args.hold) and 0.0 <= args.hold <= 600.0):
+        raise UsageError("--hold must be in [0, 600] s")
     settings = SessionSettings(controller=args.controller, output=args.output, track_duration_s=duration,
-                               attitude_rates=args.attitude_rates, end=args.end)  # fmt: skip
+                               attitude_rates=args.attitude_rates, end=args.end, hold_s=args.hold)  # fmt: skip
     options = RunOptions(endpoint=endpoint, config=config, trajectory=traj, session=settings,
                          estimator=args.estimator, rate_hz=args.rate,
                          spin_s=None if args.spin_us is None else args.spin_us * 1e-6,
@@ -187,7 +198,7 @@ def build_options(args: argparse.Namespace) -> tuple[RunOptions, dict]:
                          ekf_fuse=args.ekf_fuse, sysid=args.sysid)  # fmt: skip
     run_settings = {
         "connect": str(endpoint), "trajectory": args.trajectory, "radius_m": args.radius,
-        "period_s": args.period, "altitude_m": args.altitude, "duration_s": duration,
+        "period_s": args.period, "altitude_m": args.altitude, "duration_s": duration, "hold_s": args.hold,
         "estimator": args.estimator, "ekf_noise": args.ekf_noise, "ekf_fuse": args.ekf_fuse,
         "controller": args.controller, "output": args.output, "end": args.end,
         "attitude_rates": args.attitude_rates, "rate_hz": args.rate, "spin_us": args.spin_us,
