@@ -25,6 +25,7 @@ from offboard.plan import with_duration
 from offboard.progress import ProgressWriter
 from offboard.report import build_report, print_summary, sample_rows, write_csv, write_json
 from offboard.session import EXIT_USAGE, SessionSettings
+from offboard.signing import SigningKeyError, read_key
 from offboard.trajectories import TRAJECTORIES, TrajectoryError, make_trajectory
 
 logger = logging.getLogger("quad-offboard")
@@ -105,6 +106,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="write per-sample reference / truth / estimate rows")
     p.add_argument("--progress", default=None, metavar="FILE",
                    help="write live progress as JSON lines (10 per vehicle second) to FILE, or - for stdout")
+    p.add_argument("--signing-key", default=None, metavar="HEX",
+                   help="MAVLink 2 signing with the vehicle's key (64 hex digits; visible in the process list: "
+                        "prefer --signing-key-file): sign everything sent, ignore what is not signed with it")
+    p.add_argument("--signing-key-file", type=Path, default=None, metavar="PATH",
+                   help="MAVLink 2 signing: read the key from PATH (64 hex digits, or 32 raw bytes)")
     p.add_argument("--quiet", action="store_true", help="no summary table")
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     return p  # fmt: skip
@@ -138,6 +144,9 @@ def build_options(args: argparse.Namespace) -> tuple[RunOptions, dict]:
             logger.info("--output attitude: using %s (override with --config)", config_path)
         config = load_config(config_path)
         traj = make_trajectory(args.trajectory, args.radius, args.period, args.altitude)
+        signing_key = read_key(args.signing_key, args.signing_key_file)
+    except SigningKeyError as exc:
+        raise UsageError(str(exc)) from None  # (never chained: nothing of the key in a traceback)
     except (LinkError, ConfigError, TrajectoryError) as exc:
         raise UsageError(str(exc)) from exc
     duration = args.duration if args.duration is not None else traj.duration_s
@@ -149,7 +158,7 @@ def build_options(args: argparse.Namespace) -> tuple[RunOptions, dict]:
                          spin_s=None if args.spin_us is None else args.spin_us * 1e-6,
                          timeout_s=args.timeout,
                          lockstep="off" if args.no_lockstep else "auto", ekf_noise=args.ekf_noise,
-                         ekf_fuse=args.ekf_fuse, sysid=args.sysid)  # fmt: skip
+                         ekf_fuse=args.ekf_fuse, sysid=args.sysid, signing_key=signing_key)  # fmt: skip
     run_settings = {
         "connect": str(endpoint), "trajectory": args.trajectory, "radius_m": args.radius,
         "period_s": args.period, "altitude_m": args.altitude, "duration_s": duration,
@@ -158,6 +167,7 @@ def build_options(args: argparse.Namespace) -> tuple[RunOptions, dict]:
         "attitude_rates": args.attitude_rates, "rate_hz": args.rate, "spin_us": args.spin_us,
         "config": config.source, "sysid": args.sysid,
         "lockstep_requested": not args.no_lockstep, "timeout_s": args.timeout,
+        "signing": signing_key is not None,
         "trajectory_object": repr(traj)[:300],
     }  # fmt: skip
     return options, run_settings

@@ -67,6 +67,7 @@ class RunOptions:
     ekf_fuse: str = "config"  # config: [ekf] fuse_velocity / fuse_rates; paper: position + angles; all: + vel, rates
     sysid: int | None = None  # the vehicle's system id (--sysid); None: the first autopilot that answers
     progress: Callable[[float, OffboardCore], None] | None = None  # progress(t_s, core) every tick (dashboards)
+    signing_key: bytes | None = field(default=None, repr=False)  # MAVLink 2 signing (offboard/signing.py)
 
 
 @dataclass
@@ -103,7 +104,7 @@ class OffboardCore:
 
     def __init__(self, options: RunOptions, cpu_clock: Callable[[], float] = time.perf_counter) -> None:
         self.opt = options
-        self.codec = MavCodec()
+        self.codec = MavCodec(signing_key=options.signing_key)
         self.binding = VehicleBinding(options.sysid)
         self.connector = self._new_connector()
         self.session: FlightSession | None = None

@@ -21,12 +21,15 @@ from __future__ import annotations
 import asyncio
 import logging
 import re
+import time
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
 from pymavlink.dialects.v20 import common as mavlink
+
+from offboard import signing
 
 logger = logging.getLogger(__name__)
 
@@ -91,7 +94,8 @@ class LinkStats:
     """Traffic counters of the link (what the report shows).
 
     ``gaps``: messages missing according to the sender's sequence numbers (per source, summed);
-    ``parse_errors``: bad CRCs, garbage, truncated frames; ``unknown_ids``: frames of ids the dialect lacks.
+    ``parse_errors``: bad CRCs, garbage, truncated frames; ``unknown_ids``: frames of ids the dialect lacks;
+    ``signing_refused``: with a signing key, frames ignored as unsigned, wrongly signed or replayed.
     """
 
     datagrams_in: int = 0
@@ -103,6 +107,7 @@ class LinkStats:
     unknown_ids: int = 0
     truncated: int = 0
     gaps: int = 0
+    signing_refused: int = 0
     in_by_type: Counter = field(default_factory=Counter)
     out_by_type: Counter = field(default_factory=Counter)
 
@@ -118,6 +123,7 @@ class LinkStats:
             "unknown_ids": self.unknown_ids,
             "truncated": self.truncated,
             "gaps": self.gaps,
+            "signing_refused": self.signing_refused,
             "messages_in": dict(sorted(self.in_by_type.items())),
             "messages_out": dict(sorted(self.out_by_type.items())),
         }
@@ -137,12 +143,19 @@ class MavCodec:
     Args:
         sysid: our system id (see the module docstring); ``set_identity`` changes it later.
         compid: our component id (191, onboard computer).
+        signing_key: MAVLink 2 signing key (32 bytes; :mod:`offboard.signing`), or None: unsigned.
+        unix_clock: unix time (s), for signing timestamps.
     """
 
-    def __init__(self, sysid: int = DEFAULT_SYSID, compid: int = COMPANION_COMPID) -> None:
+    def __init__(self, sysid: int = DEFAULT_SYSID, compid: int = COMPANION_COMPID, signing_key: bytes | None = None,
+                 unix_clock: Callable[[], float] = time.time) -> None:
         self._enc = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
-        self._dec = mavlink.MAVLink(None)
+        self._dec = mavlink.MAVLink(None) if signing_key is None else signing.VerifyingMAVLink(unix_clock)
         self._dec.robust_parsing = True
+        self._unix_clock = unix_clock
+        self.signed = signing_key is not None
+        if signing_key is not None:
+            signing.enable(self._enc, self._dec, signing_key, unix_clock)
         self._last_seq: dict[tuple[int, int], int] = {}
         self.stats = LinkStats()
 
@@ -164,6 +177,8 @@ class MavCodec:
     def encode(self, messages: list[mavlink.MAVLink_message]) -> bytes:
         """Pack messages (our sequence numbers, one per message) into one datagram, in order, and count them."""
         enc, by_type = self._enc, self.stats.out_by_type
+        if self.signed:  # a signed frame's timestamp never falls behind the wall clock
+            enc.signing.timestamp = max(enc.signing.timestamp, signing.signing_timestamp(self._unix_clock()))
         frames = []
         for m in messages:
             frames.append(m.pack(enc))
@@ -191,8 +206,14 @@ class MavCodec:
         out: list[mavlink.MAVLink_message] = []
         for msg in parsed:
             if isinstance(msg, mavlink.MAVLink_bad_data):
-                if "unknown MAVLink message ID" in str(getattr(msg, "reason", "")):
+                reason = str(getattr(msg, "reason", ""))
+                if "unknown MAVLink message ID" in reason:
                     st.unknown_ids += 1
+                elif reason == "Invalid signature":
+                    if not st.signing_refused:
+                        logger.warning("ignoring unsigned or wrongly signed frames (does the vehicle run with the "
+                                       "same signing key?); the report counts them (link.signing_refused)")
+                    st.signing_refused += 1
                 else:
                     bad += 1
                 continue

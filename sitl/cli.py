@@ -13,6 +13,7 @@ from pathlib import Path
 
 from sitl.airframe import AirframeError, load_airframe
 from sitl.geodesy import Home
+from sitl.mav.signing import SigningConfig, SigningKeyError, load_key
 from sitl.params import ParamError
 from sitl.ports import LinkAddresses
 from sitl.runner import VehicleRunner
@@ -82,6 +83,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--param-file", type=Path, default=None,
                    help="load params from this QGC .params file at start (if it exists) and save on exit")
     p.add_argument("--duration", type=float, default=None, help="stop after this many simulated seconds")
+    p.add_argument("--signing-key", default=None, metavar="HEX",
+                   help="MAVLink 2 signing: the 32-byte key as 64 hex digits (visible to other users in the process "
+                        "list: prefer --signing-key-file). The vehicle then signs everything it sends and refuses "
+                        "what is not signed with the key (see README, security)")
+    p.add_argument("--signing-key-file", type=Path, default=None, metavar="PATH",
+                   help="MAVLink 2 signing: read the key from PATH (64 hex digits, or 32 raw bytes)")
+    p.add_argument("--signing-allow-unsigned-readonly", action="store_true",
+                   help="with a key: still let unsigned ground stations read (heartbeat, parameter and mission "
+                        "reads, REQUEST_MESSAGE); every write stays refused")
     p.add_argument("--host", default="127.0.0.1",
                    help="address to bind and stream to where an address gives no host (default 127.0.0.1)")
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
@@ -100,6 +110,21 @@ def _addresses(args: argparse.Namespace) -> LinkAddresses:
         given = getattr(args, name)
         chosen[name] = getattr(px4, name) if given is None else (given[0] or args.host, given[1])
     return LinkAddresses(**chosen)
+
+
+def build_signing(args: argparse.Namespace) -> SigningConfig:
+    """The vehicle's signing for these parsed arguments (no key: unsigned, until a SETUP_SIGNING sets one).
+
+    Raises:
+        UsageError: the key is malformed or unreadable (the message never holds the key).
+    """
+    try:
+        key = load_key(args.signing_key, args.signing_key_file)
+    except SigningKeyError as exc:
+        raise UsageError(str(exc)) from None
+    if key is None and args.signing_allow_unsigned_readonly:
+        raise UsageError("--signing-allow-unsigned-readonly needs --signing-key or --signing-key-file")
+    return SigningConfig(key, args.signing_allow_unsigned_readonly)
 
 
 def build_vehicle(args: argparse.Namespace) -> tuple[Vehicle, int]:
@@ -148,6 +173,7 @@ def main(argv: list[str] | None = None) -> int:
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
         vehicle, sysid = build_vehicle(args)
+        signing = build_signing(args)
         addresses = _addresses(args)
         if addresses.gcs_remote[1] == 0 or addresses.api_remote[1] == 0:
             raise UsageError("a remote port must be 1..65535 (port 0 is for binding only)")
@@ -155,9 +181,12 @@ def main(argv: list[str] | None = None) -> int:
         log.error("%s", exc)
         return 2
     params, airframe = vehicle.params, vehicle.airframe
-    runner = VehicleRunner(vehicle, sysid, addresses, speedup=args.speedup, lockstep=args.lockstep, log_dir=args.log)
-    log.info("vehicle %d (%s airframe, seed %d, noise var %g)%s", sysid, airframe.name, args.seed, args.noise_var,
-             " in lockstep" if args.lockstep else f" at {args.speedup:g}x real time")
+    runner = VehicleRunner(vehicle, sysid, addresses, speedup=args.speedup, lockstep=args.lockstep, log_dir=args.log,
+                           signing=signing)
+    log.info("vehicle %d (%s airframe, seed %d, noise var %g)%s%s", sysid, airframe.name, args.seed, args.noise_var,
+             " in lockstep" if args.lockstep else f" at {args.speedup:g}x real time",
+             "" if signing.key is None else ", MAVLink 2 signing on"
+             + (" (unsigned read-only allowed)" if signing.allow_unsigned_readonly else ""))
 
     async def amain() -> None:
         loop = asyncio.get_running_loop()

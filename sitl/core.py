@@ -24,6 +24,7 @@ from sitl.mav.identity import heartbeat
 from sitl.mav.links import Addr
 from sitl.mav.lockstep import Lockstep
 from sitl.mav.server import MavServer
+from sitl.mav.signing import SigningConfig
 from sitl.vehicle import Vehicle
 
 MAX_DATAGRAM = 1400  # bytes of MAVLink frames per UDP datagram (below a 1500-byte MTU)
@@ -39,14 +40,15 @@ class VehicleCore:
         dests: link name -> default destination.
         lockstep: whether a lockstep peer may drive its clock.
         wall: wall clock (s).
+        signing: MAVLink 2 signing (default: none until a SETUP_SIGNING; :mod:`sitl.mav.signing`).
     """
 
     def __init__(self, vehicle: Vehicle, sysid: int, dests: Mapping[str, Addr], lockstep: bool,
-                 wall: Callable[[], float]) -> None:
+                 wall: Callable[[], float], signing: SigningConfig | None = None) -> None:
         self.vehicle = vehicle
         self.wall = wall
         self.lockstep = Lockstep(lockstep, lambda: vehicle.t_s, wall, vehicle.say)
-        self.server = MavServer(vehicle, sysid, dests, self._queue, wall, self.lockstep)
+        self.server = MavServer(vehicle, sysid, dests, self._queue, wall, self.lockstep, signing)
         self._outbox: dict[tuple[str, Addr], list[bytes]] = {}
 
     def start(self) -> None:

@@ -20,6 +20,7 @@ from sitl.clock import RealTimeClock
 from sitl.core import VehicleCore
 from sitl.mav.links import Addr
 from sitl.mav.lockstep import WaitKind
+from sitl.mav.signing import SigningConfig
 from sitl.ports import LinkAddresses
 from sitl.vehicle import Vehicle
 
@@ -103,10 +104,11 @@ class VehicleRunner:
         speedup: simulated seconds per wall second (real time: 1).
         lockstep: let a lockstep peer drive the clock (:mod:`sitl.mav.lockstep`).
         log_dir: where to write the .tlog and truth CSV (None: no logs).
+        signing: MAVLink 2 signing (:mod:`sitl.mav.signing`; default none).
     """
 
     def __init__(self, vehicle: Vehicle, sysid: int, addresses: LinkAddresses, speedup: float = 1.0,
-                 lockstep: bool = False, log_dir: Path | None = None) -> None:
+                 lockstep: bool = False, log_dir: Path | None = None, signing: SigningConfig | None = None) -> None:
         self.vehicle = vehicle
         self.addresses = addresses
         #: link name -> the address it is bound to (known once :meth:`run` has bound the sockets)
@@ -114,7 +116,8 @@ class VehicleRunner:
         self.lockstep = lockstep
         self.log_dir = log_dir
         dests = {"gcs": addresses.gcs_remote, "offboard": addresses.api_remote}
-        self.core = VehicleCore(vehicle, sysid, dests, lockstep=lockstep, wall=time.monotonic)
+        self.core = VehicleCore(vehicle, sysid, dests, lockstep=lockstep, wall=time.monotonic,
+                                 signing=signing)
         self.server = self.core.server
         self.clock = RealTimeClock(1.0 if lockstep else speedup)
         self._transports: dict[str, asyncio.DatagramTransport] = {}

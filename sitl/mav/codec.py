@@ -177,6 +177,8 @@ class Encoder:
 
     def __init__(self, sysid: int, compid: int) -> None:
         self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        #: signing: the timestamp of now (:mod:`sitl.mav.signing` sets it); a signed frame's is never older
+        self.timestamp_now: Callable[[], int] | None = None
 
     @property
     def seq(self) -> int:
@@ -186,8 +188,13 @@ class Encoder:
     def encode(self, msg: Message) -> bytes:
         """``msg`` as one MAVLink 2 frame (signed if the link signs), advancing the sequence number."""
         mav = self.mav
-        packer = FAST_PACKERS.get(type(msg))
-        frame = packer.frame(msg, mav) if packer is not None and not mav.signing.sign_outgoing else msg.pack(mav)
+        if mav.signing.sign_outgoing:  # pymavlink packs and signs (sitl/mav/signing.py)
+            if self.timestamp_now is not None:
+                mav.signing.timestamp = max(mav.signing.timestamp, self.timestamp_now())
+            frame = msg.pack(mav)
+        else:
+            packer = FAST_PACKERS.get(type(msg))
+            frame = packer.frame(msg, mav) if packer is not None else msg.pack(mav)
         mav.seq = (mav.seq + 1) % 256  # pymavlink advances it in send(), not in pack()
         return frame
 
@@ -202,6 +209,7 @@ class ParseStats:
     unknown_ids: int = 0
     datagrams: int = 0
     truncated: int = 0
+    signing_refused: int = 0  # frames the signing check refused (unsigned, wrong key, replayed)
 
 
 @dataclass
@@ -224,8 +232,11 @@ class DatagramParser:
             self.stats.bad_data += 1
         for msg in msgs:
             if isinstance(msg, mavlink.MAVLink_bad_data):
-                if "unknown MAVLink message ID" in str(msg.reason):
+                reason = str(msg.reason)
+                if "unknown MAVLink message ID" in reason:
                     self.stats.unknown_ids += 1
+                elif reason == "Invalid signature":
+                    self.stats.signing_refused += 1
                 else:
                     self.stats.bad_data += 1
                 continue

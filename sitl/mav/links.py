@@ -59,6 +59,7 @@ class LinkStats:
     wrong_target: int = 0
     handler_errors: int = 0
     peers_replaced: int = 0  # peers forgotten to make room for a new one (:data:`MAX_PEERS`)
+    signing_refused: int = 0  # frames refused for want of a good signature (sitl/mav/signing.py)
 
 
 #: Highest rate a client may ask for (Hz); the physics runs at 1 kHz.
@@ -152,6 +153,8 @@ class Link:
     peers: dict[Addr, Peer] = field(default_factory=dict)
     stats: LinkStats = field(default_factory=LinkStats)
     destinations: tuple[Addr, ...] = ()
+    #: a new peer's parser (signing gives one that checks signatures)
+    parser_factory: Callable[[], DatagramParser] = DatagramParser
 
     def __post_init__(self) -> None:
         self._peers_changed()
@@ -165,7 +168,7 @@ class Link:
                 stalest = min(self.peers.values(), key=lambda p: p.last_heard_wall_s)
                 del self.peers[stalest.addr]
                 self.stats.peers_replaced += 1
-            peer = self.peers[addr] = Peer(addr, wall_s)
+            peer = self.peers[addr] = Peer(addr, wall_s, self.parser_factory())
             self._peers_changed()
         peer.last_heard_wall_s = wall_s
         return peer, new
@@ -178,6 +181,11 @@ class Link:
         if gone:
             self._peers_changed()
         return gone
+
+    def forget(self, addr: Addr) -> None:
+        """Forget the peer at ``addr`` (one that sent nothing the link accepts)."""
+        if self.peers.pop(addr, None) is not None:
+            self._peers_changed()
 
     def _peers_changed(self) -> None:
         self.destinations = (self.default_dest, *(a for a in self.peers if a != self.default_dest))

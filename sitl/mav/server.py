@@ -30,6 +30,7 @@ from sitl.mav.lockstep import Lockstep
 from sitl.mav.missions import MissionService
 from sitl.mav.parameters import ParameterService
 from sitl.mav.setpoints import SetpointService
+from sitl.mav.signing import SigningConfig, VehicleSigning, may_hold_setup_signing
 from sitl.mav.streams import DEFAULT_RATES_HZ, StreamService
 from sitl.mav.telemetry import BUILDERS
 from sitl.vehicle import Vehicle
@@ -52,10 +53,12 @@ class MavServer:
         transmit: ``transmit(link, frames, addr)``: frames (in order) for ``addr`` on ``link``.
         wall: wall clock (s), for peer time-outs and the heartbeat floor.
         lockstep: the lockstep state (default: lockstep disabled; TIMESYNC requests are still answered).
+        signing: the signing key and read-only choice (default: no key; a SETUP_SIGNING may set one).
     """
 
     def __init__(self, vehicle: Vehicle, sysid: int, dests: Mapping[str, Addr], transmit: Transmit,
-                 wall: Callable[[], float], lockstep: Lockstep | None = None) -> None:
+                 wall: Callable[[], float], lockstep: Lockstep | None = None,
+                 signing: SigningConfig | None = None) -> None:
         self.vehicle = vehicle
         self.sysid = sysid
         self.compid = COMPID
@@ -66,6 +69,7 @@ class MavServer:
             name: Link(name, dest, StreamTable(DEFAULT_RATES_HZ[name], set(BUILDERS)), Encoder(sysid, COMPID))
             for name, dest in dests.items()}
         self._links = tuple(self.links.values())
+        self.signing = VehicleSigning(signing or SigningConfig(), self.links, vehicle.say, wall)
         self.lockstep = lockstep or Lockstep(False, lambda: vehicle.t_s, wall, vehicle.say)
         self.identity = Identity()
         self.parameters = ParameterService(vehicle.params, vehicle.say)
@@ -81,7 +85,7 @@ class MavServer:
         self.handlers: dict[str, Handler] = _merged(
             self.identity.handlers, self.parameters.handlers, self.commands.handlers, vehicle_commands.handlers,
             SetpointService(vehicle).handlers, self.missions.handlers, FtpService().handlers,
-            self.lockstep.handlers, flyview.handlers)
+            self.lockstep.handlers, flyview.handlers, self.signing.handlers)
         self.last_heartbeat_wall = -1e9
         self._ticks = 0
         self._next_due_s = 0.0  # the earliest simulated time tick() has something to send (s)
@@ -92,17 +96,27 @@ class MavServer:
         link = self.links[link_name]
         link.stats.datagrams_in += 1
         if self.tap is not None:
-            self.tap(data)
+            if may_hold_setup_signing(data):  # a key in clear: never in the tlog (sitl/mav/signing.py)
+                log.info("%s link: a datagram that may hold SETUP_SIGNING left out of the tlog", link_name)
+            else:
+                self.tap(data)
         peer, new = link.heard(addr, self.wall())
+        msgs = peer.parser.parse(data)
+        signing = self.signing
         if new:
+            if not msgs and signing.active:  # nothing signed from a newcomer: not a peer (gets no telemetry)
+                link.forget(addr)
+                return
             log.info("%s link: new peer %s:%d", link_name, *addr)
-        for msg in peer.parser.parse(data):
+        for msg in msgs:
             link.stats.messages_in += 1
             peer.sysid, peer.compid = msg.get_srcSystem(), msg.get_srcComponent()
             try:
                 mtype = msg.get_type()
                 if not self._for_us(msg, mtype):
                     link.stats.wrong_target += 1
+                    continue
+                if not msg._signed and signing.active and not signing.admit(link, peer, msg):
                     continue
                 handler = self.handlers.get(mtype)
                 if handler is not None:

@@ -88,13 +88,14 @@ class MemoryLink:
             [*offboard_argv, "--connect", f"udpin://0.0.0.0:{OFFBOARD_ADDR[1]}"])
         try:
             vehicle, sysid = sitl_cli.build_vehicle(self.vehicle_args)
+            signing = sitl_cli.build_signing(self.vehicle_args)
             options, self.run_settings = offboard_cli.build_options(self.offboard_args)
         except (sitl_cli.UsageError, offboard_cli.UsageError) as exc:
             raise MemoryLinkError(str(exc)) from exc
         self.run_settings["connect"] = "memory"
         self.vehicle = vehicle
         self.vcore = VehicleCore(vehicle, sysid, {"gcs": ("memory", 14550), "offboard": OFFBOARD_ADDR},
-                                 lockstep=True, wall=self.wall)
+                                 lockstep=True, wall=self.wall, signing=signing)
         self.ocore = OffboardCore(options)
         self.ticks = 0
         self.to_offboard = 0
