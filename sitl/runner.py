@@ -29,7 +29,7 @@ log = logging.getLogger(__name__)
 LOCKSTEP_SPIN_S = 0.002  # poll this long for the peer's reply before sleeping (a lockstep run trades CPU for speed)
 LOCKSTEP_POLL_S = 0.005  # while holding at t = 0 for a peer to register
 BATCH_S = 0.004  # real-time mode: physics steps per wake-up (sim seconds)
-HEARTBEAT_CHECK_S = 0.5  # wall seconds between checks of the heartbeat floor
+HEARTBEAT_CHECK_S = 0.5  # wall seconds between checks of the heartbeat floor (and flushes of the logs)
 
 
 class _LinkProtocol(asyncio.DatagramProtocol):
@@ -58,7 +58,12 @@ class TlogWriter:
         self.sim_time = sim_time
 
     def write(self, packet: bytes) -> None:
-        self._f.write(struct.pack(">Q", self.t0_us + int(self.sim_time() * 1e6)) + packet)
+        self._f.write(struct.pack(">Q", self.t0_us + int(self.sim_time() * 1e6)) + packet)  # one write: whole records
+
+    def flush(self) -> None:
+        """Hand what is buffered to the OS: a SIGKILL then loses nothing written before (the runner calls it every
+        :data:`HEARTBEAT_CHECK_S`)."""
+        self._f.flush()
 
     def close(self) -> None:
         with contextlib.suppress(Exception):
@@ -87,6 +92,10 @@ class TruthWriter:
         x = v.plant.x
         self._w.writerow([f"{v.t_s:.6f}", *(f"{a:.9g}" for a in x), *(f"{w:.6g}" for w in v.plant.rotor_speed_rad_s),
                           int(v.armed), v.mode.label, v.landed_state])
+
+    def flush(self) -> None:
+        """Hand what is buffered to the OS (as :meth:`TlogWriter.flush`)."""
+        self._f.flush()
 
     def close(self) -> None:
         with contextlib.suppress(Exception):
@@ -176,6 +185,15 @@ class VehicleRunner:
     def stop(self) -> None:
         """Ask the loop to finish (signal handlers call this)."""
         self._stop.set()
+
+    def flush_logs(self) -> None:
+        """Flush the tlog and the truth CSV to the OS (a failing disk is logged, never raised)."""
+        for writer in (self._tlog, self._truth):
+            if writer is not None:
+                try:
+                    writer.flush()
+                except (OSError, ValueError) as exc:
+                    log.warning("cannot flush %s: %s", type(writer).__name__, exc)
 
     def close(self) -> None:
         """Close sockets and flush logs."""
@@ -284,11 +302,12 @@ class VehicleRunner:
             self._grant = None
 
     async def _heartbeat_floor(self) -> None:
-        """Check the heartbeat floor twice a wall second, whatever simulated time does."""
+        """Check the heartbeat floor and flush the logs twice a wall second, whatever simulated time does."""
         while not self._stop.is_set():
             await self._sleep_or_stop(HEARTBEAT_CHECK_S)
             self.core.heartbeat_floor()
             self.flush()
+            self.flush_logs()
 
     async def _sleep_or_stop(self, s: float) -> None:
         with contextlib.suppress(TimeoutError):

@@ -66,6 +66,10 @@ def test_param_file_round_trip_and_logs_flushed_on_sigterm(vehicle_factory, tmp_
     try:
         gcs.heartbeat()
         assert gcs.param_set("MPC_XY_VEL_MAX", 7.5).param_value == 7.5
+        # Simulated time must pass before the signal: the truth CSV has a row per 10 ms of it, and a vehicle
+        # signalled a few ms after its first heartbeat has written none (this test's old flake: a header only).
+        seen = gcs.recv("ATTITUDE", 10.0, cond=lambda m: m.time_boot_ms >= 500)
+        assert seen is not None
     finally:
         gcs.close()
     vp.proc.send_signal(signal.SIGTERM)
@@ -80,6 +84,7 @@ def test_param_file_round_trip_and_logs_flushed_on_sigterm(vehicle_factory, tmp_
     assert {"HEARTBEAT", "ATTITUDE", "PARAM_SET", "PARAM_VALUE", "SIM_STATE"} <= types
     rows = truth.read_text().splitlines()
     assert rows[0].startswith("t_s,n_m,e_m,d_m") and len(rows) > 10
+    assert float(rows[-1].split(",")[0]) >= seen.time_boot_ms * 1e-3 - 0.01  # flushed up to the signal
     # A second start loads the saved value.
     vp2 = vehicle_factory("--param-file", str(pfile))
     gcs = Gcs(vp2.gcs_port)
