@@ -138,6 +138,15 @@ class LaunchedVehicle:
         return self.proc.returncode
 
 
+def _redacted(cmd: Sequence[str]) -> list[str]:
+    """``cmd`` with the value of ``--signing-key`` hidden (a key never reaches an exception message)."""
+    out = list(cmd)
+    for i, arg in enumerate(out[:-1]):
+        if arg == "--signing-key":
+            out[i + 1] = "<hidden>"
+    return [("--signing-key=<hidden>" if a.startswith("--signing-key=") else a) for a in out]
+
+
 def _addr(a: Addr) -> str:
     return f"{a[0]}:{a[1]}"
 
@@ -226,7 +235,7 @@ def start(*, lockstep: bool = False, speedup: float | None = None, airframe: str
                 hold.release()
             why = f"exited with {proc.returncode}" if failed else f"did not bind its links in {startup_timeout_s:g} s"
             tail = "\n".join(text.splitlines()[-LOG_TAIL_LINES:])
-            raise LaunchError(f"vehicle ({' '.join(cmd[1:])}) {why}; its log {log_path}:\n{tail}")
+            raise LaunchError(f"vehicle ({' '.join(_redacted(cmd[1:]))}) {why}; its log {log_path}:\n{tail}")
         time.sleep(0.02)
 
 

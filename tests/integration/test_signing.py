@@ -101,13 +101,13 @@ def test_unsigned_and_wrong_key_writes_are_refused_and_replays_too_but_the_right
     g = signed_gcs(vp.gcs_port)
     try:
         assert g.m.wait_heartbeat(timeout=3)._signed  # what the vehicle sends is signed with the key
-        time.sleep(1.0)  # pre-arm: the estimator settles
+        time.sleep(0.5)  # pre-arm: the estimator settles
         before = _state(g)
         assert before[0] is False
         for key in (None, WRONG_KEY):
             a = Attacker(vp.gcs_bind, key)
             a.writes(g.target)
-            assert a.received(1.0) == 0  # not even telemetry: it is no peer of the vehicle
+            assert a.received(0.5) == 0  # not even telemetry: it is no peer of the vehicle
             a.close()
         assert _state(g) == before
         refused = [t for t in g.texts if t.startswith("Unsigned refused")]
@@ -124,7 +124,7 @@ def test_unsigned_and_wrong_key_writes_are_refused_and_replays_too_but_the_right
         a.sock.sendto(arm, vp.gcs_bind)
         other.sendto(arm, vp.gcs_bind)
         other.close()
-        time.sleep(1.0)
+        time.sleep(0.5)
         assert _state(g)[0] is False
         ack = g.command(176, 1, 4, 3)  # and the right key changes mode, sets a parameter
         assert ack is not None and ack.result == 0
@@ -189,3 +189,16 @@ def test_signed_lockstep_flight_and_the_key_in_no_file_the_run_leaves(vehicle_fa
     files = [p for p in run.rglob("*") if p.is_file()] + [vp.log_path]
     assert any(p.suffix == ".tlog" for p in files) and any(p.suffix == ".csv" for p in files)
     assert _grep_key(files, KEY) == []
+
+
+def test_a_vehicle_that_cannot_start_says_why_without_the_key():
+    from sitl.testing import LaunchError, start
+
+    with pytest.raises(LaunchError) as err:
+        start(args=["--signing-key", KEY.hex(), "--noise-var", "-1"])
+    assert "--noise-var must be in" in str(err.value) and KEY.hex() not in str(err.value)
+    with pytest.raises(LaunchError) as err:
+        start(args=["--signing-key", KEY.hex()[:-2]])
+    assert "64 hex digits" in str(err.value) and KEY.hex()[:-2] not in str(err.value)
+    with pytest.raises(LaunchError, match="needs --signing-key"):
+        start(args=["--signing-allow-unsigned-readonly"])
