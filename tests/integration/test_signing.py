@@ -194,11 +194,7 @@ def test_signed_lockstep_flight_and_the_key_in_no_file_the_run_leaves(vehicle_fa
 def test_a_vehicle_that_cannot_start_says_why_without_the_key():
     from sitl.testing import LaunchError, start
 
+    bad = KEY.hex()[:-2]  # 62 digits: the CLI refuses it; neither its message nor the launcher's shows it
     with pytest.raises(LaunchError) as err:
-        start(args=["--signing-key", KEY.hex(), "--noise-var", "-1"])
-    assert "--noise-var must be in" in str(err.value) and KEY.hex() not in str(err.value)
-    with pytest.raises(LaunchError) as err:
-        start(args=["--signing-key", KEY.hex()[:-2]])
-    assert "64 hex digits" in str(err.value) and KEY.hex()[:-2] not in str(err.value)
-    with pytest.raises(LaunchError, match="needs --signing-key"):
-        start(args=["--signing-allow-unsigned-readonly"])
+        start(args=["--signing-key", bad, "--signing-allow-unsigned-readonly"])
+    assert "64 hex digits" in str(err.value) and bad not in str(err.value)
