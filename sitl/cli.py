@@ -92,6 +92,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--signing-allow-unsigned-readonly", action="store_true",
                    help="with a key: still let unsigned ground stations read (heartbeat, parameter and mission "
                         "reads, REQUEST_MESSAGE); every write stays refused")
+    p.add_argument("--signing-accept-setup", action="store_true",
+                   help="without a key: accept a first SETUP_SIGNING from anyone (trust on first use, as PX4 "
+                        "does); off by default, since anyone on the network could then lock everyone out")
     p.add_argument("--host", default="127.0.0.1",
                    help="address to bind and stream to where an address gives no host (default 127.0.0.1)")
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
@@ -124,7 +127,7 @@ def build_signing(args: argparse.Namespace) -> SigningConfig:
         raise UsageError(str(exc)) from None
     if key is None and args.signing_allow_unsigned_readonly:
         raise UsageError("--signing-allow-unsigned-readonly needs --signing-key or --signing-key-file")
-    return SigningConfig(key, args.signing_allow_unsigned_readonly)
+    return SigningConfig(key, args.signing_allow_unsigned_readonly, args.signing_accept_setup)
 
 
 def build_vehicle(args: argparse.Namespace) -> tuple[Vehicle, int]:

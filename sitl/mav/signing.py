@@ -15,11 +15,14 @@ With a key (``--signing-key`` / ``--signing-key-file``, or a SETUP_SIGNING), the
   station may still read: :data:`READ_ONLY_MSG_IDS` and the :data:`READ_ONLY_COMMANDS` of COMMAND_LONG/INT;
   every write (commands, setpoints, modes, missions, parameters, TIMESYNC of the lockstep, FTP) stays refused.
 
-SETUP_SIGNING (256) sets or replaces the key. As in PX4 (its ``mavlink_sign_control.cpp``), a vehicle without a
-key accepts it from anyone (trust on first use); once a key is set only a frame signed with it passes the
-parser, so only a holder of the key changes it. An all-zero key with timestamp 0 turns signing off. The key is
-the vehicle's (both links), for the life of the process; it is never logged, and the server keeps datagrams
-holding a SETUP_SIGNING out of the tlog (:func:`may_hold_setup_signing`).
+SETUP_SIGNING (256) sets or replaces the key. Once a key is set only a frame signed with it passes the parser, so
+only a holder of the key changes it. A vehicle without a key refuses it unless started with
+``accept_first_setup`` (``--signing-accept-setup``): then, as PX4 does (its ``mavlink_sign_control.cpp``), it
+accepts the first from anyone (trust on first use). Not by default: a single forged SETUP_SIGNING from anyone
+on the network would lock every ground station out (tests/sitl/test_fuzz_vehicle.py sends such frames). An
+all-zero key with timestamp 0 turns signing off. The key is the vehicle's (both links), for the life of the
+process; it is never logged, and the server keeps datagrams holding a SETUP_SIGNING out of the tlog
+(:func:`may_hold_setup_signing`).
 """
 
 from __future__ import annotations
@@ -38,6 +41,8 @@ from sitl.status import SEV_NOTICE, SEV_WARNING
 log = logging.getLogger(__name__)
 
 KEY_BYTES = 32
+#: signing timestamps are 48-bit (the frame carries 6 bytes of them)
+TIMESTAMP_LIMIT = 1 << 48
 #: 2015-01-01T00:00:00Z, the origin of signing timestamps (unix s)
 SIGNING_EPOCH_UNIX_S = 1420070400
 #: at most one STATUSTEXT about refused frames per link this often (wall s)
@@ -144,10 +149,12 @@ class SigningConfig:
     Attributes:
         key: the 32-byte secret key, or None (signing off until a SETUP_SIGNING sets one). Never in a repr.
         allow_unsigned_readonly: let unsigned ground stations read (module docstring).
+        accept_first_setup: without a key, accept an unsigned SETUP_SIGNING (trust on first use, as PX4).
     """
 
     key: bytes | None = field(default=None, repr=False)
     allow_unsigned_readonly: bool = False
+    accept_first_setup: bool = False
 
     def __post_init__(self) -> None:
         if self.key is not None and len(self.key) != KEY_BYTES:
@@ -168,6 +175,7 @@ class VehicleSigning:
     def __init__(self, config: SigningConfig, links: dict[str, Link], say: Say, wall: Callable[[], float],
                  unix_clock: Callable[[], float] = time.time) -> None:
         self.allow_unsigned_readonly = config.allow_unsigned_readonly
+        self.accept_first_setup = config.accept_first_setup
         self.links = links
         self.say = say
         self.wall = wall
@@ -260,15 +268,20 @@ class VehicleSigning:
         if self.active and not msg._signed:  # the parser passes none such; a second lock
             self.refused(link, "SETUP_SIGNING")
             return []
+        if not self.active and not self.accept_first_setup:
+            self.refused(link, "SETUP_SIGNING")  # no key set, and trust on first use not chosen
+            return []
         key = bytes(msg.secret_key)
         if not any(key) and msg.initial_timestamp == 0:
             if self.active:
                 self.set_key(None)
                 self.say(SEV_NOTICE, f"MAVLink signing turned off by system {peer.sysid}")
             return []
-        if len(key) != KEY_BYTES:
+        ts = int(msg.initial_timestamp)
+        if len(key) != KEY_BYTES or not 0 <= ts < TIMESTAMP_LIMIT - 2**32:  # room for 4e9 frames after it
+            self.say(SEV_WARNING, "SETUP_SIGNING refused: initial timestamp beyond 48 bits")
             return []
-        self.set_key(key, int(msg.initial_timestamp))
+        self.set_key(key, ts)
         self.say(SEV_NOTICE, f"MAVLink signing key set by system {peer.sysid} on the {link.name} link")
         log.info("signing key set by SETUP_SIGNING from system %d on the %s link", peer.sysid, link.name)
         return []

@@ -40,11 +40,12 @@ def _sign(mav: mavlink.MAVLink, key: bytes | None, link_id: int = 0, timestamp: 
 class SignedHarness(Harness):
     """The test_server harness with a signing vehicle; its client signs with ``client_key`` (None: unsigned)."""
 
-    def __init__(self, key: bytes | None = KEY, client_key: bytes | None = KEY, readonly: bool = False) -> None:
+    def __init__(self, key: bytes | None = KEY, client_key: bytes | None = KEY, readonly: bool = False,
+                 accept_setup: bool = False) -> None:
         super().__init__()
         self.server = MavServer(self.vehicle, 1, {"gcs": ("127.0.0.1", 14550), "offboard": ("127.0.0.1", 14540)},
                                 lambda link, frames, addr: self.sent.extend((link, f, addr) for f in frames),
-                                lambda: self.wall, signing=SigningConfig(key, readonly))
+                                lambda: self.wall, signing=SigningConfig(key, readonly, accept_setup))
         _sign(self.client, client_key)
         self.parser.signing.secret_key = key  # replies must verify with the vehicle's key
         self.tapped: list[bytes] = []
@@ -169,8 +170,14 @@ def test_an_unsigned_newcomer_is_not_made_a_peer() -> None:
     assert CLIENT in r.server.links["gcs"].peers
 
 
-def test_setup_signing_as_px4_first_from_anyone_then_only_signed_and_never_in_the_tlog() -> None:
+def test_without_a_key_setup_signing_is_refused_by_default() -> None:
     h = SignedHarness(key=None, client_key=None)
+    h.raw(h.client.setup_signing_encode(1, 1, list(KEY), timestamp_now(time.time())).pack(h.client))
+    assert not h.server.signing.active and h.server.links["gcs"].stats.signing_refused == 1
+
+
+def test_setup_signing_as_px4_first_from_anyone_then_only_signed_and_never_in_the_tlog() -> None:
+    h = SignedHarness(key=None, client_key=None, accept_setup=True)
     h.step(0.5)
     setup = h.client.setup_signing_encode(1, 1, list(KEY), timestamp_now(time.time()))
     data = setup.pack(h.client)
@@ -197,3 +204,13 @@ def test_the_setup_signing_detector_is_not_fooled_by_ordinary_frames() -> None:
     assert not any(may_hold_setup_signing(f) for f in frames)
     _sign(mav, KEY)
     assert may_hold_setup_signing(frames[0] + mav.setup_signing_encode(1, 1, list(KEY), 5).pack(mav))
+
+
+def test_setup_signing_with_a_timestamp_beyond_48_bits_is_refused_and_the_vehicle_goes_on() -> None:
+    """(The fuzzer found it: such a timestamp made every later frame unpackable.)"""
+    h = SignedHarness(key=None, client_key=None, accept_setup=True)
+    h.raw(h.client.setup_signing_encode(1, 1, list(KEY), 2**64 - 1).pack(h.client))
+    assert not h.server.signing.active
+    assert any("SETUP_SIGNING refused" in t for t in h.texts())
+    h.step(1.0)
+    assert of(h.replies(), "HEARTBEAT")
