@@ -20,6 +20,7 @@ from sitl.clock import RealTimeClock
 from sitl.core import VehicleCore
 from sitl.mav.links import Addr
 from sitl.mav.lockstep import WaitKind
+from sitl.mav.signing import SigningConfig
 from sitl.ports import LinkAddresses
 from sitl.vehicle import Vehicle
 
@@ -28,7 +29,7 @@ log = logging.getLogger(__name__)
 LOCKSTEP_SPIN_S = 0.002  # poll this long for the peer's reply before sleeping (a lockstep run trades CPU for speed)
 LOCKSTEP_POLL_S = 0.005  # while holding at t = 0 for a peer to register
 BATCH_S = 0.004  # real-time mode: physics steps per wake-up (sim seconds)
-HEARTBEAT_CHECK_S = 0.5  # wall seconds between checks of the heartbeat floor
+HEARTBEAT_CHECK_S = 0.5  # wall seconds between checks of the heartbeat floor (and flushes of the logs)
 
 
 class _LinkProtocol(asyncio.DatagramProtocol):
@@ -57,7 +58,12 @@ class TlogWriter:
         self.sim_time = sim_time
 
     def write(self, packet: bytes) -> None:
-        self._f.write(struct.pack(">Q", self.t0_us + int(self.sim_time() * 1e6)) + packet)
+        self._f.write(struct.pack(">Q", self.t0_us + int(self.sim_time() * 1e6)) + packet)  # one write: whole records
+
+    def flush(self) -> None:
+        """Hand what is buffered to the OS: a SIGKILL then loses nothing written before (the runner calls it every
+        :data:`HEARTBEAT_CHECK_S`)."""
+        self._f.flush()
 
     def close(self) -> None:
         with contextlib.suppress(Exception):
@@ -87,6 +93,10 @@ class TruthWriter:
         self._w.writerow([f"{v.t_s:.6f}", *(f"{a:.9g}" for a in x), *(f"{w:.6g}" for w in v.plant.rotor_speed_rad_s),
                           int(v.armed), v.mode.label, v.landed_state])
 
+    def flush(self) -> None:
+        """Hand what is buffered to the OS (as :meth:`TlogWriter.flush`)."""
+        self._f.flush()
+
     def close(self) -> None:
         with contextlib.suppress(Exception):
             self._f.flush()
@@ -105,10 +115,12 @@ class VehicleRunner:
         log_dir: where to write the .tlog and truth CSV (None: no logs).
         gcs_quiet: the GCS link streams only HEARTBEAT until a ground station is heard (``--gcs-streams
             when-heard``).
+        signing: MAVLink 2 signing (:mod:`sitl.mav.signing`; default none).
     """
 
     def __init__(self, vehicle: Vehicle, sysid: int, addresses: LinkAddresses, speedup: float = 1.0,
-                 lockstep: bool = False, log_dir: Path | None = None, gcs_quiet: bool = False) -> None:
+                 lockstep: bool = False, log_dir: Path | None = None, gcs_quiet: bool = False,
+                 signing: SigningConfig | None = None) -> None:
         self.vehicle = vehicle
         self.addresses = addresses
         #: link name -> the address it is bound to (known once :meth:`run` has bound the sockets)
@@ -117,7 +129,7 @@ class VehicleRunner:
         self.log_dir = log_dir
         dests = {"gcs": addresses.gcs_remote, "offboard": addresses.api_remote}
         self.core = VehicleCore(vehicle, sysid, dests, lockstep=lockstep, wall=time.monotonic,
-                                quiet_links=frozenset({"gcs"} if gcs_quiet else ()))
+                                quiet_links=frozenset({"gcs"} if gcs_quiet else ()), signing=signing)
         self.server = self.core.server
         self.clock = RealTimeClock(1.0 if lockstep else speedup)
         self._transports: dict[str, asyncio.DatagramTransport] = {}
@@ -176,6 +188,15 @@ class VehicleRunner:
     def stop(self) -> None:
         """Ask the loop to finish (signal handlers call this)."""
         self._stop.set()
+
+    def flush_logs(self) -> None:
+        """Flush the tlog and the truth CSV to the OS (a failing disk is logged, never raised)."""
+        for writer in (self._tlog, self._truth):
+            if writer is not None:
+                try:
+                    writer.flush()
+                except (OSError, ValueError) as exc:
+                    log.warning("cannot flush %s: %s", type(writer).__name__, exc)
 
     def close(self) -> None:
         """Close sockets and flush logs."""
@@ -284,11 +305,12 @@ class VehicleRunner:
             self._grant = None
 
     async def _heartbeat_floor(self) -> None:
-        """Check the heartbeat floor twice a wall second, whatever simulated time does."""
+        """Check the heartbeat floor and flush the logs twice a wall second, whatever simulated time does."""
         while not self._stop.is_set():
             await self._sleep_or_stop(HEARTBEAT_CHECK_S)
             self.core.heartbeat_floor()
             self.flush()
+            self.flush_logs()
 
     async def _sleep_or_stop(self, s: float) -> None:
         with contextlib.suppress(TimeoutError):
