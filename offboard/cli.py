@@ -23,7 +23,7 @@ from offboard.flight import run
 from offboard.link import LinkError, parse_connect
 from offboard.plan import with_duration
 from offboard.progress import ProgressWriter
-from offboard.report import build_report, print_summary, sample_rows, write_csv, write_json
+from offboard.report import CsvSampleWriter, build_report, print_summary, write_json
 from offboard.session import EXIT_USAGE, SessionSettings
 from offboard.trajectories import TRAJECTORIES, TrajectoryError, make_trajectory
 
@@ -163,22 +163,53 @@ def build_options(args: argparse.Namespace) -> tuple[RunOptions, dict]:
     return options, run_settings
 
 
-def write_outputs(args: argparse.Namespace, outcome: RunOutcome, run_settings: dict) -> dict:
-    """The run's report (returned), written to ``--report`` and its samples to ``--csv`` where asked; a file
-    that cannot be written is logged, never raised."""
-    report = build_report(outcome, run_settings)
+class CsvOutput:
+    """The ``--csv`` file, open for the whole flight (rows are written as they are scored)."""
+
+    def __init__(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.path = path
+        self._fh = path.open("w", newline="")
+        self.writer = CsvSampleWriter(self._fh)
+
+    def close(self) -> None:
+        """Flush and close (idempotent)."""
+        if not self._fh.closed:
+            self.writer.flush()
+            self._fh.close()
+
+
+def attach_csv(args: argparse.Namespace, options: RunOptions) -> tuple[RunOptions, CsvOutput | None]:
+    """``options`` with its samples going to ``--csv`` as they are scored, and the open file (None without
+    ``--csv``).
+
+    Raises:
+        UsageError: the file cannot be created.
+    """
+    if args.csv is None:
+        return options, None
+    try:
+        out = CsvOutput(args.csv)
+    except OSError as exc:
+        raise UsageError(f"cannot write {args.csv}: {exc.strerror or exc}") from exc
+    return dataclasses.replace(options, samples=out.writer.write_rows), out
+
+
+def write_outputs(args: argparse.Namespace, outcome: RunOutcome, run_settings: dict,
+                  csv_out: CsvOutput | None = None) -> dict:  # fmt: skip
+    """The run's report (returned), written to ``--report``; the last samples go to ``--csv`` and it is closed.
+    A file that cannot be written is logged, never raised."""
+    report = build_report(outcome, run_settings)  # (scores the pending samples: their rows reach the CSV)
     if args.report is not None:
         try:
             write_json(report, args.report)
         except OSError as exc:
             logger.error("cannot write %s: %s", args.report, exc)
-    if args.csv is not None and outcome.session is not None:
+    if csv_out is not None:
         try:
-            args.csv.parent.mkdir(parents=True, exist_ok=True)
-            with args.csv.open("w", newline="") as fh:
-                write_csv(sample_rows(outcome.session), fh)
+            csv_out.close()
         except OSError as exc:
-            logger.error("cannot write %s: %s", args.csv, exc)
+            logger.error("cannot write %s: %s", csv_out.path, exc)
     return report
 
 
@@ -189,6 +220,7 @@ def main(argv: list[str] | None = None) -> int:
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")  # fmt: skip
     try:
         options, run_settings = build_options(args)
+        options, csv_out = attach_csv(args, options)
     except UsageError as exc:
         logger.error("%s", exc)
         return EXIT_USAGE
@@ -197,6 +229,8 @@ def main(argv: list[str] | None = None) -> int:
             stream = sys.stdout if args.progress == "-" else open(args.progress, "w", buffering=1)  # noqa: SIM115
         except OSError as exc:
             logger.error("cannot write progress to %s: %s", args.progress, exc)
+            if csv_out is not None:
+                csv_out.close()
             return EXIT_USAGE
         options = dataclasses.replace(options, progress=ProgressWriter(stream).update)
     logger.info("connecting %s; trajectory %s for %.2f s; %s -> %s, estimator %s, %.0f Hz", options.endpoint,
@@ -206,8 +240,10 @@ def main(argv: list[str] | None = None) -> int:
         outcome = run(options)
     except LinkError as exc:
         logger.error("%s", exc)
+        if csv_out is not None:
+            csv_out.close()
         return EXIT_USAGE
-    report = write_outputs(args, outcome, run_settings)
+    report = write_outputs(args, outcome, run_settings, csv_out)
     if not args.quiet:
         print_summary(report)
     if outcome.exit_code != 0:

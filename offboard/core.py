@@ -38,7 +38,7 @@ from offboard.connect import Connector, ConnectSettings, ConnectState, actuator_
 from offboard.estimation import make_estimator
 from offboard.link import COMPANION_COMPID, Addr, Endpoint, MavCodec
 from offboard.reference import Trajectory
-from offboard.scoring import LoopTiming
+from offboard.scoring import LoopTiming, RowsSink
 from offboard.session import EXIT_INTERRUPTED, EXIT_LINK_LOST, FlightSession, Phase, SessionSettings
 
 logger = logging.getLogger(__name__)
@@ -67,6 +67,7 @@ class RunOptions:
     ekf_fuse: str = "config"  # config: [ekf] fuse_velocity / fuse_rates; paper: position + angles; all: + vel, rates
     sysid: int | None = None  # the vehicle's system id (--sysid); None: the first autopilot that answers
     progress: Callable[[float, OffboardCore], None] | None = None  # progress(t_s, core) every tick (dashboards)
+    samples: RowsSink | None = None  # gets the scored per-sample rows as they are scored (the --csv writer)
 
 
 @dataclass
@@ -297,7 +298,8 @@ class OffboardCore:
                              "angle_rad2": e.angle_meas_var_rad2, "rate_rad2_s2": e.rate_meas_var_rad2_s2,
                              "fuse_velocity": e.fuse_velocity, "fuse_rates": e.fuse_rates}  # fmt: skip
         self.session = FlightSession(self.codec.mav, self.binding.sysid or 0, o.config, o.trajectory,
-                                     make_estimator(o.estimator, est_cfg), actuator_scale(params), o.session)
+                                     make_estimator(o.estimator, est_cfg), actuator_scale(params), o.session,
+                                     samples_sink=o.samples)
 
     # ------------------------------------------------------------------ ticks
     def _run_tick(self, t_s: float, now_s: float, lateness_s: float = 0.0, reply_ns: int | None = None) -> None:

@@ -79,12 +79,12 @@ class ProgressWriter:
         nis = stats.get("nis_mean", {})
         rec["nis"] = {k: v for k, v in nis.items() if isinstance(v, int | float) and math.isfinite(v)} \
             if isinstance(nis, dict) else {}
-        cycles = timing.cycles_us[-250:]
+        cycles = list(timing.recent_us)
         if cycles:
             s = sorted(cycles)
             rec["cycle_p50_us"] = s[len(s) // 2]
             rec["cycle_p99_us"] = s[min(len(s) - 1, int(0.99 * len(s)))]
-        rec["cycles"] = len(timing.cycles_us)
+        rec["cycles"] = timing.cycles
         rec["missed_deadlines"] = timing.missed_deadlines
         st = codec.stats.as_dict()
         rec["link"] = {"messages_in": sum(st.get("messages_in", {}).values()),

@@ -98,24 +98,8 @@ def write_json(report: dict[str, Any], path: Path) -> None:
     path.write_text(json.dumps(report, indent=2, sort_keys=False) + "\n", encoding="utf-8")
 
 
-def sample_rows(session) -> list[list[float]]:
-    """Rows [t, ref (6), truth (6), est (6)] at the truth stamps of the whole offboard flight.
-
-    The estimate is paired by stamp (NaN when none within the scorer's tolerance)."""
-    from offboard.scoring import pair_by_stamp
-
-    t, truth = session.scorer.truth_arrays()
-    if session.plan is None or t.size == 0:
-        return []
-    win = t >= session.plan.t0_s
-    t, truth = t[win], truth[win]
-    ref = session.reference_rows(t)
-    est_t = np.asarray(session.scorer._est_t)
-    est = np.asarray(session.scorer._est).reshape(-1, 6)
-    est_rows = np.full((t.size, 6), math.nan)
-    ib, ia = pair_by_stamp(t, est_t, session.scorer.pair_tolerance_s)
-    est_rows[ib] = est[ia]
-    return [[float(t[i]), *ref[i], *truth[i], *est_rows[i]] for i in range(t.size)]
+def _csv_cells(row: list[float]) -> list[str]:
+    return [f"{v:.6f}" if i == 0 else ("" if math.isnan(v) else f"{v:.9g}") for i, v in enumerate(row)]
 
 
 def write_csv(rows: list[list[float]], fh: TextIO) -> None:
@@ -123,7 +107,42 @@ def write_csv(rows: list[list[float]], fh: TextIO) -> None:
     w = csv.writer(fh)
     w.writerow(CSV_FIELDS)
     for r in rows:
-        w.writerow([f"{v:.6f}" if i == 0 else ("" if math.isnan(v) else f"{v:.9g}") for i, v in enumerate(r)])
+        w.writerow(_csv_cells(r))
+
+
+class CsvSampleWriter:
+    """The ``--csv`` file written as the flight goes (the scorer's rows, :class:`offboard.scoring.Scorer`): the
+    header at once, then each batch of rows as it is scored, so memory stays flat however long the flight.
+    A write error is logged once and the rest of the rows dropped (the flight goes on).
+
+    Args:
+        fh: the open text file (the caller closes it).
+    """
+
+    def __init__(self, fh: TextIO) -> None:
+        self._fh = fh
+        self._w = csv.writer(fh)
+        self.rows = 0
+        self.failed = False
+        self._guard(lambda: self._w.writerow(CSV_FIELDS))
+
+    def _guard(self, write) -> None:
+        if self.failed:
+            return
+        try:
+            write()
+        except OSError as exc:
+            self.failed = True
+            logger.error("cannot write %s: %s (no more sample rows)", getattr(self._fh, "name", "the CSV"), exc)
+
+    def write_rows(self, rows: list[list[float]]) -> None:
+        """Append rows [t, ref (6), truth (6), est (6)] (NaN: an empty cell)."""
+        self._guard(lambda: self._w.writerows(_csv_cells(r) for r in rows))
+        self.rows += len(rows) if not self.failed else 0
+
+    def flush(self) -> None:
+        """Flush the file."""
+        self._guard(self._fh.flush)
 
 
 def read_csv(fh: TextIO) -> tuple[list[str], np.ndarray]:

@@ -1,20 +1,29 @@
-"""Scoring of a flight: the ONLY place the vehicle's ground truth goes.
+"""Scoring of a flight: the ONLY place the vehicle's ground truth goes. Streaming: a flight of any length
+holds the same memory.
 
 :class:`Scorer` receives the truth messages (ODOMETRY with estimator_type MOCAP: float32 local position +
-quaternion, stamped time_usec; SIM_STATE's attitude as a fallback when no ODOMETRY comes) and, one way, the
-reference and the estimate of each control tick. Nothing reads back from it during the flight: the estimator
-and the controller never see the truth. After the flight, :meth:`Scorer.summary` gives
+quaternion, stamped time_usec; SIM_STATE's attitude as a fallback while no ODOMETRY comes) and, one way, the
+estimate of each control tick. Nothing reads back from it during the flight: the estimator and the controller
+never see the truth. Once the flight plan is known (:meth:`Scorer.set_window`) the samples are scored as they
+come, a chunk at a time (:data:`CHUNK` truth samples, vectorised), and forgotten, so an hour's flight holds the
+same memory as a minute's; :meth:`Scorer.summary` gives
 
 * ``tracking_rmse``: truth vs reference over the tracking window,
-* ``estimate_rmse``: estimate vs truth over the same window (estimate and truth paired by stamp),
+* ``estimate_rmse``: estimate vs truth over the same window (each estimate paired with the nearest truth stamp
+  within ``pair_tolerance_s``),
 
-each as {x, y, z (m), roll, pitch, yaw (rad)}. :class:`ControlStats` and :class:`LoopTiming` accumulate the
-control effort and cycle times (no truth there either).
+each as {x, y, z (m), roll, pitch, yaw (rad)}, from running sums of squares (:class:`RunningRmse`). The
+per-sample rows (t, reference, truth, estimate paired by stamp, from the plan's start) go to ``rows_sink`` as
+they are scored (the ``--csv`` writer, :class:`offboard.report.CsvSampleWriter`). :class:`ControlStats` and
+:class:`LoopTiming` accumulate the control effort and cycle times (running sums and a histogram; no truth
+there either).
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -26,18 +35,47 @@ from offboard.reference import Trajectory
 
 FloatArray = NDArray[np.float64]
 AXES = ("x", "y", "z", "roll", "pitch", "yaw")
+#: truth samples scored together (one vectorised reference evaluation; 1 s at 250 Hz)
+CHUNK = 250
+#: pending samples of one stream beyond which they are scored without waiting for the other stream
+MAX_PENDING = 8 * CHUNK
+RowsSink = Callable[[list[list[float]]], None]
+
+
+def _wrap_angles(e: FloatArray) -> FloatArray:
+    """A copy of an (N, 6) error array with the angle columns wrapped to [-pi, pi)."""
+    e = np.array(e, dtype=float).reshape(-1, 6)
+    e[:, 3:6] = (e[:, 3:6] + math.pi) % (2.0 * math.pi) - math.pi
+    return e
 
 
 def rmse_by_axis(err: ArrayLike) -> dict[str, float | None]:
-    """RMSE per column of an (N, 6) error array [x, y, z, roll, pitch, yaw]; the yaw column is wrapped to
+    """RMSE per column of an (N, 6) error array [x, y, z, roll, pitch, yaw]; the angle columns are wrapped to
     [-pi, pi) first. None for every axis when N = 0."""
-    e = np.asarray(err, dtype=float).reshape(-1, 6)
-    if e.shape[0] == 0:
-        return dict.fromkeys(AXES)
-    e = e.copy()
-    e[:, 3:6] = (e[:, 3:6] + math.pi) % (2.0 * math.pi) - math.pi
-    r = np.sqrt(np.mean(e * e, axis=0))
-    return {k: float(v) for k, v in zip(AXES, r, strict=True)}
+    r = RunningRmse()
+    r.add(err)
+    return r.result()
+
+
+@dataclass
+class RunningRmse:
+    """RMSE per axis of (N, 6) error rows added in any number of batches: a count and six sums of squares."""
+
+    n: int = 0
+    sum_sq: list[float] = field(default_factory=lambda: [0.0] * 6)
+
+    def add(self, err: ArrayLike) -> None:
+        """Add error rows (N, 6) [x, y, z, roll, pitch, yaw] (angles wrapped here)."""
+        e = _wrap_angles(err)
+        if e.shape[0]:
+            self.n += e.shape[0]
+            self.sum_sq = [a + float(b) for a, b in zip(self.sum_sq, np.sum(e * e, axis=0), strict=True)]
+
+    def result(self) -> dict[str, float | None]:
+        """{axis: RMSE} (None for every axis before any row)."""
+        if self.n == 0:
+            return dict.fromkeys(AXES)
+        return {k: math.sqrt(s / self.n) for k, s in zip(AXES, self.sum_sq, strict=True)}
 
 
 def pair_by_stamp(t_a: ArrayLike, t_b: ArrayLike, tol_s: float) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
@@ -85,26 +123,69 @@ def _truth_row(raw: list[float]) -> list[float]:
     return [*raw[:3], *quat_to_euler(raw[3:]).tolist()]
 
 
-@dataclass
-class Scorer:
-    """Collects truth (only here), the reference and the estimate; scores after the flight."""
+def _truth_rows(raw: FloatArray) -> FloatArray:
+    """:func:`_truth_row` of (N, 7) rows at once: (N, 6) (ZYX Euler angles as :func:`offboard.frames.quat_to_euler`
+    gives them)."""
+    q = raw[:, 3:7] / np.linalg.norm(raw[:, 3:7], axis=1)[:, None]
+    w, x, y, z = q.T
+    out = np.empty((raw.shape[0], 6))
+    out[:, 0:3] = raw[:, 0:3]
+    out[:, 3] = np.arctan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    out[:, 4] = np.arcsin(np.clip(2.0 * (w * y - z * x), -1.0, 1.0))
+    out[:, 5] = np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return out
 
-    pair_tolerance_s: float = 0.0025
-    truth_source: str = "none"
-    _truth_t: list[float] = field(default_factory=list)
-    _truth: list[list[float]] = field(default_factory=list)  # [x, y, z, qw, qx, qy, qz] (converted when scored)
-    _ss_t: list[float] = field(default_factory=list)
-    _ss: list[list[float]] = field(default_factory=list)
-    _est_t: list[float] = field(default_factory=list)
-    _est: list[list[float]] = field(default_factory=list)
-    _ref_t: list[float] = field(default_factory=list)
-    _ref: list[list[float]] = field(default_factory=list)
-    rejected_truth: int = 0
+
+@dataclass(frozen=True)
+class ScoreWindow:
+    """What to score: ``reference_fn`` t (N,) -> reference rows (N, 6) [x, y, z, roll, pitch, yaw]; rows go to
+    the sink from ``rows_from_s``; the RMSEs cover [start_s, end_s] (vehicle s)."""
+
+    reference_fn: Callable[[FloatArray], FloatArray]
+    rows_from_s: float
+    start_s: float
+    end_s: float
+
+
+class Scorer:
+    """Takes truth (only here) and the estimate; scores them as they come (module docstring).
+
+    Args:
+        pair_tolerance_s: the largest stamp difference of a paired estimate and truth sample, s.
+        rows_sink: called with each batch of scored rows [t, ref (6), truth (6), est (6)] (NaN: no estimate
+            within the tolerance), in time order; None: no rows kept anywhere.
+    """
+
+    def __init__(self, pair_tolerance_s: float = 0.0025, rows_sink: RowsSink | None = None) -> None:
+        self.pair_tolerance_s = pair_tolerance_s
+        self.rows_sink = rows_sink
+        self.rejected_truth = 0
+        self.late_samples = 0  # arrived after their time had been scored (only past MAX_PENDING)
+        self.n_truth = 0  # ODOMETRY samples taken (the whole flight)
+        self._source = "none"  # 'ODOMETRY' once one came, else 'SIM_STATE' once one came
+        self._latest: tuple[float, list[float]] | None = None  # newest truth (t, [x, y, z, qw, qx, qy, qz])
+        self._last_ss_t = -math.inf
+        self._window: ScoreWindow | None = None
+        self._truth_t: list[float] = []  # pending and context rows: ODOMETRY's [x, y, z, qw, qx, qy, qz] or
+        # SIM_STATE's [nan, nan, nan, roll, pitch, yaw]
+        self._truth: list[list[float]] = []
+        self._est_t: list[float] = []
+        self._est: list[list[float]] = []
+        self._done_s = -math.inf  # every sample up to here has been scored
+        self._tracking = RunningRmse()
+        self._estimate = RunningRmse()
+        self._max_abs_m: list[float] | None = None
+        self._truth_in_window = 0
+        self._n_context = 0  # rows of _truth_t already scored (kept for the pairing of later estimates)
 
     # ------------------------------------------------------------------ inputs
+    def set_window(self, window: ScoreWindow) -> None:
+        """Start scoring (the plan is known); samples before ``window.rows_from_s`` are not kept."""
+        self._window = window
+
     def add_odometry(self, t_s: float, pos_ned_m: ArrayLike, quat_wxyz: ArrayLike) -> None:
-        """Truth from ODOMETRY (local NED position, body->NED quaternion). Kept as received (checked: finite, a
-        non-zero quaternion); the attitude is converted to Euler angles when read (once a tick is ~6 us)."""
+        """Truth from ODOMETRY (local NED position, body->NED quaternion); checked: finite, a non-zero
+        quaternion, a stamp after the last one."""
         try:
             x, y, z = (float(v) for v in pos_ned_m)
             qw, qx, qy, qz = (float(v) for v in quat_wxyz)
@@ -112,97 +193,153 @@ class Scorer:
             self.rejected_truth += 1
             return
         n2 = qw * qw + qx * qx + qy * qy + qz * qz
-        if not (math.isfinite(t_s) and math.isfinite(x + y + z + n2) and n2 > 0.0):
+        latest_t = self._latest[0] if self._latest is not None else -math.inf
+        if not (math.isfinite(t_s) and math.isfinite(x + y + z + n2) and n2 > 0.0) or t_s <= latest_t:
             self.rejected_truth += 1
             return
-        row = [x, y, z, qw, qx, qy, qz]
-        if self._truth_t and t_s <= self._truth_t[-1]:
-            self.rejected_truth += 1
-            return
-        self._truth_t.append(float(t_s))
-        self._truth.append(row)
+        raw = [x, y, z, qw, qx, qy, qz]
+        self._latest = (float(t_s), raw)
+        self.n_truth += 1
+        if self._source != "ODOMETRY":  # the SIM_STATE fallback ends: start again with the better truth
+            self._source = "ODOMETRY"
+            self._restart_scores()
+        self._add_truth(float(t_s), raw)
 
     def add_sim_state(self, t_s: float, euler_rad: ArrayLike) -> None:
-        """Truth attitude from SIM_STATE (no usable mm position there), stamped by the caller's vehicle time."""
+        """Truth attitude from SIM_STATE (no usable mm position there), stamped by the caller's vehicle time;
+        used only while no ODOMETRY has come."""
         e = np.asarray(euler_rad, dtype=float).reshape(3).tolist()
-        if not (math.isfinite(t_s) and all(map(math.isfinite, e))) or (self._ss_t and t_s <= self._ss_t[-1]):
+        if not (math.isfinite(t_s) and all(map(math.isfinite, e))) or t_s <= self._last_ss_t:
             self.rejected_truth += 1
             return
-        self._ss_t.append(float(t_s))
-        self._ss.append(e)
+        self._last_ss_t = float(t_s)
+        if self._source == "ODOMETRY":
+            return
+        self._source = "SIM_STATE"
+        self._add_truth(float(t_s), [math.nan, math.nan, math.nan, *e])
 
-    def add_tick(self, t_s: float, reference_row: ArrayLike, estimate_row: ArrayLike | None) -> None:
-        """One control tick: reference [x, y, z, roll_d, pitch_d, yaw] and the estimate (same layout)."""
-        self._ref_t.append(float(t_s))
-        self._ref.append([float(v) for v in reference_row])
-        if estimate_row is not None:
-            self._est_t.append(float(t_s))
-            self._est.append([float(v) for v in estimate_row])
+    def add_tick(self, t_s: float, reference_row: ArrayLike | None, estimate_row: ArrayLike | None) -> None:
+        """One control tick's estimate [x, y, z, roll, pitch, yaw] (the reference is the window's function)."""
+        if estimate_row is None or self._window is None:
+            return
+        if t_s <= self._done_s:
+            self.late_samples += 1
+            return
+        self._est_t.append(float(t_s))
+        self._est.append([float(v) for v in estimate_row])
+        if len(self._est_t) > MAX_PENDING:
+            self._score(self._est_t[-1] - 2 * self.pair_tolerance_s)
 
+    def _add_truth(self, t_s: float, row: list[float] | None) -> None:
+        w = self._window
+        if w is None or row is None or t_s < w.rows_from_s:
+            return
+        if t_s <= self._done_s:
+            self.late_samples += 1
+            return
+        self._truth_t.append(t_s)
+        self._truth.append(row)
+        if len(self._truth_t) - self._n_context >= CHUNK:
+            horizon = min(self._truth_t[-1], self._est_t[-1] if self._est_t else -math.inf)
+            if len(self._truth_t) > MAX_PENDING:
+                horizon = self._truth_t[-1]
+            self._score(horizon - 2 * self.pair_tolerance_s)
+
+    def _restart_scores(self) -> None:
+        self._truth_t, self._truth, self._done_s, self._n_context = [], [], -math.inf, 0
+        self._tracking, self._estimate, self._max_abs_m, self._truth_in_window = RunningRmse(), RunningRmse(), None, 0
+
+    # ------------------------------------------------------------------ scoring a chunk
+    def _score(self, horizon_s: float) -> None:
+        """Score every sample after the last horizon up to ``horizon_s``; keep the ones a later pairing needs."""
+        w = self._window
+        if w is None or horizon_s <= self._done_s:
+            return
+        tol = self.pair_tolerance_s
+        tt = np.asarray(self._truth_t)
+        raw = np.asarray(self._truth, dtype=float)
+        truth = _truth_rows(raw.reshape(-1, 7)) if self._source == "ODOMETRY" else raw.reshape(-1, 6)
+        et = np.asarray(self._est_t)
+        est = np.asarray(self._est, dtype=float).reshape(-1, 6)
+        new_t = (tt > self._done_s) & (tt <= horizon_s)
+        in_win_t = (tt >= w.start_s - 1e-9) & (tt <= w.end_s + 1e-9)
+        t_new = tt[new_t]
+        if t_new.size:
+            ref = np.asarray(w.reference_fn(t_new), dtype=float).reshape(-1, 6)
+            tr = truth[new_t]
+            win = in_win_t[new_t]
+            if win.any():
+                err = tr[win] - ref[win]
+                self._tracking.add(err)
+                m = np.max(np.abs(err[:, :3]), axis=0).tolist()
+                self._max_abs_m = m if self._max_abs_m is None else [max(a, b) for a, b in zip(self._max_abs_m, m,
+                                                                                               strict=True)]
+                self._truth_in_window += int(win.sum())
+            if self.rows_sink is not None:
+                est_rows = np.full((t_new.size, 6), math.nan)
+                ia, ib = pair_by_stamp(t_new, et, tol)
+                est_rows[ia] = est[ib]
+                self.rows_sink(np.column_stack([t_new, ref, tr, est_rows]).tolist())
+        new_e = (et > self._done_s) & (et <= horizon_s)
+        in_win_e = (et >= w.start_s - 1e-9) & (et <= w.end_s + 1e-9)
+        sel = new_e & in_win_e
+        if sel.any() and in_win_t.any():
+            ia, ib = pair_by_stamp(et[sel], tt[in_win_t], tol)
+            if ia.size:
+                self._estimate.add(est[sel][ia] - truth[in_win_t][ib])
+        self._done_s = horizon_s
+        keep_from = horizon_s - 2 * tol
+        kt, ke = int(np.searchsorted(tt, keep_from)), int(np.searchsorted(et, keep_from))
+        self._truth_t, self._truth = self._truth_t[kt:], self._truth[kt:]
+        self._est_t, self._est = self._est_t[ke:], self._est[ke:]
+        self._n_context = int(np.searchsorted(tt[kt:], horizon_s, side="right"))
+
+    def flush(self) -> None:
+        """Score everything still pending (the flight is over; idempotent)."""
+        if self._truth_t or self._est_t:
+            self._score(math.inf)
+
+    # ------------------------------------------------------------------ results
     @property
-    def n_truth(self) -> int:
-        """Truth samples collected (ODOMETRY)."""
-        return len(self._truth_t)
+    def truth_source(self) -> str:
+        """'ODOMETRY', 'SIM_STATE' or 'none'."""
+        return self._source
 
     def latest_truth(self) -> tuple[float, list[float]] | None:
         """The newest ODOMETRY truth sample (t_s, [x, y, z, roll, pitch, yaw]), or None: O(1), for live views."""
-        if not self._truth_t:
+        if self._latest is None:
             return None
-        return self._truth_t[-1], _truth_row(self._truth[-1])
+        return self._latest[0], _truth_row(self._latest[1])
 
-    # ------------------------------------------------------------------ results
-    def truth_arrays(self) -> tuple[FloatArray, FloatArray]:
-        """(t (N,), truth (N, 6)); ODOMETRY if any came, else SIM_STATE attitude with NaN position."""
-        if self._truth_t:
-            return np.asarray(self._truth_t), np.array([_truth_row(r) for r in self._truth]).reshape(-1, 6)
-        if self._ss_t:
-            arr = np.full((len(self._ss_t), 6), math.nan)
-            arr[:, 3:6] = np.asarray(self._ss)
-            return np.asarray(self._ss_t), arr
-        return np.zeros(0), np.zeros((0, 6))
-
-    def summary(self, reference_fn, t_start_s: float, t_end_s: float) -> dict:
-        """Scores over [t_start_s, t_end_s].
-
-        Args:
-            reference_fn: t (N,) -> reference rows (N, 6) [x, y, z, roll, pitch, yaw]; roll/pitch of the
-                reference are 0 (a position reference; docs/paper.md Table 2 scores the attitude about level).
-        """
-        t, truth = self.truth_arrays()
-        win = (t >= t_start_s - 1e-9) & (t <= t_end_s + 1e-9)
-        tt, tr = t[win], truth[win]
-        ref = reference_fn(tt) if tt.size else np.zeros((0, 6))
-        tracking = rmse_by_axis(tr - ref)
-        est_t = np.asarray(self._est_t)
-        est = np.asarray(self._est).reshape(-1, 6)
-        ew = (est_t >= t_start_s - 1e-9) & (est_t <= t_end_s + 1e-9)
-        ia, ib = pair_by_stamp(est_t[ew], tt, self.pair_tolerance_s)
-        estimate = rmse_by_axis(est[ew][ia] - tr[ib]) if ia.size else dict.fromkeys(AXES)
-        source = "ODOMETRY" if self._truth_t else ("SIM_STATE (attitude only)" if self._ss_t else "none")
+    def summary(self) -> dict:
+        """Scores over the window so far (everything pending is scored first: call it once the flight is over)."""
+        self.flush()
+        source = {"ODOMETRY": "ODOMETRY", "SIM_STATE": "SIM_STATE (attitude only)"}.get(self._source, "none")
+        clean = lambda r: {k: (None if v is None or math.isnan(v) else v) for k, v in r.items()}  # noqa: E731
         return {
-            "tracking_rmse": {k: (None if v is None or math.isnan(v) else v) for k, v in tracking.items()},
-            "estimate_rmse": {k: (None if v is None or math.isnan(v) else v) for k, v in estimate.items()},
-            "max_abs_error_m": (
-                [float(v) for v in np.max(np.abs(tr[:, :3] - ref[:, :3]), axis=0)] if tt.size else None
-            ),
+            "tracking_rmse": clean(self._tracking.result()),
+            "estimate_rmse": clean(self._estimate.result()),
+            "max_abs_error_m": self._max_abs_m,
             "truth_source": source,
-            "truth_samples": int(tt.size),
-            "paired_estimate_samples": int(ia.size),
+            "truth_samples": self._truth_in_window,
+            "paired_estimate_samples": self._estimate.n,
             "rejected_truth": self.rejected_truth,
+            "late_samples": self.late_samples,
         }
 
 
 @dataclass
 class ControlStats:
-    """Control effort and saturation over the tracking window (commands only)."""
+    """Control effort and saturation over the tracking window (commands only): running sums."""
 
     ticks: int = 0
     saturated: int = 0
     clamped_output: int = 0
     tilt_clamped: int = 0
     fallback: int = 0
-    _thrust: list[float] = field(default_factory=list)
-    _torque: list[list[float]] = field(default_factory=list)
+    _thrust_sum: float = 0.0
+    _thrust_sq: float = 0.0
+    _torque_sq: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
 
     def add(self, thrust_n: float, torque_frd_n_m: ArrayLike, saturated: bool, clamped_output: bool,
             tilt_clamped: bool, fallback: bool) -> None:  # fmt: skip
@@ -212,22 +349,24 @@ class ControlStats:
         self.clamped_output += int(clamped_output)
         self.tilt_clamped += int(tilt_clamped)
         self.fallback += int(fallback)
-        self._thrust.append(float(thrust_n))
-        self._torque.append([float(v) for v in np.ravel(torque_frd_n_m)[:3]])
+        th = float(thrust_n)
+        self._thrust_sum += th
+        self._thrust_sq += th * th
+        self._torque_sq = [s + float(v) * float(v) for s, v in zip(self._torque_sq, np.ravel(torque_frd_n_m)[:3],
+                                                                    strict=True)]  # fmt: skip
 
     def summary(self, dt_s: float) -> dict:
         """Effort: mean / RMS thrust (N), RMS torques (N m), integral of squared torque (N^2 m^2 s)."""
-        if not self._thrust:
+        if not self.ticks:
             return {"ticks": 0, "saturated": self.saturated, "clamped_output": self.clamped_output,
                     "tilt_clamped": self.tilt_clamped, "fallback": self.fallback}  # fmt: skip
-        th = np.asarray(self._thrust)
-        tq = np.asarray(self._torque)
+        n = self.ticks
         return {
-            "ticks": self.ticks,
-            "thrust_mean_n": float(th.mean()),
-            "thrust_rms_n": float(np.sqrt(np.mean(th * th))),
-            "torque_rms_n_m": [float(v) for v in np.sqrt(np.mean(tq * tq, axis=0))],
-            "torque_sq_integral_n2_m2_s": float(np.sum(tq * tq) * dt_s),
+            "ticks": n,
+            "thrust_mean_n": self._thrust_sum / n,
+            "thrust_rms_n": math.sqrt(self._thrust_sq / n),
+            "torque_rms_n_m": [math.sqrt(s / n) for s in self._torque_sq],
+            "torque_sq_integral_n2_m2_s": sum(self._torque_sq) * dt_s,
             "saturated": self.saturated,
             "clamped_output": self.clamped_output,
             "tilt_clamped": self.tilt_clamped,
@@ -235,24 +374,87 @@ class ControlStats:
         }
 
 
+#: the cycle-time histogram: bins 2 % wide from 0.1 us to ~100 s (a percentile is good to 2 %)
+_HIST_RATIO = 1.02
+_HIST_MIN_US = 0.1
+_HIST_BINS = int(math.log(1e9) / math.log(_HIST_RATIO)) + 2
+#: cycles per entry of :attr:`LoopTiming.windows` (one minute at 250 Hz)
+WINDOW_CYCLES = 15000
+
+
+class CycleHistogram:
+    """Counts of cycle times (us) in log-spaced bins; percentiles to the bin's 2 %."""
+
+    def __init__(self) -> None:
+        self.counts = np.zeros(_HIST_BINS, dtype=np.int64)
+        self.n = 0
+
+    @staticmethod
+    def _bin(us: float) -> int:
+        if not us > _HIST_MIN_US:
+            return 0
+        return min(_HIST_BINS - 1, 1 + int(math.log(us / _HIST_MIN_US) / math.log(_HIST_RATIO)))
+
+    def add(self, us: float) -> None:
+        self.counts[self._bin(us)] += 1
+        self.n += 1
+
+    def percentile(self, q: float) -> float | None:
+        """The q-th percentile (0..100), the geometric middle of its bin; None before any cycle."""
+        if self.n == 0:
+            return None
+        k = int(np.searchsorted(np.cumsum(self.counts), max(1.0, q / 100.0 * self.n)))
+        if k == 0:
+            return _HIST_MIN_US
+        return _HIST_MIN_US * _HIST_RATIO ** (k - 0.5)
+
+
 @dataclass
 class LoopTiming:
-    """Cycle times (us) of the control loop and missed deadlines."""
+    """Cycle times of the control loop and missed deadlines, in constant memory: a histogram of every cycle
+    (:class:`CycleHistogram`), the last :data:`RECENT` cycles (us, for live views), and one summary per
+    :data:`WINDOW_CYCLES` cycles (:attr:`windows`: p50 / p99 / max us, missed; a drift shows there)."""
 
+    RECENT = 250
     period_s: float
-    cycles_us: list[float] = field(default_factory=list)
     late_wakeups: int = 0
     overruns: int = 0
     max_lateness_us: float = 0.0
+    cycle_max_us: float = 0.0
+    recent_us: deque = field(default_factory=lambda: deque(maxlen=LoopTiming.RECENT))
+    windows: list[dict] = field(default_factory=list)
+    _hist: CycleHistogram = field(default_factory=CycleHistogram)
+    _win: CycleHistogram = field(default_factory=CycleHistogram)
+    _win_missed: int = 0
+    _win_max_us: float = 0.0
 
     def add(self, cycle_s: float, lateness_s: float = 0.0) -> None:
         """One cycle: compute time, and how late it started after its deadline (real-time mode), s."""
-        self.cycles_us.append(cycle_s * 1e6)
+        us = cycle_s * 1e6
+        self._hist.add(us)
+        self._win.add(us)
+        self.recent_us.append(us)
+        self.cycle_max_us = max(self.cycle_max_us, us)
+        self._win_max_us = max(self._win_max_us, us)
+        missed = 0
         if cycle_s > self.period_s:
             self.overruns += 1
+            missed = 1
         if lateness_s > self.period_s:
             self.late_wakeups += 1
+            missed = 1
+        self._win_missed += missed
         self.max_lateness_us = max(self.max_lateness_us, lateness_s * 1e6)
+        if self._win.n >= WINDOW_CYCLES:
+            self.windows.append({"cycles": self._win.n, "cycle_p50_us": self._win.percentile(50),
+                                 "cycle_p99_us": self._win.percentile(99), "cycle_max_us": self._win_max_us,
+                                 "missed_deadlines": self._win_missed})  # fmt: skip
+            self._win, self._win_missed, self._win_max_us = CycleHistogram(), 0, 0.0
+
+    @property
+    def cycles(self) -> int:
+        """Cycles so far."""
+        return self._hist.n
 
     @property
     def missed_deadlines(self) -> int:
@@ -260,17 +462,18 @@ class LoopTiming:
         return self.overruns + self.late_wakeups
 
     def summary(self) -> dict:
-        """p50 / p99 / max cycle time (us), counts."""
-        n = len(self.cycles_us)
+        """p50 / p99 / max cycle time (us; percentiles to 2 %), counts, and the per-window summaries."""
+        n = self.cycles
         return {
             "cycles": n,
             "period_us": self.period_s * 1e6,
-            "cycle_p50_us": percentile(self.cycles_us, 50),
-            "cycle_p99_us": percentile(self.cycles_us, 99),
-            "cycle_max_us": max(self.cycles_us) if n else None,
+            "cycle_p50_us": self._hist.percentile(50),
+            "cycle_p99_us": self._hist.percentile(99),
+            "cycle_max_us": self.cycle_max_us if n else None,
             "missed_deadlines": self.missed_deadlines,
             "missed_fraction": (self.missed_deadlines / n) if n else None,
             "overruns": self.overruns,
             "late_wakeups": self.late_wakeups,
             "max_lateness_us": self.max_lateness_us,
+            "windows": list(self.windows),
         }

@@ -36,7 +36,7 @@ from offboard.controller import CONTROLLERS, Controller
 from offboard.estimation import Estimator
 from offboard.plan import FlightPlan, HoldReference
 from offboard.reference import Trajectory
-from offboard.scoring import ControlStats, Scorer, reference_rows
+from offboard.scoring import ControlStats, RowsSink, Scorer, ScoreWindow, reference_rows
 from offboard.setpoint import SetpointCycle
 
 logger = logging.getLogger(__name__)
@@ -110,6 +110,7 @@ class FlightSession:
         settings: see :class:`SessionSettings`.
         controller: the controller (built from config by CONTROLLERS[settings.controller] if None; unused with
             controller 'px4').
+        samples_sink: gets the scored per-sample rows as they are scored (:class:`offboard.scoring.Scorer`).
     """
 
     def __init__(
@@ -122,6 +123,7 @@ class FlightSession:
         scale: msgs.ActuatorScale,
         settings: SessionSettings,
         controller: Controller | None = None,
+        samples_sink: RowsSink | None = None,
     ) -> None:
         if settings.controller != "px4" and settings.controller not in CONTROLLERS:
             raise ValueError(f"controller {settings.controller!r}: choose px4 or one of {sorted(CONTROLLERS)}")
@@ -140,7 +142,7 @@ class FlightSession:
         dm = config.design_model
         self._gravity = dm.gravity_m_s2
         self.vehicle = VehicleView()
-        self.scorer = Scorer()
+        self.scorer = Scorer(rows_sink=samples_sink)
         self.control = ControlStats()
         self.setpoints = SetpointCycle(mav, vehicle_sysid, estimator, controller, scale, settings.output,
                                        settings.attitude_rates, [dm.mass_kg * dm.gravity_m_s2, 0.0, 0.0, 0.0],
@@ -343,6 +345,8 @@ class FlightSession:
                 assert self.hold_ref is not None
                 self.plan = FlightPlan(self.trajectory, t_s, self.hold_ref.pos_ned_m, self.hold_ref.yaw_rad,
                                        s.track_duration_s, hold_s=s.hold_s)  # fmt: skip
+                self.scorer.set_window(ScoreWindow(self.reference_rows, self.plan.t0_s, self.plan.t_track_start_s,
+                                                   self.plan.t_track_end_s))  # fmt: skip
                 logger.info("OFFBOARD at t=%.3f s; tracking %.3f..%.3f s", t_s, self.plan.t_track_start_s,
                             self.plan.t_track_end_s)  # fmt: skip
                 self._enter(Phase.FLY, t_s)
@@ -421,8 +425,6 @@ class FlightSession:
         return reference_rows(self.plan, t, self._gravity)
 
     def scores(self) -> dict:
-        """Scorer summary over the tracking window (empty scores if tracking never started)."""
-        if self.plan is None:
-            return self.scorer.summary(self.reference_rows, math.inf, -math.inf)
-        end = min(self.plan.t_track_end_s, self._t_last if self._t_last is not None else -math.inf)
-        return self.scorer.summary(self.reference_rows, self.plan.t_track_start_s, end)
+        """Scorer summary over the tracking window (empty scores if tracking never started; the samples still
+        pending are scored first)."""
+        return self.scorer.summary()

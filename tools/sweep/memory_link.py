@@ -89,6 +89,7 @@ class MemoryLink:
         try:
             vehicle, sysid = sitl_cli.build_vehicle(self.vehicle_args)
             options, self.run_settings = offboard_cli.build_options(self.offboard_args)
+            options, self.csv_out = offboard_cli.attach_csv(self.offboard_args, options)
         except (sitl_cli.UsageError, offboard_cli.UsageError) as exc:
             raise MemoryLinkError(str(exc)) from exc
         self.run_settings["connect"] = "memory"
@@ -133,7 +134,7 @@ class MemoryLink:
         with control_loop_gc():  # as quad-offboard sets the collector for a flight
             self._run()
         outcome = self.ocore.outcome()
-        report = offboard_cli.write_outputs(self.offboard_args, outcome, self.run_settings)
+        report = offboard_cli.write_outputs(self.offboard_args, outcome, self.run_settings, self.csv_out)
         return MemoryFlight(outcome, report, self.ticks, self.to_offboard, self.to_vehicle, self.gcs_dropped)
 
     def _run(self) -> None:
