@@ -378,8 +378,8 @@ class ControlStats:
 _HIST_RATIO = 1.02
 _HIST_MIN_US = 0.1
 _HIST_BINS = int(math.log(1e9) / math.log(_HIST_RATIO)) + 2
-#: cycles per entry of :attr:`LoopTiming.windows` (one minute at 250 Hz)
-WINDOW_CYCLES = 15000
+#: vehicle seconds of cycles per entry of :attr:`LoopTiming.windows` (one minute)
+WINDOW_S = 60.0
 
 
 class CycleHistogram:
@@ -413,7 +413,7 @@ class CycleHistogram:
 class LoopTiming:
     """Cycle times of the control loop and missed deadlines, in constant memory: a histogram of every cycle
     (:class:`CycleHistogram`), the last :data:`RECENT` cycles (us, for live views), and one summary per
-    :data:`WINDOW_CYCLES` cycles (:attr:`windows`: p50 / p99 / max us, missed; a drift shows there)."""
+    :data:`WINDOW_S` of cycles (:attr:`windows`: p50 / p99 / max us, missed; a drift shows there)."""
 
     RECENT = 250
     period_s: float
@@ -445,7 +445,7 @@ class LoopTiming:
             missed = 1
         self._win_missed += missed
         self.max_lateness_us = max(self.max_lateness_us, lateness_s * 1e6)
-        if self._win.n >= WINDOW_CYCLES:
+        if self._win.n >= max(1, round(WINDOW_S / self.period_s)):
             self.windows.append({"cycles": self._win.n, "cycle_p50_us": self._win.percentile(50),
                                  "cycle_p99_us": self._win.percentile(99), "cycle_max_us": self._win_max_us,
                                  "missed_deadlines": self._win_missed})  # fmt: skip

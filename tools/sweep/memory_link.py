@@ -17,7 +17,9 @@ The GCS link has no listener here: its datagrams are counted and dropped.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -74,12 +76,14 @@ class MemoryLink:
     Args:
         vehicle_argv: ``quad-sitl`` arguments (``--lockstep`` is added if missing).
         offboard_argv: ``quad-offboard`` arguments (``--connect`` is set to the in-memory peer).
+        progress: called every control tick with (vehicle time s, the offboard core), as ``--progress`` is.
 
     Raises:
         MemoryLinkError: an argument is bad (the message is the CLI's).
     """
 
-    def __init__(self, vehicle_argv: list[str], offboard_argv: list[str]) -> None:
+    def __init__(self, vehicle_argv: list[str], offboard_argv: list[str],
+                 progress: Callable[[float, OffboardCore], object] | None = None) -> None:
         if "--lockstep" not in vehicle_argv:
             vehicle_argv = [*vehicle_argv, "--lockstep"]
         self.wall = VirtualWall()
@@ -90,6 +94,8 @@ class MemoryLink:
             vehicle, sysid = sitl_cli.build_vehicle(self.vehicle_args)
             options, self.run_settings = offboard_cli.build_options(self.offboard_args)
             options, self.csv_out = offboard_cli.attach_csv(self.offboard_args, options)
+            if progress is not None:
+                options = dataclasses.replace(options, progress=progress)
         except (sitl_cli.UsageError, offboard_cli.UsageError) as exc:
             raise MemoryLinkError(str(exc)) from exc
         self.run_settings["connect"] = "memory"
