@@ -35,7 +35,7 @@ from offboard import messages as msgs
 from offboard.binding import VehicleBinding
 from offboard.config import OffboardConfig
 from offboard.connect import Connector, ConnectSettings, ConnectState, actuator_scale, estimator_config
-from offboard.estimation import make_estimator
+from offboard.estimation import MAX_REORDER_LAG_S, VehicleClock, make_estimator
 from offboard.link import COMPANION_COMPID, Addr, Endpoint, MavCodec
 from offboard.reference import Trajectory
 from offboard.scoring import LoopTiming, RowsSink
@@ -110,6 +110,7 @@ class OffboardCore:
         self.session: FlightSession | None = None
         self.timing = LoopTiming(1.0 / options.rate_hz)
         self.newest_stamp_s: float | None = None
+        self.clock = VehicleClock()  # real time: the vehicle's "now" from the measurements' stamps
         self.ekf_meas_var: dict[str, float] | None = None
         self.exit_code: int | None = None
         self.message = ""
@@ -213,7 +214,7 @@ class OffboardCore:
             if lateness > 5 * period:  # far behind (suspended?): re-anchor instead of bursting
                 self._next_tick_s = now_s + period
             if self.newest_stamp_s is not None:
-                self._run_tick(self.newest_stamp_s, now_s, lateness)
+                self._run_tick(self._vehicle_now(now_s), now_s, lateness)
 
     def request_land(self, reason: str = "interrupted") -> None:
         """Ctrl-C / SIGTERM: land first if airborne; a second request, or none in flight, ends the run now."""
@@ -241,6 +242,7 @@ class OffboardCore:
         mtype = msg.get_type()
         if mtype in ("LOCAL_POSITION_NED", "ATTITUDE"):
             t = msg.time_boot_ms * 1e-3
+            self.clock.on_sample(t, now_s)
             if self.newest_stamp_s is None or t > self.newest_stamp_s:
                 self.newest_stamp_s = t
         elif mtype == "TIMESYNC" and msg.tc1 == 0:
@@ -302,6 +304,14 @@ class OffboardCore:
                                      samples_sink=o.samples)
 
     # ------------------------------------------------------------------ ticks
+    def _vehicle_now(self, now_s: float) -> float:
+        """Real time: the vehicle time of a tick at wall time now_s (:class:`offboard.estimation.VehicleClock`),
+        never before the newest stamp; the estimator's reorder lag follows the link's jitter."""
+        assert self.newest_stamp_s is not None
+        if self.session is not None:
+            self.session.estimator.reorder_lag_s = min(MAX_REORDER_LAG_S, self.clock.jitter_s)
+        return max(self.newest_stamp_s, self.clock.now(now_s) or -math.inf)
+
     def _run_tick(self, t_s: float, now_s: float, lateness_s: float = 0.0, reply_ns: int | None = None) -> None:
         """One control cycle at vehicle time t_s; its messages leave in one datagram (with the lockstep TIMESYNC
         reply for ``reply_ns`` after the setpoint, so the vehicle applies the setpoint before it advances)."""

@@ -24,6 +24,7 @@ Reading the filter (:attr:`QuadEkf.x`, :attr:`QuadEkf.covariance`, :meth:`QuadEk
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -93,6 +94,15 @@ class _DesignModelFilter(ExtendedKalmanFilter):
         x_next, self.F = discrete_step(self.x[:, 0], u.u, u.dt_s, self.model, u.h_z, self.max_step_s)
         wrap_state_angles(x_next)
         self.x = x_next[:, None]
+
+
+def _floats4(v: ArrayLike) -> list[float] | None:
+    """A finite 4-vector (an input U1..U4) as floats, else None."""
+    try:
+        out = [float(a) for a in (v.tolist() if isinstance(v, np.ndarray) else v)]
+    except (TypeError, ValueError):
+        return None
+    return out if len(out) == 4 and math.isfinite(sum(out)) else None
 
 
 def _floats3(v: ArrayLike) -> list[float] | None:
@@ -247,6 +257,35 @@ class QuadEkf:
         self._t = float(t_s)
         self._apply_guard(x_prev, P_prev)
         return True
+
+    def mean_at(self, t_s: float, inputs: Sequence[tuple[float, ArrayLike]] = ()) -> FloatArray:
+        """The state mean (12,) propagated from the filter time to t_s (s), the filter left as it is: the
+        controller's estimate at "now" while the filter waits at its last measurement (the estimator front-end,
+        :class:`offboard.estimation.EkfEstimator`). The input in force, then each (t_i, u_i) of ``inputs``
+        (ascending; those after the filter time and at or before t_s) from t_i on, through the modelled motor lag
+        as :meth:`predict_to` applies it; a non-finite u_i is skipped. The mean only (no Q, no covariance, no
+        guard). At or before the filter time: the filter's mean."""
+        x = self._kf.x[:, 0].copy()
+        t, u, lagged, h_z = self._t, self._u, self._u_lagged, self._h_z
+        tau = self._dm.motor_time_constant_s
+        for t_next, u_next in [*((ti, ui) for ti, ui in inputs if self._t < ti <= t_s), (t_s, None)]:
+            dt = t_next - t
+            if dt > 0.0:
+                u_mean = u
+                if tau > 0.0:
+                    lam = math.exp(-dt / tau)
+                    f = tau / dt * (1.0 - lam)
+                    u_mean = [c + (e - c) * f for c, e in zip(u, lagged, strict=True)]
+                    lagged = [c + (e - c) * lam for c, e in zip(u, lagged, strict=True)]
+                x = discrete_step(x, u_mean, dt, self._dm, h_z, self._cfg.max_step_s)[0]
+                wrap_state_angles(x)
+                t = t_next
+            ul = None if u_next is None else _floats4(u_next)
+            if ul is not None and ul != u:
+                u = ul
+                if self._dm.rotor_inertia_kg_m2 != 0.0:
+                    h_z = self._mixer.rotor_momentum(self._mixer.rotor_speeds(ul[0], ul[1:])[0])
+        return x
 
     # -------------------------------------------------------------------------------------------- update
     def update(self, t_s: float, measurements: dict[str, ArrayLike]) -> dict[str, bool]:

@@ -12,6 +12,7 @@ duplicate or out-of-order sample is dropped (the last good one is held) and coun
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -38,6 +39,9 @@ class Estimator(Protocol):
     """Measurement sink + estimate source, in vehicle time (s)."""
 
     name: str
+    #: hold measurements this long behind the newest stamp to fuse them in stamp order (s; the runtime sets it
+    #: from the link's jitter in real time, 0 in lockstep)
+    reorder_lag_s: float
 
     def on_position(self, t_s: float, pos_ned_m: ArrayLike, vel_ned_m_s: ArrayLike) -> bool:
         """LOCAL_POSITION_NED sample (3,) m, (3,) m/s stamped t_s (s); True if taken (an EKF may still gate it
@@ -77,6 +81,7 @@ class RawEstimator:
     """``--estimator none``: the latest good measurement, held (module docstring)."""
 
     name = "none"
+    reorder_lag_s = 0.0  # (the latest sample is used as it comes)
 
     def __init__(self) -> None:
         self._pos: tuple[float, np.ndarray, np.ndarray] | None = None
@@ -125,6 +130,64 @@ class RawEstimator:
                 "duplicate": s.duplicate}  # fmt: skip
 
 
+class VehicleClock:
+    """The vehicle's clock as the offboard sees it in real time, from the measurements' own stamps: each sample
+    gives ``offset = stamp - arrival`` (vehicle s minus wall s); the largest offset of the last ``window_s`` is
+    the least delayed sample's, so ``now(wall) = wall + that offset`` is the vehicle's time now, less the link's
+    smallest delay (which one-way stamps cannot see; on loopback ~0.1 ms, through ``quad-netem --delay 20
+    --jitter 10`` 10 ms). ``jitter_s`` (largest minus smallest offset in the window) is how far samples may
+    overtake each other in flight: the reorder lag the EKF front-end waits (:attr:`EkfEstimator.reorder_lag_s`).
+    Sliding-window maximum and minimum in O(1) per sample (monotonic deques). A vehicle with ``--speedup`` s > 1
+    makes the offsets grow by (s - 1) per second: ``now`` still follows the newest samples, and ``jitter_s``
+    reaches its cap (the front-end then waits its longest).
+
+    Args:
+        window_s: wall seconds of samples considered.
+    """
+
+    def __init__(self, window_s: float = 1.0) -> None:
+        self.window_s = window_s
+        self._max: deque[tuple[float, float]] = deque()  # (arrival, offset), offsets decreasing
+        self._min: deque[tuple[float, float]] = deque()  # (arrival, offset), offsets increasing
+
+    def reset(self) -> None:
+        """Forget every sample (the vehicle restarted: its clock began again)."""
+        self._max.clear()
+        self._min.clear()
+
+    def on_sample(self, stamp_s: float, arrival_wall_s: float) -> None:
+        """A measurement stamped ``stamp_s`` (vehicle s) arrived at ``arrival_wall_s`` (wall s)."""
+        if not (math.isfinite(stamp_s) and math.isfinite(arrival_wall_s)):
+            return
+        off = stamp_s - arrival_wall_s
+        while self._max and self._max[-1][1] <= off:
+            self._max.pop()
+        self._max.append((arrival_wall_s, off))
+        while self._min and self._min[-1][1] >= off:
+            self._min.pop()
+        self._min.append((arrival_wall_s, off))
+        old = arrival_wall_s - self.window_s
+        for dq in (self._max, self._min):
+            while dq[0][0] < old:
+                dq.popleft()
+
+    def now(self, wall_s: float) -> float | None:
+        """The vehicle time (s) at wall time ``wall_s`` (None before any sample)."""
+        return wall_s + self._max[0][1] if self._max else None
+
+    @property
+    def jitter_s(self) -> float:
+        """The spread of the link's delay over the window, s (0 before any sample)."""
+        return self._max[0][1] - self._min[0][1] if self._max else 0.0
+
+
+#: the longest the controller's estimate is propagated ahead of the filter (s); a longer silence (a link outage)
+#: moves the filter itself on, with its covariance growing, and the samples still in flight then come too late
+MAX_HORIZON_S = 0.1
+#: the longest the front-end holds measurements back to put them in stamp order (s; :attr:`EkfEstimator.reorder_lag_s`)
+MAX_REORDER_LAG_S = 0.05
+
+
 class EkfEstimator:
     """``--estimator ekf``: :class:`offboard.ekf.QuadEkf`, initialised from the first position + attitude.
 
@@ -133,9 +196,19 @@ class EkfEstimator:
     ``fuse_rates`` override it. Until the EKF starts, samples are kept to initialise it (position, velocity,
     angles, rates).
 
-    The measurements of one stamp (LOCAL_POSITION_NED and ATTITUDE carry the same time_boot_ms) are gathered
-    and fused in one :meth:`offboard.ekf.QuadEkf.update` when the next stamp arrives or when the estimate or
-    the input is asked for (:meth:`estimate`, :meth:`set_input`): one joint update per control tick.
+    Time: every measurement is fused at its own stamp (time_boot_ms, vehicle s), whenever it arrives, and the
+    controller gets the estimate at the time it asks for (the vehicle's "now"):
+
+    * the measurements of one stamp (LOCAL_POSITION_NED and ATTITUDE carry the same time_boot_ms) are gathered
+      and fused in ONE :meth:`offboard.ekf.QuadEkf.update`, in stamp order, once they are older than the newest
+      stamp by :attr:`reorder_lag_s` (0 in lockstep: when the next stamp arrives or the estimate is asked for;
+      over a jittery link the runtime sets it to the jitter it sees, so samples overtaken in flight still find
+      their place). A sample older than the filter (its slot already fused) is dropped and counted (``late``),
+      a repeated one (same stamp and block) too (``duplicate``);
+    * the filter stays at its newest fused stamp; :meth:`estimate` at a later time propagates the mean from
+      there with the inputs given since (:meth:`offboard.ekf.QuadEkf.mean_at`), and :meth:`set_input` for a
+      later time is held until the filter gets there, so the filter applies each input from the time it was
+      given. A gap longer than :data:`MAX_HORIZON_S` moves the filter itself on (a link outage).
     """
 
     name = "ekf"
@@ -156,9 +229,14 @@ class EkfEstimator:
         self._fuse_vel = config.ekf.fuse_velocity if fuse_velocity is None else bool(fuse_velocity)
         self._pre_non_finite = 0
         self._input_known = (not self._fuse_vel, not self._fuse_rates)  # until told: the vehicle's controller flies
-        self._stamp = math.nan  # of the gathered measurements
-        self._gathered: dict[str, ArrayLike] = {}
-        self._stale = 0  # samples older than the filter (or the gathered stamp): dropped at once
+        self._pending: dict[float, dict[str, ArrayLike]] = {}  # stamp -> blocks, not fused yet
+        self._newest = -math.inf  # newest stamp gathered
+        self._inputs: list[tuple[float, ArrayLike, bool, bool]] = []  # (t, u, known flags) after the filter time
+        #: hold measurements this long behind the newest stamp before fusing them in order (s; 0: lockstep)
+        self.reorder_lag_s = 0.0
+        self._late = 0  # samples older than the filter: dropped
+        self._duplicate = 0  # a stamp and block gathered twice
+        self._horizon_moves = 0  # times the filter was moved on through a gap (MAX_HORIZON_S)
 
     @property
     def ekf(self) -> QuadEkf | None:
@@ -181,19 +259,42 @@ class EkfEstimator:
 
     def _gather(self, t_s: float, blocks: dict[str, ArrayLike]) -> bool:
         assert self._ekf is not None
-        if not t_s >= max(self._ekf.t_s, self._stamp if self._gathered else -math.inf):  # stale (or nan)
-            self._stale += 1
+        if not t_s >= self._ekf.t_s:  # its slot is fused already (or nan)
+            self._late += 1
             return False
-        if t_s != self._stamp or not self._gathered.keys().isdisjoint(blocks):
-            self._fuse_gathered()
-        self._stamp = t_s
-        self._gathered.update(blocks)
+        gathered = self._pending.setdefault(t_s, {})
+        if not gathered.keys().isdisjoint(blocks):
+            self._duplicate += 1
+            return False
+        gathered.update(blocks)
+        if t_s > self._newest:
+            self._newest = t_s
+            self._release(t_s - self.reorder_lag_s, inclusive=False)
         return True
 
-    def _fuse_gathered(self) -> None:
-        if self._gathered and self._ekf is not None:
-            self._ekf.update(self._stamp, self._gathered)
-        self._gathered = {}
+    def _release(self, until_s: float, inclusive: bool = True) -> None:
+        """Fuse the gathered stamps up to ``until_s`` (or before it), in stamp order."""
+        if not self._pending:
+            return
+        ekf = self._ekf
+        assert ekf is not None
+        for stamp in sorted(self._pending):
+            if stamp > until_s or (stamp == until_s and not inclusive):
+                break
+            blocks = self._pending.pop(stamp)
+            self._advance(stamp)
+            ekf.update(stamp, blocks)
+
+    def _advance(self, t_s: float) -> None:
+        """Move the filter to t_s applying the held inputs from their times."""
+        ekf = self._ekf
+        assert ekf is not None
+        while self._inputs and self._inputs[0][0] <= t_s:
+            t_i, u, thrust_known, torques_known = self._inputs.pop(0)
+            ekf.predict_to(t_i)  # the old input up to t_i
+            ekf.set_input_model(thrust_known, torques_known)
+            ekf.predict_to(t_i, u)
+        ekf.predict_to(t_s)
 
     def on_position(self, t_s: float, pos_ned_m: ArrayLike, vel_ned_m_s: ArrayLike) -> bool:
         if self._ekf is None:
@@ -222,23 +323,41 @@ class EkfEstimator:
     def ready(self) -> bool:
         return self._ekf is not None
 
+    def _catch_up(self, t_s: float) -> None:
+        """Fuse what the reorder lag allows; past :data:`MAX_HORIZON_S` of silence move the filter on to t_s."""
+        ekf = self._ekf
+        assert ekf is not None
+        self._release(self._newest - self.reorder_lag_s)
+        if t_s - ekf.t_s > MAX_HORIZON_S:
+            self._horizon_moves += 1
+            self._release(t_s)
+            self._advance(t_s)
+
     def estimate(self, t_s: float) -> Estimate:
-        assert self._ekf is not None
-        self._fuse_gathered()
-        self._ekf.predict_to(t_s)
-        return self._ekf.estimate()
+        ekf = self._ekf
+        assert ekf is not None
+        self._catch_up(t_s)
+        if t_s <= ekf.t_s:
+            ekf.predict_to(t_s)
+            return ekf.estimate()
+        x = ekf.mean_at(t_s, [(t, u) for t, u, _, _ in self._inputs])
+        return Estimate(x[0:3], x[3:6], x[6:9], x[9:12])
 
     def set_input(self, t_s: float, u: ArrayLike, thrust_known: bool = True, torques_known: bool = True) -> None:
         # the unknown-input noise densities only where the fused velocity / rates carry the motion; without them
         # (the paper's position + angles) they would let P blow up and the gate reject good data
         self._input_known = (bool(thrust_known) or not self._fuse_vel, bool(torques_known) or not self._fuse_rates)
         ekf = self._ekf
-        if ekf is not None:
-            self._fuse_gathered()
-            if t_s != ekf.t_s:
-                ekf.predict_to(t_s)  # the old input up to now
-            ekf.set_input_model(*self._input_known)
-            ekf.predict_to(t_s, u)
+        if ekf is None:
+            return
+        self._catch_up(t_s)
+        if t_s > ekf.t_s:  # the filter gets there with the measurements (or the horizon)
+            self._inputs.append((float(t_s), u, *self._input_known))
+            return
+        if t_s != ekf.t_s:
+            ekf.predict_to(t_s)  # the old input up to now
+        ekf.set_input_model(*self._input_known)
+        ekf.predict_to(t_s, u)
 
     def stats_dict(self) -> dict:
         if self._ekf is None:
@@ -247,13 +366,16 @@ class EkfEstimator:
         return {
             "started": True,
             "accepted": dict(s.accepted),
-            "out_of_order": s.out_of_order + self._stale,
-            "duplicate": s.duplicate,
+            "out_of_order": s.out_of_order + self._late,
+            "late": self._late,
+            "duplicate": s.duplicate + self._duplicate,
             "non_finite": s.non_finite + self._pre_non_finite,
             "gated": s.gated,
             "gated_by": dict(s.gated_by),
             "covariance_repairs": s.covariance_repairs,
             "covariance_capped": s.covariance_capped,
+            "horizon_moves": self._horizon_moves,
+            "reorder_lag_s": self.reorder_lag_s,
             "fused": {"position": True, "velocity": self._fuse_vel, "attitude": True, "rate": self._fuse_rates},
             "measurement_var": self._ekf.measurement_variances,
             "nis_mean": {k: _nan_to_none(s.nis_mean(k)) for k in BLOCKS},
