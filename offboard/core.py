@@ -46,6 +46,8 @@ logger = logging.getLogger(__name__)
 #: our vehicle silent this long (wall s) ends the run: the vehicle fails safe on its own
 LINK_LOSS_S = 2.0
 HEARTBEAT_PERIOD_S = 1.0
+#: real time: a TIMESYNC request this often (wall s) measures the round trip (the setpoints' lead)
+PROBE_PERIOD_S = 0.1
 #: how often the connect phase wants to be polled (its retries), wall s
 CONNECT_POLL_S = 0.02
 
@@ -119,6 +121,8 @@ class OffboardCore:
         self._now_s = -math.inf
         self._next_heartbeat_s = -math.inf
         self._next_tick_s: float | None = None  # real time: the next control tick's deadline
+        self._next_probe_s = -math.inf  # real time: the next TIMESYNC round-trip probe (wall s)
+        self._probe_ns: int | None = None  # the probe in flight (its ts1: our wall time, ns)
         self._restarts_seen = 0
         self._interrupts = 0
         self._first_tick: tuple[float, float] | None = None  # (wall, vehicle) s
@@ -207,6 +211,10 @@ class OffboardCore:
                                       f"during phase {phase}; the vehicle fails safe on its own (offboard-loss "
                                       "failsafe)")  # fmt: skip
             return
+        if self._next_tick_s is not None and now_s >= self._next_probe_s:  # real time: measure the round trip
+            self._next_probe_s = now_s + PROBE_PERIOD_S
+            self._probe_ns = int(now_s * 1e9)
+            self._send([msgs.timesync_request(self.codec.mav, self._probe_ns)])
         if self._next_tick_s is not None and now_s >= self._next_tick_s:
             period = 1.0 / self.opt.rate_hz
             lateness = now_s - self._next_tick_s
@@ -247,6 +255,11 @@ class OffboardCore:
                 self.newest_stamp_s = t
         elif mtype == "TIMESYNC" and msg.tc1 == 0:
             self._on_timesync_request(msg.ts1, now_s)
+            return
+        elif mtype == "TIMESYNC":  # the answer to one of our probes: the round trip
+            if self._probe_ns is not None and msg.ts1 == self._probe_ns:
+                self.clock.on_round_trip(now_s - msg.ts1 * 1e-9)
+                self._probe_ns = None
             return
         elif mtype == "COMMAND_ACK" and msg.target_component not in (0, COMPANION_COMPID):
             return  # an answer to another client of the vehicle
@@ -306,11 +319,12 @@ class OffboardCore:
     # ------------------------------------------------------------------ ticks
     def _vehicle_now(self, now_s: float) -> float:
         """Real time: the vehicle time of a tick at wall time now_s (:class:`offboard.estimation.VehicleClock`),
-        never before the newest stamp; the estimator's reorder lag follows the link's jitter."""
+        the time its setpoint takes effect, never before the newest stamp; the estimator's reorder lag follows the
+        link's jitter."""
         assert self.newest_stamp_s is not None
         if self.session is not None:
             self.session.estimator.reorder_lag_s = min(MAX_REORDER_LAG_S, self.clock.jitter_s)
-        return max(self.newest_stamp_s, self.clock.now(now_s) or -math.inf)
+        return max(self.newest_stamp_s, self.clock.tick_time(now_s) or -math.inf)
 
     def _run_tick(self, t_s: float, now_s: float, lateness_s: float = 0.0, reply_ns: int | None = None) -> None:
         """One control cycle at vehicle time t_s; its messages leave in one datagram (with the lockstep TIMESYNC

@@ -12,6 +12,7 @@ duplicate or out-of-order sample is dropped (the last good one is held) and coun
 from __future__ import annotations
 
 import math
+import statistics
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -131,61 +132,105 @@ class RawEstimator:
 
 
 class VehicleClock:
-    """The vehicle's clock as the offboard sees it in real time, from the measurements' own stamps: each sample
-    gives ``offset = stamp - arrival`` (vehicle s minus wall s); the largest offset of the last ``window_s`` is
-    the least delayed sample's, so ``now(wall) = wall + that offset`` is the vehicle's time now, less the link's
-    smallest delay (which one-way stamps cannot see; on loopback ~0.1 ms, through ``quad-netem --delay 20
-    --jitter 10`` 10 ms). ``jitter_s`` (largest minus smallest offset in the window) is how far samples may
-    overtake each other in flight: the reorder lag the EKF front-end waits (:attr:`EkfEstimator.reorder_lag_s`).
-    Sliding-window maximum and minimum in O(1) per sample (monotonic deques). A vehicle with ``--speedup`` s > 1
-    makes the offsets grow by (s - 1) per second: ``now`` still follows the newest samples, and ``jitter_s``
-    reaches its cap (the front-end then waits its longest).
+    """The vehicle's clock as the offboard sees it in real time, from the measurements' own stamps.
+
+    The vehicle's clock runs at a rate r of the wall clock (1 in real time; less when a loaded vehicle falls
+    behind its pacing; its ``--speedup``), r estimated from the samples of the last ``rate_window_s`` (first and
+    last, a sample kept every 50 ms). A sample stamped s that arrived at wall time a says the vehicle's time at
+    wall time w is at least ``s + r (w - a)``; the largest of these over the samples of the last ``window_s`` is
+    the least delayed sample's, so :meth:`now` is the vehicle's time less the link's smallest delay (which one-way
+    stamps cannot see: ~0.1 ms on loopback, 10 ms through ``quad-netem --delay 20 --jitter 10``).
+    :attr:`jitter_s` (the spread of ``s - r a`` over the window, vehicle s) is how far samples overtake each other
+    in flight: the reorder lag the EKF front-end waits (:attr:`EkfEstimator.reorder_lag_s`).
+
+    A setpoint sent now takes effect at the vehicle :attr:`uplink_s` later: half the median round trip of the
+    runtime's TIMESYNC probes (:meth:`on_round_trip`; a symmetric link assumed). The real-time control tick
+    runs at ``now(wall) + uplink_s``, the time its setpoint applies (:meth:`tick_time`): without that lead the
+    NLQT went unstable behind 20 +- 10 ms each way (tests/offboard_process/test_offproc_lossy.py).
 
     Args:
-        window_s: wall seconds of samples considered.
+        window_s: wall seconds of samples :meth:`now` and :attr:`jitter_s` consider.
+        rate_window_s: wall seconds over which the rate is measured.
     """
 
-    def __init__(self, window_s: float = 1.0) -> None:
-        self.window_s = window_s
-        self._max: deque[tuple[float, float]] = deque()  # (arrival, offset), offsets decreasing
-        self._min: deque[tuple[float, float]] = deque()  # (arrival, offset), offsets increasing
+    RATE_SAMPLE_S = 0.05
+    #: round trips remembered (the median of these), and the largest lead taken from them (s)
+    ROUND_TRIPS = 31
+    MAX_UPLINK_S = 0.2
+
+    def __init__(self, window_s: float = 0.25, rate_window_s: float = 2.0) -> None:
+        self.window_s, self.rate_window_s = window_s, rate_window_s
+        self._recent: deque[tuple[float, float]] = deque()  # (arrival wall s, stamp vehicle s)
+        self._rate: deque[tuple[float, float]] = deque()  # the same, one per RATE_SAMPLE_S
+        self._rtts: deque[float] = deque(maxlen=self.ROUND_TRIPS)
 
     def reset(self) -> None:
         """Forget every sample (the vehicle restarted: its clock began again)."""
-        self._max.clear()
-        self._min.clear()
+        self._recent.clear()
+        self._rate.clear()
+        self._rtts.clear()
+
+    def on_round_trip(self, rtt_s: float) -> None:
+        """A TIMESYNC probe came back after ``rtt_s`` wall seconds."""
+        if math.isfinite(rtt_s) and rtt_s >= 0.0:
+            self._rtts.append(rtt_s)
+
+    @property
+    def uplink_s(self) -> float:
+        """Half the median round trip (s, at most MAX_UPLINK_S; 0 before any)."""
+        if not self._rtts:
+            return 0.0
+        return min(self.MAX_UPLINK_S, 0.5 * statistics.median(self._rtts))
+
+    def tick_time(self, wall_s: float) -> float | None:
+        """The vehicle time (s) at which a setpoint sent at ``wall_s`` takes effect (None before any sample)."""
+        now = self.now(wall_s)
+        return None if now is None else now + self.uplink_s
 
     def on_sample(self, stamp_s: float, arrival_wall_s: float) -> None:
         """A measurement stamped ``stamp_s`` (vehicle s) arrived at ``arrival_wall_s`` (wall s)."""
         if not (math.isfinite(stamp_s) and math.isfinite(arrival_wall_s)):
             return
-        off = stamp_s - arrival_wall_s
-        while self._max and self._max[-1][1] <= off:
-            self._max.pop()
-        self._max.append((arrival_wall_s, off))
-        while self._min and self._min[-1][1] >= off:
-            self._min.pop()
-        self._min.append((arrival_wall_s, off))
-        old = arrival_wall_s - self.window_s
-        for dq in (self._max, self._min):
-            while dq[0][0] < old:
-                dq.popleft()
+        self._recent.append((arrival_wall_s, stamp_s))
+        while self._recent[0][0] < arrival_wall_s - self.window_s:
+            self._recent.popleft()
+        if not self._rate or arrival_wall_s - self._rate[-1][0] >= self.RATE_SAMPLE_S:
+            self._rate.append((arrival_wall_s, stamp_s))
+            while self._rate[0][0] < arrival_wall_s - self.rate_window_s:
+                self._rate.popleft()
+
+    @property
+    def rate(self) -> float:
+        """Vehicle seconds per wall second (1 until half a rate window of samples has come)."""
+        if len(self._rate) < 2:
+            return 1.0
+        (a0, s0), (a1, s1) = self._rate[0], self._rate[-1]
+        if a1 - a0 < 0.5 * self.rate_window_s:
+            return 1.0
+        return min(100.0, max(0.01, (s1 - s0) / (a1 - a0)))
 
     def now(self, wall_s: float) -> float | None:
         """The vehicle time (s) at wall time ``wall_s`` (None before any sample)."""
-        return wall_s + self._max[0][1] if self._max else None
+        if not self._recent:
+            return None
+        r = self.rate
+        return max(s + r * (wall_s - a) for a, s in self._recent)
 
     @property
     def jitter_s(self) -> float:
-        """The spread of the link's delay over the window, s (0 before any sample)."""
-        return self._max[0][1] - self._min[0][1] if self._max else 0.0
+        """The spread of the link's delay over the window, vehicle s (0 before any sample)."""
+        if not self._recent:
+            return 0.0
+        r = self.rate
+        v = [s - r * a for a, s in self._recent]
+        return max(v) - min(v)
 
 
 #: the longest the controller's estimate is propagated ahead of the filter (s); a longer silence (a link outage)
 #: moves the filter itself on, with its covariance growing, and the samples still in flight then come too late
 MAX_HORIZON_S = 0.1
 #: the longest the front-end holds measurements back to put them in stamp order (s; :attr:`EkfEstimator.reorder_lag_s`)
-MAX_REORDER_LAG_S = 0.05
+MAX_REORDER_LAG_S = 0.03
 
 
 class EkfEstimator:
@@ -208,7 +253,8 @@ class EkfEstimator:
     * the filter stays at its newest fused stamp; :meth:`estimate` at a later time propagates the mean from
       there with the inputs given since (:meth:`offboard.ekf.QuadEkf.mean_at`), and :meth:`set_input` for a
       later time is held until the filter gets there, so the filter applies each input from the time it was
-      given. A gap longer than :data:`MAX_HORIZON_S` moves the filter itself on (a link outage).
+      given. The filter is kept within :data:`MAX_HORIZON_S` of the time asked for: a longer silence (a link
+      outage) moves the filter itself on.
     """
 
     name = "ekf"
@@ -324,14 +370,15 @@ class EkfEstimator:
         return self._ekf is not None
 
     def _catch_up(self, t_s: float) -> None:
-        """Fuse what the reorder lag allows; past :data:`MAX_HORIZON_S` of silence move the filter on to t_s."""
+        """Fuse what the reorder lag allows; keep the filter within :data:`MAX_HORIZON_S` of t_s (a silence moves
+        it on, its covariance growing; samples in flight older than that then come too late)."""
         ekf = self._ekf
         assert ekf is not None
         self._release(self._newest - self.reorder_lag_s)
-        if t_s - ekf.t_s > MAX_HORIZON_S:
+        if t_s - ekf.t_s > MAX_HORIZON_S:  # no data for a while (or the reorder lag is behind): keep the horizon
             self._horizon_moves += 1
-            self._release(t_s)
-            self._advance(t_s)
+            self._release(t_s - MAX_HORIZON_S)
+            self._advance(t_s - MAX_HORIZON_S)
 
     def estimate(self, t_s: float) -> Estimate:
         ekf = self._ekf

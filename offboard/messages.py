@@ -156,6 +156,11 @@ def timesync_reply(mav: mavlink.MAVLink, tick_ns: int, ts1: int) -> mavlink.MAVL
     return mav.timesync_encode(max(1, int(tick_ns)), int(ts1))
 
 
+def timesync_request(mav: mavlink.MAVLink, ts1_ns: int) -> mavlink.MAVLink_message:
+    """A TIMESYNC request (tc1 = 0, ts1 = our time, ns): the vehicle answers tc1 = its time, ts1 echoed."""
+    return mav.timesync_encode(0, int(ts1_ns))
+
+
 def actuator_target(
     mav: mavlink.MAVLink, target: int, t_s: float, controls: list[float]
 ) -> mavlink.MAVLink_message:

@@ -126,6 +126,9 @@ class ScriptedVehicle:
         self.last_setpoint_t_s = self.t_s
 
     def _on_timesync(self, m: mavlink.MAVLink_message) -> None:
+        if m.tc1 == 0:  # a request: answered with the vehicle's time, as the SITL vehicle does
+            self._out.append(self.mav.timesync_encode(int(round(self.t_s * 1e9)), m.ts1))
+            return
         if m.tc1 != 0 and self.awaited_ns is not None and m.ts1 == self.awaited_ns:
             self.awaited_ns = None
             self._advance()
