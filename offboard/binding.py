@@ -144,6 +144,13 @@ class VehicleBinding:
         self._stranger(sysid, addr, now_s, reason, msg)
         return False
 
+    def note_restart(self, now_s: float) -> None:
+        """Our vehicle restarted at its address (its clock began again, as the caller saw): counted in
+        :attr:`restarts` like a restart on a new address."""
+        self.restarts += 1
+        self._last_heard_s = now_s
+        logger.warning("%s restarted (its clock began again)", self.describe())
+
     def bad_datagram(self, addr: Addr, now_s: float) -> None:
         """An undecodable datagram (garbage, bad CRC) from ``addr``: a stranger's unless it is our address."""
         if addr == self.address:

@@ -1,9 +1,15 @@
 """``quad-offboard``: the companion computer. Flies the vehicle over MAVLink with EKF + NLQT/LQT (or streams
 the reference to the vehicle's own PX4-style cascade) and reports how well it tracked.
 
-Exit codes: 0 flight complete; 1 the flight failed (refusal, time-out, vehicle left OFFBOARD); 2 bad usage or
-configuration; 3 no vehicle heartbeat within --timeout; 4 link lost mid-flight; 130 interrupted (after
-landing).
+Exit codes (:data:`EXIT_CODES`): 0 flight complete; 1 the flight failed (refusal, time-out, the vehicle left
+OFFBOARD on its own); 2 bad usage or configuration; 3 no vehicle heartbeat within --timeout; 4 link lost: the
+vehicle was silent for --link-timeout, or failed safe during a link outage (then the offboard landed it first),
+or restarted more than 3 times; 130 interrupted (after landing).
+
+A link outage is logged after 0.5 s of silence and the flight goes on (the estimate predicted through it); a
+vehicle restart (its clock starting again, or its heartbeat from a new address after a silence) is connected
+again from scratch (parameters, streams, lockstep registration) and the flight flown again. Both are in the
+report's ``result.events``.
 """
 
 from __future__ import annotations
@@ -17,7 +23,7 @@ from pathlib import Path
 
 from offboard.config import DEFAULT_CONFIG_PATH, ConfigError, load_config
 from offboard.controller import CONTROLLERS
-from offboard.core import RunOptions, RunOutcome
+from offboard.core import LINK_LOSS_S, RunOptions, RunOutcome
 from offboard.estimation import ESTIMATORS
 from offboard.flight import run
 from offboard.link import LinkError, parse_connect
@@ -28,6 +34,17 @@ from offboard.session import EXIT_USAGE, SessionSettings
 from offboard.trajectories import TRAJECTORIES, TrajectoryError, make_trajectory
 
 logger = logging.getLogger("quad-offboard")
+
+#: every exit code of quad-offboard and what it means (the --help epilog lists them)
+EXIT_CODES = {
+    0: "ok: flight complete, landed and disarmed",
+    1: "flight failed (refusal, time-out, the vehicle left OFFBOARD on its own)",
+    2: "bad usage or configuration",
+    3: "no vehicle heartbeat within --timeout",
+    4: "link lost: the vehicle silent for --link-timeout, failed safe during a link outage (landed first) or "
+       "restarted more than 3 times",
+    130: "interrupted (SIGINT / SIGTERM; after landing, or at once on a second one)",
+}
 
 #: Gains overlay used for --output attitude when no --config is given (see the file's header).
 ATTITUDE_OUTPUT_CONFIG = DEFAULT_CONFIG_PATH.with_name("attitude_output.toml")
@@ -55,7 +72,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="quad-offboard",
         description="Offboard companion computer: EKF + NLQT/LQT over MAVLink 2 (paper: Nur et al. 2017). "
         "Arms, takes off, switches to OFFBOARD, tracks the reference, lands; writes a report.",
-        epilog="Exit codes: 0 ok, 1 flight failed, 2 usage, 3 no vehicle, 4 link lost, 130 interrupted.",
+        epilog="Exit codes: " + "; ".join(f"{k} {v}" for k, v in EXIT_CODES.items()) + ".",
     )
     p.add_argument("--connect", default=None,
                    help="udpin://HOST:PORT (listen; default PX4's API port of --instance: udpin://0.0.0.0:14540+N, "
@@ -68,6 +85,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="fly only the vehicle with this MAVLink system id (1..255; default: the first autopilot "
                         "that answers; instance N is system N+1)")
     p.add_argument("--timeout", type=_positive, default=10.0, help="wait this long for the vehicle (s, default 10)")
+    p.add_argument("--link-timeout", type=_positive, default=LINK_LOSS_S,
+                   help=f"end the run (exit 4) when the vehicle has been silent this long (s, default {LINK_LOSS_S:g}; "
+                        "an outage is logged after 0.5 s and the flight goes on meanwhile)")
     p.add_argument("--trajectory", default="circle",
                    help=f"{' | '.join(TRAJECTORIES)} | S1..S5 | FILE.csv (default circle)")
     p.add_argument("--radius", type=_positive, default=None, help="circle radius / figure-8 amplitude (m)")
@@ -149,7 +169,7 @@ def build_options(args: argparse.Namespace) -> tuple[RunOptions, dict]:
                          spin_s=None if args.spin_us is None else args.spin_us * 1e-6,
                          timeout_s=args.timeout,
                          lockstep="off" if args.no_lockstep else "auto", ekf_noise=args.ekf_noise,
-                         ekf_fuse=args.ekf_fuse, sysid=args.sysid)  # fmt: skip
+                         ekf_fuse=args.ekf_fuse, sysid=args.sysid, link_timeout_s=args.link_timeout)  # fmt: skip
     run_settings = {
         "connect": str(endpoint), "trajectory": args.trajectory, "radius_m": args.radius,
         "period_s": args.period, "altitude_m": args.altitude, "duration_s": duration,
@@ -158,6 +178,7 @@ def build_options(args: argparse.Namespace) -> tuple[RunOptions, dict]:
         "attitude_rates": args.attitude_rates, "rate_hz": args.rate, "spin_us": args.spin_us,
         "config": config.source, "sysid": args.sysid,
         "lockstep_requested": not args.no_lockstep, "timeout_s": args.timeout,
+        "link_timeout_s": args.link_timeout,
         "trajectory_object": repr(traj)[:300],
     }  # fmt: skip
     return options, run_settings

@@ -43,8 +43,14 @@ from offboard.session import EXIT_INTERRUPTED, EXIT_LINK_LOST, FlightSession, Ph
 
 logger = logging.getLogger(__name__)
 
-#: our vehicle silent this long (wall s) ends the run: the vehicle fails safe on its own
-LINK_LOSS_S = 2.0
+#: our vehicle silent this long (wall s): the link is down (logged; the flight goes on, predicting)
+LINK_DOWN_S = 0.5
+#: our vehicle silent this long (wall s, default of ``--link-timeout``) ends the run: it fails safe on its own
+LINK_LOSS_S = 10.0
+#: a measurement stamped this far (s) before the newest one: the vehicle's clock began again (a restart)
+RESTART_JUMP_S = 0.5
+#: restarts of the vehicle the offboard flies again after; one more ends the run (EXIT_LINK_LOST)
+MAX_RESTARTS = 3
 HEARTBEAT_PERIOD_S = 1.0
 #: real time: a TIMESYNC request this often (wall s) measures the round trip (the setpoints' lead)
 PROBE_PERIOD_S = 0.1
@@ -68,6 +74,7 @@ class RunOptions:
     ekf_noise: str = "vehicle"  # vehicle: EKF R from SIM_POS/VEL/ATT/GYR_NOISE; config: from the TOML
     ekf_fuse: str = "config"  # config: [ekf] fuse_velocity / fuse_rates; paper: position + angles; all: + vel, rates
     sysid: int | None = None  # the vehicle's system id (--sysid); None: the first autopilot that answers
+    link_timeout_s: float = LINK_LOSS_S  # our vehicle silent this long (wall s) ends the run (--link-timeout)
     progress: Callable[[float, OffboardCore], None] | None = None  # progress(t_s, core) every tick (dashboards)
     samples: RowsSink | None = None  # gets the scored per-sample rows as they are scored (the --csv writer)
 
@@ -89,6 +96,8 @@ class RunOutcome:
     stream_acks: dict[str, int] = field(default_factory=dict)
     ekf_meas_var: dict[str, float] | None = None  # the EKF's R diagonal and what it fused
     binding: dict = field(default_factory=dict)  # VehicleBinding.report(): our vehicle and the strangers
+    events: list[dict] = field(default_factory=list)  # link outages and vehicle restarts (OffboardCore.events)
+    restarts: int = 0  # vehicle restarts flown again after
 
     @property
     def realtime_factor(self) -> float | None:
@@ -124,6 +133,9 @@ class OffboardCore:
         self._next_probe_s = -math.inf  # real time: the next TIMESYNC round-trip probe (wall s)
         self._probe_ns: int | None = None  # the probe in flight (its ts1: our wall time, ns)
         self._restarts_seen = 0
+        self.restarts = 0  # vehicle restarts flown again after
+        self.link_down_since_s: float | None = None  # wall s of the last message before the current outage
+        self.events: list[dict] = []  # link outages and restarts: what, when (wall s), how long, the phase
         self._interrupts = 0
         self._first_tick: tuple[float, float] | None = None  # (wall, vehicle) s
         self._last_tick: tuple[float, float] | None = None
@@ -205,16 +217,17 @@ class OffboardCore:
             self._after_connect_step(now_s)
             if self.finished:
                 return
-        if self.binding.sysid is not None and self.binding.silent_for(now_s) > LINK_LOSS_S:
-            phase = self.session.phase.value if self.session is not None else "connect"
-            self._end(EXIT_LINK_LOST, f"link lost: nothing from vehicle {self.binding.sysid} for {LINK_LOSS_S:g} s "
-                                      f"during phase {phase}; the vehicle fails safe on its own (offboard-loss "
-                                      "failsafe)")  # fmt: skip
+        silent = self.binding.silent_for(now_s) if self.binding.sysid is not None else 0.0
+        if silent > LINK_DOWN_S and self.link_down_since_s is None:
+            self.link_down_since_s = now_s - silent
+            self._event("link down", now_s, f"nothing from {self.binding.describe()} for {silent:.2f} s")
+        if silent > self.opt.link_timeout_s:
+            self._end(EXIT_LINK_LOST, f"link lost: nothing from vehicle {self.binding.sysid} for "
+                                      f"{self.opt.link_timeout_s:g} s during phase {self._phase_name()}; the "
+                                      "vehicle fails safe on its own (offboard-loss failsafe)")  # fmt: skip
             return
         if self._next_tick_s is not None and now_s >= self._next_probe_s:  # real time: measure the round trip
-            self._next_probe_s = now_s + PROBE_PERIOD_S
-            self._probe_ns = int(now_s * 1e9)
-            self._send([msgs.timesync_request(self.codec.mav, self._probe_ns)])
+            self._probe(now_s)
         if self._next_tick_s is not None and now_s >= self._next_tick_s:
             period = 1.0 / self.opt.rate_hz
             lateness = now_s - self._next_tick_s
@@ -242,24 +255,37 @@ class OffboardCore:
 
     # ------------------------------------------------------------------ the vehicle's messages
     def _on_vehicle_message(self, msg: mavlink.MAVLink_message, now_s: float) -> None:
+        if self.link_down_since_s is not None:
+            gap = now_s - self.link_down_since_s
+            self.link_down_since_s = None
+            self._event("link back", now_s, f"after {gap:.2f} s", gap)
+            if self.session is not None:
+                self.session.on_link_gap(gap)
+            self._probe(now_s)  # its answer says whether the vehicle's clock began again
+        mtype = msg.get_type()
+        probe_answer = mtype == "TIMESYNC" and self._probe_ns is not None and msg.ts1 == self._probe_ns
+        stamp_s = (msg.time_boot_ms * 1e-3 if mtype in ("LOCAL_POSITION_NED", "ATTITUDE") else
+                   msg.tc1 * 1e-9 if probe_answer else None)  # fmt: skip
+        if stamp_s is not None and self.newest_stamp_s is not None and stamp_s < self.newest_stamp_s - RESTART_JUMP_S:
+            self.binding.note_restart(now_s)  # on the same address: its clock began again
         if self.binding.restarts != self._restarts_seen:
             self._restarts_seen = self.binding.restarts
-            self._on_restart()
+            self._on_restart(now_s)
             if self.finished:
                 return
-        mtype = msg.get_type()
         if mtype in ("LOCAL_POSITION_NED", "ATTITUDE"):
             t = msg.time_boot_ms * 1e-3
             self.clock.on_sample(t, now_s)
             if self.newest_stamp_s is None or t > self.newest_stamp_s:
                 self.newest_stamp_s = t
+        elif probe_answer:  # (tc1 = the vehicle's time, 0 for a vehicle holding at t = 0): the round trip
+            self.clock.on_round_trip(now_s - msg.ts1 * 1e-9)
+            self._probe_ns = None
+            return
         elif mtype == "TIMESYNC" and msg.tc1 == 0:
             self._on_timesync_request(msg.ts1, now_s)
             return
-        elif mtype == "TIMESYNC":  # the answer to one of our probes: the round trip
-            if self._probe_ns is not None and msg.ts1 == self._probe_ns:
-                self.clock.on_round_trip(now_s - msg.ts1 * 1e-9)
-                self._probe_ns = None
+        elif mtype == "TIMESYNC":
             return
         elif mtype == "COMMAND_ACK" and msg.target_component not in (0, COMPANION_COMPID):
             return  # an answer to another client of the vehicle
@@ -279,16 +305,45 @@ class OffboardCore:
         now_ns = int(round((self.newest_stamp_s or 0.0) * 1e9))
         self._send([msgs.timesync_reply(self.codec.mav, now_ns, ts1_ns)])
 
-    def _on_restart(self) -> None:
+    def _probe(self, now_s: float) -> None:
+        """A TIMESYNC request: its answer gives the round trip and the vehicle's clock."""
+        self._next_probe_s = now_s + PROBE_PERIOD_S
+        self._probe_ns = int(now_s * 1e9)
+        self._send([msgs.timesync_request(self.codec.mav, self._probe_ns)])
+
+    def _phase_name(self) -> str:
+        return self.session.phase.value if self.session is not None else "connect"
+
+    def _event(self, what: str, now_s: float, detail: str, duration_s: float | None = None) -> None:
+        rec = {"event": what, "wall_s": now_s, "phase": self._phase_name(), "detail": detail}
+        if duration_s is not None:
+            rec["duration_s"] = duration_s
+        if self.newest_stamp_s is not None:
+            rec["vehicle_t_s"] = self.newest_stamp_s
+        self.events.append(rec)
+        logger.warning("%s: %s (phase %s)", what, detail, rec["phase"])
+
+    def _on_restart(self, now_s: float) -> None:
+        """The vehicle restarted (a new process: on the ground, disarmed, its clock from 0): connect again from
+        scratch (parameters, streams, lockstep registration) and fly the flight again, up to MAX_RESTARTS."""
         s = self.session
-        if s is None or s.phase == Phase.WAIT_DATA:  # nothing commanded yet: start again with the new process
-            logger.warning("connecting to the restarted vehicle from scratch")
-            self.connector = self._new_connector()
-            self.session = None
-            self._next_tick_s = None
-            return
-        self._end(EXIT_LINK_LOST, f"{self.binding.describe()}: the vehicle restarted there during phase "
-                                  f"{s.phase.value}; it lost its state, not flying on")  # fmt: skip
+        flown = s is not None and s.phase != Phase.WAIT_DATA
+        self._event("vehicle restart", now_s, f"{self.binding.describe()} restarted during phase "
+                                              f"{self._phase_name()}")  # fmt: skip
+        if flown:
+            self.restarts += 1
+            if self.restarts > MAX_RESTARTS:
+                self._end(EXIT_LINK_LOST, f"{self.binding.describe()} restarted {self.restarts} times (the last "
+                                          f"during phase {self._phase_name()}); not flying again")  # fmt: skip
+                return
+        logger.warning("connecting to the restarted vehicle from scratch%s", "; the flight starts again" if flown
+                       else "")  # fmt: skip
+        self.connector = self._new_connector()
+        self.session = None
+        self._next_tick_s = None
+        self.newest_stamp_s = None
+        self.clock.reset()
+        self._probe_ns = None
 
     # ------------------------------------------------------------------ connect -> flight
     def _after_connect_step(self, now_s: float) -> None:
@@ -360,4 +415,4 @@ class OffboardCore:
         return RunOutcome(self.exit_code if self.exit_code is not None else EXIT_INTERRUPTED, self.message,
                           self.session, self.codec, dict(self.connector.params.values), self.lockstep,
                           self.timing, self.binding.sysid, wall_s, sim_s, dict(self.connector.stream_acks),
-                          self.ekf_meas_var, self.binding.report())  # fmt: skip
+                          self.ekf_meas_var, self.binding.report(), list(self.events), self.restarts)  # fmt: skip

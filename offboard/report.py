@@ -1,6 +1,7 @@
 """The run's report: JSON (``--report``), per-sample CSV (``--csv``) and the rich summary table.
 
-Report keys: ``result`` (exit code, message, phases), ``tracking_rmse`` / ``estimate_rmse`` ({x, y, z in m;
+Report keys: ``result`` (exit code, message, phases, the vehicle restarts flown again after, ``events``: each
+link outage and restart with its wall time, phase and length), ``tracking_rmse`` / ``estimate_rmse`` ({x, y, z in m;
 roll, pitch, yaw in rad}, over the tracking window), ``control`` (effort, saturation), ``loop_timing``
 (cycle p50 / p99 in us, missed deadlines, lockstep real-time factor), ``link`` (messages in/out per type,
 parse errors, sequence gaps; ``binding``: our vehicle's system id and address, and every stranger: system
@@ -53,6 +54,8 @@ def build_report(outcome, settings: dict[str, Any]) -> dict[str, Any]:
             "final_phase": None if s is None else s.phase.value,
             "vehicle_mode": None if s is None else s.vehicle.mode_name,
             "statustext": [] if s is None else [t for _, t in s.vehicle.statustext],
+            "restarts": outcome.restarts,
+            "events": outcome.events,
         },
     }
     if s is not None:

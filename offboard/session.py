@@ -166,6 +166,8 @@ class FlightSession:
         self._saw_takeoff_mode = False
         self._takeoff_alt_m = 0.0
         self._t_last: float | None = None
+        self.link_gaps: list[tuple[float, float]] = []  # (vehicle t_s when it came back, outage wall s)
+        self._land_code: int | None = None  # the exit code a landing ends with, when not the usual one
         self.ticks = 0
         self.setpoints_sent = 0
         self.last_setpoint: mavlink.MAVLink_message | None = None
@@ -210,6 +212,13 @@ class FlightSession:
             (logger.warning if msg.severity <= 4 else logger.info)("vehicle: %s", text)
         elif mtype == "EXTENDED_SYS_STATE":
             self.vehicle.landed_state = msg.landed_state
+
+    def on_link_gap(self, gap_s: float) -> None:
+        """The link was down for ``gap_s`` wall seconds and is back (the core saw the vehicle again). The flight
+        goes on; if the vehicle failed safe meanwhile (it left OFFBOARD: COM_OF_LOSS_T), the offboard lands it
+        and the run ends with EXIT_LINK_LOST."""
+        self.link_gaps.append((self._t_last if self._t_last is not None else 0.0, gap_s))
+        logger.warning("link back after %.2f s (phase %s)", gap_s, self.phase.value)
 
     def _on_heartbeat(self, msg: mavlink.MAVLink_message) -> None:
         v = self.vehicle
@@ -360,6 +369,13 @@ class FlightSession:
             mode = self.vehicle.custom_mode
             if age > 1.5 and mode is not None and mode != msgs.MODE_OFFBOARD:
                 self.offboard_active = False
+                gaps = [g for t, g in self.link_gaps if t >= self.phase_t_s]
+                if gaps:  # it failed safe while it did not hear us: land it (it is in Hold or landing already)
+                    self.result_message = (f"the link was down {max(gaps):.2f} s in flight; the vehicle failed "
+                                           f"safe (now {self.vehicle.mode_name}): landed")  # fmt: skip
+                    self._land_code = EXIT_LINK_LOST
+                    self._enter(Phase.LAND, t_s)
+                    return
                 self._finish(Phase.FAILED, EXIT_FLIGHT_FAILED,
                              f"the vehicle left OFFBOARD (now {self.vehicle.mode_name}) at t={t_s:.2f} s; "
                              "not fighting it")  # fmt: skip
@@ -374,8 +390,9 @@ class FlightSession:
                 self._finish(Phase.FAILED, EXIT_FLIGHT_FAILED, "Land refused by the vehicle")
                 return
             if not self.vehicle.armed and age > 0.5:  # (an unanswered NAV_LAND: wait for the disarm anyway)
-                code = EXIT_INTERRUPTED if self.interrupted else (EXIT_FLIGHT_FAILED if self.result_message
-                                                                   else EXIT_OK)  # fmt: skip
+                code = EXIT_INTERRUPTED if self.interrupted else (
+                    self._land_code if self._land_code is not None else
+                    EXIT_FLIGHT_FAILED if self.result_message else EXIT_OK)  # fmt: skip
                 msg = self.result_message or ("interrupted: landed and disarmed" if self.interrupted
                                               else "flight complete: landed and disarmed")  # fmt: skip
                 self._finish(Phase.DONE if code == EXIT_OK else Phase.FAILED, code, msg)

@@ -13,7 +13,7 @@ from scripted_vehicle import MODE_LOITER, ScriptedVehicle, fly
 
 from offboard.binding import BIND_CONFIRM_S, RESTART_SILENCE_S
 from offboard.config import load_config
-from offboard.core import LINK_LOSS_S, OffboardCore, RunOptions
+from offboard.core import LINK_LOSS_S, MAX_RESTARTS, OffboardCore, RunOptions
 from offboard.link import Endpoint
 from offboard.session import EXIT_LINK_LOST, EXIT_OK, SessionSettings
 from offboard.trajectories import make_trajectory
@@ -163,13 +163,48 @@ class Restarting(ScriptedVehicle):
             super().receive(data)
 
 
-def test_a_restart_on_a_new_address_mid_flight_ends_the_run_and_is_reported():
-    core = _core(track_s=15.0)
-    fly(core, [Restarting(3.0, ("10.0.0.1", 20000))])
+@pytest.mark.parametrize("new_address", [("10.0.0.1", 20000), ("10.0.0.1", 14581)], ids=["new-address", "same-address"])
+def test_a_restart_mid_flight_is_detected_within_1_s_connected_again_and_flown_again(new_address):
+    """The vehicle goes silent at wall 3.0 s (mid-flight) and a fresh one (clock from 0, on the ground) answers
+    from wall 4.2 s, on a new address or on the same one (a process restarted on its ports): the outage is
+    logged within 1 s of the silence, the restart on the new vehicle's first message (its heartbeat from a new
+    address, or its clock jumping back), the offboard connects again from scratch (parameters, streams, lockstep
+    registration) and flies the whole flight again."""
+    veh = Restarting(3.0, new_address)
+    core = _core(track_s=8.0)
+    fly(core, [veh])
     out = core.outcome()
-    assert out.exit_code == EXIT_LINK_LOST and "restarted" in out.message, out.message
-    assert out.session.phase.value == "fly"
-    assert out.binding["restarts"] == 1 and out.binding["vehicle_address"] == "10.0.0.1:20000"
+    assert out.exit_code == EXIT_OK, out.message
+    assert out.restarts == 1 and out.binding["restarts"] == 1
+    assert out.binding["vehicle_address"] == f"{new_address[0]}:{new_address[1]}"
+    ev = {e["event"]: e for e in out.events}
+    assert 3.0 < ev["link down"]["wall_s"] <= 3.0 + 1.0 and ev["link down"]["phase"] == "fly"
+    assert 4.2 <= ev["vehicle restart"]["wall_s"] <= 4.2 + 1.0
+    kinds = [m.get_type() for m in veh.fresh.received]
+    assert kinds.count("PARAM_REQUEST_READ") >= 15  # connected again from scratch
+    assert any(m.get_type() == "COMMAND_LONG" and m.command == 511 and m.param1 == 111 for m in veh.fresh.received)
+    assert [p for _, p in out.session.phase_log][-3:] == ["fly", "land", "done"]  # the new vehicle's flight
+
+
+def test_more_restarts_than_max_end_the_run():
+    class Flapping(ScriptedVehicle):  # a fresh vehicle every 6 wall seconds (each after a 1.2 s silence)
+        def __init__(self):
+            super().__init__(CFG.design_model)
+            self.current, self.born = ScriptedVehicle(CFG.design_model), 0.0
+
+        def poll(self, wall):
+            if wall - self.born > 7.2:
+                self.current, self.born = ScriptedVehicle(CFG.design_model), wall
+            return [] if wall - self.born > 6.0 else self.current.poll(wall - self.born)
+
+        def receive(self, data):
+            self.current.receive(data)
+
+    core = _core(track_s=15.0)
+    fly(core, [Flapping()])
+    out = core.outcome()
+    assert out.exit_code == EXIT_LINK_LOST and "restarted 4 times" in out.message, out.message
+    assert out.restarts == MAX_RESTARTS + 1
 
 
 def test_a_restart_before_the_flight_is_connected_again_and_flown():
@@ -192,6 +227,7 @@ def test_silence_without_a_restart_is_link_loss():
     out = core.outcome()
     assert out.exit_code == EXIT_LINK_LOST and "link lost" in out.message
     assert core._now_s == pytest.approx(3.0 + LINK_LOSS_S, abs=0.05)
+    assert [e["event"] for e in out.events] == ["link down"]
 
 
 def test_a_second_autopilot_with_our_sysid_is_never_used():
