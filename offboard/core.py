@@ -15,10 +15,20 @@ on the vehicle's clock: in lockstep every TIMESYNC request of the vehicle (tc1 =
 one control tick, answered (tc1 = ts1) in the same datagram as its setpoint; in real time a tick is due every
 1/rate_hz of wall time (:meth:`next_timer_s`) and runs at the vehicle time of the newest telemetry.
 
-Besides: a HEARTBEAT every wall second from the start (udpout needs one before the vehicle answers), and the
-link-loss watchdog: our vehicle silent for :data:`LINK_LOSS_S` (wall) ends the run with EXIT_LINK_LOST, as
-does a restart of the vehicle on a new address once the flight has begun (it lost its state; before the first
-command a restarted vehicle is connected again from scratch).
+Real time: a tick's vehicle time is when its setpoint takes effect at the vehicle (:class:`offboard.vehicle_clock.
+VehicleClock`: the vehicle's now from the measurements' stamps and arrivals, plus half the median round trip of
+a TIMESYNC probe sent every :data:`PROBE_PERIOD_S`), and the EKF front-end waits the link's jitter to fuse
+samples in stamp order.
+
+Besides: a HEARTBEAT every wall second from the start (udpin needs one before the vehicle answers), and the
+link watchdog: our vehicle silent for :data:`LINK_DOWN_S` (wall) is an outage, logged in :attr:`events`; the
+flight goes on (the estimate predicted through it) and, when the link is back, a vehicle that failed safe
+meanwhile is landed (:meth:`offboard.session.FlightSession.on_link_gap`, EXIT_LINK_LOST). Silent for
+``link_timeout_s`` ends the run (EXIT_LINK_LOST). A restart of the vehicle (its heartbeat from a new address
+after a silence, :mod:`offboard.binding`; or on its own address its clock starting again: a measurement, or the
+answer to the TIMESYNC probe sent when the link is back, stamped :data:`RESTART_JUMP_S` before the newest) is
+connected again from scratch (parameters, streams, lockstep registration) and the flight flown again, up to
+:data:`MAX_RESTARTS` times.
 """
 
 from __future__ import annotations
@@ -35,11 +45,12 @@ from offboard import messages as msgs
 from offboard.binding import VehicleBinding
 from offboard.config import OffboardConfig
 from offboard.connect import Connector, ConnectSettings, ConnectState, actuator_scale, estimator_config
-from offboard.estimation import MAX_REORDER_LAG_S, VehicleClock, make_estimator
+from offboard.estimation import MAX_REORDER_LAG_S, make_estimator
 from offboard.link import COMPANION_COMPID, Addr, Endpoint, MavCodec
 from offboard.reference import Trajectory
 from offboard.scoring import LoopTiming, RowsSink
 from offboard.session import EXIT_INTERRUPTED, EXIT_LINK_LOST, FlightSession, Phase, SessionSettings
+from offboard.vehicle_clock import VehicleClock
 
 logger = logging.getLogger(__name__)
 
@@ -373,7 +384,7 @@ class OffboardCore:
 
     # ------------------------------------------------------------------ ticks
     def _vehicle_now(self, now_s: float) -> float:
-        """Real time: the vehicle time of a tick at wall time now_s (:class:`offboard.estimation.VehicleClock`),
+        """Real time: the vehicle time of a tick at wall time now_s (:class:`offboard.vehicle_clock.VehicleClock`),
         the time its setpoint takes effect, never before the newest stamp; the estimator's reorder lag follows the
         link's jitter."""
         assert self.newest_stamp_s is not None

@@ -10,12 +10,12 @@ import heapq
 import math
 import random
 
-from scripted_vehicle import ScriptedVehicle
+from scripted_vehicle import MODE_LOITER, MODE_OFFBOARD, ScriptedVehicle
 
 from offboard.config import load_config
 from offboard.core import OffboardCore, RunOptions
 from offboard.link import Endpoint
-from offboard.session import EXIT_OK, SessionSettings
+from offboard.session import EXIT_LINK_LOST, EXIT_OK, SessionSettings
 from offboard.trajectories import make_trajectory
 from tools.netem import Impairment, Shaper
 
@@ -26,7 +26,8 @@ TICK_S = 0.004
 
 
 class PacedVehicle(ScriptedVehicle):
-    """The scripted vehicle in real time: one tick (physics, telemetry) every TICK_S of wall time."""
+    """The scripted vehicle in real time: one tick (physics, telemetry) every TICK_S of wall time, and the
+    offboard-loss failsafe (no setpoint for COM_OF_LOSS_T in OFFBOARD: Hold), as the SITL vehicle has."""
 
     def __init__(self) -> None:
         super().__init__(CFG.design_model, lockstep=False)
@@ -36,14 +37,16 @@ class PacedVehicle(ScriptedVehicle):
         if wall_s + 1e-9 < self._next_tick:
             return []
         self._next_tick += TICK_S
+        if self.mode == MODE_OFFBOARD and self.t_s - self.last_setpoint_t_s > self.params["COM_OF_LOSS_T"]:
+            self.mode = MODE_LOITER
         return super().poll(wall_s)
 
 
 def fly_impaired(core: OffboardCore, vehicle: PacedVehicle, imp: Impairment, seed: int = 1,
-                 wall_limit_s: float = 120.0) -> dict:  # fmt: skip
-    """Run the core against the vehicle with ``imp`` each way; the shapers' counters."""
+                 wall_limit_s: float = 120.0, up: Impairment | None = None) -> dict:  # fmt: skip
+    """Run the core against the vehicle with ``imp`` down (and up, unless ``up`` is given); the counters."""
     rng = random.Random(seed)
-    down, up = Shaper(imp, random.Random(rng.random())), Shaper(imp, random.Random(rng.random()))
+    down, up = Shaper(imp, random.Random(rng.random())), Shaper(up or imp, random.Random(rng.random()))
     queue: list[tuple[float, int, str, bytes]] = []
     order = 0
     wall = 0.0
@@ -71,11 +74,11 @@ def fly_impaired(core: OffboardCore, vehicle: PacedVehicle, imp: Impairment, see
     return {"down": down.stats, "up": up.stats}
 
 
-def _flight(imp: Impairment, track_s: float = 6.0) -> tuple[OffboardCore, dict]:
+def _flight(imp: Impairment, track_s: float = 6.0, up: Impairment | None = None) -> tuple[OffboardCore, dict]:
     opts = RunOptions(Endpoint("udpin", "0.0.0.0", 14540), CFG, make_trajectory("S2"),
                       SessionSettings(track_duration_s=track_s))  # fmt: skip
     core = OffboardCore(opts, cpu_clock=lambda: 0.0)
-    stats = fly_impaired(core, PacedVehicle(), imp)
+    stats = fly_impaired(core, PacedVehicle(), imp, up=up)
     return core, stats
 
 
@@ -101,3 +104,31 @@ def test_s2_through_a_lossy_link_in_memory_tracks_within_3x_the_clean_flight():
     assert 0.005 < est["reorder_lag_s"] <= 0.03, est  # the front-end waits for the jitter it measured
     assert 0.01 < lossy.clock.uplink_s < 0.03  # half the median round trip of 20 +- 10 ms each way
     assert _rmse_3d(lossy) <= 3 * _rmse_3d(clean)
+
+
+def _outage(start_s: float, duration_s: float) -> Impairment:
+    return Impairment(outages_s=((start_s, duration_s),))
+
+
+def test_a_short_link_drop_mid_flight_is_detected_and_the_flight_resumes():
+    """Both directions cut for 0.7 s mid-track (< COM_OF_LOSS_T = 1 s): logged within 1 s, the vehicle stays in
+    OFFBOARD, the offboard predicts through the gap and tracks on to the end."""
+    core, _ = _flight(_outage(12.0, 0.7), track_s=8.0)
+    out = core.outcome()
+    assert out.exit_code == EXIT_OK, out.message
+    ev = {e["event"]: e for e in out.events}
+    assert ev["link down"]["phase"] == "fly" and ev["link down"]["wall_s"] - 12.0 <= 1.0
+    assert 0.6 < ev["link back"]["duration_s"] < 0.9 and out.restarts == 0
+    assert [p for _, p in out.session.phase_log][-3:] == ["fly", "land", "done"]
+    r = out.session.scores()["tracking_rmse"]
+    assert math.hypot(r["x"], r["y"], r["z"]) < 0.05  # it came back onto the circle
+
+
+def test_a_long_link_drop_lets_the_vehicle_fail_safe_and_the_offboard_lands_it():
+    """Both directions cut for 2.5 s mid-track (> COM_OF_LOSS_T): the vehicle holds on its own; when the link
+    is back the offboard does not fight it: it lands the vehicle and exits with EXIT_LINK_LOST."""
+    core, _ = _flight(_outage(12.0, 2.5), track_s=8.0)
+    out = core.outcome()
+    assert out.exit_code == EXIT_LINK_LOST and "failed safe" in out.message, out.message
+    assert [p for _, p in out.session.phase_log][-2:] == ["land", "failed"]
+    assert not any(e["event"] == "vehicle restart" for e in out.events)
