@@ -130,8 +130,10 @@ class RawEstimator:
 
 
 #: the longest the controller's estimate is propagated ahead of the filter (s); a longer silence (a link outage)
-#: moves the filter itself on, with its covariance growing, and the samples still in flight then come too late
-MAX_HORIZON_S = 0.1
+#: moves the filter itself on, with its covariance growing, and the samples still in flight then come too late.
+#: 0.3 s: a process that stalled (a loaded machine) still finds the datagrams queued meanwhile a place, and the
+#: propagation over the inputs of an outage stays bounded (75 at 250 Hz)
+MAX_HORIZON_S = 0.3
 #: the longest the front-end holds measurements back to put them in stamp order (s; :attr:`EkfEstimator.reorder_lag_s`)
 MAX_REORDER_LAG_S = 0.03
 

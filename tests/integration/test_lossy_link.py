@@ -4,8 +4,9 @@ with no OFFBOARD exit (no gap reached COM_OF_LOSS_T).
 
 Two real vehicle processes (one per flight, the same seed), ``quad-offboard`` as a process; the relay is
 :func:`tools.netem.running_relay` between the vehicle's API link and the offboard. The EKF fuses each
-measurement at its own stamp (late, reordered and repeated samples counted in the report). The default run
-tracks 6 s of S2; the full S2 (its own length) is the slow test.
+measurement at its own stamp (late, reordered and repeated samples counted in the report). Real time, so both
+are slow tests (6 s of S2, and the full S2); the default run flies the same deterministically in memory
+(tests/offboard_process/test_offproc_lossy.py).
 """
 
 from __future__ import annotations
@@ -71,10 +72,11 @@ def _check(clean: dict, lossy: dict, stats: dict) -> None:
     assert _rmse_3d(lossy) <= 3 * _rmse_3d(clean), (clean["tracking_rmse"], lossy["tracking_rmse"])
 
 
+@pytest.mark.slow  # real time, two flights: tests/offboard_process/test_offproc_lossy.py flies the same in memory
 def test_s2_through_a_lossy_link_tracks_within_3x_the_clean_flight(vehicle_factory, tmp_path):
     _check(*lossy_vs_clean(vehicle_factory, tmp_path, "6"))
 
 
-@pytest.mark.slow  # the default test above flies the same with a 6 s tracking window
+@pytest.mark.slow  # as above, the full S2
 def test_full_s2_through_a_lossy_link_tracks_within_3x_the_clean_flight(vehicle_factory, tmp_path):
     _check(*lossy_vs_clean(vehicle_factory, tmp_path, None))

@@ -58,7 +58,8 @@ def test_a_vehicle_restart_on_the_same_ports_mid_flight_is_flown_again(tmp_path)
     a = start(seed=1, log_path=tmp_path / "vehicle-a.log")
     try:
         api_port = a.api_port
-        proc, report, log = _offboard(tmp_path, f"udpin://127.0.0.1:{api_port}")
+        # (a loaded machine may take tens of seconds to start a Python process: wait for it)
+        proc, report, log = _offboard(tmp_path, f"udpin://127.0.0.1:{api_port}", "--link-timeout", "120")
         _wait_for_tracking(proc, 3.0)
         a.proc.kill()
         a.proc.wait(10)
