@@ -1,9 +1,15 @@
 """``quad-offboard``: the companion computer. Flies the vehicle over MAVLink with EKF + NLQT/LQT (or streams
 the reference to the vehicle's own PX4-style cascade) and reports how well it tracked.
 
-Exit codes: 0 flight complete; 1 the flight failed (refusal, time-out, vehicle left OFFBOARD); 2 bad usage or
-configuration; 3 no vehicle heartbeat within --timeout; 4 link lost mid-flight; 130 interrupted (after
-landing).
+Exit codes (:data:`EXIT_CODES`): 0 flight complete; 1 the flight failed (refusal, time-out, the vehicle left
+OFFBOARD on its own); 2 bad usage or configuration; 3 no vehicle heartbeat within --timeout; 4 link lost: the
+vehicle was silent for --link-timeout, or failed safe during a link outage (then the offboard landed it first),
+or restarted more than 3 times; 130 interrupted (after landing).
+
+A link outage is logged after 0.5 s of silence and the flight goes on (the estimate predicted through it); a
+vehicle restart (its clock starting again, or its heartbeat from a new address after a silence) is connected
+again from scratch (parameters, streams, lockstep registration) and the flight flown again. Both are in the
+report's ``result.events``.
 """
 
 from __future__ import annotations
@@ -17,18 +23,29 @@ from pathlib import Path
 
 from offboard.config import DEFAULT_CONFIG_PATH, ConfigError, OffboardConfig, load_config
 from offboard.controller import CONTROLLERS
-from offboard.core import RunOptions, RunOutcome
+from offboard.core import LINK_LOSS_S, RunOptions, RunOutcome
 from offboard.estimation import ESTIMATORS
 from offboard.flight import run
 from offboard.link import LinkError, parse_connect
 from offboard.plan import with_duration
 from offboard.progress import ProgressWriter
-from offboard.report import build_report, print_summary, sample_rows, write_csv, write_json
+from offboard.report import CsvSampleWriter, build_report, print_summary, write_json
 from offboard.session import EXIT_USAGE, SessionSettings
 from offboard.signing import SigningKeyError, read_key
 from offboard.trajectories import TRAJECTORIES, TrajectoryError, make_trajectory
 
 logger = logging.getLogger("quad-offboard")
+
+#: every exit code of quad-offboard and what it means (the --help epilog lists them)
+EXIT_CODES = {
+    0: "ok: flight complete, landed and disarmed",
+    1: "flight failed (refusal, time-out, the vehicle left OFFBOARD on its own)",
+    2: "bad usage or configuration",
+    3: "no vehicle heartbeat within --timeout",
+    4: "link lost: the vehicle silent for --link-timeout, failed safe during a link outage (landed first) or "
+       "restarted more than 3 times",
+    130: "interrupted (SIGINT / SIGTERM; after landing, or at once on a second one)",
+}
 
 #: Gains overlay used for --output attitude when no --config is given (see the file's header).
 ATTITUDE_OUTPUT_CONFIG = DEFAULT_CONFIG_PATH.with_name("attitude_output.toml")
@@ -58,7 +75,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="quad-offboard",
         description="Offboard companion computer: EKF + NLQT/LQT over MAVLink 2 (paper: Nur et al. 2017). "
         "Arms, takes off, switches to OFFBOARD, tracks the reference, lands; writes a report.",
-        epilog="Exit codes: 0 ok, 1 flight failed, 2 usage, 3 no vehicle, 4 link lost, 130 interrupted.",
+        epilog="Exit codes: " + "; ".join(f"{k} {v}" for k, v in EXIT_CODES.items()) + ".",
     )
     p.add_argument("--connect", default=None,
                    help="udpin://HOST:PORT (listen; default PX4's API port of --instance: udpin://0.0.0.0:14540+N, "
@@ -71,6 +88,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="fly only the vehicle with this MAVLink system id (1..255; default: the first autopilot "
                         "that answers; instance N is system N+1)")
     p.add_argument("--timeout", type=_positive, default=10.0, help="wait this long for the vehicle (s, default 10)")
+    p.add_argument("--link-timeout", type=_positive, default=LINK_LOSS_S,
+                   help=f"end the run (exit 4) when the vehicle has been silent this long (s, default {LINK_LOSS_S:g}; "
+                        "an outage is logged after 0.5 s and the flight goes on meanwhile)")
     p.add_argument("--trajectory", default="circle",
                    help=f"{' | '.join(TRAJECTORIES)} | S1..S5 | FILE.csv (default circle)")
     p.add_argument("--radius", type=_positive, default=None, help="circle radius / figure-8 amplitude (m)")
@@ -204,7 +224,8 @@ def build_options(args: argparse.Namespace) -> tuple[RunOptions, dict]:
                          spin_s=None if args.spin_us is None else args.spin_us * 1e-6,
                          timeout_s=args.timeout,
                          lockstep="off" if args.no_lockstep else "auto", ekf_noise=args.ekf_noise,
-                         ekf_fuse=args.ekf_fuse, sysid=args.sysid, signing_key=signing_key)  # fmt: skip
+                         ekf_fuse=args.ekf_fuse, sysid=args.sysid, signing_key=signing_key,
+                         link_timeout_s=args.link_timeout)  # fmt: skip
     run_settings = {
         "connect": str(endpoint), "trajectory": args.trajectory, "radius_m": args.radius,
         "period_s": args.period, "altitude_m": args.altitude, "duration_s": duration, "hold_s": args.hold,
@@ -216,27 +237,59 @@ def build_options(args: argparse.Namespace) -> tuple[RunOptions, dict]:
         "model_mass_scale": args.model_mass_scale, "model_inertia_scale": args.model_inertia_scale,
         "lockstep_requested": not args.no_lockstep, "timeout_s": args.timeout,
         "signing": signing_key is not None,
+        "link_timeout_s": args.link_timeout,
         "trajectory_object": repr(traj)[:300],
     }  # fmt: skip
     return options, run_settings
 
 
-def write_outputs(args: argparse.Namespace, outcome: RunOutcome, run_settings: dict) -> dict:
-    """The run's report (returned), written to ``--report`` and its samples to ``--csv`` where asked; a file
-    that cannot be written is logged, never raised."""
-    report = build_report(outcome, run_settings)
+class CsvOutput:
+    """The ``--csv`` file, open for the whole flight (rows are written as they are scored)."""
+
+    def __init__(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.path = path
+        self._fh = path.open("w", newline="")
+        self.writer = CsvSampleWriter(self._fh)
+
+    def close(self) -> None:
+        """Flush and close (idempotent)."""
+        if not self._fh.closed:
+            self.writer.flush()
+            self._fh.close()
+
+
+def attach_csv(args: argparse.Namespace, options: RunOptions) -> tuple[RunOptions, CsvOutput | None]:
+    """``options`` with its samples going to ``--csv`` as they are scored, and the open file (None without
+    ``--csv``).
+
+    Raises:
+        UsageError: the file cannot be created.
+    """
+    if args.csv is None:
+        return options, None
+    try:
+        out = CsvOutput(args.csv)
+    except OSError as exc:
+        raise UsageError(f"cannot write {args.csv}: {exc.strerror or exc}") from exc
+    return dataclasses.replace(options, samples=out.writer.write_rows), out
+
+
+def write_outputs(args: argparse.Namespace, outcome: RunOutcome, run_settings: dict,
+                  csv_out: CsvOutput | None = None) -> dict:  # fmt: skip
+    """The run's report (returned), written to ``--report``; the last samples go to ``--csv`` and it is closed.
+    A file that cannot be written is logged, never raised."""
+    report = build_report(outcome, run_settings)  # (scores the pending samples: their rows reach the CSV)
     if args.report is not None:
         try:
             write_json(report, args.report)
         except OSError as exc:
             logger.error("cannot write %s: %s", args.report, exc)
-    if args.csv is not None and outcome.session is not None:
+    if csv_out is not None:
         try:
-            args.csv.parent.mkdir(parents=True, exist_ok=True)
-            with args.csv.open("w", newline="") as fh:
-                write_csv(sample_rows(outcome.session), fh)
+            csv_out.close()
         except OSError as exc:
-            logger.error("cannot write %s: %s", args.csv, exc)
+            logger.error("cannot write %s: %s", csv_out.path, exc)
     return report
 
 
@@ -247,6 +300,7 @@ def main(argv: list[str] | None = None) -> int:
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")  # fmt: skip
     try:
         options, run_settings = build_options(args)
+        options, csv_out = attach_csv(args, options)
     except UsageError as exc:
         logger.error("%s", exc)
         return EXIT_USAGE
@@ -255,6 +309,8 @@ def main(argv: list[str] | None = None) -> int:
             stream = sys.stdout if args.progress == "-" else open(args.progress, "w", buffering=1)  # noqa: SIM115
         except OSError as exc:
             logger.error("cannot write progress to %s: %s", args.progress, exc)
+            if csv_out is not None:
+                csv_out.close()
             return EXIT_USAGE
         options = dataclasses.replace(options, progress=ProgressWriter(stream).update)
     logger.info("connecting %s; trajectory %s for %.2f s; %s -> %s, estimator %s, %.0f Hz", options.endpoint,
@@ -264,8 +320,10 @@ def main(argv: list[str] | None = None) -> int:
         outcome = run(options)
     except LinkError as exc:
         logger.error("%s", exc)
+        if csv_out is not None:
+            csv_out.close()
         return EXIT_USAGE
-    report = write_outputs(args, outcome, run_settings)
+    report = write_outputs(args, outcome, run_settings, csv_out)
     if not args.quiet:
         print_summary(report)
     if outcome.exit_code != 0:

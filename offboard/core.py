@@ -15,10 +15,20 @@ on the vehicle's clock: in lockstep every TIMESYNC request of the vehicle (tc1 =
 one control tick, answered (tc1 = ts1) in the same datagram as its setpoint; in real time a tick is due every
 1/rate_hz of wall time (:meth:`next_timer_s`) and runs at the vehicle time of the newest telemetry.
 
-Besides: a HEARTBEAT every wall second from the start (udpout needs one before the vehicle answers), and the
-link-loss watchdog: our vehicle silent for :data:`LINK_LOSS_S` (wall) ends the run with EXIT_LINK_LOST, as
-does a restart of the vehicle on a new address once the flight has begun (it lost its state; before the first
-command a restarted vehicle is connected again from scratch).
+Real time: a tick's vehicle time is when its setpoint takes effect at the vehicle (:class:`offboard.vehicle_clock.
+VehicleClock`: the vehicle's now from the measurements' stamps and arrivals, plus half the median round trip of
+a TIMESYNC probe sent every :data:`PROBE_PERIOD_S`), and the EKF front-end waits the link's jitter to fuse
+samples in stamp order.
+
+Besides: a HEARTBEAT every wall second from the start (udpin needs one before the vehicle answers), and the
+link watchdog: our vehicle silent for :data:`LINK_DOWN_S` (wall) is an outage, logged in :attr:`events`; the
+flight goes on (the estimate predicted through it) and, when the link is back, a vehicle that failed safe
+meanwhile is landed (:meth:`offboard.session.FlightSession.on_link_gap`, EXIT_LINK_LOST). Silent for
+``link_timeout_s`` ends the run (EXIT_LINK_LOST). A restart of the vehicle (its heartbeat from a new address
+after a silence, :mod:`offboard.binding`; or on its own address its clock starting again: a measurement, or the
+answer to the TIMESYNC probe sent when the link is back, stamped :data:`RESTART_JUMP_S` before the newest) is
+connected again from scratch (parameters, streams, lockstep registration) and the flight flown again, up to
+:data:`MAX_RESTARTS` times.
 """
 
 from __future__ import annotations
@@ -35,17 +45,26 @@ from offboard import messages as msgs
 from offboard.binding import VehicleBinding
 from offboard.config import OffboardConfig
 from offboard.connect import Connector, ConnectSettings, ConnectState, actuator_scale, estimator_config
-from offboard.estimation import make_estimator
+from offboard.estimation import MAX_REORDER_LAG_S, make_estimator
 from offboard.link import COMPANION_COMPID, Addr, Endpoint, MavCodec
 from offboard.reference import Trajectory
-from offboard.scoring import LoopTiming
+from offboard.scoring import LoopTiming, RowsSink
 from offboard.session import EXIT_INTERRUPTED, EXIT_LINK_LOST, FlightSession, Phase, SessionSettings
+from offboard.vehicle_clock import VehicleClock
 
 logger = logging.getLogger(__name__)
 
-#: our vehicle silent this long (wall s) ends the run: the vehicle fails safe on its own
-LINK_LOSS_S = 2.0
+#: our vehicle silent this long (wall s): the link is down (logged; the flight goes on, predicting)
+LINK_DOWN_S = 0.5
+#: our vehicle silent this long (wall s, default of ``--link-timeout``) ends the run: it fails safe on its own
+LINK_LOSS_S = 10.0
+#: a measurement stamped this far (s) before the newest one: the vehicle's clock began again (a restart)
+RESTART_JUMP_S = 0.5
+#: restarts of the vehicle the offboard flies again after; one more ends the run (EXIT_LINK_LOST)
+MAX_RESTARTS = 3
 HEARTBEAT_PERIOD_S = 1.0
+#: real time: a TIMESYNC request this often (wall s) measures the round trip (the setpoints' lead)
+PROBE_PERIOD_S = 0.1
 #: how often the connect phase wants to be polled (its retries), wall s
 CONNECT_POLL_S = 0.02
 
@@ -66,8 +85,10 @@ class RunOptions:
     ekf_noise: str = "vehicle"  # vehicle: EKF R from SIM_POS/VEL/ATT/GYR_NOISE; config: from the TOML
     ekf_fuse: str = "config"  # config: [ekf] fuse_velocity / fuse_rates; paper: position + angles; all: + vel, rates
     sysid: int | None = None  # the vehicle's system id (--sysid); None: the first autopilot that answers
+    link_timeout_s: float = LINK_LOSS_S  # our vehicle silent this long (wall s) ends the run (--link-timeout)
     progress: Callable[[float, OffboardCore], None] | None = None  # progress(t_s, core) every tick (dashboards)
     signing_key: bytes | None = field(default=None, repr=False)  # MAVLink 2 signing (offboard/signing.py)
+    samples: RowsSink | None = None  # gets the scored per-sample rows as they are scored (the --csv writer)
 
 
 @dataclass
@@ -87,6 +108,8 @@ class RunOutcome:
     stream_acks: dict[str, int] = field(default_factory=dict)
     ekf_meas_var: dict[str, float] | None = None  # the EKF's R diagonal and what it fused
     binding: dict = field(default_factory=dict)  # VehicleBinding.report(): our vehicle and the strangers
+    events: list[dict] = field(default_factory=list)  # link outages and vehicle restarts (OffboardCore.events)
+    restarts: int = 0  # vehicle restarts flown again after
 
     @property
     def realtime_factor(self) -> float | None:
@@ -110,6 +133,7 @@ class OffboardCore:
         self.session: FlightSession | None = None
         self.timing = LoopTiming(1.0 / options.rate_hz)
         self.newest_stamp_s: float | None = None
+        self.clock = VehicleClock()  # real time: the vehicle's "now" from the measurements' stamps
         self.ekf_meas_var: dict[str, float] | None = None
         self.exit_code: int | None = None
         self.message = ""
@@ -118,7 +142,12 @@ class OffboardCore:
         self._now_s = -math.inf
         self._next_heartbeat_s = -math.inf
         self._next_tick_s: float | None = None  # real time: the next control tick's deadline
+        self._next_probe_s = -math.inf  # real time: the next TIMESYNC round-trip probe (wall s)
+        self._probe_ns: int | None = None  # the probe in flight (its ts1: our wall time, ns)
         self._restarts_seen = 0
+        self.restarts = 0  # vehicle restarts flown again after
+        self.link_down_since_s: float | None = None  # wall s of the last message before the current outage
+        self.events: list[dict] = []  # link outages and restarts: what, when (wall s), how long, the phase
         self._interrupts = 0
         self._first_tick: tuple[float, float] | None = None  # (wall, vehicle) s
         self._last_tick: tuple[float, float] | None = None
@@ -200,12 +229,17 @@ class OffboardCore:
             self._after_connect_step(now_s)
             if self.finished:
                 return
-        if self.binding.sysid is not None and self.binding.silent_for(now_s) > LINK_LOSS_S:
-            phase = self.session.phase.value if self.session is not None else "connect"
-            self._end(EXIT_LINK_LOST, f"link lost: nothing from vehicle {self.binding.sysid} for {LINK_LOSS_S:g} s "
-                                      f"during phase {phase}; the vehicle fails safe on its own (offboard-loss "
-                                      "failsafe)")  # fmt: skip
+        silent = self.binding.silent_for(now_s) if self.binding.sysid is not None else 0.0
+        if silent > LINK_DOWN_S and self.link_down_since_s is None:
+            self.link_down_since_s = now_s - silent
+            self._event("link down", now_s, f"nothing from {self.binding.describe()} for {silent:.2f} s")
+        if silent > self.opt.link_timeout_s:
+            self._end(EXIT_LINK_LOST, f"link lost: nothing from vehicle {self.binding.sysid} for "
+                                      f"{self.opt.link_timeout_s:g} s during phase {self._phase_name()}; the "
+                                      "vehicle fails safe on its own (offboard-loss failsafe)")  # fmt: skip
             return
+        if self._next_tick_s is not None and now_s >= self._next_probe_s:  # real time: measure the round trip
+            self._probe(now_s)
         if self._next_tick_s is not None and now_s >= self._next_tick_s:
             period = 1.0 / self.opt.rate_hz
             lateness = now_s - self._next_tick_s
@@ -213,7 +247,7 @@ class OffboardCore:
             if lateness > 5 * period:  # far behind (suspended?): re-anchor instead of bursting
                 self._next_tick_s = now_s + period
             if self.newest_stamp_s is not None:
-                self._run_tick(self.newest_stamp_s, now_s, lateness)
+                self._run_tick(self._vehicle_now(now_s), now_s, lateness)
 
     def request_land(self, reason: str = "interrupted") -> None:
         """Ctrl-C / SIGTERM: land first if airborne; a second request, or none in flight, ends the run now."""
@@ -233,18 +267,37 @@ class OffboardCore:
 
     # ------------------------------------------------------------------ the vehicle's messages
     def _on_vehicle_message(self, msg: mavlink.MAVLink_message, now_s: float) -> None:
+        if self.link_down_since_s is not None:
+            gap = now_s - self.link_down_since_s
+            self.link_down_since_s = None
+            self._event("link back", now_s, f"after {gap:.2f} s", gap)
+            if self.session is not None:
+                self.session.on_link_gap(gap)
+            self._probe(now_s)  # its answer says whether the vehicle's clock began again
+        mtype = msg.get_type()
+        probe_answer = mtype == "TIMESYNC" and self._probe_ns is not None and msg.ts1 == self._probe_ns
+        stamp_s = (msg.time_boot_ms * 1e-3 if mtype in ("LOCAL_POSITION_NED", "ATTITUDE") else
+                   msg.tc1 * 1e-9 if probe_answer else None)  # fmt: skip
+        if stamp_s is not None and self.newest_stamp_s is not None and stamp_s < self.newest_stamp_s - RESTART_JUMP_S:
+            self.binding.note_restart(now_s)  # on the same address: its clock began again
         if self.binding.restarts != self._restarts_seen:
             self._restarts_seen = self.binding.restarts
-            self._on_restart()
+            self._on_restart(now_s)
             if self.finished:
                 return
-        mtype = msg.get_type()
         if mtype in ("LOCAL_POSITION_NED", "ATTITUDE"):
             t = msg.time_boot_ms * 1e-3
+            self.clock.on_sample(t, now_s)
             if self.newest_stamp_s is None or t > self.newest_stamp_s:
                 self.newest_stamp_s = t
+        elif probe_answer:  # (tc1 = the vehicle's time, 0 for a vehicle holding at t = 0): the round trip
+            self.clock.on_round_trip(now_s - msg.ts1 * 1e-9)
+            self._probe_ns = None
+            return
         elif mtype == "TIMESYNC" and msg.tc1 == 0:
             self._on_timesync_request(msg.ts1, now_s)
+            return
+        elif mtype == "TIMESYNC":
             return
         elif mtype == "COMMAND_ACK" and msg.target_component not in (0, COMPANION_COMPID):
             return  # an answer to another client of the vehicle
@@ -264,16 +317,45 @@ class OffboardCore:
         now_ns = int(round((self.newest_stamp_s or 0.0) * 1e9))
         self._send([msgs.timesync_reply(self.codec.mav, now_ns, ts1_ns)])
 
-    def _on_restart(self) -> None:
+    def _probe(self, now_s: float) -> None:
+        """A TIMESYNC request: its answer gives the round trip and the vehicle's clock."""
+        self._next_probe_s = now_s + PROBE_PERIOD_S
+        self._probe_ns = int(now_s * 1e9)
+        self._send([msgs.timesync_request(self.codec.mav, self._probe_ns)])
+
+    def _phase_name(self) -> str:
+        return self.session.phase.value if self.session is not None else "connect"
+
+    def _event(self, what: str, now_s: float, detail: str, duration_s: float | None = None) -> None:
+        rec = {"event": what, "wall_s": now_s, "phase": self._phase_name(), "detail": detail}
+        if duration_s is not None:
+            rec["duration_s"] = duration_s
+        if self.newest_stamp_s is not None:
+            rec["vehicle_t_s"] = self.newest_stamp_s
+        self.events.append(rec)
+        logger.warning("%s: %s (phase %s)", what, detail, rec["phase"])
+
+    def _on_restart(self, now_s: float) -> None:
+        """The vehicle restarted (a new process: on the ground, disarmed, its clock from 0): connect again from
+        scratch (parameters, streams, lockstep registration) and fly the flight again, up to MAX_RESTARTS."""
         s = self.session
-        if s is None or s.phase == Phase.WAIT_DATA:  # nothing commanded yet: start again with the new process
-            logger.warning("connecting to the restarted vehicle from scratch")
-            self.connector = self._new_connector()
-            self.session = None
-            self._next_tick_s = None
-            return
-        self._end(EXIT_LINK_LOST, f"{self.binding.describe()}: the vehicle restarted there during phase "
-                                  f"{s.phase.value}; it lost its state, not flying on")  # fmt: skip
+        flown = s is not None and s.phase != Phase.WAIT_DATA
+        self._event("vehicle restart", now_s, f"{self.binding.describe()} restarted during phase "
+                                              f"{self._phase_name()}")  # fmt: skip
+        if flown:
+            self.restarts += 1
+            if self.restarts > MAX_RESTARTS:
+                self._end(EXIT_LINK_LOST, f"{self.binding.describe()} restarted {self.restarts} times (the last "
+                                          f"during phase {self._phase_name()}); not flying again")  # fmt: skip
+                return
+        logger.warning("connecting to the restarted vehicle from scratch%s", "; the flight starts again" if flown
+                       else "")  # fmt: skip
+        self.connector = self._new_connector()
+        self.session = None
+        self._next_tick_s = None
+        self.newest_stamp_s = None
+        self.clock.reset()
+        self._probe_ns = None
 
     # ------------------------------------------------------------------ connect -> flight
     def _after_connect_step(self, now_s: float) -> None:
@@ -298,9 +380,19 @@ class OffboardCore:
                              "angle_rad2": e.angle_meas_var_rad2, "rate_rad2_s2": e.rate_meas_var_rad2_s2,
                              "fuse_velocity": e.fuse_velocity, "fuse_rates": e.fuse_rates}  # fmt: skip
         self.session = FlightSession(self.codec.mav, self.binding.sysid or 0, o.config, o.trajectory,
-                                     make_estimator(o.estimator, est_cfg), actuator_scale(params), o.session)
+                                     make_estimator(o.estimator, est_cfg), actuator_scale(params), o.session,
+                                     samples_sink=o.samples)
 
     # ------------------------------------------------------------------ ticks
+    def _vehicle_now(self, now_s: float) -> float:
+        """Real time: the vehicle time of a tick at wall time now_s (:class:`offboard.vehicle_clock.VehicleClock`),
+        the time its setpoint takes effect, never before the newest stamp; the estimator's reorder lag follows the
+        link's jitter."""
+        assert self.newest_stamp_s is not None
+        if self.session is not None:
+            self.session.estimator.reorder_lag_s = min(MAX_REORDER_LAG_S, self.clock.jitter_s)
+        return max(self.newest_stamp_s, self.clock.tick_time(now_s) or -math.inf)
+
     def _run_tick(self, t_s: float, now_s: float, lateness_s: float = 0.0, reply_ns: int | None = None) -> None:
         """One control cycle at vehicle time t_s; its messages leave in one datagram (with the lockstep TIMESYNC
         reply for ``reply_ns`` after the setpoint, so the vehicle applies the setpoint before it advances)."""
@@ -335,4 +427,4 @@ class OffboardCore:
         return RunOutcome(self.exit_code if self.exit_code is not None else EXIT_INTERRUPTED, self.message,
                           self.session, self.codec, dict(self.connector.params.values), self.lockstep,
                           self.timing, self.binding.sysid, wall_s, sim_s, dict(self.connector.stream_acks),
-                          self.ekf_meas_var, self.binding.report())  # fmt: skip
+                          self.ekf_meas_var, self.binding.report(), list(self.events), self.restarts)  # fmt: skip

@@ -12,7 +12,6 @@ duplicate or out-of-order sample is dropped (the last good one is held) and coun
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -39,6 +38,9 @@ class Estimator(Protocol):
     """Measurement sink + estimate source, in vehicle time (s)."""
 
     name: str
+    #: hold measurements this long behind the newest stamp to fuse them in stamp order (s; the runtime sets it
+    #: from the link's jitter in real time, 0 in lockstep)
+    reorder_lag_s: float
 
     def on_position(self, t_s: float, pos_ned_m: ArrayLike, vel_ned_m_s: ArrayLike) -> bool:
         """LOCAL_POSITION_NED sample (3,) m, (3,) m/s stamped t_s (s); True if taken (an EKF may still gate it
@@ -78,6 +80,7 @@ class RawEstimator:
     """``--estimator none``: the latest good measurement, held (module docstring)."""
 
     name = "none"
+    reorder_lag_s = 0.0  # (the latest sample is used as it comes)
 
     def __init__(self) -> None:
         self._pos: tuple[float, np.ndarray, np.ndarray] | None = None
@@ -126,6 +129,15 @@ class RawEstimator:
                 "duplicate": s.duplicate}  # fmt: skip
 
 
+#: the longest the controller's estimate is propagated ahead of the filter (s); a longer silence (a link outage)
+#: moves the filter itself on, with its covariance growing, and the samples still in flight then come too late.
+#: 0.3 s: a process that stalled (a loaded machine) still finds the datagrams queued meanwhile a place, and the
+#: propagation over the inputs of an outage stays bounded (75 at 250 Hz)
+MAX_HORIZON_S = 0.3
+#: the longest the front-end holds measurements back to put them in stamp order (s; :attr:`EkfEstimator.reorder_lag_s`)
+MAX_REORDER_LAG_S = 0.03
+
+
 class EkfEstimator:
     """``--estimator ekf``: :class:`offboard.ekf.QuadEkf`, initialised from the first position + attitude.
 
@@ -134,9 +146,20 @@ class EkfEstimator:
     ``fuse_rates`` override it. Until the EKF starts, samples are kept to initialise it (position, velocity,
     angles, rates).
 
-    The measurements of one stamp (LOCAL_POSITION_NED and ATTITUDE carry the same time_boot_ms) are gathered
-    and fused in one :meth:`offboard.ekf.QuadEkf.update` when the next stamp arrives or when the estimate or
-    the input is asked for (:meth:`estimate`, :meth:`set_input`): one joint update per control tick.
+    Time: every measurement is fused at its own stamp (time_boot_ms, vehicle s), whenever it arrives, and the
+    controller gets the estimate at the time it asks for (the vehicle's "now"):
+
+    * the measurements of one stamp (LOCAL_POSITION_NED and ATTITUDE carry the same time_boot_ms) are gathered
+      and fused in ONE :meth:`offboard.ekf.QuadEkf.update`, in stamp order, once they are older than the newest
+      stamp by :attr:`reorder_lag_s` (0 in lockstep: when the next stamp arrives or the estimate is asked for;
+      over a jittery link the runtime sets it to the jitter it sees, so samples overtaken in flight still find
+      their place). A sample older than the filter (its slot already fused) is dropped and counted (``late``),
+      a repeated one (same stamp and block) too (``duplicate``);
+    * the filter stays at its newest fused stamp; :meth:`estimate` at a later time propagates the mean from
+      there with the inputs given since (:meth:`offboard.ekf.QuadEkf.mean_at`), and :meth:`set_input` for a
+      later time is held until the filter gets there, so the filter applies each input from the time it was
+      given. The filter is kept within :data:`MAX_HORIZON_S` of the time asked for: a longer silence (a link
+      outage) moves the filter itself on.
     """
 
     name = "ekf"
@@ -157,12 +180,17 @@ class EkfEstimator:
         self._fuse_vel = config.ekf.fuse_velocity if fuse_velocity is None else bool(fuse_velocity)
         self._pre_non_finite = 0
         self._input_known = (False, False)  # until told: the vehicle's own controller flies
-        self._stamp = math.nan  # of the gathered measurements
-        self._gathered: dict[str, ArrayLike] = {}
-        self._stale = 0  # samples older than the filter (or the gathered stamp): dropped at once
+        #: from the control tick that commands an input to the vehicle applying it (s; [ekf] input_delay_s)
         self._input_delay_s = config.ekf.input_delay_s
-        # commanded inputs not yet applied by the vehicle: (t_s it acts from, u, (thrust known, torques known))
-        self._pending: deque[tuple[float, list[float], tuple[bool, bool]]] = deque()
+        self._pending: dict[float, dict[str, ArrayLike]] = {}  # stamp -> blocks, not fused yet
+        self._newest = -math.inf  # newest stamp gathered
+        # (t it acts from, u, known flags), after the filter time
+        self._inputs: list[tuple[float, ArrayLike, bool, bool]] = []
+        #: hold measurements this long behind the newest stamp before fusing them in order (s; 0: lockstep)
+        self.reorder_lag_s = 0.0
+        self._late = 0  # samples older than the filter: dropped
+        self._duplicate = 0  # a stamp and block gathered twice
+        self._horizon_moves = 0  # times the filter was moved on through a gap (MAX_HORIZON_S)
 
     @property
     def ekf(self) -> QuadEkf | None:
@@ -185,32 +213,42 @@ class EkfEstimator:
 
     def _gather(self, t_s: float, blocks: dict[str, ArrayLike]) -> bool:
         assert self._ekf is not None
-        if not t_s >= max(self._ekf.t_s, self._stamp if self._gathered else -math.inf):  # stale (or nan)
-            self._stale += 1
+        if not t_s >= self._ekf.t_s:  # its slot is fused already (or nan)
+            self._late += 1
             return False
-        if t_s != self._stamp or not self._gathered.keys().isdisjoint(blocks):
-            self._fuse_gathered()
-        self._stamp = t_s
-        self._gathered.update(blocks)
+        gathered = self._pending.setdefault(t_s, {})
+        if not gathered.keys().isdisjoint(blocks):
+            self._duplicate += 1
+            return False
+        gathered.update(blocks)
+        if t_s > self._newest:
+            self._newest = t_s
+            self._release(t_s - self.reorder_lag_s, inclusive=False)
         return True
 
-    def _fuse_gathered(self) -> None:
-        if self._gathered and self._ekf is not None:
-            self._apply_inputs(self._stamp)
-            self._ekf.update(self._stamp, self._gathered)
-        self._gathered = {}
-
-    def _apply_inputs(self, t_s: float) -> None:
-        """Hand the filter, in order, every commanded input that acts by t_s (s): the filter propagates with the
-        previous input up to the instant each one acts ([ekf] input_delay_s after the tick that commanded it),
-        then with it."""
+    def _release(self, until_s: float, inclusive: bool = True) -> None:
+        """Fuse the gathered stamps up to ``until_s`` (or before it), in stamp order."""
+        if not self._pending:
+            return
         ekf = self._ekf
         assert ekf is not None
-        while self._pending and self._pending[0][0] <= t_s:
-            t_act, u, known = self._pending.popleft()
-            ekf.predict_to(t_act)  # (False, and nothing done, for an instant already passed: it acts from now)
-            ekf.set_input_model(*known)
-            ekf.predict_to(max(t_act, ekf.t_s), u)
+        for stamp in sorted(self._pending):
+            if stamp > until_s or (stamp == until_s and not inclusive):
+                break
+            blocks = self._pending.pop(stamp)
+            self._advance(stamp)
+            ekf.update(stamp, blocks)
+
+    def _advance(self, t_s: float) -> None:
+        """Move the filter to t_s applying the held inputs from their times."""
+        ekf = self._ekf
+        assert ekf is not None
+        while self._inputs and self._inputs[0][0] <= t_s:
+            t_i, u, thrust_known, torques_known = self._inputs.pop(0)
+            ekf.predict_to(t_i)  # the old input up to t_i
+            ekf.set_input_model(thrust_known, torques_known)
+            ekf.predict_to(t_i, u)
+        ekf.predict_to(t_s)
 
     def on_position(self, t_s: float, pos_ned_m: ArrayLike, vel_ned_m_s: ArrayLike) -> bool:
         if self._ekf is None:
@@ -239,19 +277,42 @@ class EkfEstimator:
     def ready(self) -> bool:
         return self._ekf is not None
 
+    def _catch_up(self, t_s: float) -> None:
+        """Fuse what the reorder lag allows; keep the filter within :data:`MAX_HORIZON_S` of t_s (a silence moves
+        it on, its covariance growing; samples in flight older than that then come too late)."""
+        ekf = self._ekf
+        assert ekf is not None
+        self._release(self._newest - self.reorder_lag_s)
+        if t_s - ekf.t_s > MAX_HORIZON_S:  # no data for a while (or the reorder lag is behind): keep the horizon
+            self._horizon_moves += 1
+            self._release(t_s - MAX_HORIZON_S)
+            self._advance(t_s - MAX_HORIZON_S)
+
     def estimate(self, t_s: float) -> Estimate:
-        assert self._ekf is not None
-        self._fuse_gathered()
-        self._apply_inputs(t_s)
-        self._ekf.predict_to(t_s)
-        return self._ekf.estimate()
+        ekf = self._ekf
+        assert ekf is not None
+        self._catch_up(t_s)
+        if t_s <= ekf.t_s:
+            ekf.predict_to(t_s)
+            return ekf.estimate()
+        x = ekf.mean_at(t_s, [(t, u) for t, u, _, _ in self._inputs])
+        return Estimate(x[0:3], x[3:6], x[6:9], x[9:12])
 
     def set_input(self, t_s: float, u: ArrayLike, thrust_known: bool = True, torques_known: bool = True) -> None:
+        """The input commanded at tick t_s (s): it acts from t_s + [ekf] input_delay_s (the vehicle's own timing)."""
         self._input_known = (bool(thrust_known), bool(torques_known))
-        if self._ekf is not None:
-            self._fuse_gathered()
-            self._pending.append((t_s + self._input_delay_s, list(np.ravel(u)), self._input_known))
-            self._apply_inputs(t_s)
+        ekf = self._ekf
+        if ekf is None:
+            return
+        self._catch_up(t_s)
+        t_act = t_s + self._input_delay_s
+        if t_act > ekf.t_s:  # the filter gets there with the measurements (or the horizon)
+            self._inputs.append((float(t_act), u, *self._input_known))
+            return
+        if t_act != ekf.t_s:
+            ekf.predict_to(t_act)  # the old input up to then (nothing, for an instant already passed)
+        ekf.set_input_model(*self._input_known)
+        ekf.predict_to(max(t_act, ekf.t_s), u)
 
     def set_disturbance(self, accel_ned_m_s2: tuple[float, float, float] | None) -> None:
         """An estimated unmodelled acceleration (NED, m/s^2; None: none) the process model adds from now on
@@ -266,13 +327,16 @@ class EkfEstimator:
         return {
             "started": True,
             "accepted": dict(s.accepted),
-            "out_of_order": s.out_of_order + self._stale,
-            "duplicate": s.duplicate,
+            "out_of_order": s.out_of_order + self._late,
+            "late": self._late,
+            "duplicate": s.duplicate + self._duplicate,
             "non_finite": s.non_finite + self._pre_non_finite,
             "gated": s.gated,
             "gated_by": dict(s.gated_by),
             "covariance_repairs": s.covariance_repairs,
             "covariance_capped": s.covariance_capped,
+            "horizon_moves": self._horizon_moves,
+            "reorder_lag_s": self.reorder_lag_s,
             "fused": {"position": True, "velocity": self._fuse_vel, "attitude": True, "rate": self._fuse_rates},
             "measurement_var": self._ekf.measurement_variances,
             "nis_mean": {k: _nan_to_none(s.nis_mean(k)) for k in BLOCKS},

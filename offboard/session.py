@@ -37,7 +37,7 @@ from offboard.controller import CONTROLLERS, Controller
 from offboard.estimation import Estimator
 from offboard.plan import FlightPlan, HoldReference
 from offboard.reference import Trajectory
-from offboard.scoring import ControlStats, Scorer, reference_rows
+from offboard.scoring import ControlStats, RowsSink, Scorer, ScoreWindow, reference_rows
 from offboard.sensor_health import SensorHealth
 from offboard.setpoint import SetpointCycle
 
@@ -114,6 +114,7 @@ class FlightSession:
         settings: see :class:`SessionSettings`.
         controller: the controller (built from config by CONTROLLERS[settings.controller] if None; unused with
             controller 'px4').
+        samples_sink: gets the scored per-sample rows as they are scored (:class:`offboard.scoring.Scorer`).
     """
 
     def __init__(
@@ -126,6 +127,7 @@ class FlightSession:
         scale: msgs.ActuatorScale,
         settings: SessionSettings,
         controller: Controller | None = None,
+        samples_sink: RowsSink | None = None,
     ) -> None:
         if settings.controller != "px4" and settings.controller not in CONTROLLERS:
             raise ValueError(f"controller {settings.controller!r}: choose px4 or one of {sorted(CONTROLLERS)}")
@@ -144,7 +146,7 @@ class FlightSession:
         dm = config.design_model
         self._gravity = dm.gravity_m_s2
         self.vehicle = VehicleView()
-        self.scorer = Scorer()
+        self.scorer = Scorer(rows_sink=samples_sink)
         self.control = ControlStats()
         self.setpoints = SetpointCycle(mav, vehicle_sysid, estimator, controller, scale, settings.output,
                                        settings.attitude_rates, [dm.mass_kg * dm.gravity_m_s2, 0.0, 0.0, 0.0],
@@ -168,6 +170,8 @@ class FlightSession:
         self._saw_takeoff_mode = False
         self._takeoff_alt_m = 0.0
         self._t_last: float | None = None
+        self.link_gaps: list[tuple[float, float]] = []  # (vehicle t_s when it came back, outage wall s)
+        self._land_code: int | None = None  # the exit code a landing ends with, when not the usual one
         self.ticks = 0
         self.setpoints_sent = 0
         self.last_setpoint: mavlink.MAVLink_message | None = None
@@ -219,6 +223,13 @@ class FlightSession:
             (logger.warning if msg.severity <= 4 else logger.info)("vehicle: %s", text)
         elif mtype == "EXTENDED_SYS_STATE":
             self.vehicle.landed_state = msg.landed_state
+
+    def on_link_gap(self, gap_s: float) -> None:
+        """The link was down for ``gap_s`` wall seconds and is back (the core saw the vehicle again). The flight
+        goes on; if the vehicle failed safe meanwhile (it left OFFBOARD: COM_OF_LOSS_T), the offboard lands it
+        and the run ends with EXIT_LINK_LOST."""
+        self.link_gaps.append((self._t_last if self._t_last is not None else 0.0, gap_s))
+        logger.warning("link back after %.2f s (phase %s)", gap_s, self.phase.value)
 
     def _on_heartbeat(self, msg: mavlink.MAVLink_message) -> None:
         v = self.vehicle
@@ -368,6 +379,8 @@ class FlightSession:
                 assert self.hold_ref is not None
                 self.plan = FlightPlan(self.trajectory, t_s, self.hold_ref.pos_ned_m, self.hold_ref.yaw_rad,
                                        s.track_duration_s, hold_s=s.hold_s)  # fmt: skip
+                self.scorer.set_window(ScoreWindow(self.reference_rows, self.plan.t0_s, self.plan.t_track_start_s,
+                                                   self.plan.t_track_end_s))  # fmt: skip
                 logger.info("OFFBOARD at t=%.3f s; tracking %.3f..%.3f s", t_s, self.plan.t_track_start_s,
                             self.plan.t_track_end_s)  # fmt: skip
                 self._enter(Phase.FLY, t_s)
@@ -381,6 +394,13 @@ class FlightSession:
             mode = self.vehicle.custom_mode
             if age > 1.5 and mode is not None and mode != msgs.MODE_OFFBOARD:
                 self.offboard_active = False
+                gaps = [g for t, g in self.link_gaps if t >= self.phase_t_s]
+                if gaps:  # it failed safe while it did not hear us: land it (it is in Hold or landing already)
+                    self.result_message = (f"the link was down {max(gaps):.2f} s in flight; the vehicle failed "
+                                           f"safe (now {self.vehicle.mode_name}): landed")  # fmt: skip
+                    self._land_code = EXIT_LINK_LOST
+                    self._enter(Phase.LAND, t_s)
+                    return
                 self._finish(Phase.FAILED, EXIT_FLIGHT_FAILED,
                              f"the vehicle left OFFBOARD (now {self.vehicle.mode_name}) at t={t_s:.2f} s; "
                              "not fighting it")  # fmt: skip
@@ -398,8 +418,9 @@ class FlightSession:
                 self._finish(Phase.FAILED, EXIT_FLIGHT_FAILED, "Land refused by the vehicle")
                 return
             if not self.vehicle.armed and age > 0.5:  # (an unanswered NAV_LAND: wait for the disarm anyway)
-                code = EXIT_INTERRUPTED if self.interrupted else (EXIT_FLIGHT_FAILED if self.result_message
-                                                                   else EXIT_OK)  # fmt: skip
+                code = EXIT_INTERRUPTED if self.interrupted else (
+                    self._land_code if self._land_code is not None else
+                    EXIT_FLIGHT_FAILED if self.result_message else EXIT_OK)  # fmt: skip
                 msg = self.result_message or ("interrupted: landed and disarmed" if self.interrupted
                                               else "flight complete: landed and disarmed")  # fmt: skip
                 self._finish(Phase.DONE if code == EXIT_OK else Phase.FAILED, code, msg)
@@ -449,8 +470,6 @@ class FlightSession:
         return reference_rows(self.plan, t, self._gravity)
 
     def scores(self) -> dict:
-        """Scorer summary over the tracking window (empty scores if tracking never started)."""
-        if self.plan is None:
-            return self.scorer.summary(self.reference_rows, math.inf, -math.inf)
-        end = min(self.plan.t_track_end_s, self._t_last if self._t_last is not None else -math.inf)
-        return self.scorer.summary(self.reference_rows, self.plan.t_track_start_s, end)
+        """Scorer summary over the tracking window (empty scores if tracking never started; the samples still
+        pending are scored first)."""
+        return self.scorer.summary()
