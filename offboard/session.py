@@ -43,6 +43,9 @@ from offboard.setpoint import SetpointCycle
 
 logger = logging.getLogger(__name__)
 
+#: no message of any kind for this long (s): the link is quiet, so a silent sensor stream is not judged lost
+LINK_QUIET_S = 0.2
+
 EXIT_OK, EXIT_FLIGHT_FAILED, EXIT_USAGE, EXIT_NO_VEHICLE, EXIT_LINK_LOST = 0, 1, 2, 3, 4
 EXIT_INTERRUPTED = 130
 
@@ -170,6 +173,7 @@ class FlightSession:
         self._saw_takeoff_mode = False
         self._takeoff_alt_m = 0.0
         self._t_last: float | None = None
+        self._heard_t_s = -math.inf  # tick time of the last message from the vehicle, any kind
         self.link_gaps: list[tuple[float, float]] = []  # (vehicle t_s when it came back, outage wall s)
         self._land_code: int | None = None  # the exit code a landing ends with, when not the usual one
         self.ticks = 0
@@ -190,6 +194,8 @@ class FlightSession:
         Args:
             t_vehicle_s: the caller's estimate of vehicle time at arrival (stamps SIM_STATE, which has none).
         """
+        if self._t_last is not None:  # (tick time: a silent link is an outage, not a sensor fault)
+            self._heard_t_s = self._t_last
         mtype = msg.get_type()
         if mtype == "LOCAL_POSITION_NED":
             self.estimator.on_position(msg.time_boot_ms * 1e-3, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz))
@@ -314,6 +320,8 @@ class FlightSession:
         AUTO.LAND flies on its own estimate; the exit code says the flight failed, and why)."""
         if self.phase not in (Phase.OFFBOARD, Phase.FLY):
             return
+        if t_s - self._heard_t_s > LINK_QUIET_S:  # nothing at all arrives: the link watchdog's business, and the
+            return  # flight rides the outage out on the prediction (offboard/core.py)
         fault = self.sensor_health.check(t_s)
         if fault:
             self.result_message = f"{fault}: landing"

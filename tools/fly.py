@@ -154,8 +154,8 @@ class Flight:
                 self.records += 1
                 self.last = rec
                 dash.update(rec)
-                if self.vehicle is not None and self.vehicle.poll() is not None:
-                    break  # the offboard notices the lost link and exits on its own
+        # (read to the end even when the vehicle died: the offboard rides an outage out for --link-timeout,
+        # reporting all the while, and would block on a full pipe before it gives up and exits)
         return self.offboard.wait()
 
     def interrupt(self, signum: int, frame: object) -> None:

@@ -187,15 +187,15 @@ def test_a_restart_mid_flight_is_detected_within_1_s_connected_again_and_flown_a
 
 
 def test_more_restarts_than_max_end_the_run():
-    class Flapping(ScriptedVehicle):  # a fresh vehicle every 6 wall seconds (each after a 1.2 s silence)
+    class Flapping(ScriptedVehicle):  # a fresh vehicle every 3.6 wall seconds (each after a 1.2 s silence)
         def __init__(self):
             super().__init__(CFG.design_model)
             self.current, self.born = ScriptedVehicle(CFG.design_model), 0.0
 
         def poll(self, wall):
-            if wall - self.born > 7.2:
+            if wall - self.born > 3.6:
                 self.current, self.born = ScriptedVehicle(CFG.design_model), wall
-            return [] if wall - self.born > 6.0 else self.current.poll(wall - self.born)
+            return [] if wall - self.born > 2.4 else self.current.poll(wall - self.born)
 
         def receive(self, data):
             self.current.receive(data)

@@ -234,13 +234,13 @@ def test_arming_refused_exits_nonzero_with_the_vehicles_reason(vehicle_factory, 
 
 def test_vehicle_killed_mid_flight_offboard_exits_4(vehicle_factory, offboard_factory):
     vp = vehicle_factory("--lockstep")
-    ob = offboard_factory("vkill", "--connect", _connect(vp), "--duration", "30", "--quiet")
+    ob = offboard_factory("vkill", "--connect", _connect(vp), "--duration", "30", "--link-timeout", "3", "--quiet")
     ob.wait_for("phase fly")
     vp.proc.kill()
     t0 = time.monotonic()
     rc = ob.wait(20)
     assert rc == 4, ob.log()[-3000:]
-    assert time.monotonic() - t0 < 8
+    assert 3 <= time.monotonic() - t0 < 8  # --link-timeout 3: rides the silence out that long, then gives up
     assert "link lost" in ob.log()
 
 

@@ -43,11 +43,16 @@ def test_three_vehicles_fly_in_formation_seen_by_one_ground_station(tmp_path):
     homes: dict[int, tuple[float, float]] = {}
     armed: set[int] = set()
     deadline = time.monotonic() + 120
+    gcs_mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)  # a ground station announces itself, as QGC
+    heard: set = set()  # does: a fleet's vehicles stream telemetry to a GCS link only once one is heard there
     while proc.poll() is None and time.monotonic() < deadline:
         try:
-            data, _ = gcs.recvfrom(65536)
+            data, addr = gcs.recvfrom(65536)
         except TimeoutError:
             continue
+        if addr not in heard:
+            heard.add(addr)
+            gcs.sendto(gcs_mav.heartbeat_encode(6, 8, 0, 0, 4).pack(gcs_mav), addr)
         for m in parser.parse_buffer(data) or []:
             if m.get_type() == "HOME_POSITION":
                 homes[m.get_srcSystem()] = (m.latitude * 1e-7, m.longitude * 1e-7)
