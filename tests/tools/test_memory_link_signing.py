@@ -19,7 +19,7 @@ def _rows(path: Path) -> list[list[str]]:
         return list(csv.reader(fh))
 
 
-@pytest.mark.slow  # two in-memory flights; the default run flies signed over UDP (tests/integration/test_signing_udp.py)
+@pytest.mark.slow  # two in-memory flights; the default run flies signed over UDP (integration/test_signing_udp.py)
 def test_a_signed_memory_flight_equals_the_unsigned_one(tmp_path: Path) -> None:
     link = MemoryLink(["--signing-key", KEY_HEX], [*FLIGHT, "--signing-key", KEY_HEX, "--csv", str(tmp_path / "s.csv")])
     signed = link.fly()
