@@ -47,8 +47,9 @@ from offboard.config import OffboardConfig
 from offboard.connect import Connector, ConnectSettings, ConnectState, actuator_scale, estimator_config
 from offboard.estimation import MAX_REORDER_LAG_S, make_estimator
 from offboard.link import COMPANION_COMPID, Addr, Endpoint, MavCodec
+from offboard.loop_stats import LoopTiming
 from offboard.reference import Trajectory
-from offboard.scoring import LoopTiming, RowsSink
+from offboard.scoring import RowsSink
 from offboard.session import EXIT_INTERRUPTED, EXIT_LINK_LOST, FlightSession, Phase, SessionSettings
 from offboard.vehicle_clock import VehicleClock
 

@@ -17,6 +17,10 @@ LAND when airborne, and so does a lost or stuck position or attitude stream in O
 Data flow (the separation the tests check): LOCAL_POSITION_NED / ATTITUDE -> estimator -> controller
 (:class:`offboard.setpoint.SetpointCycle`) -> setpoint; ODOMETRY / SIM_STATE -> :class:`offboard.scoring.Scorer`
 only.
+
+(About 480 lines, over the project's 400-line guide: the phases, the message intake and the sensor and link
+checks are one state machine whose transitions read each other's fields; split, each half would reach into
+the other.)
 """
 
 from __future__ import annotations
@@ -35,9 +39,10 @@ from offboard.commands import CommandResult, CommandSender
 from offboard.config import OffboardConfig
 from offboard.controller import CONTROLLERS, Controller
 from offboard.estimation import Estimator
+from offboard.loop_stats import ControlStats
 from offboard.plan import FlightPlan, HoldReference
 from offboard.reference import Trajectory
-from offboard.scoring import ControlStats, RowsSink, Scorer, ScoreWindow, reference_rows
+from offboard.scoring import RowsSink, Scorer, ScoreWindow, reference_rows
 from offboard.sensor_health import SensorHealth
 from offboard.setpoint import SetpointCycle
 

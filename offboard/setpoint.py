@@ -21,8 +21,9 @@ from offboard import messages as msgs
 from offboard.controller import Command, Controller
 from offboard.estimation import Estimator
 from offboard.frames import wrap_pi
+from offboard.loop_stats import ControlStats
 from offboard.reference import Trajectory
-from offboard.scoring import ControlStats, Scorer, reference_attitude
+from offboard.scoring import Scorer, reference_attitude
 
 
 @dataclass

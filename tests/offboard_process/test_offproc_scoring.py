@@ -9,8 +9,9 @@ import math
 import numpy as np
 import pytest
 
+from offboard.loop_stats import LoopTiming
 from offboard.report import CsvSampleWriter, read_csv
-from offboard.scoring import CHUNK, MAX_PENDING, LoopTiming, Scorer, ScoreWindow, pair_by_stamp, rmse_by_axis
+from offboard.scoring import CHUNK, MAX_PENDING, Scorer, ScoreWindow, pair_by_stamp, rmse_by_axis
 
 TOL = 0.0025
 

@@ -14,9 +14,10 @@ from pymavlink.dialects.v20 import common as mavlink
 from offboard import messages as msgs
 from offboard.estimation import RawEstimator
 from offboard.link import COMPANION_COMPID, Endpoint, LinkError, MavCodec, parse_connect
+from offboard.loop_stats import LoopTiming
 from offboard.plan import FlightPlan, septic_coefficients, with_duration
 from offboard.report import CSV_FIELDS, read_csv, write_csv
-from offboard.scoring import LoopTiming, pair_by_stamp, rmse_by_axis
+from offboard.scoring import pair_by_stamp, rmse_by_axis
 from offboard.trajectories import make_trajectory
 
 
