@@ -105,7 +105,7 @@ OPTIONS: dict[str, Option] = {
     "output": Option(str, "actuators", "offboard", "--output", "the NLQT's setpoint message",
                      choices=("actuators", "attitude")),
     "end": Option(str, "hover", "offboard", "--end",
-                  "after tracking: hover (a sweep's default: only tracking is scored, a third less to fly) or land",
+                  "after tracking: hover (a sweep's default: only tracking is scored, a fifth less CPU) or land",
                   choices=("hover", "land")),
     "rate_hz": Option(float, 250.0, "offboard", "--rate", "control and telemetry rate (Hz)", check=_positive),
     "noise_profile": Option(str, "paper", "vehicle", "--noise-profile", "which signals the vehicle noises",
