@@ -108,6 +108,8 @@ class EkfConfig:
     accel_noise_psd_unknown_input_m2_s3: float = 10.0
     ang_accel_noise_psd_unknown_input_rad2_s3: float = 100.0
     input_delay_s: float = 0.0
+    disturbance_accel_psd_m2_s5: float = 0.0
+    init_disturbance_std_m_s2: float = 2.0
 
 
 @dataclass(frozen=True)
@@ -179,6 +181,8 @@ _BOUNDS: dict[tuple[str, str], tuple[float, float, bool]] = {
     ("ekf", "gate_probability"): (0.5, 1.0, True),
     ("ekf", "max_step_s"): (1.0e-5, 0.1, True),
     ("ekf", "input_delay_s"): (0.0, 0.5, True),
+    ("ekf", "disturbance_accel_psd_m2_s5"): (0.0, 1.0e4, True),
+    ("ekf", "init_disturbance_std_m_s2"): (0.0, 100.0, False),
     ("controller", "dt_max_s"): (1.0e-4, 1.0, True),
     ("controller", "disturbance_bandwidth_rad_s"): (0.0, 100.0, True),
 }

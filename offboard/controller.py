@@ -35,6 +35,8 @@ class Estimate(NamedTuple):
     vel_ned_m_s: FloatArray
     euler_rad: FloatArray
     rate_frd_rad_s: FloatArray
+    #: the estimator's unmodelled acceleration (3,) (NED, m/s^2; the EKF's disturbance states), None: none
+    disturbance_ned_m_s2: FloatArray | None = None
 
     def is_finite(self) -> bool:
         """True if every component is a finite number and every vector has shape (3,)."""
@@ -163,6 +165,9 @@ class NlqtController:
             dm = self.config.design_model
             a_model = model_acceleration(eul, self._thrust_prev_n, dm.mass_kg, dm.gravity_m_s2)
             d_hat = self.disturbance.update(t_s, vel, a_model)
+        elif isinstance(estimate, Estimate) and estimate.disturbance_ned_m_s2 is not None:  # the EKF's own states
+            d = [float(c) for c in estimate.disturbance_ned_m_s2]
+            d_hat = (d[0], d[1], d[2]) if math.isfinite(d[0] + d[1] + d[2]) else None
         try:
             nl = self._nlqt.step(t_s, pos, vel, eul, reference_trajectory, d_hat)
         except (ValueError, ArithmeticError) as exc:

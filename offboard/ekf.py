@@ -43,7 +43,7 @@ from offboard.ekf_guards import (
     solve_spd,
     wrap_state_angles,
 )
-from offboard.ekf_model import N_STATES, discrete_step
+from offboard.ekf_model import DIST, N_DISTURBANCE, N_STATES, augmented_step, lagged_input
 from offboard.lqt import Mixer
 
 FloatArray = NDArray[np.float64]
@@ -75,23 +75,26 @@ class EkfStats:
 
 
 class _Step(NamedTuple):
-    """What one predict integrates: dt_s (s), the (lag-averaged) input u (4), the rotor momentum h_z."""
+    """What one predict integrates: dt_s (s), the (lag-averaged) input u (4), the rotor momentum h_z, a known
+    additive acceleration (NED, m/s^2; None: none)."""
 
     dt_s: float
     u: list[float]
     h_z: float
+    accel_ned_m_s2: tuple[float, float, float] | None = None
 
 
 class _DesignModelFilter(ExtendedKalmanFilter):
     """filterpy's EKF whose prior mean is the design model's nonlinear discrete step (F computed with it)."""
 
-    def __init__(self, model: DesignModel, max_step_s: float) -> None:
-        super().__init__(dim_x=N_STATES, dim_z=3)
+    def __init__(self, model: DesignModel, max_step_s: float, n_states: int = N_STATES) -> None:
+        super().__init__(dim_x=n_states, dim_z=3)
         self.model = model
         self.max_step_s = max_step_s
 
     def predict_x(self, u: _Step) -> None:  # type: ignore[override]
-        x_next, self.F = discrete_step(self.x[:, 0], u.u, u.dt_s, self.model, u.h_z, self.max_step_s)
+        x_next, self.F = augmented_step(self.x[:, 0], u.u, u.dt_s, self.model, u.h_z, self.max_step_s,
+                                        u.accel_ned_m_s2)  # fmt: skip
         wrap_state_angles(x_next)
         self.x = x_next[:, None]
 
@@ -129,13 +132,19 @@ class QuadEkf:
                  covariance0: ArrayLike | None = None) -> None:  # fmt: skip
         dm, e = config.design_model, config.ekf
         self._dm, self._cfg = dm, e
-        self._kf = _DesignModelFilter(dm, e.max_step_s)
-        self._kf.x = np.zeros((N_STATES, 1)) if x0 is None else np.asarray(x0, dtype=float).reshape(N_STATES, 1)
+        #: 12, or 15 with the disturbance states ([ekf] disturbance_accel_psd_m2_s5 > 0; offboard.ekf_model.DIST)
+        self.n_states = n = N_STATES + (N_DISTURBANCE if e.disturbance_accel_psd_m2_s5 > 0.0 else 0)
+        self._kf = _DesignModelFilter(dm, e.max_step_s, n)
+        x = np.zeros(n)
+        if x0 is not None:
+            x0a = np.asarray(x0, dtype=float).reshape(-1)
+            x[:x0a.size] = x0a  # (a 12-state x0: the disturbance starts at 0)
+        self._kf.x = x[:, None]
         std = [e.init_pos_std_m] * 3 + [e.init_vel_std_m_s] * 3 + [e.init_angle_std_rad] * 3 + \
-            [e.init_rate_std_rad_s] * 3  # fmt: skip
+            [e.init_rate_std_rad_s] * 3 + [e.init_disturbance_std_m_s2] * (n - N_STATES)  # fmt: skip
         P0 = np.diag(np.square(std))
         self._P0 = P0
-        self._kf.P = P0.copy() if covariance0 is None else np.array(covariance0, dtype=float).reshape(12, 12)
+        self._kf.P = P0.copy() if covariance0 is None else np.array(covariance0, dtype=float).reshape(n, n)
         self._gate = ChiSquareGate(e.gate_probability, tuple(BLOCKS))
         self._guard = CovarianceGuard(P0)
         self._R = {
@@ -168,13 +177,18 @@ class QuadEkf:
 
     @property
     def x(self) -> FloatArray:
-        """State estimate (12,) (a copy)."""
+        """State estimate (n_states,) (a copy)."""
         return self._kf.x[:, 0].copy()
 
     @property
     def covariance(self) -> FloatArray:
-        """State covariance (12, 12) (a copy)."""
+        """State covariance (n_states, n_states) (a copy)."""
         return self._kf.P.copy()
+
+    @property
+    def disturbance_ned_m_s2(self) -> FloatArray | None:
+        """The disturbance states' estimate (3,) (NED, m/s^2; a copy), None without them."""
+        return self._kf.x[DIST, 0].copy() if self.n_states > N_STATES else None
 
     @property
     def measurement_variances(self) -> dict[str, list[float]]:
@@ -184,7 +198,7 @@ class QuadEkf:
     def estimate(self) -> Estimate:
         """The current estimate as the controller's :class:`Estimate` (one copy of x; the four vectors view it)."""
         x = self._kf.x[:, 0].copy()
-        return Estimate(x[0:3], x[3:6], x[6:9], x[9:12])
+        return Estimate(x[0:3], x[3:6], x[6:9], x[9:12], x[DIST] if self.n_states > N_STATES else None)
 
     # ------------------------------------------------------------------------------------------- predict
     def set_input_model(self, thrust_known: bool = True, torques_known: bool = True) -> None:
@@ -205,17 +219,20 @@ class QuadEkf:
         their places) fixed by the input model (:meth:`set_input_model`); the sum is one product with the M's
         stacked as rows (3, 144)."""
         parts = self._q_parts[(self._thrust_known, self._torques_known)]
-        return (np.array([dt_s**3 / 4.0, dt_s**2 / 2.0, dt_s]) @ parts).reshape(N_STATES, N_STATES)
+        return (np.array([dt_s**3 / 4.0, dt_s**2 / 2.0, dt_s]) @ parts).reshape(self.n_states, self.n_states)
 
     def _noise_parts(self, thrust_known: bool, torques_known: bool) -> FloatArray:
         """The M11, M12, M22 of :meth:`process_noise` for one input model, as the rows of a (3, 144) array."""
         e = self._cfg
         qa = e.accel_noise_psd_m2_s3 if thrust_known else e.accel_noise_psd_unknown_input_m2_s3
         qw = e.ang_accel_noise_psd_rad2_s3 if torques_known else e.ang_accel_noise_psd_unknown_input_rad2_s3
-        m11, m12, m22 = np.zeros((3, N_STATES, N_STATES))
+        n = self.n_states
+        m11, m12, m22 = np.zeros((3, n, n))
         for i, q in ((0, qa), (1, qa), (2, qa), (6, qw), (7, qw), (8, qw)):
             m11[i, i], m12[i, i + 3], m12[i + 3, i], m22[i + 3, i + 3] = q, q, q, q
-        return np.stack([m11, m12, m22]).reshape(3, N_STATES * N_STATES)
+        for i in range(N_STATES, n):  # the disturbance states: a random walk
+            m22[i, i] = e.disturbance_accel_psd_m2_s5
+        return np.stack([m11, m12, m22]).reshape(3, n * n)
 
     def _set_input(self, u: ArrayLike) -> None:
         """Hold a new commanded input (a non-finite one is counted and ignored); h_z from its rotor speeds."""
@@ -245,24 +262,14 @@ class QuadEkf:
             return True
         if not math.isfinite(dt):
             return False
-        u_mean = self._u
-        tau = self._dm.motor_time_constant_s
-        if tau > 0.0:  # the lagged input: its mean over the step, then its value at the end
-            lam = math.exp(-dt / tau)
-            f = tau / dt * (1.0 - lam)
-            lagged = self._u_lagged
-            u_mean = [c + (e - c) * f for c, e in zip(self._u, lagged, strict=True)]
-            self._u_lagged = [c + (e - c) * lam for c, e in zip(self._u, lagged, strict=True)]
+        # the lagged input: its mean over the step (integrated), its value at the end (held)
+        u_mean, self._u_lagged = lagged_input(self._u, self._u_lagged, dt, self._dm.motor_time_constant_s)
         kf = self._kf
         x_prev, P_prev = kf.x, kf.P  # predict rebinds both: no copies needed
         kf.Q = self.process_noise(dt)
-        kf.predict(u=_Step(dt, u_mean, self._h_z))
-        d = self.external_accel_ned_m_s2
-        if d is not None:  # a known additive acceleration (state-independent: F unchanged)
-            x = kf.x
-            for i in range(3):
-                x[i] += 0.5 * d[i] * dt * dt
-                x[i + 3] += d[i] * dt
+        kf.predict(u=_Step(dt, u_mean, self._h_z, self.external_accel_ned_m_s2))
+        if self.n_states > N_STATES and not self._thrust_known:
+            self._hold_disturbance()
         self._t = float(t_s)
         self._apply_guard(x_prev, P_prev)
         return True
@@ -276,17 +283,12 @@ class QuadEkf:
         guard). At or before the filter time: the filter's mean."""
         x = self._kf.x[:, 0].copy()
         t, u, lagged, h_z = self._t, self._u, self._u_lagged, self._h_z
-        tau = self._dm.motor_time_constant_s
+        tau, accel = self._dm.motor_time_constant_s, self.external_accel_ned_m_s2
         for t_next, u_next in [*((ti, ui) for ti, ui in inputs if self._t < ti <= t_s), (t_s, None)]:
             dt = t_next - t
-            if dt > 0.0:
-                u_mean = u
-                if tau > 0.0:
-                    lam = math.exp(-dt / tau)
-                    f = tau / dt * (1.0 - lam)
-                    u_mean = [c + (e - c) * f for c, e in zip(u, lagged, strict=True)]
-                    lagged = [c + (e - c) * lam for c, e in zip(u, lagged, strict=True)]
-                x = discrete_step(x, u_mean, dt, self._dm, h_z, self._cfg.max_step_s)[0]
+            if dt > 0.0:  # predict_to's step (the lag, the disturbance, the known acceleration): the mean only
+                u_mean, lagged = lagged_input(u, lagged, dt, tau)
+                x = augmented_step(x, u_mean, dt, self._dm, h_z, self._cfg.max_step_s, accel)[0]
                 wrap_state_angles(x)
                 t = t_next
             ul = None if u_next is None else _floats4(u_next)
@@ -365,7 +367,7 @@ class QuadEkf:
         kf = self._kf
         x_prev, P = kf.x, kf.P
         y = np.array([v for _, block in accepted for v in block])[:, None]
-        if len(accepted) == len(BLOCKS):  # every state measured: H = I
+        if len(accepted) == len(BLOCKS) and self.n_states == N_STATES:  # every state measured: H = I
             HP, S = P, P + self._R_full
         else:
             idx = np.concatenate([BLOCK_STATES[k] for k, _ in accepted])
@@ -382,6 +384,17 @@ class QuadEkf:
         kf.P = P_new
         wrap_state_angles(kf.x)
         self._apply_guard(x_prev, P)
+
+    def _hold_disturbance(self) -> None:
+        """While the vehicle's own controller flies (thrust unknown) the disturbance states mean nothing (they are
+        the model's error under OUR input): held at 0 with their initial variance, uncorrelated, so they start
+        afresh when our commands fly."""
+        kf = self._kf
+        kf.x[DIST] = 0.0
+        P = kf.P
+        P[DIST, :] = 0.0
+        P[:, DIST] = 0.0
+        P[DIST, DIST] = self._P0[DIST, DIST]
 
     def _apply_guard(self, x_prev: FloatArray, P_prev: FloatArray) -> None:
         self._record(self._guard.check(self._kf.x, self._kf.P, x_prev, P_prev))

@@ -25,6 +25,7 @@ the paper says.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
@@ -101,9 +102,11 @@ def kinematics_matrix(sin_phi: float, cos_phi: float, sin_theta: float, cos_thet
     return [[1.0, sin_phi * tt, cos_phi * tt], [0.0, cos_phi, -sin_phi], [0.0, sin_phi * sec, cos_phi * sec]]
 
 
-def partials(x: ArrayLike, u: ArrayLike, h_z: float, dm: DesignModel) -> Partials:
+def partials(x: ArrayLike, u: ArrayLike, h_z: float, dm: DesignModel,
+             accel_ned_m_s2: Sequence[float] | None = None) -> Partials:
     """The derivative and every partial derivative of the design model at state x (12) and input u (4)
-    (module docstring), as named 3x3 blocks."""
+    (module docstring), as named 3x3 blocks; ``accel_ned_m_s2`` (3, NED, m/s^2): an unmodelled acceleration
+    added to v' (the EKF's disturbance states; state-independent, so no partial changes)."""
     _, _, _, vn, ve, vd, phi, theta, psi, p, q, r = x.tolist() if isinstance(x, np.ndarray) else x
     u1, u2, u3, u4 = u.tolist() if isinstance(u, np.ndarray) else u
     m, g = dm.mass_kg, dm.gravity_m_s2
@@ -134,6 +137,8 @@ def partials(x: ArrayLike, u: ArrayLike, h_z: float, dm: DesignModel) -> Partial
                 dacc_dang[i][j] -= dc * (db3[i] * b3v + b3[i] * db3v)
         for i in range(3):
             acc[i] -= c_xy * v[i] + dc * b3[i] * b3v
+    if accel_ned_m_s2 is not None:
+        acc = [acc[0] + accel_ned_m_s2[0], acc[1] + accel_ned_m_s2[1], acc[2] + accel_ned_m_s2[2]]
 
     # angles: eta' = W(eta) w
     eta_dot, deta_droll, deta_dpitch = euler_kinematics(sf, cf, st, ct, (p, q, r))
@@ -172,8 +177,10 @@ def jacobian(x: ArrayLike, u: ArrayLike, h_z: float, dm: DesignModel) -> FloatAr
     return A
 
 
-def taylor_step(x: ArrayLike, u: ArrayLike, h: float, h_z: float, dm: DesignModel) -> tuple[list[float], FloatArray]:
-    """One second-order Taylor step of h seconds: (x+ (12 floats), F = dx+/dx (12, 12)) (module docstring).
+def taylor_step(x: ArrayLike, u: ArrayLike, h: float, h_z: float, dm: DesignModel,
+                accel_ned_m_s2: Sequence[float] | None = None) -> tuple[list[float], FloatArray]:
+    """One second-order Taylor step of h seconds: (x+ (12 floats), F = dx+/dx (12, 12)) (module docstring),
+    with ``accel_ned_m_s2`` (3, m/s^2) added to v' if given (:func:`partials`).
 
     ``x+ = x + h x' + h^2/2 g`` with ``g = [v', 0, W w', 0]``, and ``F = I + h A + h^2/2 G`` with ``G = dg/dx``,
     written entry by entry from the named partial derivatives: G's position rows are the velocity rows of A;
@@ -181,7 +188,7 @@ def taylor_step(x: ArrayLike, u: ArrayLike, h: float, h_z: float, dm: DesignMode
     dW/dt w part of the angular acceleration, quadratic in the rates, is left out of g).
     """
     xs = x.tolist() if isinstance(x, np.ndarray) else list(x)
-    d = partials(xs, u, h_z, dm)
+    d = partials(xs, u, h_z, dm, accel_ned_m_s2)
     xdot = d.xdot
     sf, cf, st, ct = d.trig
     g_angles, dg_droll, dg_dpitch = euler_kinematics(sf, cf, st, ct, (xdot[RATE_P], xdot[RATE_Q], xdot[RATE_R]))
@@ -237,15 +244,83 @@ def taylor_step(x: ArrayLike, u: ArrayLike, h: float, h_z: float, dm: DesignMode
 
 
 def discrete_step(
-    x: ArrayLike, u: ArrayLike, dt_s: float, dm: DesignModel, h_z: float = 0.0, max_step_s: float = 0.005
+    x: ArrayLike, u: ArrayLike, dt_s: float, dm: DesignModel, h_z: float = 0.0, max_step_s: float = 0.005,
+    accel_ned_m_s2: Sequence[float] | None = None,
 ) -> tuple[FloatArray, FloatArray]:
-    """Propagate x (12,) by dt_s (s) in :func:`taylor_step` sub-steps of at most max_step_s; returns
-    (x_next (12,), F (12, 12) = d x_next / d x)."""
+    """Propagate x (12,) by dt_s (s) in :func:`taylor_step` sub-steps of at most max_step_s, with an unmodelled
+    acceleration ``accel_ned_m_s2`` (3, NED, m/s^2) held over the step if given; returns (x_next (12,), F (12, 12)
+    = d x_next / d x)."""
+    x_next, F, _ = _substeps(x, u, dt_s, dm, h_z, max_step_s, accel_ned_m_s2, False)
+    return x_next, F
+
+
+def disturbed_step(
+    x: ArrayLike, u: ArrayLike, dt_s: float, dm: DesignModel, h_z: float, max_step_s: float,
+    accel_ned_m_s2: Sequence[float],
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """:func:`discrete_step` and the sensitivity of x_next to the held acceleration: (x_next (12,), F (12, 12),
+    G (12, 3) = d x_next / d accel_ned_m_s2). Per sub-step of h the acceleration enters only v' (position
+    h^2/2, velocity h), so ``G_{k+1} = F_k G_k + B(h)`` with ``B = [h^2/2 I; h I; 0; 0]`` (the drag carries it
+    on through F)."""
+    x_next, F, G = _substeps(x, u, dt_s, dm, h_z, max_step_s, accel_ned_m_s2, True)
+    assert G is not None
+    return x_next, F, G
+
+
+def _substeps(x: ArrayLike, u: ArrayLike, dt_s: float, dm: DesignModel, h_z: float, max_step_s: float,
+              accel_ned_m_s2: Sequence[float] | None, with_g: bool) -> tuple[FloatArray, FloatArray, FloatArray | None]:
     n = max(1, math.ceil(dt_s / max_step_s - 1e-9))
     h = dt_s / n
     xs = np.asarray(x, dtype=float).tolist()
-    F = None
+    B = None
+    if with_g:
+        B = np.zeros((N_STATES, 3))
+        B[POS] = 0.5 * h * h * np.eye(3)
+        B[VEL] = h * np.eye(3)
+    F = G = None
     for _ in range(n):
-        xs, Fk = taylor_step(xs, u, h, h_z, dm)
-        F = Fk if F is None else Fk @ F
-    return np.array(xs), F
+        xs, Fk = taylor_step(xs, u, h, h_z, dm, accel_ned_m_s2)
+        if F is None:
+            F, G = Fk, B
+        else:
+            F = Fk @ F
+            if B is not None:
+                G = Fk @ G + B
+    return np.array(xs), F, G
+
+
+#: the disturbance states of the augmented filter (offboard.ekf): an unmodelled NED acceleration (m/s^2)
+N_DISTURBANCE = 3
+DIST = slice(N_STATES, N_STATES + N_DISTURBANCE)
+
+
+def lagged_input(u: list[float], lagged: list[float], dt_s: float, tau_s: float) -> tuple[list[float], list[float]]:
+    """The commanded input u (4) through a first-order lag of time constant tau_s (s) over dt_s (s), from the
+    lagged value ``lagged`` (4): (its mean over the step, its value at the end); (u, lagged) unchanged for
+    tau_s <= 0 (no lag modelled)."""
+    if tau_s <= 0.0:
+        return u, lagged
+    lam = math.exp(-dt_s / tau_s)
+    f = tau_s / dt_s * (1.0 - lam)
+    return ([c + (e - c) * f for c, e in zip(u, lagged, strict=True)],
+            [c + (e - c) * lam for c, e in zip(u, lagged, strict=True)])  # fmt: skip
+
+
+def augmented_step(x: ArrayLike, u: ArrayLike, dt_s: float, dm: DesignModel, h_z: float, max_step_s: float,
+                   accel_ned_m_s2: Sequence[float] | None = None) -> tuple[FloatArray, FloatArray]:
+    """The filter's process model (offboard.ekf): x (12,) or, with the disturbance states, (15,) = [x (12),
+    d (3, NED, m/s^2)], d a random walk (held over the step) added to v'. ``accel_ned_m_s2``: a known
+    acceleration added too (the disturbance observer's, offboard.disturbance). Returns (x_next, F = dx_next/dx),
+    (12,) and (12, 12) or (15,) and (15, 15) with ``F = [[F12, G], [0, I]]`` (:func:`disturbed_step`)."""
+    xs = np.asarray(x, dtype=float)
+    if xs.shape[0] == N_STATES:
+        return discrete_step(xs, u, dt_s, dm, h_z, max_step_s, accel_ned_m_s2)
+    d = xs[DIST].tolist()
+    if accel_ned_m_s2 is not None:
+        d = [d[0] + accel_ned_m_s2[0], d[1] + accel_ned_m_s2[1], d[2] + accel_ned_m_s2[2]]
+    x12, F12, G = disturbed_step(xs[:N_STATES], u, dt_s, dm, h_z, max_step_s, d)
+    n = N_STATES + N_DISTURBANCE
+    F = np.eye(n)
+    F[:N_STATES, :N_STATES] = F12
+    F[:N_STATES, DIST] = G
+    return np.concatenate([x12, xs[DIST]]), F

@@ -296,7 +296,7 @@ class EkfEstimator:
             ekf.predict_to(t_s)
             return ekf.estimate()
         x = ekf.mean_at(t_s, [(t, u) for t, u, _, _ in self._inputs])
-        return Estimate(x[0:3], x[3:6], x[6:9], x[9:12])
+        return Estimate(x[0:3], x[3:6], x[6:9], x[9:12], x[12:15] if x.size > 12 else None)
 
     def set_input(self, t_s: float, u: ArrayLike, thrust_known: bool = True, torques_known: bool = True) -> None:
         """The input commanded at tick t_s (s): it acts from t_s + [ekf] input_delay_s (the vehicle's own timing)."""
@@ -316,8 +316,9 @@ class EkfEstimator:
 
     def set_disturbance(self, accel_ned_m_s2: tuple[float, float, float] | None) -> None:
         """An estimated unmodelled acceleration (NED, m/s^2; None: none) the process model adds from now on
-        (:attr:`offboard.ekf.QuadEkf.external_accel_ned_m_s2`)."""
-        if self._ekf is not None:
+        (:attr:`offboard.ekf.QuadEkf.external_accel_ned_m_s2`). A filter with its own disturbance states ignores
+        it (they estimate the same acceleration: adding it would count it twice)."""
+        if self._ekf is not None and self._ekf.disturbance_ned_m_s2 is None:
             self._ekf.external_accel_ned_m_s2 = accel_ned_m_s2
 
     def stats_dict(self) -> dict:

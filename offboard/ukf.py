@@ -25,7 +25,7 @@ from numpy.typing import ArrayLike, NDArray
 from offboard.config import DesignModel, OffboardConfig
 from offboard.ekf import QuadEkf, _Step
 from offboard.ekf_guards import wrap_state_angles
-from offboard.ekf_model import N_STATES, PITCH, ROLL, YAW, discrete_step
+from offboard.ekf_model import N_STATES, PITCH, ROLL, YAW, augmented_step
 from offboard.estimation import EkfEstimator
 
 FloatArray = NDArray[np.float64]
@@ -48,18 +48,19 @@ class _UnscentedModelFilter:
     (12, 1), ``P`` (12, 12) and ``Q`` (12, 12) as filterpy's filters do, so :class:`QuadEkf` drives it the
     same way (``predict(u=step)``)."""
 
-    def __init__(self, model: DesignModel, max_step_s: float) -> None:
+    def __init__(self, model: DesignModel, max_step_s: float, n_states: int = N_STATES) -> None:
         self.model = model
         self.max_step_s = max_step_s
-        self.points = MerweScaledSigmaPoints(N_STATES, SIGMA_ALPHA, SIGMA_BETA, SIGMA_KAPPA, subtract=_residual)
-        self.x = np.zeros((N_STATES, 1))
-        self.P = np.eye(N_STATES)
-        self.Q = np.zeros((N_STATES, N_STATES))
+        self.points = MerweScaledSigmaPoints(n_states, SIGMA_ALPHA, SIGMA_BETA, SIGMA_KAPPA, subtract=_residual)
+        self.x = np.zeros((n_states, 1))
+        self.P = np.eye(n_states)
+        self.Q = np.zeros((n_states, n_states))
 
     def predict(self, u: _Step) -> None:
         """x, P := the unscented prior after ``u.dt_s`` seconds under ``u.u`` (Q added)."""
         sigmas = self.points.sigma_points(self.x[:, 0], self.P)
-        moved = np.array([discrete_step(s, u.u, u.dt_s, self.model, u.h_z, self.max_step_s)[0] for s in sigmas])
+        moved = np.array([augmented_step(s, u.u, u.dt_s, self.model, u.h_z, self.max_step_s, u.accel_ned_m_s2)[0]
+                          for s in sigmas])  # fmt: skip
         center = moved[0].copy()
 
         def mean(points: FloatArray, weights: FloatArray) -> FloatArray:
@@ -78,7 +79,7 @@ class QuadUkf(QuadEkf):
     def __init__(self, config: OffboardConfig, x0: ArrayLike | None = None, t0_s: float = 0.0,
                  covariance0: ArrayLike | None = None) -> None:  # fmt: skip
         super().__init__(config, x0, t0_s, covariance0)
-        ukf = _UnscentedModelFilter(config.design_model, config.ekf.max_step_s)
+        ukf = _UnscentedModelFilter(config.design_model, config.ekf.max_step_s, self.n_states)
         ukf.x, ukf.P = self._kf.x, self._kf.P
         self._kf = ukf  # type: ignore[assignment]
 
