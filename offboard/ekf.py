@@ -43,7 +43,7 @@ from offboard.ekf_guards import (
     solve_spd,
     wrap_state_angles,
 )
-from offboard.ekf_model import DIST, N_DISTURBANCE, N_STATES, augmented_step, lagged_input
+from offboard.ekf_model import DIST, N_DISTURBANCE, N_STATES, augmented_step, lagged_input, tilt_balance
 from offboard.lqt import Mixer
 
 FloatArray = NDArray[np.float64]
@@ -386,11 +386,14 @@ class QuadEkf:
         self._apply_guard(x_prev, P)
 
     def _hold_disturbance(self) -> None:
-        """While the vehicle's own controller flies (thrust unknown) the disturbance states mean nothing (they are
-        the model's error under OUR input): held at 0 with their initial variance, uncorrelated, so they start
-        afresh when our commands fly."""
+        """While the vehicle's own controller flies (thrust unknown) the disturbance states are not the model's
+        error under OUR input: they are held, uncorrelated and with their initial variance, at what the current
+        tilt balances (:func:`offboard.ekf_model.tilt_balance`: the vehicle's own controller holding against a
+        wind leans into it), so that at the hand-over to our commands the NLQT keeps that lean instead of
+        levelling the vehicle in one step."""
         kf = self._kf
-        kf.x[DIST] = 0.0
+        x = kf.x[:, 0]
+        kf.x[DIST, 0] = tilt_balance(x[:N_STATES], self._dm)
         P = kf.P
         P[DIST, :] = 0.0
         P[:, DIST] = 0.0

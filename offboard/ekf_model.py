@@ -324,3 +324,17 @@ def augmented_step(x: ArrayLike, u: ArrayLike, dt_s: float, dm: DesignModel, h_z
     F[:N_STATES, :N_STATES] = F12
     F[:N_STATES, DIST] = G
     return np.concatenate([x12, xs[DIST]]), F
+
+
+def tilt_balance(x: ArrayLike, dm: DesignModel) -> list[float]:
+    """The NED acceleration (3, m/s^2) that the attitude of x (12) holds against in a steady hover: with the thrust
+    that carries the weight (``U1 = m g / b3_z``, b3 the body z axis in NED), the design model's horizontal
+    acceleration ``-g b3_xy / b3_z`` plus its drag at x's velocity, negated, so that ``a_model + d = 0``. Zero
+    when level and still; vertical part 0 (the thrust is unknown, the weight is assumed carried)."""
+    xs = x.tolist() if isinstance(x, np.ndarray) else list(x)
+    b3z = math.cos(xs[ROLL]) * math.cos(xs[PITCH])
+    if b3z < 0.5:  # beyond 60 deg of tilt this is no hover
+        return [0.0, 0.0, 0.0]
+    hover = [dm.mass_kg * dm.gravity_m_s2 / b3z, 0.0, 0.0, 0.0]
+    acc = partials(xs, hover, 0.0, dm).xdot[VEL]
+    return [-acc[0], -acc[1], 0.0]
