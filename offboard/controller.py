@@ -35,7 +35,7 @@ class Estimate(NamedTuple):
     vel_ned_m_s: FloatArray
     euler_rad: FloatArray
     rate_frd_rad_s: FloatArray
-    #: the estimator's unmodelled acceleration (3,) (NED, m/s^2; the EKF's disturbance states), None: none
+    #: what the NLQT cancels besides gravity (3,) (NED, m/s^2; the EKF's disturbance states and modelled drag)
     disturbance_ned_m_s2: FloatArray | None = None
 
     def is_finite(self) -> bool:

@@ -43,7 +43,15 @@ from offboard.ekf_guards import (
     solve_spd,
     wrap_state_angles,
 )
-from offboard.ekf_model import DIST, N_DISTURBANCE, N_STATES, augmented_step, lagged_input, tilt_balance
+from offboard.ekf_model import (
+    DIST,
+    N_DISTURBANCE,
+    N_STATES,
+    augmented_step,
+    disturbance_feedforward,
+    lagged_input,
+    tilt_balance,
+)
 from offboard.lqt import Mixer
 
 FloatArray = NDArray[np.float64]
@@ -198,7 +206,12 @@ class QuadEkf:
     def estimate(self) -> Estimate:
         """The current estimate as the controller's :class:`Estimate` (one copy of x; the four vectors view it)."""
         x = self._kf.x[:, 0].copy()
-        return Estimate(x[0:3], x[3:6], x[6:9], x[9:12], x[DIST] if self.n_states > N_STATES else None)
+        return Estimate(x[0:3], x[3:6], x[6:9], x[9:12], self.feedforward(x))
+
+    def feedforward(self, x: FloatArray) -> FloatArray | None:
+        """For a state x (n_states,): what the NLQT cancels, the disturbance states plus the model's drag (3, NED,
+        m/s^2; :func:`offboard.ekf_model.disturbance_feedforward`); None without the disturbance states."""
+        return None if self.n_states == N_STATES else np.array(disturbance_feedforward(x, self._dm))
 
     # ------------------------------------------------------------------------------------------- predict
     def set_input_model(self, thrust_known: bool = True, torques_known: bool = True) -> None:
@@ -338,9 +351,11 @@ class QuadEkf:
                 continue
             st.gated += 1
             st.gated_by[kind] += 1
-            if verdict.reopen:
+            if verdict.reopen:  # (with the disturbance states, a velocity or position locked out re-opens them too)
                 reopened = self._kf.P.copy()
                 reopened[i0:i0 + 3, i0:i0 + 3] += self._P0[i0:i0 + 3, i0:i0 + 3]
+                if self.n_states > N_STATES and i0 < 6:
+                    reopened[DIST, DIST] += self._P0[DIST, DIST]
                 self._kf.P = reopened
         if accepted:
             self._fuse(accepted)

@@ -338,3 +338,13 @@ def tilt_balance(x: ArrayLike, dm: DesignModel) -> list[float]:
     hover = [dm.mass_kg * dm.gravity_m_s2 / b3z, 0.0, 0.0, 0.0]
     acc = partials(xs, hover, 0.0, dm).xdot[VEL]
     return [-acc[0], -acc[1], 0.0]
+
+
+def disturbance_feedforward(x: ArrayLike, dm: DesignModel) -> list[float]:
+    """What the NLQT must cancel besides gravity (NED, m/s^2): the disturbance states of x (15,) plus the
+    design model's drag at x's velocity and attitude (0 for the paper airframe). The NLQT inverts thrust and
+    gravity only (offboard.nlqt), so the rest of the acceleration the filter's model predicts goes here."""
+    xs = x.tolist() if isinstance(x, np.ndarray) else list(x)
+    acc = partials(xs[:N_STATES], [0.0, 0.0, 0.0, 0.0], 0.0, dm).xdot[VEL]  # no thrust: gravity + drag
+    d = xs[N_STATES:N_STATES + N_DISTURBANCE]
+    return [acc[0] + d[0], acc[1] + d[1], acc[2] - dm.gravity_m_s2 + d[2]]

@@ -296,7 +296,7 @@ class EkfEstimator:
             ekf.predict_to(t_s)
             return ekf.estimate()
         x = ekf.mean_at(t_s, [(t, u) for t, u, _, _ in self._inputs])
-        return Estimate(x[0:3], x[3:6], x[6:9], x[9:12], x[12:15] if x.size > 12 else None)
+        return Estimate(x[0:3], x[3:6], x[6:9], x[9:12], ekf.feedforward(x))
 
     def set_input(self, t_s: float, u: ArrayLike, thrust_known: bool = True, torques_known: bool = True) -> None:
         """The input commanded at tick t_s (s): it acts from t_s + [ekf] input_delay_s (the vehicle's own timing)."""
@@ -341,6 +341,8 @@ class EkfEstimator:
             "fused": {"position": True, "velocity": self._fuse_vel, "attitude": True, "rate": self._fuse_rates},
             "measurement_var": self._ekf.measurement_variances,
             "nis_mean": {k: _nan_to_none(s.nis_mean(k)) for k in BLOCKS},
+            # the disturbance states' estimate at the end (NED, m/s^2; None without them)
+            "disturbance_ned_m_s2": None if (d := self._ekf.disturbance_ned_m_s2) is None else d.tolist(),
         }
 
 
