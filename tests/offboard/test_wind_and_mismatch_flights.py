@@ -1,0 +1,61 @@
+"""Flights on the realistic airframe with the paper's design model (the packaged default), in memory and lockstep
+(tools/sweep/memory_link.py: both real cores, the same MAVLink bytes as over UDP): a 20 % mass error and a
+steady 5 m/s wind, each against the same flight without it. Before the disturbance states and the angular
+process noise of docs/results.md ("Wind and a mismatched model") both diverged (metres of error).
+
+The references are independent of the filter: the vehicle's ground truth for the tracking error (the scorer,
+SIM_STATE), and for the mass error the physics of a hover (the plant of mass m lifted by a design model of mass
+1.2 m: the unmodelled vertical acceleration is g (1 / 1.2 - 1), upwards).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import pytest
+
+from tools.sweep.memory_link import MemoryLink
+
+G = 9.81
+
+
+def _fly(vehicle: list[str], offboard: list[str]) -> dict[str, Any]:
+    flight = MemoryLink(["--seed", "3", "--airframe", "realistic", *vehicle],
+                        ["--quiet", "--end", "hover", "--trajectory", "S2", "--duration", "2", *offboard]).fly()
+    assert flight.outcome.exit_code == 0, flight.outcome.message
+    return flight.report
+
+
+def _position_rmse_m(report: dict[str, Any]) -> float:
+    t = report["tracking_rmse"]
+    return math.sqrt(t["x"] ** 2 + t["y"] ** 2 + t["z"] ** 2)
+
+
+@pytest.fixture(scope="module")
+def matched() -> dict[str, Any]:
+    return _fly(["--noise-var", "0.001"], [])
+
+
+def test_twenty_percent_too_much_mass_is_tracked_and_shows_in_the_nis_and_the_disturbance(matched) -> None:
+    heavy = _fly(["--noise-var", "0.001"], ["--model-mass-scale", "1.2"])
+    # tracked: within 3x the matched flight (it diverged to metres before)
+    assert _position_rmse_m(heavy) < 3.0 * _position_rmse_m(matched) + 0.002, (heavy["tracking_rmse"],
+                                                                              matched["tracking_rmse"])
+    est, ref = heavy["estimator"], matched["estimator"]
+    assert est["covariance_repairs"] == 0
+    # the mismatch shows: the velocity innovations are larger than the matched flight's
+    assert est["nis_mean"]["velocity"] > ref["nis_mean"]["velocity"], (est["nis_mean"], ref["nis_mean"])
+    # ... and the disturbance states hold it: g (1/1.2 - 1) = -1.64 m/s^2 (NED: up) at the closing hover
+    d = est["disturbance_ned_m_s2"]
+    assert d[2] == pytest.approx(G * (1.0 / 1.2 - 1.0), rel=0.1), d
+    assert abs(ref["disturbance_ned_m_s2"][2]) < 0.2  # (matched: nothing to hold)
+
+
+def test_a_steady_5_m_s_wind_leaves_the_error_within_1_5x_calm() -> None:
+    calm = _fly([], [])
+    windy = _fly(["--wind-speed", "5", "--wind-dir", "30"], [])
+    assert _position_rmse_m(windy) <= 1.5 * _position_rmse_m(calm), (windy["tracking_rmse"], calm["tracking_rmse"])
+    # the wind's drag is what the disturbance states hold: from 30 deg, pushing towards 210 deg (south-south-west)
+    d = windy["estimator"]["disturbance_ned_m_s2"]
+    assert d[0] < 0 and d[1] < 0 and math.degrees(math.atan2(d[1], d[0])) % 360 == pytest.approx(210, abs=10), d
