@@ -283,15 +283,22 @@ def _rk4_truth(x: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
     return x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
+#: the matched model's densities (the packaged angular one, 30 rad^2/s^3, lets the rates follow the gyro on a
+#: mismatched plant; a truth driven by it spins far from hover within the run)
+HOVER_CFG = dataclasses.replace(CFG, ekf=dataclasses.replace(E, ang_accel_noise_psd_rad2_s3=0.01))
+
+
 def _hover_run(seed: int, steps: int, fuse: bool):
     """Near hover with a gentle attitude-holding input: truth by RK4 plus white (angular) accelerations held over
-    each step, measurements with the configured R. Returns (ekf, final error, position errors)."""
+    each step (HOVER_CFG's densities), measurements with the configured R. Returns (ekf, final error, position
+    errors)."""
+    E = HOVER_CFG.ekf
     rng = np.random.default_rng(seed)
     x_true = np.zeros(12)
     x_true[2] = -1.0
     P0 = np.diag([E.init_pos_std_m**2] * 3 + [E.init_vel_std_m_s**2] * 3 + [E.init_angle_std_rad**2] * 3
                  + [E.init_rate_std_rad_s**2] * 3) * 0.01  # fmt: skip
-    ekf = QuadEkf(CFG, x0=x_true + rng.multivariate_normal(np.zeros(12), P0), covariance0=P0)
+    ekf = QuadEkf(HOVER_CFG, x0=x_true + rng.multivariate_normal(np.zeros(12), P0), covariance0=P0)
     sd = np.sqrt([E.pos_meas_var_m2] * 3 + [E.vel_meas_var_m2_s2] * 3 + [E.angle_meas_var_rad2] * 3
                  + [E.rate_meas_var_rad2_s2] * 3)  # fmt: skip
     qa, qw = math.sqrt(E.accel_noise_psd_m2_s3 / DT), math.sqrt(E.ang_accel_noise_psd_rad2_s3 / DT)

@@ -1,7 +1,7 @@
-"""Flights on the realistic airframe with the paper's design model (the packaged default), in memory and lockstep
-(tools/sweep/memory_link.py: both real cores, the same MAVLink bytes as over UDP): a 20 % mass error and a
-steady 5 m/s wind, each against the same flight without it. Before the disturbance states and the angular
-process noise of docs/results.md ("Wind and a mismatched model") both diverged (metres of error).
+"""Flights on the realistic airframe with the paper's design model and the EKF's disturbance states
+(offboard/config/disturbance.toml), in memory and lockstep (tools/sweep/memory_link.py: both real cores, the
+same MAVLink bytes as over UDP): a 20 % mass error and a steady 5 m/s wind, each against the same flight
+without it. Without the disturbance states and the angular process noise both diverged (metres of error).
 
 The references are independent of the filter: the vehicle's ground truth for the tracking error (the scorer,
 SIM_STATE), and for the mass error the physics of a hover (the plant of mass m lifted by a design model of mass
@@ -11,18 +11,22 @@ SIM_STATE), and for the mass error the physics of a hover (the plant of mass m l
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Any
 
 import pytest
 
+import offboard
 from tools.sweep.memory_link import MemoryLink
 
 G = 9.81
+CONFIG = str(Path(offboard.__file__).parent / "config" / "disturbance.toml")
 
 
 def _fly(vehicle: list[str], offboard: list[str]) -> dict[str, Any]:
     flight = MemoryLink(["--seed", "3", "--airframe", "realistic", *vehicle],
-                        ["--quiet", "--end", "hover", "--trajectory", "S2", "--duration", "2", *offboard]).fly()
+                        ["--quiet", "--end", "hover", "--trajectory", "S2", "--duration", "2", "--config", CONFIG,
+                         *offboard]).fly()  # fmt: skip
     assert flight.outcome.exit_code == 0, flight.outcome.message
     return flight.report
 
