@@ -11,7 +11,11 @@ covariance repair and cap and the angle wrapping are :mod:`offboard.ekf_guards`.
   pair while the commanded input is what the vehicle applies and a larger pair while it is not
   (:meth:`QuadEkf.set_input_model`). With the design model's ``motor_time_constant_s`` > 0 the commanded input
   reaches the plant through a first-order lag; the filter propagates with the lagged input's mean over each
-  step.
+  step. With ``[ekf] disturbance_accel_psd_m2_s5`` > 0 the state has 3 more entries, an unmodelled NED
+  acceleration (wind, a wrong mass) as a random walk (:func:`offboard.ekf_model.augmented_step`), which the
+  NLQT cancels (:meth:`QuadEkf.feedforward`). :meth:`QuadEkf.predict_to` and :meth:`QuadEkf.mean_at` share
+  one propagation step. (About 420 lines, over the 400-line guide: the filter's predict, update and its
+  bookkeeping read best together; the model and the guards are their own modules.)
 * **update** (:meth:`QuadEkf.update`): the 3-vector blocks measured at one stamp (time_boot_ms of
   LOCAL_POSITION_NED: position [+ velocity]; of ATTITUDE: Euler angles [+ body rates]; the estimator front-end
   gathers the two messages of a stamp). Each block is gated on its own innovation covariance; the accepted
