@@ -110,6 +110,7 @@ class EkfConfig:
     input_delay_s: float = 0.0
     disturbance_accel_psd_m2_s5: float = 0.0
     init_disturbance_std_m_s2: float = 2.0
+    disturbance_feedforward_tau_s: float = 0.5
 
 
 @dataclass(frozen=True)
@@ -183,6 +184,7 @@ _BOUNDS: dict[tuple[str, str], tuple[float, float, bool]] = {
     ("ekf", "input_delay_s"): (0.0, 0.5, True),
     ("ekf", "disturbance_accel_psd_m2_s5"): (0.0, 1.0e4, True),
     ("ekf", "init_disturbance_std_m_s2"): (0.0, 100.0, False),
+    ("ekf", "disturbance_feedforward_tau_s"): (0.0, 10.0, True),
     ("controller", "dt_max_s"): (1.0e-4, 1.0, True),
     ("controller", "disturbance_bandwidth_rad_s"): (0.0, 100.0, True),
 }

@@ -191,6 +191,7 @@ class EkfEstimator:
         self._late = 0  # samples older than the filter: dropped
         self._duplicate = 0  # a stamp and block gathered twice
         self._horizon_moves = 0  # times the filter was moved on through a gap (MAX_HORIZON_S)
+        self._ff: tuple[float, np.ndarray] | None = None  # (t, the low-passed disturbance feedforward)
 
     @property
     def ekf(self) -> QuadEkf | None:
@@ -294,9 +295,25 @@ class EkfEstimator:
         self._catch_up(t_s)
         if t_s <= ekf.t_s:
             ekf.predict_to(t_s)
-            return ekf.estimate()
+            e = ekf.estimate()
+            return e._replace(disturbance_ned_m_s2=self._smooth(t_s, e.disturbance_ned_m_s2))
         x = ekf.mean_at(t_s, [(t, u) for t, u, _, _ in self._inputs])
-        return Estimate(x[0:3], x[3:6], x[6:9], x[9:12], ekf.feedforward(x))
+        return Estimate(x[0:3], x[3:6], x[6:9], x[9:12], self._smooth(t_s, ekf.feedforward(x)))
+
+    def _smooth(self, t_s: float, d: np.ndarray | None) -> np.ndarray | None:
+        """The disturbance feedforward (3, NED, m/s^2) through a first-order low-pass of [ekf]
+        disturbance_feedforward_tau_s (restarted at a step back in time; while the vehicle's own controller flies
+        the held value passes straight through, so our commands start from it)."""
+        tau = self._cfg.ekf.disturbance_feedforward_tau_s
+        if d is None or tau <= 0.0:
+            return d
+        prev = self._ff
+        if prev is None or not t_s > prev[0] or not self._input_known[0]:
+            self._ff = (t_s, d)
+            return d
+        out = prev[1] + (1.0 - math.exp(-(t_s - prev[0]) / tau)) * (d - prev[1])
+        self._ff = (t_s, out)
+        return out
 
     def set_input(self, t_s: float, u: ArrayLike, thrust_known: bool = True, torques_known: bool = True) -> None:
         """The input commanded at tick t_s (s): it acts from t_s + [ekf] input_delay_s (the vehicle's own timing)."""
