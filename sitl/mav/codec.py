@@ -20,6 +20,8 @@ the 10 % a fast path must buy: removed; see docs/performance.md).
 
 from __future__ import annotations
 
+import collections
+import functools
 import logging
 import operator
 import struct
@@ -127,11 +129,12 @@ class FastPacker:
     _HEAD = struct.Struct("<BBBBBB")  # after the 0xFD magic: length, incompat, compat, seq, sysid, compid
     _CRC = struct.Struct("<H")
 
-    def __init__(self, msg_cls: type) -> None:
+    def __init__(self, msg_cls: type, records: bool = False) -> None:
         types = dict(zip(msg_cls.fieldnames, msg_cls.fieldtypes, strict=True))
         names = [f"_{n}_raw" if types[n] == "char" else n for n in msg_cls.ordered_fieldnames]
-        self._get = operator.attrgetter(*names)
-        self._single = len(names) == 1
+        #: the field values in wire order: a record is that tuple itself (``records``), a message is read
+        self._get: Callable[[Message], tuple] | None = None if records else operator.attrgetter(*names)
+        self._single = len(names) == 1 and not records
         #: wire positions of the (non-char) array fields, with their lengths
         self._arrays = [(i, n) for i, (name, n) in enumerate(zip(msg_cls.ordered_fieldnames, msg_cls.array_lengths,
                                                                   strict=True)) if n and types[name] != "char"]
@@ -141,7 +144,7 @@ class FastPacker:
 
     def payload(self, msg: Message) -> bytes:
         """The untrimmed payload of ``msg``: its field values in wire order, arrays spliced, packed."""
-        values = self._get(msg)
+        values = msg if self._get is None else self._get(msg)
         if self._single:
             values = (values,)
         if self._arrays:
@@ -163,9 +166,57 @@ class FastPacker:
         return b"\xfd" + head + self._CRC.pack(_crc16(head + self._crc_extra, 0xFFFF))
 
 
-#: message class -> its packer, for every message of the dialect and PROTOCOL_VERSION.
-FAST_PACKERS: Mapping[type, FastPacker] = MappingProxyType(
-    {cls: FastPacker(cls) for cls in (*mavlink.mavlink_map.values(), ProtocolVersionMessage)})
+_PACKERS: dict[type, FastPacker] = {cls: FastPacker(cls) for cls in (*mavlink.mavlink_map.values(),
+                                                                     ProtocolVersionMessage)}
+#: message class (and :func:`record` class) -> its packer, for every message of the dialect and PROTOCOL_VERSION.
+FAST_PACKERS: Mapping[type, FastPacker] = MappingProxyType(_PACKERS)
+
+
+class _RecordBase:
+    """What every :func:`record` class adds to its named tuple: the message it stands for."""
+
+    __slots__ = ()
+    #: the pymavlink message class this record is a value of (set on each record class)
+    message_class: type = Message
+
+    def get_type(self) -> str:
+        """The message's name, as pymavlink's ``get_type()``."""
+        return self.message_class.msgname
+
+    def get_msgId(self) -> int:  # noqa: N802 - pymavlink's name
+        """The message id, as pymavlink's ``get_msgId()``."""
+        return self.message_class.id
+
+    def message(self) -> Message:
+        """The same message as a pymavlink object (its encoder and signing take it)."""
+        return self.message_class(**self._asdict())  # type: ignore[attr-defined]
+
+    def pack(self, mav: mavlink.MAVLink) -> bytes:
+        """pymavlink's frame of this message with ``mav``'s identity and sequence (pymavlink's own encoder)."""
+        return self.message().pack(mav)
+
+
+@functools.cache
+def record(msg_cls: type) -> type:
+    """A light value of ``msg_cls`` messages: a named tuple of its fields in wire order (pymavlink's
+    ``ordered_fieldnames``; its extension fields default as pymavlink's constructor defaults them), built with
+    keyword fields like the class itself; ``char[]`` fields as bytes. :class:`Encoder` packs it straight from
+    the tuple; ``rec.message()`` is the pymavlink object.
+
+    The telemetry builders and the lockstep's TIMESYNC build records: every tick builds ~5 messages, and a
+    pymavlink object costs several times a tuple to build (FIGURES_RECORDS).
+    """
+    defaults = msg_cls.__init__.__defaults__ or ()
+    wire = list(msg_cls.ordered_fieldnames)
+    base = collections.namedtuple(f"{msg_cls.msgname.title().replace('_', '')}Record", wire,
+                                  defaults=defaults or None)
+    cls = type(base.__name__, (_RecordBase, base), {"__slots__": (), "message_class": msg_cls})
+    _PACKERS[cls] = FastPacker(msg_cls, records=True)
+    return cls
+
+
+#: What an encoder packs: a pymavlink message or a :func:`record`.
+Outgoing = Message | _RecordBase
 
 
 class Encoder:
@@ -185,15 +236,16 @@ class Encoder:
         """The sequence number of the next frame."""
         return self.mav.seq
 
-    def encode(self, msg: Message) -> bytes:
-        """``msg`` as one MAVLink 2 frame (signed if the link signs), advancing the sequence number."""
+    def encode(self, msg: Outgoing) -> bytes:
+        """``msg`` (a message or a :func:`record`) as one MAVLink 2 frame (signed if the link signs), advancing
+        the sequence number."""
         mav = self.mav
         if mav.signing.sign_outgoing:  # pymavlink packs and signs (sitl/mav/signing.py)
             if self.timestamp_now is not None:
                 mav.signing.timestamp = max(mav.signing.timestamp, self.timestamp_now())
             frame = msg.pack(mav)
         else:
-            packer = FAST_PACKERS.get(type(msg))
+            packer = _PACKERS.get(type(msg))
             frame = packer.frame(msg, mav) if packer is not None else msg.pack(mav)
         mav.seq = (mav.seq + 1) % 256  # pymavlink advances it in send(), not in pack()
         return frame

@@ -9,9 +9,12 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from sitl.mav.codec import MAV, Message, ProtocolVersionMessage
+from sitl.mav.codec import MAV, Message, Outgoing, ProtocolVersionMessage, record
 from sitl.mav.links import Handler, Link, Peer, Send
 from sitl.status import Mode, VehicleStatus
+
+# The records the builders build (sitl.mav.codec.record: light values the link's encoder packs).
+Heartbeat = record(MAV.MAVLink_heartbeat_message)
 
 MAV_TYPE_QUADROTOR = 2
 MAV_AUTOPILOT_PX4 = 12
@@ -51,7 +54,7 @@ def base_mode(s: VehicleStatus) -> int:
     return flags
 
 
-def heartbeat(s: VehicleStatus) -> Message:
+def heartbeat(s: VehicleStatus) -> Outgoing:
     """HEARTBEAT: standby / active when armed / critical on a critical battery or while a failsafe flies the
     vehicle / emergency on an emergency battery level."""
     status = MAV_STATE_ACTIVE if s.armed else MAV_STATE_STANDBY
@@ -59,7 +62,7 @@ def heartbeat(s: VehicleStatus) -> Message:
         status = MAV_STATE_CRITICAL
     if s.battery_warning >= BATTERY_EMERGENCY:
         status = MAV_STATE_EMERGENCY
-    return MAV.MAVLink_heartbeat_message(type=MAV_TYPE_QUADROTOR, autopilot=MAV_AUTOPILOT_PX4, base_mode=base_mode(s),
+    return Heartbeat(type=MAV_TYPE_QUADROTOR, autopilot=MAV_AUTOPILOT_PX4, base_mode=base_mode(s),
                                          custom_mode=s.mode.custom_mode, system_status=status, mavlink_version=3)
 
 

@@ -13,7 +13,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
-from sitl.mav.codec import DatagramParser, Encoder, Message
+from sitl.mav.codec import DatagramParser, Encoder, Message, Outgoing
 from sitl.status import DENIED, SEV_ERROR, CommandResult
 
 Addr = tuple[str, int]
@@ -29,7 +29,7 @@ class Send(NamedTuple):
     """A message a handler wants sent on the link it was received on: to ``to``, or (None) to every peer of
     the link and its default destination."""
 
-    msg: Message
+    msg: Outgoing
     to: Addr | None
 
 

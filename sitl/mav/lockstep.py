@@ -31,9 +31,12 @@ import math
 from collections.abc import Callable
 from typing import NamedTuple
 
-from sitl.mav.codec import MAV, Message
+from sitl.mav.codec import MAV, Message, Outgoing, record
 from sitl.mav.links import Addr, Command, Handler, Link, Outcome, Peer, Send, refuse
 from sitl.status import ACCEPTED
+
+# The records the builders build (sitl.mav.codec.record: light values the link's encoder packs).
+Timesync = record(MAV.MAVLink_timesync_message)
 
 log = logging.getLogger(__name__)
 
@@ -111,18 +114,18 @@ class Lockstep:
     def on_timesync(self, link: Link, peer: Peer, msg: Message) -> list[Send]:
         """A request is answered with simulated time; the peer's reply to the awaited request grants a tick."""
         if msg.tc1 == 0:
-            return [peer.reply(MAV.MAVLink_timesync_message(tc1=int(round(self.now() * 1e9)), ts1=msg.ts1))]
+            return [peer.reply(Timesync(tc1=int(round(self.now() * 1e9)), ts1=msg.ts1))]
         if (link.name == self.link and peer.addr == self.peer and self.awaited_ns is not None
                 and msg.ts1 == self.awaited_ns):
             self.awaited_ns = None
             self.grant(msg.ts1 * 1e-9 + self.tick_s)
         return []
 
-    def request(self, t_s: float) -> tuple[Message, float]:
+    def request(self, t_s: float) -> tuple[Outgoing, float]:
         """This tick's TIMESYNC request to the peer (tc1 = 0, ts1 = ``t_s`` in ns), and the simulated time the
         tick advances to once the peer replies."""
         self.awaited_ns = int(round(t_s * 1e9))
-        return MAV.MAVLink_timesync_message(tc1=0, ts1=self.awaited_ns), t_s + self.tick_s
+        return Timesync(tc1=0, ts1=self.awaited_ns), t_s + self.tick_s
 
     def grant(self, t_s: float) -> None:
         """Simulated time may run up to ``t_s`` (monotonic; older grants change nothing but the peer's liveness)."""

@@ -20,12 +20,12 @@ import math
 from collections.abc import Callable, Mapping
 
 from sitl.mav import streams as ids
-from sitl.mav.codec import MAV, Encoder, Message
+from sitl.mav.codec import Encoder, Message, Outgoing
 from sitl.mav.commands import CommandService, VehicleCommands
 from sitl.mav.failure_injection import FailureCommands
 from sitl.mav.flyview import FlyViewCommands
 from sitl.mav.ftp import FtpService
-from sitl.mav.identity import Identity, autopilot_version_builder, protocol_version
+from sitl.mav.identity import Heartbeat, Identity, autopilot_version_builder, protocol_version
 from sitl.mav.links import Addr, Handler, Link, Send, StreamTable
 from sitl.mav.lockstep import Lockstep
 from sitl.mav.missions import MissionService
@@ -41,7 +41,6 @@ log = logging.getLogger(__name__)
 Transmit = Callable[[str, list[bytes], Addr | None], None]
 COMPID = 1  # MAV_COMP_ID_AUTOPILOT1
 HOUSEKEEPING_EVERY = 100  # ticks between peer time-out checks
-_HEARTBEAT = MAV.MAVLink_heartbeat_message
 
 
 class MavServer:
@@ -147,11 +146,11 @@ class MavServer:
         return ts in (0, self.sysid) and tc in (0, self.compid)
 
     # ------------------------------------------------------------------ out
-    def send(self, link: Link, msg: Message, addr: Addr | None = None) -> None:
+    def send(self, link: Link, msg: Outgoing, addr: Addr | None = None) -> None:
         """Encode ``msg`` on ``link`` and send it to ``addr`` (None: every peer and the default destination)."""
         self._send(link, [msg], addr)
 
-    def _send(self, link: Link, msgs: list[Message], addr: Addr | None) -> None:
+    def _send(self, link: Link, msgs: list[Outgoing], addr: Addr | None) -> None:
         """Encode ``msgs`` on ``link`` and hand them to ``transmit`` at once, in order."""
         if link.name in self.vehicle.cut_links:  # an injected link failure: nothing gets out
             return
@@ -162,7 +161,7 @@ class MavServer:
             frame = encode(m)
             frames.append(frame)
             size += len(frame)
-            if type(m) is _HEARTBEAT:
+            if type(m) is Heartbeat:
                 self.last_heartbeat_wall = self.wall()
         stats = link.stats
         stats.messages_out += len(frames)
@@ -184,7 +183,7 @@ class MavServer:
             self._send(link, [r.msg for r in replies[i:j]], to)
             i = j
 
-    def send_all_links(self, msg: Message) -> None:
+    def send_all_links(self, msg: Outgoing) -> None:
         """Send ``msg`` on every link (to every destination)."""
         for link in self._links:
             self.send(link, msg)
@@ -219,7 +218,7 @@ class MavServer:
                 return
             pacing = self.parameters.pacing
             status = None
-            built: dict[int, Message] = {}  # this tick's messages: one due on two links is built once
+            built: dict[int, Outgoing | None] = {}  # this tick's messages: one due on two links is built once
             for link in self._links:
                 if t >= link.streams.next_due_s:
                     msgs = []

@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Mapping
 
-from sitl.mav.codec import MAV, Message
+from sitl.mav.codec import MAV, Outgoing
 from sitl.mav.links import Command, CommandHandler, Outcome, refuse
 from sitl.status import ACCEPTED, DENIED, TEMPORARILY_REJECTED, UNSUPPORTED, VehicleStatus
 
@@ -63,7 +63,7 @@ DEFAULT_RATES_HZ: dict[str, dict[int, float]] = {
 }
 
 #: ``build(status) -> message``: one message of the vehicle's state.
-Builder = Callable[[VehicleStatus], Message | None]  # None: nothing to send now (its sensor is off)
+Builder = Callable[[VehicleStatus], Outgoing | None]  # None: nothing to send now (its sensor is off)
 #: ``hook(cmd, interval_us) -> outcome``: SET_MESSAGE_INTERVAL for a message id that is not a stream.
 IntervalHook = Callable[[Command, float], Outcome]
 

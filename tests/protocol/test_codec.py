@@ -16,6 +16,7 @@ from sitl.mav.codec import (
     FastPacker,
     ProtocolVersionMessage,
     crc_extra,
+    record,
     wire_fields,
 )
 
@@ -93,3 +94,26 @@ def test_protocol_version_is_packed_by_pymavlink_with_its_published_crc_extra():
     frame = msg.pack(ref)
     assert frame == FAST_PACKERS[ProtocolVersionMessage].frame(msg, ref)
     assert frame[7:10] == (300).to_bytes(3, "little") and frame[1] == 14  # 6 + 8 bytes, the zero hash trimmed
+
+
+@pytest.mark.parametrize("cls", CLASSES, ids=lambda c: c.msgname)
+def test_a_record_is_its_message_and_is_packed_as_pymavlink_packs_it(cls):
+    """A record built with a message's keyword fields (extension fields left to their defaults half the time) is
+    that message: its pymavlink object has the same attributes, and the encoder's frame is pymavlink's."""
+    rng = random.Random(cls.id + 1000)
+    rec_cls = record(cls)
+    n_ext = len(cls.__init__.__defaults__ or ())
+    for k in range(10):
+        msg = _random_message(cls, rng)
+        names = cls.fieldnames[:len(cls.fieldnames) - n_ext] if k % 2 and n_ext else cls.fieldnames
+        kwargs = {n: getattr(msg, f"_{n}_raw", getattr(msg, n)) for n in names}
+        rec = rec_cls(**kwargs)
+        ref = cls(**kwargs)
+        assert rec.get_type() == cls.msgname and rec.get_msgId() == cls.id
+        got, want = dict(vars(rec.message())), dict(vars(ref))
+        assert vars(got.pop("_header")) == vars(want.pop("_header")) and got == want
+        enc = Encoder(rng.randint(0, 255), rng.randint(0, 255))
+        enc.mav.seq = rng.randint(0, 255)
+        mav = mavlink.MAVLink(None, srcSystem=enc.mav.srcSystem, srcComponent=enc.mav.srcComponent)
+        mav.seq = enc.seq
+        assert enc.encode(rec) == ref.pack(mav), cls.msgname

@@ -10,10 +10,10 @@ import struct
 
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
+from test_codec import _random_message
 
 from sitl.mav import codec as codec_mod
 from sitl.mav.codec import DatagramParser
-from test_codec import _random_message
 
 
 def _canon(x: object) -> object:
