@@ -47,6 +47,8 @@ class NavigationMixin:
     def fence_violation(self, predict: bool) -> str:
         """Why the vehicle is (``predict``: is about to be) outside the geofence; '' if it is inside."""
         p = self.params
+        if not self.navigator.fence.areas and p["GF_MAX_HOR_DIST"] <= 0 and p["GF_MAX_VER_DIST"] <= 0:
+            return ""  # no fence and no distance limit: nothing to breach
         st = self.plant.snapshot()
         return self.navigator.fence_violation(
             st.pos_ned_m, st.vel_ned_m_s, self.home_ned_m, p["GF_MAX_HOR_DIST"], p["GF_MAX_VER_DIST"], predict,

@@ -36,6 +36,8 @@ Vec3 = tuple[float, float, float]
 
 # MISSION_STATE
 STATE_NO_MISSION, STATE_NOT_STARTED, STATE_ACTIVE, STATE_PAUSED, STATE_COMPLETE = 1, 2, 3, 4, 5
+#: MISSION_CURRENT without a mission (65535 items: none)
+NO_MISSION = MissionProgress(0, 65535, STATE_NO_MISSION, 0)
 
 
 class Navigator:
@@ -113,7 +115,7 @@ class Navigator:
         """MISSION_CURRENT's fields: current item, total (65535: no mission), MISSION_STATE, mission mode."""
         n = len(self.mission)
         if n == 0:
-            return MissionProgress(0, 65535, STATE_NO_MISSION, 0)
+            return NO_MISSION
         r = self.run
         if r.finished:
             state = STATE_COMPLETE
