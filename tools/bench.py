@@ -59,6 +59,7 @@ TARGETS: dict[str, tuple[float, str, str, str]] = {
     "fleet_vehicles_rt": (10.0, ">=", "pairs", "quad-fleet: most vehicle + offboard pairs (up to 10) in real time, "
                                                "each < 1 % missed deadlines, cycle p99 within its period"),
     "fleet_worst_missed_pct": (1.0, "<", "%", "  that fleet's worst vehicle: missed deadlines"),
+    "fleet_offboard_rate_hz": (math.nan, "", "Hz", "  the fleet's offboard control rate (quad-fleet's, stated)"),
     "rotorpy_step_us": (math.nan, "", "us", "RotorPy Multirotor.step, 1 ms step (median)"),
     "rotorpy_step_ratio": (50.0, ">=", "x", "RotorPy step time / ours, same simulated second, same step"),
     "rotorpy_env_rtf": (math.nan, "", "x", "RotorPy simulate() with its SE3 controller, 1 ms step"),
@@ -412,13 +413,17 @@ def fleet_holds_real_time(n: int, duration_s: float, rate_hz: float | None = Non
 
 
 def bench_fleet(quick: bool) -> dict[str, float]:
-    """``fleet_vehicles_rt``: the largest fleet (of 10, 8, 6, 4, 3, 2, 1; quick: 10, 5, 2, 1) that holds real time."""
+    """``fleet_vehicles_rt``: the largest fleet (of 10, 8, 6, 4, 3, 2, 1; quick: 10, 5, 2, 1) that holds real time,
+    the offboards at quad-fleet's own rate (:data:`tools.fleet.FLEET_RATE_HZ`, reported beside it)."""
+    from tools.fleet import FLEET_RATE_HZ
+
+    stated = {"fleet_offboard_rate_hz": FLEET_RATE_HZ}
     for n in (10, 5, 2, 1) if quick else (10, 8, 6, 4, 3, 2, 1):
         ok, doc = fleet_holds_real_time(n, 3.0 if quick else 8.0)
         if ok:
             worst = max(v["missed_pct"] for v in doc["vehicles"])
-            return {"fleet_vehicles_rt": float(n), "fleet_worst_missed_pct": worst}
-    return {"fleet_vehicles_rt": 0.0}
+            return {"fleet_vehicles_rt": float(n), "fleet_worst_missed_pct": worst, **stated}
+    return {"fleet_vehicles_rt": 0.0, **stated}
 
 
 # ---------------------------------------------------------------------------------------------- RotorPy

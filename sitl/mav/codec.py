@@ -11,11 +11,13 @@ types, array lengths, CRC extra, message ids):
   Garbage, bad CRCs and unknown message ids are counted (:class:`ParseStats`), never raised.
 * :class:`ProtocolVersionMessage`: PROTOCOL_VERSION (300), which pymavlink's ``common`` dialect lacks, in the
   shape pymavlink generates, its CRC extra computed from its definition (:func:`crc_extra`).
+* :func:`record`: a light value of a message (a named tuple of its fields in wire order), what the telemetry
+  builders build every tick; the encoder packs it, ``rec.message()`` is the pymavlink object.
 
-One fast path sits behind :class:`Encoder`'s interface, a generic reading of pymavlink's metadata (no message
-is packed by hand), kept for the figure its docstring names: :class:`FastPacker`. Decoding is pymavlink's
-parser alone (a hand-written decoder of the per-tick frames bought 7-8 % of ``lockstep_peer_rtf``, less than
-the 10 % a fast path must buy: removed; see docs/performance.md).
+Two fast paths sit behind those interfaces, each a generic reading of pymavlink's metadata (no message is
+packed or parsed by hand), each kept for the figure its docstring names: :class:`FastPacker` (every frame the
+vehicle sends) and :class:`FrameDecoder` (datagrams of intact unsigned MAVLink 2 frames; anything else goes to
+pymavlink's parser).
 """
 
 from __future__ import annotations
