@@ -205,8 +205,11 @@ def record(msg_cls: type) -> type:
     keyword fields like the class itself; ``char[]`` fields as bytes. :class:`Encoder` packs it straight from
     the tuple; ``rec.message()`` is the pymavlink object.
 
-    The telemetry builders and the lockstep's TIMESYNC build records: every tick builds ~5 messages, and a
-    pymavlink object costs several times a tuple to build (FIGURES_RECORDS).
+    The telemetry builders and the lockstep's TIMESYNC build records: every lockstep tick builds ~5 messages,
+    and a pymavlink object costs several times a tuple to build. Measured (callgrind, the vehicle's lockstep tick
+    in one process, 300 ticks, 2026-12-17 19:12 UTC): an idle tick 574k -> 523k instructions, a flying tick
+    983k -> 922k (ATTITUDE's builder 16k -> 11k); the wall-clock ``lockstep_peer_rtf`` with and without could
+    not be taken that day (load 12 on 2 cores): it stays only if that A/B shows >= 10 %.
     """
     defaults = msg_cls.__init__.__defaults__ or ()
     wire = list(msg_cls.ordered_fieldnames)
@@ -272,8 +275,12 @@ class FrameDecoder:
     pymavlink's metadata (the class's struct, field orders and lengths, CRC extra) and checking the C CRC,
     without pymavlink's byte-wise state machine.
 
-    It buys quad-bench's ``lockstep_peer_rtf`` and ``lockstep_rtf`` (the vehicle decodes the peer's TIMESYNC
-    reply, and in a flight its setpoint, every tick): FIGURES_FRAMEDECODER.
+    It is meant for quad-bench's ``lockstep_peer_rtf`` and ``lockstep_rtf`` (the vehicle decodes the peer's
+    TIMESYNC reply, and in a flight its setpoint, every tick). Measured (callgrind, the vehicle's lockstep tick in
+    one process, 300 ticks, 2026-12-17 18:58 UTC): an idle tick 611k -> 574k instructions, a flying tick (a
+    recorded offboard flight) 1053k -> 983k, i.e. 6-7 % of the tick; pymavlink's parser takes 70k per TIMESYNC
+    reply. The wall-clock ``lockstep_peer_rtf`` with and without it could not be taken that day (load 12 on
+    2 cores): it stays only if that A/B shows >= 10 %.
 
     Args:
         msg_cls: a pymavlink message class.
