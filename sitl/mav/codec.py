@@ -11,15 +11,19 @@ types, array lengths, CRC extra, message ids):
   Garbage, bad CRCs and unknown message ids are counted (:class:`ParseStats`), never raised.
 * :class:`ProtocolVersionMessage`: PROTOCOL_VERSION (300), which pymavlink's ``common`` dialect lacks, in the
   shape pymavlink generates, its CRC extra computed from its definition (:func:`crc_extra`).
+* :func:`record`: a light value of a message (a named tuple of its fields in wire order), what the telemetry
+  builders build every tick; the encoder packs it, ``rec.message()`` is the pymavlink object.
 
-One fast path sits behind :class:`Encoder`'s interface, a generic reading of pymavlink's metadata (no message
-is packed by hand), kept for the figure its docstring names: :class:`FastPacker`. Decoding is pymavlink's
-parser alone (a hand-written decoder of the per-tick frames bought 7-8 % of ``lockstep_peer_rtf``, less than
-the 10 % a fast path must buy: removed; see docs/performance.md).
+Two fast paths sit behind those interfaces, each a generic reading of pymavlink's metadata (no message is
+packed or parsed by hand), each kept for the figure its docstring names: :class:`FastPacker` (every frame the
+vehicle sends) and :class:`FrameDecoder` (datagrams of intact unsigned MAVLink 2 frames; anything else goes to
+pymavlink's parser).
 """
 
 from __future__ import annotations
 
+import collections
+import functools
 import logging
 import operator
 import struct
@@ -127,11 +131,12 @@ class FastPacker:
     _HEAD = struct.Struct("<BBBBBB")  # after the 0xFD magic: length, incompat, compat, seq, sysid, compid
     _CRC = struct.Struct("<H")
 
-    def __init__(self, msg_cls: type) -> None:
+    def __init__(self, msg_cls: type, records: bool = False) -> None:
         types = dict(zip(msg_cls.fieldnames, msg_cls.fieldtypes, strict=True))
         names = [f"_{n}_raw" if types[n] == "char" else n for n in msg_cls.ordered_fieldnames]
-        self._get = operator.attrgetter(*names)
-        self._single = len(names) == 1
+        #: the field values in wire order: a record is that tuple itself (``records``), a message is read
+        self._get: Callable[[Message], tuple] | None = None if records else operator.attrgetter(*names)
+        self._single = len(names) == 1 and not records
         #: wire positions of the (non-char) array fields, with their lengths
         self._arrays = [(i, n) for i, (name, n) in enumerate(zip(msg_cls.ordered_fieldnames, msg_cls.array_lengths,
                                                                   strict=True)) if n and types[name] != "char"]
@@ -141,7 +146,7 @@ class FastPacker:
 
     def payload(self, msg: Message) -> bytes:
         """The untrimmed payload of ``msg``: its field values in wire order, arrays spliced, packed."""
-        values = self._get(msg)
+        values = msg if self._get is None else self._get(msg)
         if self._single:
             values = (values,)
         if self._arrays:
@@ -163,9 +168,60 @@ class FastPacker:
         return b"\xfd" + head + self._CRC.pack(_crc16(head + self._crc_extra, 0xFFFF))
 
 
-#: message class -> its packer, for every message of the dialect and PROTOCOL_VERSION.
-FAST_PACKERS: Mapping[type, FastPacker] = MappingProxyType(
-    {cls: FastPacker(cls) for cls in (*mavlink.mavlink_map.values(), ProtocolVersionMessage)})
+_PACKERS: dict[type, FastPacker] = {cls: FastPacker(cls) for cls in (*mavlink.mavlink_map.values(),
+                                                                     ProtocolVersionMessage)}
+#: message class (and :func:`record` class) -> its packer, for every message of the dialect and PROTOCOL_VERSION.
+FAST_PACKERS: Mapping[type, FastPacker] = MappingProxyType(_PACKERS)
+
+
+class _RecordBase:
+    """What every :func:`record` class adds to its named tuple: the message it stands for."""
+
+    __slots__ = ()
+    #: the pymavlink message class this record is a value of (set on each record class)
+    message_class: type = Message
+
+    def get_type(self) -> str:
+        """The message's name, as pymavlink's ``get_type()``."""
+        return self.message_class.msgname
+
+    def get_msgId(self) -> int:  # noqa: N802 - pymavlink's name
+        """The message id, as pymavlink's ``get_msgId()``."""
+        return self.message_class.id
+
+    def message(self) -> Message:
+        """The same message as a pymavlink object (its encoder and signing take it)."""
+        return self.message_class(**self._asdict())  # type: ignore[attr-defined]
+
+    def pack(self, mav: mavlink.MAVLink) -> bytes:
+        """pymavlink's frame of this message with ``mav``'s identity and sequence (pymavlink's own encoder)."""
+        return self.message().pack(mav)
+
+
+@functools.cache
+def record(msg_cls: type) -> type:
+    """A light value of ``msg_cls`` messages: a named tuple of its fields in wire order (pymavlink's
+    ``ordered_fieldnames``; its extension fields default as pymavlink's constructor defaults them), built with
+    keyword fields like the class itself; ``char[]`` fields as bytes. :class:`Encoder` packs it straight from
+    the tuple; ``rec.message()`` is the pymavlink object.
+
+    The telemetry builders and the lockstep's TIMESYNC build records: every lockstep tick builds ~5 messages,
+    and a pymavlink object costs several times a tuple to build. Measured (callgrind, the vehicle's lockstep tick
+    in one process, 300 ticks, 2026-12-17 19:12 UTC): an idle tick 574k -> 523k instructions, a flying tick
+    983k -> 922k (ATTITUDE's builder 16k -> 11k); the wall-clock ``lockstep_peer_rtf`` with and without could
+    not be taken that day (load 12 on 2 cores): it stays only if that A/B shows >= 10 %.
+    """
+    defaults = msg_cls.__init__.__defaults__ or ()
+    wire = list(msg_cls.ordered_fieldnames)
+    base = collections.namedtuple(f"{msg_cls.msgname.title().replace('_', '')}Record", wire,
+                                  defaults=defaults or None)
+    cls = type(base.__name__, (_RecordBase, base), {"__slots__": (), "message_class": msg_cls})
+    _PACKERS[cls] = FastPacker(msg_cls, records=True)
+    return cls
+
+
+#: What an encoder packs: a pymavlink message or a :func:`record`.
+Outgoing = Message | _RecordBase
 
 
 class Encoder:
@@ -185,15 +241,16 @@ class Encoder:
         """The sequence number of the next frame."""
         return self.mav.seq
 
-    def encode(self, msg: Message) -> bytes:
-        """``msg`` as one MAVLink 2 frame (signed if the link signs), advancing the sequence number."""
+    def encode(self, msg: Outgoing) -> bytes:
+        """``msg`` (a message or a :func:`record`) as one MAVLink 2 frame (signed if the link signs), advancing
+        the sequence number."""
         mav = self.mav
         if mav.signing.sign_outgoing:  # pymavlink packs and signs (sitl/mav/signing.py)
             if self.timestamp_now is not None:
                 mav.signing.timestamp = max(mav.signing.timestamp, self.timestamp_now())
             frame = msg.pack(mav)
         else:
-            packer = FAST_PACKERS.get(type(msg))
+            packer = _PACKERS.get(type(msg))
             frame = packer.frame(msg, mav) if packer is not None else msg.pack(mav)
         mav.seq = (mav.seq + 1) % 256  # pymavlink advances it in send(), not in pack()
         return frame
@@ -212,6 +269,90 @@ class ParseStats:
     signing_refused: int = 0  # frames the signing check refused (unsigned, wrong key, replayed)
 
 
+class FrameDecoder:
+    """Decodes one message class from an intact, unsigned MAVLink 2 frame into the object pymavlink's parser
+    builds from it (the same class, field values and ``_header``, ``_msgbuf``, ``_payload``, ``_crc``), reading
+    pymavlink's metadata (the class's struct, field orders and lengths, CRC extra) and checking the C CRC,
+    without pymavlink's byte-wise state machine.
+
+    It is meant for quad-bench's ``lockstep_peer_rtf`` and ``lockstep_rtf`` (the vehicle decodes the peer's
+    TIMESYNC reply, and in a flight its setpoint, every tick). Measured (callgrind, the vehicle's lockstep tick in
+    one process, 300 ticks, 2026-12-17 18:58 UTC): an idle tick 611k -> 574k instructions, a flying tick (a
+    recorded offboard flight) 1053k -> 983k, i.e. 6-7 % of the tick; pymavlink's parser takes 70k per TIMESYNC
+    reply. The wall-clock ``lockstep_peer_rtf`` with and without it could not be taken that day (load 12 on
+    2 cores): it stays only if that A/B shows >= 10 %.
+
+    Args:
+        msg_cls: a pymavlink message class.
+    """
+
+    def __init__(self, msg_cls: type) -> None:
+        self.cls = msg_cls
+        self.msg_id: int = msg_cls.id
+        self.crc_extra = bytes([msg_cls.crc_extra])
+        self.size: int = msg_cls.unpacker.size
+        self._unpack = msg_cls.unpacker.unpack
+        lengths = msg_cls.lengths  # per wire field: how many struct items it takes
+        chars = {i for i, t in enumerate(msg_cls.fieldtypes) if t == "char"}
+        #: per constructor argument (definition order): where its item(s) start in the unpacked tuple, how many,
+        #: and whether it is text (bytes, trailing NULs stripped as pymavlink strips them)
+        self._fields = [(sum(lengths[:order]), lengths[order], i in chars) for i, order in enumerate(msg_cls.orders)]
+        self._get: Callable[[tuple], tuple] | None = None
+        if all(n == 1 and not text for _, n, text in self._fields):
+            get = operator.itemgetter(*(tip for tip, _, _ in self._fields))
+            self._get = get if len(self._fields) > 1 else (lambda t: (get(t),))
+
+    def __call__(self, data: bytes, start: int, end: int) -> Message | None:
+        """The message of the frame ``data[start:end]`` (its header checked by the caller: magic 0xFD,
+        incompat_flags 0, this message id, ``end - start`` = 12 + payload length), or None if its CRC is bad."""
+        crc = data[end - 2] | data[end - 1] << 8
+        if _crc16(data[start + 1:end - 2] + self.crc_extra, 0xFFFF) != crc:
+            return None
+        payload = data[start + 10:end - 2]
+        size = self.size
+        if len(payload) != size:  # MAVLink 2 trims trailing zeros; pymavlink ignores bytes beyond the struct
+            payload = payload[:size] if len(payload) > size else payload + bytes(size - len(payload))
+        t = self._unpack(payload)
+        if self._get is not None:
+            msg = self.cls(*self._get(t))
+        else:
+            msg = self.cls(*(t[tip].rstrip(b"\x00") if text else t[tip] if n == 1 else list(t[tip:tip + n])
+                             for tip, n, text in self._fields))
+        msgbuf = bytearray(data[start:end])
+        msg._msgbuf = msgbuf
+        msg._payload = msgbuf[6:-2]  # what pymavlink keeps (from the sequence byte on)
+        msg._crc = crc
+        msg._header = mavlink.MAVLink_header(self.msg_id, 0, msgbuf[3], msgbuf[1], msgbuf[4], msgbuf[5], msgbuf[6])
+        return msg
+
+
+#: message id -> its decoder, for every message of the dialect.
+FRAME_DECODERS: Mapping[int, FrameDecoder] = MappingProxyType(
+    {cls.id: FrameDecoder(cls) for cls in mavlink.mavlink_map.values()})
+
+
+def decode_frames(data: bytes) -> list[Message] | None:
+    """The messages of ``data`` if it is nothing but intact unsigned MAVLink 2 frames of known message ids (then
+    pymavlink's parser returns exactly these), else None: the datagram needs pymavlink's parser."""
+    n = len(data)
+    if n == 0:
+        return None
+    out: list[Message] = []
+    i = 0
+    decoders = FRAME_DECODERS
+    while i < n:
+        end = i + 12 + data[i + 1] if i + 1 < n else n + 1
+        if end > n or data[i] != 0xFD or data[i + 2]:
+            return None
+        decode = decoders.get(data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16)
+        msg = None if decode is None else decode(data, i, end)
+        if msg is None:
+            return None
+        out.append(msg)
+        i = end
+    return out
+
+
 @dataclass
 class DatagramParser:
     """Turns datagrams into messages; never raises."""
@@ -222,8 +363,15 @@ class DatagramParser:
     def parse(self, data: bytes) -> list[Message]:
         """Messages decoded from one datagram (bad frames counted and dropped)."""
         self.stats.datagrams += 1
-        out: list[Message] = []
         mav = self.mav
+        if mav.signing.secret_key is None:  # (a signing parser checks every frame's signature: pymavlink's path)
+            fast = decode_frames(data)
+            if fast is not None:  # exactly what pymavlink's parser returns for this datagram
+                mav.total_bytes_received += len(data)
+                mav.total_packets_received += len(fast)
+                self.stats.messages += len(fast)
+                return fast
+        out: list[Message] = []
         try:
             msgs = mav.parse_buffer(data) or []
         except Exception as exc:  # pymavlink can raise on pathological input even when robust
