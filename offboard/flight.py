@@ -12,6 +12,13 @@ tick the loop polls instead of sleeping (:meth:`OffboardRuntime._wait_until`): w
 VM, 250 Hz, three 20 s flights each (docs/performance.md): polling gave p99 0.53-0.63 ms and 0.02-0.07 %
 missed deadlines, sleeping 0.67-1.1 ms and 0.10-0.54 %. ``spin_s`` = x sleeps until x before each deadline and
 polls from there (0: sleeps all the way, the least CPU).
+
+Before every timer the loop lets the socket deliver what waits in it (:meth:`OffboardRuntime._drain`): a tick
+that is already due does not wait, so without it a loop running behind (ticks late back to back, on a loaded
+machine) read nothing, the estimate's prediction horizon grew with the inputs queued since the last
+measurement, each tick cost more (12 ms median at 250 Hz against 0.5 ms), and the link looked down for
+seconds although the vehicle sent all along (the clean real-time flight of tests/integration/test_lossy_link.py
+exited 4 under load).
 """
 
 from __future__ import annotations
@@ -38,8 +45,10 @@ class OffboardRuntime:
         self.link = UdpLink(options.endpoint, self._on_datagram)
         self._loop: asyncio.AbstractEventLoop | None = None
         self._wake = asyncio.Event()
+        self._received = 0  # datagrams delivered so far (:meth:`_drain`)
 
     def _on_datagram(self, data: bytes, addr: Addr, t_wall: float) -> None:
+        self._received += 1
         self.core.receive_datagram(data, addr, t_wall)
         self._transmit()
         if self.core.finished:
@@ -75,6 +84,15 @@ class OffboardRuntime:
         while loop.time() < deadline_s and not core.finished:
             await asyncio.sleep(0)
 
+    async def _drain(self, most: int = 1000) -> None:
+        """Yield to the event loop until a pass delivers no datagram (asyncio reads one per socket per pass), at
+        most ``most`` passes: what arrived is handled before the next timer, however late that timer is."""
+        for _ in range(most):
+            before = self._received
+            await asyncio.sleep(0)
+            if self._received == before or self.core.finished:
+                return
+
     async def run(self) -> RunOutcome:
         """Run the whole flight; never raises for vehicle-side failures (they become exit codes)."""
         await self.link.open()
@@ -88,6 +106,7 @@ class OffboardRuntime:
             self._transmit()
             while not core.finished:
                 await self._wait_until(core.next_timer_s())
+                await self._drain()
                 core.handle_timer(loop.time())
                 self._transmit()
         finally:
