@@ -48,6 +48,11 @@ from sitl.mixer import ROTORS, Mixer
 
 N_RIGID = 13
 
+#: simulated time is kept on a nanosecond grid (the lockstep's TIMESYNC unit): a running sum of 1 ms steps drifts
+#: (-2.3e-8 s after 2139 s), past the 1e-9 s tolerances of the sensor schedule and of time_boot_ms, so from
+#: 41 s on each sensor sampled twice per period and from 334 s every stamp was 1 ms early (the hour-long soak)
+TIME_DECIMALS = 9
+
 
 class PlantState(NamedTuple):
     """A snapshot of the true state (never noised). A NamedTuple: the vehicle takes several a tick."""
@@ -334,7 +339,7 @@ class Quadrotor:
         if self.on_ground and not self._lifts_off(self.thrust(w_end)):
             self._rest_on_ground()
             self.rotor_speed_rad_s = w_end
-            self.t_s += h
+            self.t_s = round(self.t_s + h, TIME_DECIMALS)
             return
         self.on_ground = False
         if lag:  # the wrench at the end, the start and (for the two middle stages) half-way through the step
@@ -386,7 +391,7 @@ class Quadrotor:
         ]
         self.accel_ned_m_s2 = (an, ae, ad)
         self.rotor_speed_rad_s = w_end
-        self.t_s += h
+        self.t_s = round(self.t_s + h, TIME_DECIMALS)
         if self.ground and self.x[2] >= 0.0 and self.x[5] >= 0.0:
             self._touch_down()
 

@@ -74,8 +74,8 @@ class NoisySensor:
         if t_s + 1e-9 < self.next_t_s:
             return False
         # Keep a fixed grid; skip missed slots rather than bursting.
-        n = math.floor((t_s - self.next_t_s) / self.period_s + 1e-9) + 1
-        self.next_t_s += n * self.period_s
+        n = max(1, math.floor((t_s - self.next_t_s) / self.period_s + 1e-9) + 1)  # (t_s may be just before)
+        self.next_t_s = round(self.next_t_s + n * self.period_s, 9)  # on the plant's nanosecond grid
         return True
 
     def measure(self, truth: Sequence[float]) -> tuple[float, ...]:
