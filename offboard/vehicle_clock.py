@@ -25,8 +25,12 @@ class VehicleClock:
 
     A setpoint sent now takes effect at the vehicle :attr:`uplink_s` later: half the median round trip of the
     runtime's TIMESYNC probes (:meth:`on_round_trip`; a symmetric link assumed). The real-time control tick
-    runs at ``now(wall) + uplink_s``, the time its setpoint applies (:meth:`tick_time`): without that lead the
-    NLQT went unstable behind 20 +- 10 ms each way (tests/offboard_process/test_offproc_lossy.py).
+    runs at the time its setpoint applies (:meth:`tick_time`): ``now(wall)`` plus :attr:`lead_s`, the uplink
+    and the downlink's smallest delay, which :meth:`now` cannot see (half the round trip less half the
+    jitter). Without the lead the NLQT went unstable behind 20 +- 10 ms each way
+    (tests/offboard_process/test_offproc_lossy.py); with the uplink alone it was still 20 ms early behind a
+    steady 20 ms each way, and the real vehicle's S2 diverged (3-D RMSE 632 mm in memory against 0.37 mm
+    clean; tests/offboard_process/test_offproc_rt_vehicle.py).
 
     Args:
         window_s: wall seconds of samples :meth:`now` and :attr:`jitter_s` consider.
@@ -62,10 +66,18 @@ class VehicleClock:
             return 0.0
         return min(self.MAX_UPLINK_S, 0.5 * statistics.median(self._rtts))
 
+    @property
+    def lead_s(self) -> float:
+        """From :meth:`now` to when a setpoint sent now applies (s): the uplink plus the downlink's smallest delay,
+        ``median round trip - jitter / 2`` on a symmetric link, at least :attr:`uplink_s` (0 before any)."""
+        if not self._rtts:
+            return 0.0
+        return min(2.0 * self.MAX_UPLINK_S, max(self.uplink_s, statistics.median(self._rtts) - 0.5 * self.jitter_s))
+
     def tick_time(self, wall_s: float) -> float | None:
         """The vehicle time (s) at which a setpoint sent at ``wall_s`` takes effect (None before any sample)."""
         now = self.now(wall_s)
-        return None if now is None else now + self.uplink_s
+        return None if now is None else now + self.lead_s
 
     def on_sample(self, stamp_s: float, arrival_wall_s: float) -> None:
         """A measurement stamped ``stamp_s`` (vehicle s) arrived at ``arrival_wall_s`` (wall s)."""
