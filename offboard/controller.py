@@ -25,6 +25,7 @@ from offboard.reference import Trajectory
 
 FloatArray = NDArray[np.float64]
 logger = logging.getLogger(__name__)
+_FLOAT64 = np.dtype(np.float64)  # (native float64 arrays share this descriptor; any other takes the general path)
 
 
 class Estimate(NamedTuple):
@@ -46,7 +47,7 @@ class Estimate(NamedTuple):
         out = []
         total = 0.0
         for v in (self.pos_ned_m, self.vel_ned_m_s, self.euler_rad, self.rate_frd_rad_s):
-            if isinstance(v, np.ndarray) and v.shape == (3,) and v.dtype == np.float64:
+            if isinstance(v, np.ndarray) and v.dtype is _FLOAT64 and v.shape == (3,):
                 f = v.tolist()
             else:
                 try:
@@ -175,7 +176,7 @@ class NlqtController:
         att = self._att.torque(eul, rate, nl.euler_d_rad, nl.euler_rate_d_rad_s, nl.euler_acc_d_rad_s2, self._h_z)
         # saturation: keep U1 (the altitude loop's), shrink the torques (roll/pitch first, then yaw)
         wrench = self._mixer.desaturate(nl.thrust_n, att.torque_frd_n_m)
-        self._h_z = self._mixer.rotor_momentum([math.sqrt(w2) for w2 in wrench.rotor_speed_sq])
+        self._h_z = self._mixer.rotor_momentum(list(map(math.sqrt, wrench.rotor_speed_sq)))
         self._thrust_prev_n = wrench.thrust_n
         return Command(
             t_s=t_s,

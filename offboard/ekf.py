@@ -99,7 +99,7 @@ class _DesignModelFilter(ExtendedKalmanFilter):
 def _floats4(v: ArrayLike) -> list[float] | None:
     """A finite 4-vector (an input U1..U4) as floats, else None."""
     try:
-        out = [float(a) for a in (v.tolist() if isinstance(v, np.ndarray) else v)]
+        out = list(map(float, v.tolist() if isinstance(v, np.ndarray) else v))
     except (TypeError, ValueError):
         return None
     return out if len(out) == 4 and math.isfinite(sum(out)) else None
@@ -108,7 +108,7 @@ def _floats4(v: ArrayLike) -> list[float] | None:
 def _floats3(v: ArrayLike) -> list[float] | None:
     """A finite 3-vector as floats, else None."""
     try:
-        out = [float(a) for a in (v.tolist() if isinstance(v, np.ndarray) else v)]
+        out = list(map(float, v.tolist() if isinstance(v, np.ndarray) else v))
     except (TypeError, ValueError):
         return None
     return out if len(out) == 3 and math.isfinite(out[0] + out[1] + out[2]) else None
@@ -219,11 +219,8 @@ class QuadEkf:
 
     def _set_input(self, u: ArrayLike) -> None:
         """Hold a new commanded input (a non-finite one is counted and ignored); h_z from its rotor speeds."""
-        try:
-            ul = [float(v) for v in (u.tolist() if isinstance(u, np.ndarray) else u)]
-        except (TypeError, ValueError):
-            ul = []
-        if len(ul) != 4 or not math.isfinite(sum(ul)):
+        ul = _floats4(u)
+        if ul is None:
             self.stats.non_finite += 1
             return
         if ul != self._u:
@@ -308,15 +305,23 @@ class QuadEkf:
         """
         st = self.stats
         used = dict.fromkeys(measurements, False)
-        blocks = [(kind, _floats3(measurements[kind])) for kind in BLOCKS if kind in measurements]
-        if len(blocks) != len(measurements) or not math.isfinite(t_s) or any(z is None for _, z in blocks):
+        blocks = []  # (kind, z) in BLOCKS order
+        last = self._last_stamp
+        duplicate = False
+        for kind in BLOCKS:
+            if kind in measurements:
+                z = _floats3(measurements[kind])
+                if z is None:
+                    break
+                blocks.append((kind, z))
+                duplicate = duplicate or last[kind] == t_s
+        if len(blocks) != len(measurements) or not math.isfinite(t_s):
             st.non_finite += 1
             return used
         if t_s < self._t:
             st.out_of_order += 1
             return used
-        last = self._last_stamp
-        if any(last[kind] == t_s for kind, _ in blocks):
+        if duplicate:
             st.duplicate += 1
             return used
         self.predict_to(t_s)

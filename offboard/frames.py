@@ -19,7 +19,7 @@ FloatArray = NDArray[np.float64]
 
 def wrap_pi(angle_rad: float | ArrayLike) -> float | FloatArray:
     """Wrap an angle (scalar or array, rad) to [-pi, pi)."""
-    if np.isscalar(angle_rad):
+    if type(angle_rad) is float or np.isscalar(angle_rad):  # (a float asked first: np.isscalar is a Python call)
         return (float(angle_rad) + math.pi) % (2.0 * math.pi) - math.pi
     a = np.asarray(angle_rad, dtype=float)
     return (a + np.pi) % (2.0 * np.pi) - np.pi

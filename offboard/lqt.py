@@ -69,11 +69,8 @@ class Wrench(NamedTuple):
 
 def _max_scale(base: list[float], d: list[float], lo: float, hi: float) -> float:
     """Largest s in [0, 1] with lo <= base_i + s d_i <= hi for every i (base already inside)."""
-    ends = [b + di for b, di in zip(base, d, strict=True)]
-    if lo <= min(ends) and max(ends) <= hi:  # s = 1 fits (the usual case: nothing saturates)
-        return 1.0
     s = 1.0
-    for b, di in zip(base, d, strict=True):
+    for b, di in zip(base, d):
         if di > 0.0:
             if b + di > hi and (hi - b) / di < s:
                 s = (hi - b) / di
@@ -130,16 +127,17 @@ class Mixer:
         if saturated:  # thrust outside what four rotors can make: clamp it (only then)
             T = min(max(share * T, lo), hi) / share
         (m00, m01, m02, m03), (m10, m11, m12, m13), (m20, m21, m22, m23), (m30, m31, m32, m33) = M
-        base = [m00 * T, m10 * T, m20 * T, m30 * T]
-        d_rp = [m01 * t1 + m02 * t2, m11 * t1 + m12 * t2, m21 * t1 + m22 * t2, m31 * t1 + m32 * t2]
-        s_rp = _max_scale(base, d_rp, lo, hi)
-        base = [b + s_rp * d for b, d in zip(base, d_rp, strict=True)]
-        d_y = [m03 * t3, m13 * t3, m23 * t3, m33 * t3]
-        s_y = _max_scale(base, d_y, lo, hi)
-        w0, w1, w2, w3 = [b + s_y * d for b, d in zip(base, d_y, strict=True)]
-        rotor_speed_sq = (min(max(w0, lo), hi), min(max(w1, lo), hi), min(max(w2, lo), hi), min(max(w3, lo), hi))
-        return Wrench(T, (s_rp * t1, s_rp * t2, s_y * t3), rotor_speed_sq,  # (clamped for rounding only)
-                      saturated or s_rp < 1.0 or s_y < 1.0)  # fmt: skip
+        b0, b1, b2, b3 = m00 * T, m10 * T, m20 * T, m30 * T
+        d0, d1, d2, d3 = m01 * t1 + m02 * t2, m11 * t1 + m12 * t2, m21 * t1 + m22 * t2, m31 * t1 + m32 * t2
+        s_rp = _max_scale([b0, b1, b2, b3], [d0, d1, d2, d3], lo, hi)
+        b0, b1, b2, b3 = b0 + s_rp * d0, b1 + s_rp * d1, b2 + s_rp * d2, b3 + s_rp * d3
+        d0, d1, d2, d3 = m03 * t3, m13 * t3, m23 * t3, m33 * t3
+        s_y = _max_scale([b0, b1, b2, b3], [d0, d1, d2, d3], lo, hi)
+        # each Om_i^2 clamped to [lo, hi] for rounding only (the scales keep every rotor inside)
+        w0, w1, w2, w3 = b0 + s_y * d0, b1 + s_y * d1, b2 + s_y * d2, b3 + s_y * d3
+        rotor_speed_sq = (lo if w0 < lo else hi if w0 > hi else w0, lo if w1 < lo else hi if w1 > hi else w1,
+                          lo if w2 < lo else hi if w2 > hi else w2, lo if w3 < lo else hi if w3 > hi else w3)
+        return Wrench(T, (s_rp * t1, s_rp * t2, s_y * t3), rotor_speed_sq, saturated or s_rp < 1.0 or s_y < 1.0)
 
 
 def rotor_momentum_z(rotor_speed_rad_s: Sequence[float], rotor_inertia_kg_m2: float) -> float:

@@ -226,7 +226,7 @@ class NlqtTranslation:
         self._dwz = np.diff(self._wz, axis=0)  # (grid - 1, 2, N+1): the step to the next grid point
         self._bz_lo, self._bz_hi = float(self._bz_grid[0]), float(self._bz_grid[-1])
         self._bz_steps = self._bz_grid.size - 1
-        self._cf_gains: tuple[HarmonicForm, FloatArray, FloatArray] | None = None  # the last form's
+        self._cf_gains: tuple[HarmonicForm, FloatArray] | None = None  # the last form's
 
     @property
     def horizon_times_s(self) -> FloatArray:
@@ -258,7 +258,7 @@ class NlqtTranslation:
                   for o in range(3)]  # fmt: skip
         return Feedforward(values, flat[:, 0, :])
 
-    def _closed_form_gains(self, form: HarmonicForm) -> tuple[HarmonicForm, FloatArray, FloatArray]:
+    def _closed_form_gains(self, form: HarmonicForm) -> tuple[HarmonicForm, FloatArray]:
         """Precompute the feedforward on a closed-form reference (kept while the forms handed in are equal).
 
         The form is linear in the basis ``beta(s) = [1, s, cos(w_h s), sin(w_h s), ...]`` (s = t - t0), and so
@@ -267,7 +267,8 @@ class NlqtTranslation:
         ``M1_r = sum_j W_rj tau_j`` for the constant and linear parts). So the nine feedforward values
         (3 orders x 3 axes) are ``G beta(s)`` with G (9, nb) built once per |b_z| grid point (z blended like its
         weights), and the reference at t is ``C16 beta(s)``.
-        Returns (form, fixed (6 + 16, nb): the x, y rows of G and C16, Gz (grid, 3, nb): the z rows of G).
+        Returns (form, gains (grid - 1, 6 + 16 + 6, nb)): per |b_z| grid interval i, the x, y rows of G, C16, and
+        the z rows of G at grid points i and i + 1 (stacked, so that one product gives all of a step's values).
         """
         taus = self._taus
         H = len(form.freqs_rad_s)
@@ -303,25 +304,25 @@ class NlqtTranslation:
         # fixed rows: the x, y feedforward [o0x, o0y, o1x, o1y, o2x, o2y] (independent of b_z), then the
         # reference's flat outputs at t (16, row-major (order, output)); the z rows on the |b_z| grid
         fixed = np.vstack([G[0][[0, 1, 3, 4, 6, 7]], C.reshape(nb, 16).T])
-        return form, fixed, np.ascontiguousarray(G[:, [2, 5, 8]])
+        Gz = G[:, [2, 5, 8]]
+        return form, np.stack([np.vstack([fixed, Gz[i], Gz[i + 1]]) for i in range(len(Gz) - 1)])
 
     def _closed_form_feedforward(self, form: HarmonicForm, t_s: float, abs_bz: float) -> Feedforward:
-        """:meth:`feedforward` from the closed form (:meth:`_closed_form_gains`)."""
-        if self._cf_gains is None or self._cf_gains[0] != form:
+        """:meth:`feedforward` from the closed form (:meth:`_closed_form_gains`): one product of the gains of
+        |b_z|'s grid interval with beta(s)."""
+        if self._cf_gains is None or not (self._cf_gains[0] is form or self._cf_gains[0] == form):
             self._cf_gains = self._closed_form_gains(form)
-        _, fixed, Gz = self._cf_gains
         s = t_s - form.t0_s
         b = [1.0, s]
         for w in form.freqs_rad_s:
             b.append(math.cos(w * s))
             b.append(math.sin(w * s))
-        beta = np.array(b)
-        out = fixed @ beta
-        v = out[0:6].tolist()
         i, f = self._z_blend(abs_bz)
-        (z0, z1, z2), (n0, n1, n2) = (Gz[i:i + 2] @ beta).tolist()  # z at grid points i, i + 1: blended
+        out = self._cf_gains[1][i] @ np.array(b)
+        v = out.tolist()
+        z0, z1, z2, n0, n1, n2 = v[22:28]  # z at grid points i, i + 1: blended
         return Feedforward([[v[0], v[1], z0 + f * (n0 - z0)], [v[2], v[3], z1 + f * (n1 - z1)],
-                            [v[4], v[5], z2 + f * (n2 - z2)]], out[6:].reshape(4, 4))  # fmt: skip
+                            [v[4], v[5], z2 + f * (n2 - z2)]], out[6:22].reshape(4, 4))  # fmt: skip
 
     def step(
         self,

@@ -242,7 +242,7 @@ class FlightPlan:
         inner = self.trajectory.closed_form(t_lo_s - ts, t_hi_s - ts)
         if inner is None:
             return None
-        if self._track_form is None or self._track_form[0] != inner:
+        if self._track_form is None or not (self._track_form[0] is inner or self._track_form[0] == inner):
             self._track_form = (inner, inner.shifted(ts + inner.t0_s, self._yaw_offset))
         return self._track_form[1]
 
