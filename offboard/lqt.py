@@ -70,7 +70,7 @@ class Wrench(NamedTuple):
 def _max_scale(base: list[float], d: list[float], lo: float, hi: float) -> float:
     """Largest s in [0, 1] with lo <= base_i + s d_i <= hi for every i (base already inside)."""
     s = 1.0
-    for b, di in zip(base, d):
+    for b, di in zip(base, d, strict=True):
         if di > 0.0:
             if b + di > hi and (hi - b) / di < s:
                 s = (hi - b) / di
