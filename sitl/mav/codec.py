@@ -14,10 +14,10 @@ types, array lengths, CRC extra, message ids):
 * :func:`record`: a light value of a message (a named tuple of its fields in wire order), what the telemetry
   builders build every tick; the encoder packs it, ``rec.message()`` is the pymavlink object.
 
-Two fast paths sit behind those interfaces, each a generic reading of pymavlink's metadata (no message is
-packed or parsed by hand), each kept for the figure its docstring names: :class:`FastPacker` (every frame the
-vehicle sends) and :class:`FrameDecoder` (datagrams of intact unsigned MAVLink 2 frames; anything else goes to
-pymavlink's parser).
+One fast path sits behind those interfaces, a generic reading of pymavlink's metadata (no message is packed
+by hand), kept for the figure its docstring names: :class:`FastPacker` (every frame the vehicle sends). Decoding
+is pymavlink's parser: a metadata-driven frame decoder bought 9 % of ``lockstep_peer_rtf`` (20.1x against 18.4x,
+medians of 6 interleaved 20 s runs, 2026-12-17 20:52 UTC), under the 10 % rule, and was removed.
 """
 
 from __future__ import annotations
@@ -269,90 +269,6 @@ class ParseStats:
     signing_refused: int = 0  # frames the signing check refused (unsigned, wrong key, replayed)
 
 
-class FrameDecoder:
-    """Decodes one message class from an intact, unsigned MAVLink 2 frame into the object pymavlink's parser
-    builds from it (the same class, field values and ``_header``, ``_msgbuf``, ``_payload``, ``_crc``), reading
-    pymavlink's metadata (the class's struct, field orders and lengths, CRC extra) and checking the C CRC,
-    without pymavlink's byte-wise state machine.
-
-    It is meant for quad-bench's ``lockstep_peer_rtf`` and ``lockstep_rtf`` (the vehicle decodes the peer's
-    TIMESYNC reply, and in a flight its setpoint, every tick). Measured (callgrind, the vehicle's lockstep tick in
-    one process, 300 ticks, 2026-12-17 18:58 UTC): an idle tick 611k -> 574k instructions, a flying tick (a
-    recorded offboard flight) 1053k -> 983k, i.e. 6-7 % of the tick; pymavlink's parser takes 70k per TIMESYNC
-    reply. The wall-clock ``lockstep_peer_rtf`` with and without it could not be taken that day (load 12 on
-    2 cores): it stays only if that A/B shows >= 10 %.
-
-    Args:
-        msg_cls: a pymavlink message class.
-    """
-
-    def __init__(self, msg_cls: type) -> None:
-        self.cls = msg_cls
-        self.msg_id: int = msg_cls.id
-        self.crc_extra = bytes([msg_cls.crc_extra])
-        self.size: int = msg_cls.unpacker.size
-        self._unpack = msg_cls.unpacker.unpack
-        lengths = msg_cls.lengths  # per wire field: how many struct items it takes
-        chars = {i for i, t in enumerate(msg_cls.fieldtypes) if t == "char"}
-        #: per constructor argument (definition order): where its item(s) start in the unpacked tuple, how many,
-        #: and whether it is text (bytes, trailing NULs stripped as pymavlink strips them)
-        self._fields = [(sum(lengths[:order]), lengths[order], i in chars) for i, order in enumerate(msg_cls.orders)]
-        self._get: Callable[[tuple], tuple] | None = None
-        if all(n == 1 and not text for _, n, text in self._fields):
-            get = operator.itemgetter(*(tip for tip, _, _ in self._fields))
-            self._get = get if len(self._fields) > 1 else (lambda t: (get(t),))
-
-    def __call__(self, data: bytes, start: int, end: int) -> Message | None:
-        """The message of the frame ``data[start:end]`` (its header checked by the caller: magic 0xFD,
-        incompat_flags 0, this message id, ``end - start`` = 12 + payload length), or None if its CRC is bad."""
-        crc = data[end - 2] | data[end - 1] << 8
-        if _crc16(data[start + 1:end - 2] + self.crc_extra, 0xFFFF) != crc:
-            return None
-        payload = data[start + 10:end - 2]
-        size = self.size
-        if len(payload) != size:  # MAVLink 2 trims trailing zeros; pymavlink ignores bytes beyond the struct
-            payload = payload[:size] if len(payload) > size else payload + bytes(size - len(payload))
-        t = self._unpack(payload)
-        if self._get is not None:
-            msg = self.cls(*self._get(t))
-        else:
-            msg = self.cls(*(t[tip].rstrip(b"\x00") if text else t[tip] if n == 1 else list(t[tip:tip + n])
-                             for tip, n, text in self._fields))
-        msgbuf = bytearray(data[start:end])
-        msg._msgbuf = msgbuf
-        msg._payload = msgbuf[6:-2]  # what pymavlink keeps (from the sequence byte on)
-        msg._crc = crc
-        msg._header = mavlink.MAVLink_header(self.msg_id, 0, msgbuf[3], msgbuf[1], msgbuf[4], msgbuf[5], msgbuf[6])
-        return msg
-
-
-#: message id -> its decoder, for every message of the dialect.
-FRAME_DECODERS: Mapping[int, FrameDecoder] = MappingProxyType(
-    {cls.id: FrameDecoder(cls) for cls in mavlink.mavlink_map.values()})
-
-
-def decode_frames(data: bytes) -> list[Message] | None:
-    """The messages of ``data`` if it is nothing but intact unsigned MAVLink 2 frames of known message ids (then
-    pymavlink's parser returns exactly these), else None: the datagram needs pymavlink's parser."""
-    n = len(data)
-    if n == 0:
-        return None
-    out: list[Message] = []
-    i = 0
-    decoders = FRAME_DECODERS
-    while i < n:
-        end = i + 12 + data[i + 1] if i + 1 < n else n + 1
-        if end > n or data[i] != 0xFD or data[i + 2]:
-            return None
-        decode = decoders.get(data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16)
-        msg = None if decode is None else decode(data, i, end)
-        if msg is None:
-            return None
-        out.append(msg)
-        i = end
-    return out
-
-
 @dataclass
 class DatagramParser:
     """Turns datagrams into messages; never raises."""
@@ -364,13 +280,6 @@ class DatagramParser:
         """Messages decoded from one datagram (bad frames counted and dropped)."""
         self.stats.datagrams += 1
         mav = self.mav
-        if mav.signing.secret_key is None:  # (a signing parser checks every frame's signature: pymavlink's path)
-            fast = decode_frames(data)
-            if fast is not None:  # exactly what pymavlink's parser returns for this datagram
-                mav.total_bytes_received += len(data)
-                mav.total_packets_received += len(fast)
-                self.stats.messages += len(fast)
-                return fast
         out: list[Message] = []
         try:
             msgs = mav.parse_buffer(data) or []

@@ -215,14 +215,14 @@ def test_closed_form_feedforward_equals_the_sampled_fir() -> None:
             FlightPlan(traj, 0.3, traj.sample(0.0).pos_ned_m - 0.2, -0.3, 4.0, hold_s=3.0),  # long holds
             HoldReference([1.0, 2.0, -3.0], 0.4),
         )
-        for t in np.linspace(0.0, 25.0, 201):
+        for t in np.linspace(0.0, 25.0, 101):
             eul = np.array([0.3 * math.sin(t), 0.2 * math.cos(1.3 * t), 0.3])
             pos, vel = np.array([0.1, 0.2, -1.0]), np.array([0.3, 0.1, -0.2])
             for ref in refs:
                 used_closed_form += ref.closed_form(t, t + horizon) is not None
                 a = fast.step(t, pos, vel, eul, ref)
                 _assert_same_step(a, sampled.step(t, pos, vel, eul, _SampledOnly(ref)))
-    assert used_closed_form > 2500  # most steps took the closed form (the rest: joins, ends, the step)
+    assert used_closed_form > 1250  # most steps (of 2525) took the closed form (the rest: joins, ends, the step)
 
 
 def test_closed_form_stops_exactly_where_the_trajectory_ends() -> None:

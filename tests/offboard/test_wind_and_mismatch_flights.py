@@ -60,6 +60,11 @@ def test_a_steady_5_m_s_wind_leaves_the_error_within_1_5x_calm() -> None:
     calm = _fly([], [])
     windy = _fly(["--wind-speed", "5", "--wind-dir", "30"], [])
     assert _position_rmse_m(windy) <= 1.5 * _position_rmse_m(calm), (windy["tracking_rmse"], calm["tracking_rmse"])
+    # the report carries the vehicle's true wind (WIND_COV): 5 m/s from 30 deg blows towards 210 deg
+    towards = math.radians(210.0)
+    expected = [5.0 * math.cos(towards), 5.0 * math.sin(towards), 0.0]
+    assert windy["scoring"]["wind_ned_m_s"]["mean"] == pytest.approx(expected, abs=1e-6)
+    assert calm["scoring"]["wind_ned_m_s"]["mean"] == [0.0, 0.0, 0.0]
     # the wind's drag is what the disturbance states hold: from 30 deg, pushing towards 210 deg (south-south-west)
     d = windy["estimator"]["disturbance_ned_m_s2"]
     assert d[0] < 0 and d[1] < 0 and math.degrees(math.atan2(d[1], d[0])) % 360 == pytest.approx(210, abs=10), d

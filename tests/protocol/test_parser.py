@@ -5,12 +5,9 @@ unknown ids are counted, never raised, and never swallow a later good frame."""
 from __future__ import annotations
 
 import math
-import random
 import struct
 
-import pytest
 from pymavlink.dialects.v20 import common as mavlink
-from test_codec import _random_message
 
 from sitl.mav import codec as codec_mod
 from sitl.mav.codec import DatagramParser
@@ -31,12 +28,6 @@ def _canon(x: object) -> object:
 
 def _same(a: mavlink.MAVLink_message, b: mavlink.MAVLink_message) -> bool:
     return type(a) is type(b) and _canon(sorted(vars(a).items())) == _canon(sorted(vars(b).items()))
-
-
-def _pymavlink(data: bytes) -> list:
-    parser = mavlink.MAVLink(None)
-    parser.robust_parsing = True
-    return parser.parse_buffer(data) or []
 
 
 def _pymavlink(data: bytes) -> list:
@@ -103,19 +94,3 @@ def test_a_truncated_frame_never_swallows_the_next_datagram():
     assert (msg.tc1, msg.ts1) == (5, 4)
 
 
-@pytest.mark.parametrize("cls", sorted(mavlink.mavlink_map.values(), key=lambda c: c.id), ids=lambda c: c.msgname)
-def test_the_frame_decoder_builds_what_pymavlinks_parser_builds_for_every_message(cls):
-    """Every message of the dialect (numbers of every kind, NaN and inf, char[] text, arrays, trailing zeros
-    trimmed), alone and two in one datagram: the frame decoder's objects are pymavlink's, attribute for attribute."""
-    rng = random.Random(cls.id)
-    for _ in range(10):
-        c = mavlink.MAVLink(None, srcSystem=rng.randint(1, 255), srcComponent=rng.randint(0, 255))
-        c.seq = rng.randint(0, 255)
-        data = _random_message(cls, rng).pack(c)
-        c.seq = (c.seq + 1) % 256
-        data2 = data + _random_message(cls, rng).pack(c)
-        for d in (data, data2):
-            got = codec_mod.decode_frames(d)
-            expected = _pymavlink(d)
-            assert got is not None, "an intact unsigned datagram of known messages takes the frame decoder"
-            assert len(got) == len(expected) and all(_same(a, b) for a, b in zip(got, expected, strict=True))

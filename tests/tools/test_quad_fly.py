@@ -116,7 +116,9 @@ def test_quad_fly_ctrl_c_lands_first_and_keeps_the_logs(tmp_path):
     assert proc.returncode == 130, stderr[-2000:]
     records = [json.loads(line) for line in prog.read_text().splitlines() if line.strip()]
     offboard_log = (out / "offboard.log").read_text()
-    assert records[-1]["phase"] in ("land", "done"), records[-1]
+    # The last phase in flight is the landing (a terminal record may follow it: an interrupted run ends "failed").
+    flying = [r for r in records if r["phase"] not in ("done", "failed")]
+    assert flying and flying[-1]["phase"] == "land", flying[-1:]
     assert "interrupted: landed and disarmed" in offboard_log, offboard_log[-2000:]
     (truth,) = out.glob("truth-*.csv")
     last = truth.read_text().strip().splitlines()[-1].split(",")

@@ -31,6 +31,10 @@ def _pos_rmse(report: dict) -> float:
     return math.sqrt(t["x"] ** 2 + t["y"] ** 2 + t["z"] ** 2)
 
 
+# The default run's tests/offboard/test_wind_and_mismatch_flights.py::test_a_steady_5_m_s_wind_leaves_the_error_
+# within_1_5x_calm covers a steady wind within 1.5x calm (with the EKF's disturbance states); this one flies the
+# older disturbance observer, whose cancelling is unit-tested in tests/offboard/test_disturbance.py.
+@pytest.mark.slow
 def test_a_steady_wind_leaves_s2_within_1_5x_calm() -> None:
     calm = _fly(0.0, 4.0)
     windy = _fly(5.0, 4.0)
@@ -40,6 +44,6 @@ def test_a_steady_wind_leaves_s2_within_1_5x_calm() -> None:
     assert _pos_rmse(windy) <= 1.5 * _pos_rmse(calm), (windy["tracking_rmse"], calm["tracking_rmse"])
 
 
-@pytest.mark.slow  # the default run's test above covers the observer in wind; this one shows it is needed
+@pytest.mark.slow  # tests/offboard/test_disturbance.py covers the observer by default; this one shows it is needed
 def test_without_the_observer_a_steady_wind_leaves_its_offset() -> None:
     assert _pos_rmse(_fly(5.0, 0.0)) > 2 * _pos_rmse(_fly(5.0, 4.0))
