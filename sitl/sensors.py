@@ -15,7 +15,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from sitl.dynamics import TrueState
+from sitl.dynamics import TIME_DECIMALS, TrueState
 
 
 @dataclass(frozen=True)
@@ -75,7 +75,7 @@ class NoisySensor:
             return False
         # Keep a fixed grid; skip missed slots rather than bursting.
         n = max(1, math.floor((t_s - self.next_t_s) / self.period_s + 1e-9) + 1)  # (t_s may be just before)
-        self.next_t_s = round(self.next_t_s + n * self.period_s, 9)  # on the plant's nanosecond grid
+        self.next_t_s = round(self.next_t_s + n * self.period_s, TIME_DECIMALS)  # on the plant's time grid
         return True
 
     def measure(self, truth: Sequence[float]) -> tuple[float, ...]:
