@@ -183,6 +183,7 @@ class FlightSession:
         self._land_code: int | None = None  # the exit code a landing ends with, when not the usual one
         self.ticks = 0
         self.setpoints_sent = 0
+        self.crash_report: str | None = None  # a crash STATUSTEXT of the vehicle (severity CRITICAL or worse)
         self.last_setpoint: mavlink.MAVLink_message | None = None
         self.sensor_health = SensorHealth()
 
@@ -231,6 +232,8 @@ class FlightSession:
             text = msg.text if isinstance(msg.text, str) else msg.text.decode("utf-8", "replace")
             text = text.rstrip("\x00")
             self.vehicle.statustext.append((msg.severity, text))
+            if msg.severity <= mavlink.MAV_SEVERITY_CRITICAL and "crash" in text.lower():
+                self.crash_report = text  # the vehicle's crash check disarmed it: the flight did not land
             (logger.warning if msg.severity <= 4 else logger.info)("vehicle: %s", text)
         elif mtype == "EXTENDED_SYS_STATE":
             self.vehicle.landed_state = msg.landed_state
@@ -291,7 +294,7 @@ class FlightSession:
             self._phase_logic(t_s)
             self._check_sensors(t_s)
             out.extend(self.commands.poll(t_s))
-            if self.phase in (Phase.OFFBOARD, Phase.FLY) and self.estimator.ready():
+            if self._streaming() and self.estimator.ready():
                 out.extend(self._control_cycle(t_s))
             elif self.estimator.ready():  # the vehicle's own controller flies (take-off, landing): input unknown
                 self.estimator.set_input(t_s, self.setpoints.hover_u, thrust_known=False, torques_known=False)
@@ -302,6 +305,17 @@ class FlightSession:
                 self.result_message = f"internal error in the control tick: {exc}"
                 self._enter(Phase.LAND, t_s)
         return out
+
+    def _streaming(self) -> bool:
+        """Whether this tick sends a setpoint: in OFFBOARD and FLY, and in LAND for as long as the vehicle is
+        still armed in OFFBOARD (its NAV_LAND or the ACK lost: a PX4 user streams until the mode change is
+        seen, or the vehicle would hold the last actuator setpoint open loop until COM_OF_LOSS_T)."""
+        if self.phase in (Phase.OFFBOARD, Phase.FLY):
+            return True
+        landing_in_offboard = (self.phase == Phase.LAND and self.vehicle.armed
+                               and self.vehicle.custom_mode == msgs.MODE_OFFBOARD)  # fmt: skip
+        self.offboard_active = landing_in_offboard
+        return landing_in_offboard
 
     def _enter(self, phase: Phase, t_s: float) -> None:
         if phase != self.phase or math.isnan(self.phase_t_s):
@@ -431,6 +445,8 @@ class FlightSession:
                 self._finish(Phase.FAILED, EXIT_FLIGHT_FAILED, "Land refused by the vehicle")
                 return
             if not self.vehicle.armed and age > 0.5:  # (an unanswered NAV_LAND: wait for the disarm anyway)
+                if self.crash_report is not None and not self.result_message:
+                    self.result_message = f"the vehicle reported a crash: {self.crash_report}"
                 code = EXIT_INTERRUPTED if self.interrupted else (
                     self._land_code if self._land_code is not None else
                     EXIT_FLIGHT_FAILED if self.result_message else EXIT_OK)  # fmt: skip

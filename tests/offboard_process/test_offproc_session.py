@@ -23,7 +23,8 @@ DT = 0.004
 class ScriptedVehicle:
     """Answers commands like the SITL vehicle and streams telemetry from a scripted (not simulated) path."""
 
-    def __init__(self, deny_arm: bool = False, truth_offset_m: float = 0.0, nan_every: int = 0) -> None:
+    def __init__(self, deny_arm: bool = False, truth_offset_m: float = 0.0, nan_every: int = 0,
+                 lose_lands: int = 0, crash_on_land: bool = False) -> None:  # fmt: skip
         self.mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
         self.mode = msgs.MODE_LOITER
         self.armed = False
@@ -33,6 +34,9 @@ class ScriptedVehicle:
         self.alt = 0.0
         self.pending: list = []
         self.k = 0
+        self.lose_lands = lose_lands  # this many NAV_LAND commands are lost on the way (no mode change, no ACK)
+        self.crash_on_land = crash_on_land  # the crash check disarms it as it lands
+        self.lost: list[float] = []  # when each lost NAV_LAND was sent
 
     def pos(self, t: float) -> tuple[float, float, float]:
         return (0.01 * math.sin(t), 0.01 * math.cos(t), -self.alt)
@@ -52,6 +56,10 @@ class ScriptedVehicle:
                 elif m.command == msgs.CMD_DO_SET_MODE:
                     self.mode = msgs.MODE_OFFBOARD
                 elif m.command == msgs.CMD_NAV_LAND:
+                    if self.lose_lands > 0:
+                        self.lose_lands -= 1
+                        self.lost.append(t)
+                        continue
                     self.mode = msgs.MODE_LAND
                 self.pending.insert(0, self.mav.command_ack_encode(m.command, res, 0, 0, 1, 191))
 
@@ -65,6 +73,9 @@ class ScriptedVehicle:
             self.alt = max(0.0, self.alt - 0.01)
             if self.alt == 0.0:
                 self.armed = False
+                if self.crash_on_land:
+                    self.pending.append(self.mav.statustext_encode(
+                        2, b"Failsafe: crash detected (ground hit at 2.5 m/s), Disarm"))
         ms = int(round(t * 1000))
         p = self.pos(t)
         if self.nan_every and self.k % self.nan_every == 0:
@@ -157,3 +168,45 @@ def test_truth_changes_scores_only():
     assert abs(sb["estimate_rmse"]["x"] - sa["estimate_rmse"]["x"]) > 0.01
     assert a.control.summary(DT) == b.control.summary(DT)
     np.testing.assert_equal(a.estimator.stats_dict(), b.estimator.stats_dict())
+
+
+def _setpoint_times(sent_with_t: list) -> list[float]:
+    return [t for t, m in sent_with_t if m.get_type() == "SET_ACTUATOR_CONTROL_TARGET"]
+
+
+def test_setpoints_stream_in_land_until_the_vehicle_leaves_offboard():
+    """Two NAV_LANDs lost on the way (a lossy link): the session keeps streaming setpoints while the vehicle is
+    still armed in OFFBOARD, so no gap reaches COM_OF_LOSS_T (1 s) and the vehicle never holds a stale actuator
+    setpoint; once it is in AUTO.LAND the setpoints stop. (Before: they stopped on entering LAND, and the
+    vehicle flew the last torques open loop for a second, then failed safe: tests/integration/test_lossy_link.py
+    crashed so at 20 % loss.)"""
+    vehicle = ScriptedVehicle(lose_lands=2)
+    log: list = []
+    original = vehicle.handle
+
+    def handle(sent: list, t: float) -> None:
+        log.extend((t, m) for m in sent)
+        original(sent, t)
+
+    vehicle.handle = handle
+    s, _ = fly(vehicle)
+    assert s.exit_code == EXIT_OK, s.result_message
+    assert len(vehicle.lost) == 2
+    t_land = next(t for t, p in s.phase_log if p == "land")
+    lands = [t for t, m in log if getattr(m, "command", None) == msgs.CMD_NAV_LAND]
+    assert len(lands) == 3 and lands[1] - lands[0] >= 0.4  # resent by the retry rule
+    sp = _setpoint_times(log)
+    in_land = [t for t in sp if t >= t_land]
+    assert in_land, "no setpoint after entering LAND"
+    gaps = np.diff([t for t in sp if t >= t_land - 0.1])
+    assert gaps.max() < 0.05, gaps.max()  # one per tick while the vehicle is still in OFFBOARD
+    assert max(in_land) >= lands[-1]  # streamed up to the NAV_LAND that got through
+    assert max(in_land) < lands[-1] + 0.1  # ... and stopped once the vehicle was in AUTO.LAND
+
+
+def test_a_crash_reported_while_landing_fails_the_flight():
+    """The vehicle's crash check disarmed it (STATUSTEXT CRITICAL "crash detected"): the flight did not land,
+    so the session does not report "landed and disarmed" with exit 0."""
+    s, _ = fly(ScriptedVehicle(crash_on_land=True))
+    assert s.exit_code == EXIT_FLIGHT_FAILED
+    assert "crash" in s.result_message
