@@ -418,6 +418,12 @@ class FlightSession:
                 self._finish(Phase.FAILED, EXIT_FLIGHT_FAILED, "no answer to the OFFBOARD mode command")
         elif self.phase == Phase.FLY:
             assert self.plan is not None
+            if age > 0.5 and not self.vehicle.armed:  # its crash check or a kill switch: nothing left to fly
+                self.offboard_active = False
+                why = self.crash_report or "no reason given"
+                self._finish(Phase.FAILED, EXIT_FLIGHT_FAILED,
+                             f"the vehicle disarmed in flight at t={t_s:.2f} s: {why}")  # fmt: skip
+                return
             mode = self.vehicle.custom_mode
             if age > 1.5 and mode is not None and mode != msgs.MODE_OFFBOARD:
                 self.offboard_active = False

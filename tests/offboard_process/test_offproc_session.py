@@ -24,7 +24,7 @@ class ScriptedVehicle:
     """Answers commands like the SITL vehicle and streams telemetry from a scripted (not simulated) path."""
 
     def __init__(self, deny_arm: bool = False, truth_offset_m: float = 0.0, nan_every: int = 0,
-                 lose_lands: int = 0, crash_on_land: bool = False) -> None:  # fmt: skip
+                 lose_lands: int = 0, crash_on_land: bool = False, crash_at_s: float = math.inf) -> None:  # fmt: skip
         self.mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
         self.mode = msgs.MODE_LOITER
         self.armed = False
@@ -37,6 +37,7 @@ class ScriptedVehicle:
         self.lose_lands = lose_lands  # this many NAV_LAND commands are lost on the way (no mode change, no ACK)
         self.crash_on_land = crash_on_land  # the crash check disarms it as it lands
         self.lost: list[float] = []  # when each lost NAV_LAND was sent
+        self.crash_at_s = crash_at_s  # in OFFBOARD from then on: the crash check disarms it (the mode stays)
 
     def pos(self, t: float) -> tuple[float, float, float]:
         return (0.01 * math.sin(t), 0.01 * math.cos(t), -self.alt)
@@ -76,6 +77,9 @@ class ScriptedVehicle:
                 if self.crash_on_land:
                     self.pending.append(self.mav.statustext_encode(
                         2, b"Failsafe: crash detected (ground hit at 2.5 m/s), Disarm"))
+        if self.mode == msgs.MODE_OFFBOARD and self.armed and t >= self.crash_at_s:
+            self.armed = False
+            self.pending.append(self.mav.statustext_encode(2, b"Failsafe: crash detected (ground hit at 4 m/s)"))
         ms = int(round(t * 1000))
         p = self.pos(t)
         if self.nan_every and self.k % self.nan_every == 0:
@@ -210,3 +214,14 @@ def test_a_crash_reported_while_landing_fails_the_flight():
     s, _ = fly(ScriptedVehicle(crash_on_land=True))
     assert s.exit_code == EXIT_FLIGHT_FAILED
     assert "crash" in s.result_message
+
+
+def test_a_vehicle_disarmed_in_flight_ends_the_flight_at_once():
+    """The crash check disarmed the vehicle in OFFBOARD (the mode stays OFFBOARD, as PX4's does): the session
+    fails within about a second with the vehicle's reason instead of flying the plan on."""
+    vehicle = ScriptedVehicle(crash_at_s=3.0)  # FLY runs from about 0.7 s to 8.7 s
+    s, _ = fly(vehicle, seconds=30.0)
+    assert s.exit_code == EXIT_FLIGHT_FAILED
+    assert "disarmed in flight" in s.result_message and "crash detected" in s.result_message, s.result_message
+    t_end = s.phase_log[-1][0]
+    assert t_end < 4.0, (t_end, s.phase_log)
