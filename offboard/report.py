@@ -48,6 +48,7 @@ def build_report(outcome, settings: dict[str, Any]) -> dict[str, Any]:
     report: dict[str, Any] = {
         "result": {
             "ok": outcome.exit_code == 0,
+            "crashed": s is not None and s.crashed,  # the vehicle disarmed itself in flight (crash check)
             "exit_code": outcome.exit_code,
             "message": outcome.message,
             "phases": [] if s is None else [{"t_s": t, "phase": p} for t, p in s.phase_log],

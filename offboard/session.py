@@ -184,6 +184,9 @@ class FlightSession:
         self.ticks = 0
         self.setpoints_sent = 0
         self.crash_report: str | None = None  # a crash STATUSTEXT of the vehicle (severity CRITICAL or worse)
+        #: the vehicle disarmed itself in flight (its crash or attitude-failure check): an outcome of the flight,
+        #: not a fault of the run (a sweep records it as 'crashed' and does not fly it again)
+        self.crashed = False
         self.last_setpoint: mavlink.MAVLink_message | None = None
         self.sensor_health = SensorHealth()
 
@@ -420,6 +423,7 @@ class FlightSession:
             assert self.plan is not None
             if age > 0.5 and not self.vehicle.armed:  # its crash check or a kill switch: nothing left to fly
                 self.offboard_active = False
+                self.crashed = True
                 why = self.crash_report or "no reason given"
                 self._finish(Phase.FAILED, EXIT_FLIGHT_FAILED,
                              f"the vehicle disarmed in flight at t={t_s:.2f} s: {why}")  # fmt: skip
@@ -452,6 +456,7 @@ class FlightSession:
                 return
             if not self.vehicle.armed and age > 0.5:  # (an unanswered NAV_LAND: wait for the disarm anyway)
                 if self.crash_report is not None and not self.result_message:
+                    self.crashed = True
                     self.result_message = f"the vehicle reported a crash: {self.crash_report}"
                 code = EXIT_INTERRUPTED if self.interrupted else (
                     self._land_code if self._land_code is not None else

@@ -7,14 +7,16 @@ lockstep, either as two processes over UDP (``--link udp``: ``quad-sitl --lockst
 
 * memory: VmRSS (``/proc/PID/status``) of each process when tracking has run ``--warmup`` simulated seconds and
   when the flight phase ends (the in-memory link: this one process, both cores);
-* loop timing: the offboard's cycle time per simulated minute (the report's ``loop_timing.windows``), first
-  vs last ``--compare-min`` minutes, and the lockstep real-time factor per simulated minute (progress lines);
+* loop timing: the CPU seconds each process spends per simulated second (``/proc/PID/stat``, sampled with the
+  RSS), first vs last ``--compare-min`` minutes: the drift check, as it does not move with the machine's other
+  load; beside it, reported only, the offboard's wall-clock cycle time per simulated minute (the report's
+  ``loop_timing.windows``) and the lockstep real-time factor per simulated minute (progress lines), which do;
 * logs (``--link udp``): the offboard's CSV rows against the flight's length, the vehicle's truth CSV and the
   last ATTITUDE in its .tlog against the vehicle's last simulated second.
 
 The figures go to ``soak.json`` in ``--out``; the exit code is 0 when memory grew less than ``--max-growth-mb``
-per process, the last minutes' median cycle is within ``--max-drift`` x the first minutes', and the logs are
-complete, else 1.
+per process, each process's CPU per simulated second in the last minutes is within ``--max-drift`` x the first
+minutes', and the logs are complete, else 1.
 """
 
 from __future__ import annotations
@@ -37,6 +39,12 @@ from pymavlink.dialects.v20 import common as mavlink
 log = logging.getLogger("soak")
 
 DEFAULT_DURATION_S = 3600.0
+
+
+def cpu_s(pid: int) -> float:
+    """User + system CPU seconds of process ``pid`` so far, from /proc/PID/stat."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def rss_mb(pid: int) -> float:
@@ -63,6 +71,7 @@ class MemoryWatch:
     def _sample(self, t_s: float) -> dict[str, float]:
         rec = {"t_s": round(t_s, 3), "wall_s": round(time.monotonic(), 3)}
         rec.update({name: round(rss_mb(pid), 3) for name, pid in self.pids.items()})
+        rec.update({f"{name}_cpu_s": round(cpu_s(pid), 3) for name, pid in self.pids.items()})
         self.samples.append(rec)
         return rec
 
@@ -137,6 +146,23 @@ def timing_drift(windows: list[dict], compare: int) -> dict[str, Any]:
     return out
 
 
+def cpu_drift(samples: list[dict], names: list[str], compare: int) -> dict[str, Any]:
+    """CPU seconds per simulated second of each process between consecutive samples (a simulated minute apart):
+    the median over the first and the last ``compare`` intervals, and their ratio per process."""
+    out: dict[str, Any] = {}
+    for name in names:
+        key = f"{name}_cpu_s"
+        per = [(b[key] - a[key]) / (b["t_s"] - a["t_s"]) for a, b in zip(samples, samples[1:], strict=False)
+               if key in a and key in b and b["t_s"] > a["t_s"] + 1.0]  # fmt: skip
+        if len(per) < 2:
+            continue
+        k = max(1, min(compare, len(per) // 2))
+        first, last = statistics.median(per[:k]), statistics.median(per[-k:])
+        out[name] = {"first_cpu_per_sim_s": round(first, 4), "last_cpu_per_sim_s": round(last, 4),
+                     "ratio": round(last / first, 3) if first > 0 else None}  # fmt: skip
+    return out
+
+
 def rate_drift(rate: list[tuple[float, float]], compare: int) -> dict[str, Any]:
     """Lockstep real-time factor (simulated s per wall s) per minute, first vs last ``compare`` minutes."""
     per = [(b[0] - a[0]) / (b[1] - a[1]) for a, b in zip(rate, rate[1:], strict=False) if b[1] > a[1]]
@@ -152,11 +178,11 @@ def _offboard_args(duration_s: float, out: Path, rate_hz: float) -> list[str]:
             "--report", str(out / "report.json"), "--csv", str(out / "samples.csv")]  # fmt: skip
 
 
-def soak_memory(duration_s: float, out: Path, warmup_s: float, rate_hz: float) -> dict[str, Any]:
+def soak_memory(duration_s: float, out: Path, warmup_s: float, rate_hz: float, every_s: float) -> dict[str, Any]:
     """The in-memory flight (this process): figures as :func:`soak_udp`'s."""
     from tools.sweep.memory_link import MemoryLink
 
-    watch = MemoryWatch({"process": os.getpid()}, warmup_s)
+    watch = MemoryWatch({"process": os.getpid()}, warmup_s, every_s)
     link = MemoryLink(["--seed", "1", "--noise-var", "0.0001"], _offboard_args(duration_s, out, rate_hz),
                       progress=lambda t, core: core.session is not None and watch.update(t, core.session.phase.value))
     flight = link.fly()
@@ -164,7 +190,7 @@ def soak_memory(duration_s: float, out: Path, warmup_s: float, rate_hz: float) -
             "report": flight.report}  # fmt: skip
 
 
-def soak_udp(duration_s: float, out: Path, warmup_s: float, rate_hz: float) -> dict[str, Any]:
+def soak_udp(duration_s: float, out: Path, warmup_s: float, rate_hz: float, every_s: float) -> dict[str, Any]:
     """Two processes over loopback in lockstep; the vehicle logs to ``out``."""
     from sitl.testing import start
 
@@ -174,7 +200,7 @@ def soak_udp(duration_s: float, out: Path, warmup_s: float, rate_hz: float) -> d
                *_offboard_args(duration_s, out, rate_hz), "--progress", "-"]  # fmt: skip
         with (out / "offboard.log").open("w") as err:
             proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, text=True)
-            watch = MemoryWatch({"vehicle": vehicle.proc.pid, "offboard": proc.pid}, warmup_s)
+            watch = MemoryWatch({"vehicle": vehicle.proc.pid, "offboard": proc.pid}, warmup_s, every_s)
             assert proc.stdout is not None
             for line in proc.stdout:
                 try:
@@ -213,14 +239,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rate", type=float, default=250.0, help="control rate and lockstep tick (Hz, default 250)")
     p.add_argument("--warmup", type=float, default=30.0, help="simulated s of tracking before the first RSS sample")
     p.add_argument("--max-growth-mb", type=float, default=10.0, help="allowed RSS growth per process (MB)")
-    p.add_argument("--max-drift", type=float, default=1.5, help="allowed last/first median cycle-time ratio")
+    p.add_argument("--max-drift", type=float, default=1.5,
+                   help="allowed last/first ratio of each process's CPU per simulated second")
     p.add_argument("--compare-min", type=int, default=10, help="minutes compared for the timing drift")
+    p.add_argument("--sample-every", type=float, default=60.0,
+                   help="simulated s between RSS / CPU samples (default 60: the 'minutes' above)")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     out = args.out or Path(tempfile.mkdtemp(prefix="soak-"))
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
-    run = (soak_udp if args.link == "udp" else soak_memory)(args.duration, out, args.warmup, args.rate)
+    run = (soak_udp if args.link == "udp" else soak_memory)(args.duration, out, args.warmup, args.rate,
+                                                            args.sample_every)
     watch: MemoryWatch = run["watch"]
     report = run["report"]
     lt = report.get("loop_timing", {})
@@ -232,6 +262,7 @@ def main(argv: list[str] | None = None) -> int:
         "timing": {**timing_drift(lt.get("windows", []), args.compare_min), **rate_drift(watch.rate, args.compare_min),
                    "cycles": lt.get("cycles"), "cycle_p50_us": lt.get("cycle_p50_us"),
                    "cycle_p99_us": lt.get("cycle_p99_us"), "missed_deadlines": lt.get("missed_deadlines")},
+        "cpu": cpu_drift(watch.samples, list(watch.pids), args.compare_min),
         "tracking_rmse": report.get("tracking_rmse"), "logs": run.get("logs", {}),
     }  # fmt: skip
     problems = []
@@ -240,9 +271,11 @@ def main(argv: list[str] | None = None) -> int:
     for name, g in figures["rss_growth_mb"].items():
         if g is None or g >= args.max_growth_mb:
             problems.append(f"{name}: RSS grew {g} MB (limit {args.max_growth_mb:g})")
-    ratio = figures["timing"].get("p50_ratio")
-    if ratio is not None and ratio > args.max_drift:
-        problems.append(f"median cycle time drifted x{ratio} (limit {args.max_drift:g})")
+    if not figures["cpu"]:
+        problems.append("too short to compare the CPU per simulated second (two minutes of tracking at least)")
+    for name, c in figures["cpu"].items():
+        if c["ratio"] is None or c["ratio"] > args.max_drift:
+            problems.append(f"{name}: CPU per simulated second drifted x{c['ratio']} (limit {args.max_drift:g})")
     logs = figures["logs"]
     if args.link == "udp":
         end_t = watch.end["t_s"] if watch.end else math.nan
@@ -253,7 +286,7 @@ def main(argv: list[str] | None = None) -> int:
     figures["problems"] = problems
     (out / "soak.json").write_text(json.dumps(figures, indent=2) + "\n")
     log.info("soak figures in %s: %s", out / "soak.json", json.dumps({k: figures[k] for k in
-             ("rss_start_mb", "rss_end_mb", "rss_growth_mb", "timing", "problems")}))  # fmt: skip
+             ("rss_start_mb", "rss_end_mb", "rss_growth_mb", "cpu", "timing", "problems")}))  # fmt: skip
     return 1 if problems else 0
 
 

@@ -72,11 +72,20 @@ def run_grid(args: argparse.Namespace) -> list[dict]:
         raise SystemExit(EXIT_INTERRUPTED)
     cells = summarise(sweep, store.latest())
     failed = sum(c.failed for c in cells)
-    if failed or any(c.flights < args.seeds for c in cells):
+    if failed or any(c.flights + c.crashed < args.seeds for c in cells):
         raise SystemExit(f"{failed} flight(s) failed: their rows in {args.out / 'results.csv'} hold the error and "
                          "the log tail")
     return [{"variance": c.cell["noise_var"], "estimator": c.cell["estimator"],
-             **{a: c.stats[a].mean for a in AXES}, "seeds": c.flights} for c in cells]
+             **{a: c.stats[a].mean for a in AXES}, "seeds": c.flights, "crashed": c.crashed} for c in cells]
+
+
+def _ours(r: dict, a: str) -> str:
+    """Our value in a cell ('crashed' when every seed's vehicle disarmed itself in flight), with the number of
+    seeds that crashed (their figures stop at the crash: the mean is over the others)."""
+    crashed = r.get("crashed", 0)
+    if r["seeds"] == 0:
+        return f"crashed ({crashed})"
+    return f"{r[a]:.2e}" + (f" ({crashed} crashed)" if crashed else "")
 
 
 def paper_row(variance: float, estimator: str) -> tuple[float | None, ...]:
@@ -93,12 +102,13 @@ def markdown(rows: list[dict], setup: str) -> str:
         paper = paper_row(r["variance"], r["estimator"])
         cells = []
         for a, p in zip(AXES, paper, strict=True):
-            ours = r[a]
-            mark = " ✓" if p is not None and ours <= p + 1e-12 else ""
-            cells.append(f"{ours:.2e} / {'-' if p is None else f'{p:.2g}'}{mark}")
+            mark = " ✓" if p is not None and r["seeds"] and r[a] <= p + 1e-12 else ""
+            cells.append(f"{_ours(r, a)} / {'-' if p is None else f'{p:.2g}'}{mark}")
         lines.append(f"| {r['variance']:g} | {r['estimator']} | " + " | ".join(cells) + " |")
     lines += ["", "Units: m for x, y, z; rad for roll, pitch, yaw. ✓: ours <= the paper's value. Paper's EKF "
-              "rows: its Table 2 (z at 0.009 printed 0.123, read 0.0123); paper's 'none' at 0.009: its conclusion."]
+              "rows: its Table 2 (z at 0.009 printed 0.123, read 0.0123); paper's 'none' at 0.009: its conclusion. "
+              "'crashed': seeds whose vehicle disarmed itself in flight (its attitude-failure or crash check); the "
+              "mean is over the other seeds."]
     return "\n".join(lines)
 
 
@@ -112,10 +122,11 @@ def write_outputs(rows: list[dict], setup: str, out: Path, json_path: Path | Non
     cp = out / "table2.csv"
     with cp.open("w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(["variance", "estimator", *AXES, "seeds", *(f"paper_{a}" for a in AXES)])
+        w.writerow(["variance", "estimator", *AXES, "seeds", "crashed", *(f"paper_{a}" for a in AXES)])
         for r in rows:
             paper = paper_row(r["variance"], r["estimator"])
             w.writerow([r["variance"], r["estimator"], *(f"{r[a]:.6g}" for a in AXES), r["seeds"],
+                        r.get("crashed", 0),
                         *("" if p is None else p for p in paper)])
     written.append(cp)
     if json_path is not None:
@@ -163,8 +174,8 @@ def print_table(rows: list[dict], setup: str) -> None:
         paper = paper_row(r["variance"], r["estimator"])
         cells = []
         for a, p in zip(AXES, paper, strict=True):
-            ok = p is not None and r[a] <= p + 1e-12
-            cells.append(f"{r[a]:.2e}/{'-' if p is None else f'{p:.2g}'}" + (" [green]✓[/]" if ok else ""))
+            ok = p is not None and r["seeds"] and r[a] <= p + 1e-12
+            cells.append(f"{_ours(r, a)}/{'-' if p is None else f'{p:.2g}'}" + (" [green]✓[/]" if ok else ""))
         t.add_row(f"{r['variance']:g}", r["estimator"], *cells)
     Console(width=None if sys.stdout.isatty() else 160).print(t)
 

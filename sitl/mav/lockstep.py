@@ -41,7 +41,11 @@ Timesync = record(MAV.MAVLink_timesync_message)
 log = logging.getLogger(__name__)
 
 WAIT_S = 10.0  # wall seconds to hold at t = 0 for a first reply
-TIMEOUT_S = 1.0  # wall seconds without a reply before the vehicle runs in real time
+#: wall seconds without a reply before the vehicle runs in real time. Long against a loaded machine's
+#: scheduling stalls: at load 9-10 on 2 cores a process went up to 0.27 s unscheduled and a lockstep pair up to
+#: 1.5 s between ticks (21:40 UTC, the one-hour soak over UDP), and with 1 s the vehicle fell back to real time
+#: under a peer that was merely slow, failed safe and crashed. PX4's lockstep never falls back.
+TIMEOUT_S = 5.0
 TICK_RANGE_US = (1000.0, 100000.0)
 
 

@@ -104,11 +104,11 @@ def test_without_replies_it_falls_back_to_real_time_and_a_reply_hands_the_clock_
     _reply(ls, off, msg.ts1)
     ls.advanced(target)
     msg, target2 = ls.request(target)
-    c.wall += 0.5
+    c.wall += 0.5 * ls.timeout_s
     w = ls.next_wait(target2)
-    assert w.kind is WaitKind.GRANT and w.until_wall_s == pytest.approx(c.wall + 0.5)  # TIMEOUT_S after the grant
+    assert w.kind is WaitKind.GRANT and w.until_wall_s == pytest.approx(c.wall + 0.5 * ls.timeout_s)  # time-out
     assert ls.peer_active()
-    c.wall += 0.6
+    c.wall += 0.6 * ls.timeout_s
     w = ls.next_wait(target2)
     assert w.kind is WaitKind.REAL_TIME and w.reanchor_at_s == pytest.approx(target) and ls.in_fallback
     assert not ls.peer_active()

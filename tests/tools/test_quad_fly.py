@@ -89,8 +89,10 @@ def test_quad_table2_one_seed_gives_a_row_per_variance_and_estimator(tmp_path):
     rows = json.loads(js.read_text())
     assert [(row["variance"], row["estimator"]) for row in rows] == [
         (v, e) for v in (0.0, 0.009) for e in ("ekf", "none")]
-    for row in rows:
-        assert row["seeds"] == 1 and all(row[a] >= 0 for a in ("x", "y", "z", "roll", "pitch", "yaw"))
+    for row in rows:  # one seed each: flown to the end, or crashed (the raw noise at 0.009 can flip the vehicle)
+        assert row["seeds"] + row["crashed"] == 1
+        assert row["crashed"] or all(row[a] >= 0 for a in ("x", "y", "z", "roll", "pitch", "yaw"))
+    assert rows[0]["seeds"] == rows[1]["seeds"] == rows[2]["seeds"] == 1  # no noise, and the EKF: never crashed
     clean, noisy = rows[0], rows[2]
     assert clean["x"] < noisy["x"]  # noise makes it worse
     assert noisy["x"] <= 0.0062 and noisy["y"] <= 0.0062  # the paper's EKF cell at 0.009 (Table 2)

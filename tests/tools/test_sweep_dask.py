@@ -18,6 +18,7 @@ SWEEP = ["--axis", "noise_var=0,0.004", "--axis", "estimator=ekf,none", "--seeds
          "--no-plots"]  # fmt: skip
 N_FLIGHTS = 2 * 2 * 3
 #: the columns that depend on the flight only (not on the machine's speed at the time)
+DONE = ("ok", "crashed")  # flown to their end ('crashed': the vehicle disarmed itself in flight, an outcome)
 TIMING_COLUMNS = {"wall_s", "missed_deadlines", "cycle_p99_us", "version", "attempts"}
 
 
@@ -91,7 +92,7 @@ def _local_sweep_interrupted_and_resumed(tmp_path: Path) -> list[dict[str, str]]
     out1 = _finish(first, tmp_path / "first.log", 120)
     assert first.returncode == 130, out1[-3000:]
     kept = _rows(local)
-    assert 3 <= len(kept) < N_FLIGHTS and all(r["status"] == "ok" for r in kept), out1[-3000:]
+    assert 3 <= len(kept) < N_FLIGHTS and all(r["status"] in DONE for r in kept), out1[-3000:]
 
     second = _sweep(local, tmp_path / "second.log", "--workers", "2")
     out2 = _finish(second, tmp_path / "second.log", 900)
@@ -100,13 +101,16 @@ def _local_sweep_interrupted_and_resumed(tmp_path: Path) -> list[dict[str, str]]
     rows = _rows(local)
     assert len(rows) == N_FLIGHTS and len({r["key"] for r in rows}) == N_FLIGHTS  # nothing flown twice
     assert [r["key"] for r in rows[: len(kept)]] == [r["key"] for r in kept]
-    assert all(r["status"] == "ok" and r["link"] == "memory" for r in rows)
+    assert all(r["status"] in DONE and r["link"] == "memory" for r in rows)
+    assert all(r["status"] == "ok" for r in rows if r["estimator"] == "ekf" or r["noise_var"] == "0")
     assert "mean ± 95 % CI over seeds" in out2 and (local / "summary.md").exists()
     summary = (local / "summary.csv").read_text()
     assert summary.count("\n") == 1 + 4  # header + one line per cell
-    # the figures a user reads: the EKF is better than raw telemetry under noise in every seed
-    by = {(r["noise_var"], r["estimator"], r["seed"]): float(r["x"]) for r in rows}
-    assert all(by[("0.004", "ekf", s)] < by[("0.004", "none", s)] for s in ("0", "1", "2"))
+    # the figures a user reads: the EKF is better than raw telemetry under noise in every seed (raw telemetry
+    # may also crash the vehicle: its attitude-failure check disarms it)
+    by = {(r["noise_var"], r["estimator"], r["seed"]): (r["status"], float(r["x"])) for r in rows}
+    assert all(by[("0.004", "none", s)][0] == "crashed" or by[("0.004", "ekf", s)][1] < by[("0.004", "none", s)][1]
+               for s in ("0", "1", "2"))  # fmt: skip
     return rows
 
 

@@ -113,3 +113,24 @@ def test_the_summary_groups_by_cell_and_counts_failures() -> None:
     assert [c.cell for c in cells] == [{"noise_var": 0.0}, {"noise_var": 0.009}]
     assert cells[0].flights == 2 and cells[0].stats["x"].mean == pytest.approx(1.5)
     assert cells[1].flights == 1 and cells[1].failed == 1 and cells[1].stats["x"].mean == pytest.approx(1.09)
+
+
+def test_a_crashed_flight_is_an_outcome_counted_apart_and_not_flown_again(tmp_path: Path) -> None:
+    """'crashed' (the vehicle disarmed itself in flight): counted in the cell apart from failures, left out of the
+    means (its figures stop at the crash), and done for a resumed sweep (the same seed crashes again)."""
+    from tools.table2 import markdown
+
+    sweep = build_sweep({"noise_var": [0, 0.009]}, {}, 2)
+    tasks = sweep.tasks()
+    store = ResultStore(tmp_path / "results.csv")
+    for t in tasks:
+        store.append({"key": t.key, "status": "ok", "x": 1.0 + t.seed, "y": 0.0, "z": 0.0, "seed": t.seed})
+    store.append({"key": tasks[-1].key, "status": "crashed", "x": 0.2, "y": 0.0, "z": 0.0, "seed": tasks[-1].seed})
+    assert store.done_keys() == {t.key for t in tasks}
+    cells = summarise(sweep, store.latest())
+    assert (cells[1].flights, cells[1].crashed, cells[1].failed) == (1, 1, 0)
+    assert cells[1].stats["x"].mean == pytest.approx(1.0 + tasks[-2].seed)  # the crashed 0.2 left out
+    assert cells[1].counts() == "1 (1 crashed)" and cells[0].counts() == "2"
+    rows = [{"variance": 0.009, "estimator": "none", **{a: math.nan for a in ("x", "y", "z", "roll", "pitch", "yaw")},
+             "seeds": 0, "crashed": 2}]
+    assert "crashed (2) / " in markdown(rows, "setup")

@@ -156,7 +156,7 @@ def run_sweep(sweep: Sweep, out: Path, args: argparse.Namespace) -> tuple[int, R
                                "attempts": 1, **{n: task.value(n) for n in OPTIONS},
                                "error": f"worker lost: {type(exc).__name__}: {exc}", "version": software_version()}
                     store.append(row)
-                    failed += row["status"] != "ok"
+                    failed += row["status"] == "failed"  # ('crashed' is the flight's outcome, not a failure)
                     n_done = progress.tasks[0].completed + 1
                     progress.update(bar, advance=1, failed=failed, left=len(todo) - n_done)
                     if not sys.stderr.isatty():

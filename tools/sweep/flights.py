@@ -87,7 +87,7 @@ def _tail(*paths: Path) -> str:
 
 
 def fly_udp(task: Task, workdir: Path) -> dict[str, Any]:
-    """The flight as two processes over loopback; returns the offboard's report."""
+    """The flight as two processes over loopback; returns the offboard's report (also when the vehicle crashed)."""
     tag = task.key
     vlog, olog, report = workdir / f"{tag}-vehicle.log", workdir / f"{tag}-offboard.log", workdir / f"{tag}.json"
     try:  # on free ports of its own (sitl.testing), so any number of flights run side by side
@@ -103,9 +103,12 @@ def fly_udp(task: Task, workdir: Path) -> dict[str, Any]:
         raise FlightError(f"the flight took over {FLIGHT_TIMEOUT_S:g} s", _tail(vlog, olog)) from None
     finally:
         vehicle.stop()
-    if code != 0 or not report.exists():
+    if not report.exists():
+        raise FlightError(f"quad-offboard exited with {code} and wrote no report", _tail(olog, vlog))
+    doc = json.loads(report.read_text())
+    if code != 0 and not doc.get("result", {}).get("crashed"):  # (a crash is an outcome: the report says so)
         raise FlightError(f"quad-offboard exited with {code}", _tail(olog, vlog))
-    return json.loads(report.read_text())
+    return doc
 
 
 def fly(task: Task, workdir: Path) -> dict[str, Any]:
@@ -133,11 +136,12 @@ def run_task(task: Task, workdir: str, retries: int = 1) -> dict[str, Any]:
         except Exception as exc:  # a bug in a flight must not stop the sweep: record it with its traceback
             error, tail = f"{type(exc).__name__}: {exc}", traceback.format_exc()[-LOG_TAIL_CHARS:]
         else:
-            ok = bool(report.get("result", {}).get("ok"))
-            row.update(metrics_from_report(report), status="ok" if ok else "failed", attempts=attempt,
-                       wall_s=time.perf_counter() - t0,
-                       error="" if ok else str(report.get("result", {}).get("message", "flight failed")))
-            if ok:
+            result = report.get("result", {})
+            ok, crashed = bool(result.get("ok")), bool(result.get("crashed"))
+            row.update(metrics_from_report(report), status="ok" if ok else "crashed" if crashed else "failed",
+                       attempts=attempt, wall_s=time.perf_counter() - t0,
+                       error="" if ok else str(result.get("message", "flight failed")))
+            if ok or crashed:  # a crash is the flight's outcome (the same seed crashes again), not a fault
                 return row
             error, tail = row["error"], ""
         log.warning("%s (pid %d): attempt %d failed: %s", task.label(), os.getpid(), attempt, error)

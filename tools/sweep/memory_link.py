@@ -182,7 +182,8 @@ class MemoryLink:
 
 
 def fly_memory(task: Task, workdir: Path) -> dict[str, Any]:
-    """A sweep task's flight on the in-memory link; returns the offboard's report (as :func:`fly_udp` does).
+    """A sweep task's flight on the in-memory link; returns the offboard's report (as :func:`fly_udp` does; also
+    when the vehicle crashed: the report says so).
 
     Raises:
         tools.sweep.flights.FlightError: the flight failed (its message).
@@ -194,6 +195,6 @@ def fly_memory(task: Task, workdir: Path) -> dict[str, Any]:
         flight = MemoryLink(vehicle_args(task), [*offboard_args(task), "--report", str(report_path)]).fly()
     except MemoryLinkError as exc:
         raise FlightError(str(exc)) from exc
-    if flight.outcome.exit_code != 0:
+    if flight.outcome.exit_code != 0 and not flight.report.get("result", {}).get("crashed"):
         raise FlightError(f"the flight ended with exit code {flight.outcome.exit_code}: {flight.outcome.message}")
     return flight.report

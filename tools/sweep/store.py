@@ -1,11 +1,12 @@
 """The results of a sweep: one CSV row per flight, appended as each flight finishes, kept across runs.
 
 ``results.csv`` in the run folder has one row per flight with every option value, the seed, the task key, the
-status ('ok' or 'failed'), every figure of the flight's report (:data:`METRIC_COLUMNS`), the wall time, the
-software version and, for a failed flight, its error and the tail of its log. A row is written and flushed the
-moment its flight finishes, so a sweep killed half-way keeps everything that finished; re-running the same
-sweep skips every task whose key has an 'ok' row and flies the rest (failed ones again), appending their rows.
-When a task has several rows (a failed flight flown again), the last one counts.
+status ('ok'; 'crashed': the vehicle disarmed itself in flight, an outcome of the flight; or 'failed'), every
+figure of the flight's report (:data:`METRIC_COLUMNS`), the wall time, the software version and, for a failed
+flight, its error and the tail of its log. A row is written and flushed the moment its flight finishes, so a
+sweep killed half-way keeps everything that finished; re-running the same sweep skips every task whose key has
+an 'ok' or 'crashed' row and flies the rest (failed ones again), appending their rows. When a task has several
+rows (a failed flight flown again), the last one counts.
 """
 
 from __future__ import annotations
@@ -112,8 +113,8 @@ class ResultStore:
                 csv.writer(fh).writerow(COLUMNS)
 
     def done_keys(self) -> set[str]:
-        """Keys of the tasks whose latest row is 'ok'."""
-        return {k for k, row in self.latest().items() if row["status"] == "ok"}
+        """Keys of the tasks whose latest row is 'ok' or 'crashed' (flown to their end: not flown again)."""
+        return {k for k, row in self.latest().items() if row["status"] in ("ok", "crashed")}
 
     def latest(self) -> dict[str, dict[str, Any]]:
         """Task key -> its last row."""

@@ -49,12 +49,19 @@ class Stat:
 
 @dataclass(frozen=True)
 class CellSummary:
-    """One cell: its axis values, how many flights it has and failed, and each metric's :class:`Stat`."""
+    """One cell: its axis values, how many flights it has (ok), crashed and failed, and each metric's
+    :class:`Stat` over the ok flights (a crashed flight's figures stop at the crash: not comparable)."""
 
     cell: dict[str, Any]
     flights: int
     failed: int
     stats: dict[str, Stat]
+    crashed: int = 0
+
+    def counts(self) -> str:
+        """'N', with '(k crashed, j failed)' as they apply."""
+        extra = [f"{n} {what}" for n, what in ((self.crashed, "crashed"), (self.failed, "failed")) if n]
+        return f"{self.flights}" + (f" ({', '.join(extra)})" if extra else "")
 
 
 def summarise(sweep: Sweep, latest: dict[str, dict[str, Any]]) -> list[CellSummary]:
@@ -66,9 +73,10 @@ def summarise(sweep: Sweep, latest: dict[str, dict[str, Any]]) -> list[CellSumma
         by_cell.setdefault(cell, []).append(latest.get(task.key))
     for cell, rows in by_cell.items():
         ok = [r for r in rows if r is not None and r["status"] == "ok"]
-        failed = sum(1 for r in rows if r is not None and r["status"] != "ok")
+        crashed = sum(1 for r in rows if r is not None and r["status"] == "crashed")
+        failed = sum(1 for r in rows if r is not None and r["status"] not in ("ok", "crashed"))
         out.append(CellSummary(dict(cell), len(ok), failed, {m: Stat.of([r.get(m) for r in ok])
-                                                             for m in sweep.metrics}))
+                                                             for m in sweep.metrics}, crashed))
     return out
 
 
@@ -81,7 +89,7 @@ def markdown(sweep: Sweep, cells: list[CellSummary]) -> str:
     head = [*sweep.axes, "flights", *sweep.metrics]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for c in cells:
-        vals = [str(c.cell[a]) for a in sweep.axes] + [f"{c.flights}" + (f" ({c.failed} failed)" if c.failed else "")]
+        vals = [str(c.cell[a]) for a in sweep.axes] + [c.counts()]
         for m in sweep.metrics:
             s = c.stats[m]
             vals.append(f"{_fmt(s.mean)} ± {_fmt(s.ci95)} ({_fmt(s.std)})" if s.n > 1 else _fmt(s.mean))
@@ -92,13 +100,13 @@ def markdown(sweep: Sweep, cells: list[CellSummary]) -> str:
 
 
 def write_csv(sweep: Sweep, cells: list[CellSummary], path: Path) -> None:
-    """``summary.csv``: axis values, flights, failed, and n/mean/std/ci95 per metric."""
+    """``summary.csv``: axis values, flights, failed, crashed, and n/mean/std/ci95 per metric."""
     with path.open("w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
-        w.writerow([*sweep.axes, "flights", "failed",
+        w.writerow([*sweep.axes, "flights", "failed", "crashed",
                     *(f"{m}_{k}" for m in sweep.metrics for k in ("n", "mean", "std", "ci95"))])
         for c in cells:
-            w.writerow([*(c.cell[a] for a in sweep.axes), c.flights, c.failed,
+            w.writerow([*(c.cell[a] for a in sweep.axes), c.flights, c.failed, c.crashed,
                         *(v for m in sweep.metrics for v in (c.stats[m].n, c.stats[m].mean, c.stats[m].std,
                                                              c.stats[m].ci95))])
 
@@ -118,7 +126,7 @@ def print_table(sweep: Sweep, cells: list[CellSummary]) -> None:
         stats = [f"{_fmt(c.stats[m].mean)} ± {_fmt(c.stats[m].ci95)}" if c.stats[m].n > 1
                  else _fmt(c.stats[m].mean) for m in sweep.metrics]
         table.add_row(*(str(c.cell[a]) for a in sweep.axes),
-                      f"{c.flights}" + (f" ({c.failed} failed)" if c.failed else ""), *stats)
+                      c.counts(), *stats)
     Console(stderr=False).print(table)
 
 
