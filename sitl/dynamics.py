@@ -54,6 +54,20 @@ N_RIGID = 13
 TIME_DECIMALS = 9
 
 
+def on_time_grid(t_s: float) -> float:
+    """``t_s`` (s) on the nanosecond grid: ``k / 1e9`` for the nearest integer ``k``, the double nearest ``k`` ns.
+
+    That is the value ``round(t_s, TIME_DECIMALS)`` returns (both correctly rounded; they could differ only for a
+    ``t_s`` within float error of a half nanosecond, which no step or sensor period on the grid produces), at a
+    third of its cost: the decimal round converts through a string, and the plant and every sensor call this
+    each step or sample.
+    """
+    try:
+        return round(t_s * 1e9) / 1e9
+    except (OverflowError, ValueError):  # inf (a disabled sensor's next sample) and NaN stay as they are
+        return t_s
+
+
 class PlantState(NamedTuple):
     """A snapshot of the true state (never noised). A NamedTuple: the vehicle takes several a tick."""
 
@@ -246,6 +260,7 @@ class Quadrotor:
         self._tau = rotor.time_constant_s
         self._w_lo, self._w_hi = rotor.speed_min_rad_s, rotor.speed_max_rad_s
         self.on_ground = ground and self.x[2] >= 0.0
+        self._stop_cmd_rad_s = [0.0 if self._w_lo <= 0.0 <= self._w_hi else self._w_lo] * 4  # stop_rotors' command
         self.set_dt(dt_s)
         self._cmd_wrench: tuple[float, float, float, float, float] | None = None  # of rotor_cmd_rad_s, once
 
@@ -305,12 +320,16 @@ class Quadrotor:
 
     # ------------------------------------------------------------------ stepping
     def command_speeds(self, speeds_rad_s: Sequence[float]) -> None:
-        """Set the four rotor speed commands (rad/s); clamped to the airframe's limits, NaN -> minimum."""
+        """Set the four rotor speed commands (rad/s); clamped to the airframe's limits, NaN and inf -> minimum."""
         lo, hi = self._w_lo, self._w_hi
-        self.rotor_cmd_rad_s = [
-            (min(hi, max(lo, w)) if math.isfinite(w) else lo) for w in speeds_rad_s
-        ]
+        self.rotor_cmd_rad_s = [w if lo <= w <= hi else (hi if hi < w < math.inf else lo) for w in speeds_rad_s]
         self._cmd_wrench = None  # computed by the first step that needs it
+
+    def stop_rotors(self) -> None:
+        """Command every rotor to zero speed (clamped: the airframe's lowest), as :meth:`command_speeds` does; a
+        disarmed vehicle asks this every control tick, so nothing is done while that is the command already."""
+        if self.rotor_cmd_rad_s != self._stop_cmd_rad_s:
+            self.command_speeds((0.0, 0.0, 0.0, 0.0))
 
     def step(self, dt_s: float | None = None) -> None:
         """Advance the plant by one RK4 step (``dt_s``, default the configured step).
@@ -339,7 +358,7 @@ class Quadrotor:
         if self.on_ground and not self._lifts_off(self.thrust(w_end)):
             self._rest_on_ground()
             self.rotor_speed_rad_s = w_end
-            self.t_s = round(self.t_s + h, TIME_DECIMALS)
+            self.t_s = on_time_grid(self.t_s + h)
             return
         self.on_ground = False
         if lag:  # the wrench at the end, the start and (for the two middle stages) half-way through the step
@@ -391,7 +410,7 @@ class Quadrotor:
         ]
         self.accel_ned_m_s2 = (an, ae, ad)
         self.rotor_speed_rad_s = w_end
-        self.t_s = round(self.t_s + h, TIME_DECIMALS)
+        self.t_s = on_time_grid(self.t_s + h)
         if self.ground and self.x[2] >= 0.0 and self.x[5] >= 0.0:
             self._touch_down()
 

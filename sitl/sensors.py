@@ -15,7 +15,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from sitl.dynamics import TIME_DECIMALS, TrueState
+from sitl.dynamics import TrueState, on_time_grid
 
 
 @dataclass(frozen=True)
@@ -74,8 +74,9 @@ class NoisySensor:
         if t_s + 1e-9 < self.next_t_s:
             return False
         # Keep a fixed grid; skip missed slots rather than bursting.
-        n = max(1, math.floor((t_s - self.next_t_s) / self.period_s + 1e-9) + 1)  # (t_s may be just before)
-        self.next_t_s = round(self.next_t_s + n * self.period_s, TIME_DECIMALS)  # on the plant's time grid
+        # Slots passed (t_s may be up to 1e-9 s before the slot: the quotient is then above -1, and int() truncates)
+        n = int((t_s - self.next_t_s) / self.period_s + 1e-9) + 1
+        self.next_t_s = on_time_grid(self.next_t_s + n * self.period_s)  # on the plant's time grid
         return True
 
     def measure(self, truth: Sequence[float]) -> tuple[float, ...]:

@@ -344,7 +344,10 @@ class Vehicle(NavigationMixin, FailsafeMixin):
         state = self.plant.snapshot()
         self._supervise(state)
         if not self.armed:
-            self.plant.command_speeds(self._motor_test_speeds() if self._motor_test else (0.0, 0.0, 0.0, 0.0))
+            if self._motor_test:
+                self.plant.command_speeds(self._motor_test_speeds())
+            else:
+                self.plant.stop_rotors()
             return
         idle = self.landed and self.mode not in (Mode.TAKEOFF, Mode.OFFBOARD) and not self.autopilot.wants_climb
         out = self.autopilot.update(dt_s, state, idle=idle)
