@@ -141,6 +141,8 @@ class FastPacker:
         self._arrays = [(i, n) for i, (name, n) in enumerate(zip(msg_cls.ordered_fieldnames, msg_cls.array_lengths,
                                                                   strict=True)) if n and types[name] != "char"]
         self._pack = msg_cls.unpacker.pack
+        #: a record without array fields is its struct's argument tuple as it stands
+        self._flat = records and not self._arrays
         self._id = struct.pack("<HB", msg_cls.id & 0xFFFF, msg_cls.id >> 16)
         self._crc_extra = bytes([msg_cls.crc_extra])
 
@@ -162,7 +164,7 @@ class FastPacker:
 
     def frame(self, msg: Message, mav: mavlink.MAVLink) -> bytes:
         """The unsigned MAVLink 2 frame of ``msg`` with ``mav``'s identity and sequence (which it leaves alone)."""
-        payload = self.payload(msg)
+        payload = self._pack(*msg) if self._flat else self.payload(msg)
         body = payload.rstrip(b"\x00") or payload[:1]  # MAVLink 2 trims trailing zeros, keeping one byte
         head = self._HEAD.pack(len(body), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent) + self._id + body
         return b"\xfd" + head + self._CRC.pack(_crc16(head + self._crc_extra, 0xFFFF))
