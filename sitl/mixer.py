@@ -112,7 +112,7 @@ class Mixer:
         the result is then flagged as saturated on every rotor so the event is never hidden.
         """
         u = (u1_n, u2_n_m, u3_n_m, u4_n_m)
-        bad = not all(math.isfinite(v) for v in u)
+        bad = not all(map(math.isfinite, u))
         if bad:
             u = (0.0, 0.0, 0.0, 0.0)
         lo, hi = self._sq_min, self._sq_max

@@ -91,7 +91,8 @@ class Vehicle(NavigationMixin, FailsafeMixin):
         self.armed = False
         self.mode = Mode.LOITER
         self.landed_state = LANDED_ON_GROUND
-        self.counters = Counters()
+        self._counts = dict.fromkeys(Counters._fields, 0)  # counter name -> count (count() adds to it)
+        self._counters: Counters | None = Counters()  # their frozen value, built again after a count
         self.statustext: deque[tuple[int, str]] = deque(maxlen=64)
         self._control_every = max(1, round(1.0 / (self.config.control_rate_hz * self.config.physics_dt_s)))
         self._step_count = 0
@@ -153,9 +154,24 @@ class Vehicle(NavigationMixin, FailsafeMixin):
         log.info("STATUSTEXT[%d] %s", severity, text)
         self.statustext.append((severity, text))
 
+    @property
+    def counters(self) -> Counters:
+        """What the vehicle rejected or did, as a frozen value (one new value after any number of counts: a
+        flying vehicle counts a setpoint every tick, and its status is read about once a tick)."""
+        c = self._counters
+        if c is None:
+            c = self._counters = Counters(**self._counts)
+        return c
+
     def count(self, name: str) -> None:
         """Add one to counter ``name`` (a field of :class:`sitl.status.Counters`)."""
-        self.counters = self.counters._replace(**{name: getattr(self.counters, name) + 1})
+        self._counts[name] += 1
+        self._counters = None
+
+    def reset_counters(self) -> None:
+        """Every counter back to 0 (a reboot)."""
+        self._counts = dict.fromkeys(Counters._fields, 0)
+        self._counters = Counters()
 
     def offboard_fresh(self, within_s: float) -> bool:
         """True when an offboard setpoint arrived within ``within_s`` seconds."""

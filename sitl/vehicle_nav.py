@@ -28,7 +28,6 @@ from sitl.status import (
     SEV_INFO,
     SEV_WARNING,
     CommandResult,
-    Counters,
     Mode,
 )
 
@@ -182,7 +181,7 @@ class NavigationMixin:
         self.autopilot = Autopilot(self.airframe, self.params)
         self.mode = Mode.LOITER
         self.landed_state = LANDED_ON_GROUND
-        self.counters = Counters()
+        self.reset_counters()
         self._armed_t_s, self._landed_since_s, self._takeoff_alt_m = t, t, None
         self._last_setpoint_t_s = -math.inf
         self._motor_test = None

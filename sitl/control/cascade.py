@@ -172,7 +172,7 @@ class ControlOutput(NamedTuple):
 
 
 def _finite(v: tuple[float, ...]) -> bool:
-    return all(math.isfinite(x) for x in v)
+    return all(map(math.isfinite, v))
 
 
 def _wrap_pi(a: float) -> float:
@@ -236,14 +236,14 @@ class Cascade:
         dt = float(dt_s) if isinstance(dt_s, int | float) and math.isfinite(dt_s) else self._dt
         dt = min(DT_MAX_S, max(DT_MIN_S, dt))
         self._dt = dt
-        q = tuple(float(v) for v in state.quat_wxyz)
-        rates = tuple(float(v) for v in state.rate_frd_rad_s)
+        q = tuple(map(float, state.quat_wxyz))
+        rates = tuple(map(float, state.rate_frd_rad_s))
         if (len(q) != 4 or len(rates) != 3 or not _finite(q + rates)
                 or not 0.5 < math.fsum(v * v for v in q) < 2.0):
             return self._safe_output("attitude or rate estimate not finite")
         q = qnormalize(q)  # type: ignore[arg-type]
-        pos = tuple(float(v) for v in state.pos_ned_m)
-        vel = tuple(float(v) for v in state.vel_ned_m_s)
+        pos = tuple(map(float, state.pos_ned_m))
+        vel = tuple(map(float, state.vel_ned_m_s))
         if landed:
             self.pos.reset()
             self.rate.reset()
@@ -354,7 +354,7 @@ class Cascade:
         """Setpoint sanity: no inf anywhere, something set, thrust a finite number."""
         if isinstance(sp, Setpoint):
             vals = (*sp.pos_ned_m, *sp.vel_ned_m_s, *sp.acc_ned_m_s2, sp.yaw_rad, sp.yaw_rate_rad_s)
-            if len(vals) != 11 or any(math.isinf(v) for v in vals):
+            if len(vals) != 11 or any(map(math.isinf, vals)):
                 return False
             return any(v == v for v in vals[:9])  # something set (NaN: unset)
         if isinstance(sp, AttitudeSetpoint):

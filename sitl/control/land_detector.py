@@ -67,7 +67,7 @@ class LandDetector:
         """
         p = self.params
         vals = (*vel_ned_m_s, thrust_norm, *rate_frd_rad_s)
-        if not all(math.isfinite(v) for v in vals) or not math.isfinite(t_s):
+        if not all(map(math.isfinite, vals)) or not math.isfinite(t_s):
             self._contact_since = self._maybe_since = None
             self.state = LandedState.IN_AIR  # unknown: never claim landed (no auto-disarm on bad data)
             return self.state

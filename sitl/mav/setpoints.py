@@ -170,7 +170,7 @@ def attitude_target(msg: mavlink.MAVLink_message) -> Parsed:
         return "type_mask ignores attitude and rates"
     q = tuple(msg.q)
     if use_att:
-        n = math.sqrt(sum(x * x for x in q)) if all(math.isfinite(x) for x in q) else math.nan
+        n = math.sqrt(sum(x * x for x in q)) if all(map(math.isfinite, q)) else math.nan
         if not (0.9 <= n <= 1.1):
             return "attitude quaternion not finite or not unit"
         q = tuple(x / n for x in q)
@@ -187,7 +187,7 @@ def actuator_target(msg: mavlink.MAVLink_message) -> Parsed:
     if msg.group_mlx != 0:
         return f"actuator group {msg.group_mlx} not supported (only 0)"
     c = tuple(msg.controls[:4])
-    if not all(math.isfinite(x) for x in c):
+    if not all(map(math.isfinite, c)):
         return "actuator controls not finite"
     if not (all(-1.0 <= x <= 1.0 for x in c[:3]) and 0.0 <= c[3] <= 1.0):
         return "actuator controls out of range (roll/pitch/yaw -1..1, thrust 0..1)"

@@ -224,10 +224,10 @@ def attitude_target(s: VehicleStatus) -> Outgoing:
     o = s.control
     mask = 0
     q = o.q_sp_wxyz
-    if not all(math.isfinite(a) for a in q):
+    if not all(map(math.isfinite, q)):
         q, mask = (1.0, 0.0, 0.0, 0.0), mask | (1 << 7)
     r = o.rate_sp_frd_rad_s
-    if not all(math.isfinite(a) for a in r):
+    if not all(map(math.isfinite, r)):
         r, mask = (0.0, 0.0, 0.0), mask | 0b111
     return AttitudeTarget(time_boot_ms=s.time_boot_ms, type_mask=mask, q=q, body_roll_rate=r[0],
                                                body_pitch_rate=r[1], body_yaw_rate=r[2], thrust=s.collective_norm)
@@ -238,7 +238,7 @@ def position_target_local_ned(s: VehicleStatus) -> Outgoing:
     mask = 0
     vals: list[float] = []
     for i, vec in enumerate((sp.pos_ned_m, sp.vel_ned_m_s, sp.acc_ned_m_s2)):
-        if all(math.isfinite(a) for a in vec):
+        if all(map(math.isfinite, vec)):
             vals.extend(vec)
         else:
             mask |= 0b111 << (3 * i)
