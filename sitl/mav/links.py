@@ -118,17 +118,20 @@ class StreamTable:
     def due(self, now_s: float) -> list[int]:
         """Message ids due at ``now_s`` (each stream keeps a fixed grid; missed slots are skipped)."""
         out = []
-        if now_s + 1e-9 < self.next_due_s:
+        limit = now_s + 1e-9
+        if limit < self.next_due_s:
             return out
         nxt = math.inf
-        for msg_id, s in self.streams.items():
-            if now_s + 1e-9 >= s.next_t_s:
+        for msg_id, s in self.streams.items():  # (every stream, every call: one read of its time, one write if due)
+            t = s.next_t_s
+            if limit >= t:
                 out.append(msg_id)
-                s.next_t_s += s.interval_s
-                if s.next_t_s <= now_s:
-                    s.next_t_s = now_s + s.interval_s
-            if s.next_t_s < nxt:
-                nxt = s.next_t_s
+                t += s.interval_s
+                if t <= now_s:
+                    t = now_s + s.interval_s
+                s.next_t_s = t
+            if t < nxt:
+                nxt = t
         self.next_due_s = nxt
         return out
 
