@@ -57,10 +57,10 @@ TIME_DECIMALS = 9
 def on_time_grid(t_s: float) -> float:
     """``t_s`` (s) on the nanosecond grid: ``k / 1e9`` for the nearest integer ``k``, the double nearest ``k`` ns.
 
-    That is the value ``round(t_s, TIME_DECIMALS)`` returns (both correctly rounded; they could differ only for a
-    ``t_s`` within float error of a half nanosecond, which no step or sensor period on the grid produces), at a
-    third of its cost: the decimal round converts through a string, and the plant and every sensor call this
-    each step or sample.
+    That is the value ``round(t_s, TIME_DECIMALS)`` returns (both correctly rounded), at a third of its cost (the
+    decimal round converts through a string; the plant and every sensor call this each step or sample). They differ
+    only where ``t_s`` lies within float error of a half nanosecond (a sensor period of an odd number of half
+    nanoseconds, such as 1/1024 s): there each gives one of the two neighbouring nanoseconds.
     """
     try:
         return round(t_s * 1e9) / 1e9

@@ -217,3 +217,20 @@ def test_true_state_views_are_those_of_its_own_state():
         assert ts.specific_force_frd_m_s2 == ned_to_body(s.quat_wxyz, (an, ae, ad - REAL.body.gravity_m_s2))
     quad.x[6:10] = [1.0, -0.0, 0.0, -0.0]  # written in place, equal values of another sign: seen at once
     assert math.copysign(1.0, quad.true_state().euler_rad[0]) == -1.0
+
+
+def test_rotor_commands_are_clamped_and_a_non_number_is_the_minimum():
+    """Commands above the limit are the limit; NaN, +inf and -inf are the lowest speed (on the realistic airframe,
+    whose lowest speed is its ESC idle, not 0); stopping the rotors commands the lowest speed."""
+    af = load_airframe("realistic")
+    lo, hi = af.rotor.speed_min_rad_s, af.rotor.speed_max_rad_s
+    assert lo > 0.0
+    quad = Quadrotor(af)
+    quad.command_speeds((hi * 2, math.nan, math.inf, -math.inf))
+    assert quad.rotor_cmd_rad_s == [hi, lo, lo, lo]
+    quad.command_speeds((lo * 0.5, 0.5 * (lo + hi), hi, -1.0))
+    assert quad.rotor_cmd_rad_s == [lo, 0.5 * (lo + hi), hi, lo]
+    quad.stop_rotors()
+    assert quad.rotor_cmd_rad_s == [lo] * 4
+    quad.stop_rotors()  # already stopped: the same command
+    assert quad.rotor_cmd_rad_s == [lo] * 4

@@ -12,10 +12,12 @@ the running sum had taken it, so they reach that state in a few thousand steps.
 from __future__ import annotations
 
 import math
+import random
 
 import numpy as np
 
 from sitl.airframe import load_airframe
+from sitl.dynamics import on_time_grid
 from sitl.sensors import NoisySensor, SensorSpec
 from sitl.simulation import Simulation
 from sitl.vehicle_params import make_param_table
@@ -68,3 +70,18 @@ def test_the_vehicle_clock_stays_on_its_grid_and_samples_once_per_period_on_time
     ms = [int(t * 1000.0 + 1e-6) for t in samples[1:]]  # time_boot_ms, as sitl.status stamps them
     assert len(ms) == 1000  # 250 Hz, not 500
     assert ms == list(range(2139004, 2143001, 4))  # on the 4 ms grid, none early
+
+
+def test_the_time_grid_is_the_decimal_round_to_the_nanosecond():
+    """on_time_grid(t) is round(t, 9) for sums of grid times (up to 11 days) and the steps and sensor periods the
+    vehicle uses; a period of an odd number of half nanoseconds (1/1024 s) gives one of the two neighbours; inf (a
+    disabled sensor's next sample) and NaN stay as they are."""
+    rng = random.Random(3)
+    for _ in range(20000):
+        t = rng.randrange(0, 1_000_000_000_000_000) / 1e9
+        for h in (0.001, 0.004, 1 / 250, 1 / 300, 1 / 50, 1 / 7, 0.5):
+            assert on_time_grid(t + h) == round(t + h, 9)
+        x = t + 1 / 1024
+        g = on_time_grid(x)
+        assert g == round(g, 9) and abs(g - x) <= 0.5e-9 + 1e-15 * x  # a neighbouring nanosecond
+    assert on_time_grid(math.inf) == math.inf and math.isnan(on_time_grid(math.nan))
