@@ -11,8 +11,8 @@ drives the offboard there is no other) and returns what to send. Its states:
    EXIT_FLIGHT_FAILED.
 3. ``STREAMS``: SET_MESSAGE_INTERVAL, one after the other (:class:`offboard.commands.CommandSender`):
    ATTITUDE, LOCAL_POSITION_NED and ODOMETRY at the control rate, SIM_STATE (the scorer's truth only without
-   ODOMETRY: at the control rate then, else at :data:`SIM_STATE_RATE_HZ`), WIND_COV (the true wind, scorer
-   only) at :data:`WIND_RATE_HZ`, HEARTBEAT at
+   ODOMETRY: at the control rate then; stopped when the vehicle accepts ODOMETRY, whose truth the scorer then
+   takes for good), WIND_COV (the true wind, scorer only) at :data:`WIND_RATE_HZ`, HEARTBEAT at
    :data:`HEARTBEAT_RATE_HZ` (mode changes seen quickly), and the streams we never read stopped
    (:data:`UNUSED_STREAMS`, lighter lockstep ticks).
 4. ``LOCKSTEP``: if SIM_LOCKSTEP = 1 (and not ``--no-lockstep``), register as the lockstep peer:
@@ -50,7 +50,6 @@ PARAM_NAMES_INFO = ("SIM_LOCKSTEP", "SIM_POS_NOISE", "SIM_ATT_NOISE", "SIM_VEL_N
 PARAM_NAMES = PARAM_NAMES_INFO + PARAM_NAMES_REQUIRED_ACTUATORS
 PARAM_TIMEOUT_S = 3.0
 HEARTBEAT_RATE_HZ = 10.0
-SIM_STATE_RATE_HZ = 50.0  # while ODOMETRY carries the truth at the control rate
 WIND_RATE_HZ = 10.0  # WIND_COV, the true wind (scorer only; a vehicle without it refuses: a warning, no more)
 #: Streams of the offboard link we never read: stopped (SET_MESSAGE_INTERVAL -1) to lighten the lockstep tick.
 UNUSED_STREAMS = {"ATTITUDE_QUATERNION": 31, "GLOBAL_POSITION_INT": 33, "HIGHRES_IMU": 105,
@@ -197,8 +196,8 @@ class Connector:
         self.state = ConnectState.STREAMS
         rate = s.rate_hz
 
-        def sim_state_rate() -> float:
-            return SIM_STATE_RATE_HZ if self.stream_acks.get("ODOMETRY") == msgs.RESULT_ACCEPTED else rate
+        def sim_state_rate() -> float | None:  # (None: stopped; the scorer reads it only while no ODOMETRY came)
+            return None if self.stream_acks.get("ODOMETRY") == msgs.RESULT_ACCEPTED else rate
 
         self._streams.extend([("ATTITUDE", msgs.MSG_ATTITUDE, lambda: rate),
                               ("LOCAL_POSITION_NED", msgs.MSG_LOCAL_POSITION_NED, lambda: rate),

@@ -288,7 +288,8 @@ class OffboardCore:
                 return
         if mtype in ("LOCAL_POSITION_NED", "ATTITUDE"):
             t = msg.time_boot_ms * 1e-3
-            self.clock.on_sample(t, now_s)
+            if not self.lockstep:  # (in lockstep the ticks carry the vehicle's time: the clock is never read)
+                self.clock.on_sample(t, now_s)
             if self.newest_stamp_s is None or t > self.newest_stamp_s:
                 self.newest_stamp_s = t
         elif probe_answer:  # (tc1 = the vehicle's time, 0 for a vehicle holding at t = 0): the round trip

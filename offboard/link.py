@@ -237,7 +237,7 @@ class MavCodec:
                 if msg.get_msgId() < 0:  # MAVLink_unknown: an id the dialect lacks
                     st.unknown_ids += 1
                 else:
-                    self._count_gap(msg)
+                    self._count_gap(data[i + 5], data[i + 6], data[i + 4])  # (system, component, sequence)
                     by_type[msg.get_type()] += 1
                     out.append(msg)
             i = end
@@ -277,7 +277,7 @@ class MavCodec:
             if msg.get_type() == "UNKNOWN" or msg.get_msgId() < 0:
                 st.unknown_ids += 1
                 continue
-            self._count_gap(msg)
+            self._count_gap(msg.get_srcSystem(), msg.get_srcComponent(), msg.get_seq())
             st.in_by_type[msg.get_type()] += 1
             out.append(msg)
         if len(dec.buf) - dec.buf_index > 0:
@@ -289,10 +289,9 @@ class MavCodec:
         dec.have_prefix_error = False
         return out, bad
 
-    def _count_gap(self, msg: mavlink.MAVLink_message) -> None:
+    def _count_gap(self, sysid: int, compid: int, seq: int) -> None:
         """Messages missing by the sender's sequence numbers (per source; larger jumps: reordering)."""
-        key = (msg.get_srcSystem(), msg.get_srcComponent())
-        seq = msg.get_seq()
+        key = (sysid, compid)
         last = self._last_seq.get(key)
         if last is None and len(self._last_seq) >= MAX_SEQ_SOURCES:
             return  # a flood from ever-new source ids must not grow the table (only our vehicle's gaps matter)

@@ -182,7 +182,7 @@ def test_signed_lockstep_flight_and_the_key_in_no_file_the_run_leaves(vehicle_fa
                          capture_output=True, text=True, timeout=240)  # fmt: skip
     assert fly.returncode == 0, fly.stderr[-3000:]
     link = json.loads(report.read_text())["link"]
-    assert link["signing_refused"] == 0 and link["messages_in"]["SIM_STATE"] > 100
+    assert link["signing_refused"] == 0 and link["messages_in"]["ODOMETRY"] > 100
     assert json.loads(report.read_text())["settings"]["signing"] is True
     assert vp.stop() == 0
     (run / "offboard.log").write_text(fly.stdout + fly.stderr)
