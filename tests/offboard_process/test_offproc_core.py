@@ -42,6 +42,9 @@ def test_the_whole_s2_flight_in_memory():
     assert out.lockstep and out.vehicle_sysid == 1
     assert out.params["SIM_THRUST_MAX"] == pytest.approx(veh.params["SIM_THRUST_MAX"], rel=1e-7)  # (float32)
     assert out.stream_acks["ATTITUDE"] == 0 and out.stream_acks["ODOMETRY"] == 0
+    intervals = {int(m.param1): m.param2 for m in veh.received if m.get_type() == "COMMAND_LONG" and m.command == 511}
+    assert intervals[mavlink.MAVLINK_MSG_ID_ODOMETRY] == 4000.0  # the truth at the control rate, and so the
+    assert intervals[mavlink.MAVLINK_MSG_ID_SIM_STATE] == -1.0  # scorer's SIM_STATE fallback is stopped
     kinds = [m.get_type() for m in veh.received]
     assert kinds.count("PARAM_REQUEST_READ") >= 15 and kinds.count("SET_ACTUATOR_CONTROL_TARGET") > 15 * 250
     commands = [m.command for m in veh.received if m.get_type() in ("COMMAND_LONG", "COMMAND_INT") and m.command != 511]
