@@ -3,11 +3,10 @@
 * :func:`parse_connect` turns ``udpin://HOST:PORT`` (listen; MAVSDK's convention, default
   ``udpin://0.0.0.0:14540``) or ``udpout:HOST:PORT`` (send to the vehicle first) into an :class:`Endpoint`.
 * :class:`MavCodec` is pymavlink's generated ``MAVLink`` object used as a sans-IO codec: ``decode(datagram)``
-  walks the datagram's MAVLink 2 frames by their headers (length, signature flag) and hands each frame to
-  pymavlink's ``MAVLink.decode`` (CRC, signature, the message object); anything else (MAVLink 1, garbage) goes
-  to pymavlink's robust ``parse_buffer``; an unfinished frame is dropped with its datagram, never carried into
-  the next one. ``encode(messages)`` packs a datagram. It counts messages in/out per type, parse errors and
-  sequence gaps per source (``LinkStats``). It never touches a socket.
+  feeds one datagram to ``parse_buffer`` (robust parsing; an unfinished frame is dropped with its datagram,
+  never carried into the next one) and returns the messages; ``encode(messages)`` packs a datagram. It counts
+  messages in/out per type, parse errors and sequence gaps per source (``LinkStats``). It never touches a
+  socket.
 * :class:`UdpLink` is the ``asyncio.DatagramProtocol`` that moves datagrams: it hands each one, with its source
   address, to the sans-IO core (:mod:`offboard.core`), and sends what the core says to the address the core
   names (its vehicle's, :mod:`offboard.binding`).
@@ -130,10 +129,6 @@ class LinkStats:
         }
 
 
-#: the shortest MAVLink 2 frame: header and CRC (the payload length and a signature come on top)
-_MIN_FRAME_V2 = mavlink.HEADER_LEN_V2 + 2
-
-
 class Decoded(NamedTuple):
     """One datagram decoded: its messages, and how many frames in it were bad (CRC, truncated, garbage)."""
 
@@ -195,72 +190,11 @@ class MavCodec:
         return out
 
     def decode(self, data: bytes) -> Decoded:
-        """The messages of one datagram; bad frames are counted and dropped, an unfinished frame is dropped with
-        its datagram (never carried into the next one); never raises.
-
-        MAVLink 2 frames are cut by their headers and decoded one by one by pymavlink's ``MAVLink.decode`` (the
-        parser's own frame decoder: CRC, signature, message object). Cutting them here instead of feeding the
-        datagram to ``parse_buffer`` skips the parser's byte buffer and per-frame state machine, a quarter of
-        the decode time (the in-memory lockstep flight's profile). From the first byte that does not start a
-        MAVLink 2 frame on, the rest of the datagram goes to ``parse_buffer`` (robust: MAVLink 1 frames,
-        garbage)."""
+        """The messages of one datagram (pymavlink's robust parser); bad frames are counted and dropped, an
+        unfinished frame is dropped with its datagram (never carried into the next one); never raises."""
         st = self.stats
         st.datagrams_in += 1
         st.bytes_in += len(data)
-        dec, by_type, out = self._dec, st.in_by_type, []
-        bad = 0
-        i, n = 0, len(data)
-        view = memoryview(data)
-        while i < n:
-            if data[i] != mavlink.PROTOCOL_MARKER_V2 or n - i < _MIN_FRAME_V2:
-                more, more_bad = self._parse_robust(data[i:])
-                out.extend(more)
-                bad += more_bad
-                break
-            end = i + _MIN_FRAME_V2 + data[i + 1]
-            flags = data[i + 2]
-            if flags & mavlink.MAVLINK_IFLAG_SIGNED:
-                end += mavlink.MAVLINK_SIGNATURE_BLOCK_LEN
-            if end > n:  # unfinished: dropped with its datagram
-                st.truncated += 1
-                bad += 1
-                break
-            if flags & ~mavlink.MAVLINK_IFLAG_SIGNED:  # an incompatibility flag we do not know (as the parser)
-                bad += 1
-                i = end
-                continue
-            try:
-                msg = dec.decode(bytearray(view[i:end]))
-            except Exception as exc:  # pymavlink's MAVError: bad CRC, flags, signature, payload
-                bad += self._refused(str(getattr(exc, "message", exc)))
-            else:
-                if msg.get_msgId() < 0:  # MAVLink_unknown: an id the dialect lacks
-                    st.unknown_ids += 1
-                else:
-                    self._count_gap(data[i + 5], data[i + 6], data[i + 4])  # (system, component, sequence)
-                    by_type[msg.get_type()] += 1
-                    out.append(msg)
-            i = end
-        st.parse_errors += bad
-        return Decoded(out, bad)
-
-    def _refused(self, reason: str) -> int:
-        """Count a frame pymavlink refused; 1 if it is a bad frame, 0 if it is counted elsewhere."""
-        st = self.stats
-        if "unknown MAVLink message ID" in reason:
-            st.unknown_ids += 1
-            return 0
-        if reason == "Invalid signature":
-            if not st.signing_refused:
-                logger.warning("ignoring unsigned or wrongly signed frames (does the vehicle run with the same "
-                               "signing key?); the report counts them (link.signing_refused)")
-            st.signing_refused += 1
-            return 0
-        return 1
-
-    def _parse_robust(self, data: bytes) -> tuple[list[mavlink.MAVLink_message], int]:
-        """pymavlink's robust parser over (the rest of) a datagram: its messages and bad frames (counted)."""
-        st = self.stats
         dec = self._dec
         bad = 0
         try:
@@ -272,12 +206,21 @@ class MavCodec:
         out: list[mavlink.MAVLink_message] = []
         for msg in parsed:
             if isinstance(msg, mavlink.MAVLink_bad_data):
-                bad += self._refused(str(getattr(msg, "reason", "")))
+                reason = str(getattr(msg, "reason", ""))
+                if "unknown MAVLink message ID" in reason:
+                    st.unknown_ids += 1
+                elif reason == "Invalid signature":
+                    if not st.signing_refused:
+                        logger.warning("ignoring unsigned or wrongly signed frames (does the vehicle run with the "
+                                       "same signing key?); the report counts them (link.signing_refused)")
+                    st.signing_refused += 1
+                else:
+                    bad += 1
                 continue
             if msg.get_type() == "UNKNOWN" or msg.get_msgId() < 0:
                 st.unknown_ids += 1
                 continue
-            self._count_gap(msg.get_srcSystem(), msg.get_srcComponent(), msg.get_seq())
+            self._count_gap(msg)
             st.in_by_type[msg.get_type()] += 1
             out.append(msg)
         if len(dec.buf) - dec.buf_index > 0:
@@ -287,11 +230,13 @@ class MavCodec:
         dec.buf_index = 0
         dec.expected_length = mavlink.HEADER_LEN_V1 + 2
         dec.have_prefix_error = False
-        return out, bad
+        st.parse_errors += bad
+        return Decoded(out, bad)
 
-    def _count_gap(self, sysid: int, compid: int, seq: int) -> None:
+    def _count_gap(self, msg: mavlink.MAVLink_message) -> None:
         """Messages missing by the sender's sequence numbers (per source; larger jumps: reordering)."""
-        key = (sysid, compid)
+        key = (msg.get_srcSystem(), msg.get_srcComponent())
+        seq = msg.get_seq()
         last = self._last_seq.get(key)
         if last is None and len(self._last_seq) >= MAX_SEQ_SOURCES:
             return  # a flood from ever-new source ids must not grow the table (only our vehicle's gaps matter)

@@ -1,11 +1,8 @@
 """The offboard's codec (offboard.link.MavCodec, pymavlink's parser and encoder): every type the offboard reads
 comes out of a multi-frame datagram; bad frames are counted and dropped without losing the good ones;
-MAVLink 1 frames and sequence gaps are handled; cutting frames by their headers gives what pymavlink's own
-robust parser gives, datagram for datagram."""
+MAVLink 1 frames and sequence gaps are handled."""
 
 from __future__ import annotations
-
-import random
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -74,48 +71,3 @@ def test_mavlink1_frames_and_sequence_gaps():
     assert [m.get_type() for m in out] == ["SYS_STATUS", "ATTITUDE"]
     assert codec.stats.gaps == 4
     assert [m.time_boot_ms for m in codec.decode(frame1).messages] == [9]
-
-
-def _parse_buffer_reference(data: bytes) -> list[bytes]:
-    """The frames pymavlink's robust parser decodes from a datagram (the independent reference)."""
-    dec = mavlink.MAVLink(None)
-    dec.robust_parsing = True
-    try:
-        parsed = dec.parse_buffer(data) or []
-    except Exception:
-        return []
-    return [bytes(m.get_msgbuf()) for m in parsed if not isinstance(m, mavlink.MAVLink_bad_data) and m.get_msgId() >= 0]
-
-
-def test_cutting_frames_by_their_headers_gives_what_pymavlinks_parser_gives():
-    """Random datagrams of the vehicle's types, some with flipped bytes, cut short, garbage in front, an unknown
-    message id or an unknown incompatibility flag: the codec returns exactly the frames parse_buffer decodes."""
-    rng = random.Random(7)
-    v = _vehicle()
-    kinds = {"flipped": 0, "cut": 0, "garbage": 0, "unknown id": 0, "flags": 0}
-    for _ in range(600):
-        frames = [bytearray(m.pack(v)) for m in rng.sample(_sample_messages(v), rng.randint(1, 6))]
-        r = rng.random()
-        if r < 0.1:
-            frames[0][7:10] = (9999).to_bytes(3, "little")  # an id the dialect lacks (its CRC is never checked)
-            kinds["unknown id"] += 1
-        elif r < 0.15:
-            f = frames[-1]
-            f[2] = 0x02  # an incompatibility flag we do not know, in a frame with a valid CRC
-            extra = mavlink.mavlink_map[int.from_bytes(f[7:10], "little")].crc_extra
-            f[-2:] = mavlink.x25crc(bytes(f[1:-2]) + bytes([extra])).crc.to_bytes(2, "little")
-            kinds["flags"] += 1
-        data = bytearray(b"".join(frames))
-        if 0.15 <= r < 0.4:
-            for _ in range(rng.randint(1, 3)):
-                data[rng.randrange(len(data))] = rng.randrange(256)
-            kinds["flipped"] += 1
-        elif 0.4 <= r < 0.5:
-            data = data[:rng.randrange(len(data))]
-            kinds["cut"] += 1
-        elif 0.5 <= r < 0.6:
-            data = bytes(rng.randrange(256) for _ in range(rng.randint(1, 20))) + data
-            kinds["garbage"] += 1
-        got = [bytes(m.get_msgbuf()) for m in MavCodec().decode(bytes(data)).messages]
-        assert got == _parse_buffer_reference(bytes(data)), bytes(data).hex()
-    assert min(kinds.values()) > 10
