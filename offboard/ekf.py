@@ -45,6 +45,7 @@ from offboard.ekf_guards import (
     innovation,
     nis,
     solve_spd,
+    upper_triangle,
     wrap_state_angles,
 )
 from offboard.ekf_model import (
@@ -166,6 +167,9 @@ class QuadEkf:
             "rate": [e.rate_meas_var_rad2_s2] * 3,
         }
         self._R_full = np.diag([v for k in BLOCKS for v in self._R[k]])
+        #: where the four blocks' upper triangles (nis's six entries each, in BLOCKS order) are in the flat P: one
+        #: gather per update instead of a slice and a list per block
+        self._upper = np.array([upper_triangle(i0, n) for i0 in BLOCKS.values()]).reshape(-1)
         self._t = float(t0_s)
         hover = [dm.mass_kg * dm.gravity_m_s2, 0.0, 0.0, 0.0]
         self._u = list(hover)  # commanded
@@ -344,13 +348,14 @@ class QuadEkf:
             st.duplicate += 1
             return used
         self.predict_to(t_s)
-        x, P = self._kf.x[:, 0].tolist(), self._kf.P
+        x = self._kf.x[:, 0].tolist()
+        upper = self._kf.P.take(self._upper).tolist()  # (6 per block, BLOCKS order)
         accepted = []
         for kind, z in blocks:
             last[kind] = t_s
             i0 = BLOCKS[kind]
             y = innovation(z, x[i0:i0 + 3], angles=kind == "attitude")
-            value = nis(y, P[i0:i0 + 3, i0:i0 + 3].tolist(), self._R[kind])
+            value = nis(y, upper[2 * i0:2 * i0 + 6], self._R[kind])
             verdict = self._gate.check(kind, value)
             if verdict.accepted:
                 st.accepted[kind] += 1

@@ -24,6 +24,7 @@ from __future__ import annotations
 import logging
 import math
 import operator
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
@@ -71,19 +72,19 @@ def solve_spd(S: FloatArray, B: FloatArray) -> FloatArray | None:
     return X if info == 0 else None
 
 
-def nis(y: list[float], P_block: list[list[float]], r: list[float]) -> float:
+def nis(y: list[float], p_upper: Sequence[float], r: list[float]) -> float:
     """Normalised innovation squared ``y^T S^-1 y`` of a 3-vector residual y with ``S = P_block + diag(r)`` (its
     block of the covariance and the measurement variances); inf when S is not positive definite (a broken
-    covariance: the block must not be used).
+    covariance: the block must not be used). ``p_upper``: the block's upper triangle by rows, ``(P00, P01, P02,
+    P11, P12, P22)`` (S is symmetric; :func:`upper_triangle` gives their places in P).
 
     The one fast path of the gate (docs/performance.md): S^-1 is written through its adjugate, ``y^T adj(S) y /
     det(S)`` on plain floats, instead of a LAPACK Cholesky solve per block (four per control tick, each mostly
     call overhead). It buys 10.4 % of ``offboard_cycle_us`` (``python -m offboard.bench_cycle``; in-process A/B,
-    10 interleaved rounds of 3000 cycles: median ratio 0.896 with it to without). S is symmetric: only its upper
-    triangle is read; for a symmetric S, det(S) > 0 with a positive leading entry and 2x2 minor is Sylvester's
-    test of positive definiteness.
+    10 interleaved rounds of 3000 cycles: median ratio 0.896 with it to without). For a symmetric S, det(S) > 0
+    with a positive leading entry and 2x2 minor is Sylvester's test of positive definiteness.
     """
-    (a, b, c), (_, e, f), (_, _, i) = P_block
+    a, b, c, e, f, i = p_upper
     a, e, i = a + r[0], e + r[1], i + r[2]
     c00, c01, c02 = e * i - f * f, c * f - b * i, b * f - c * e  # the adjugate's first row (symmetric)
     det = a * c00 + b * c01 + c * c02
@@ -92,6 +93,12 @@ def nis(y: list[float], P_block: list[list[float]], r: list[float]) -> float:
     y0, y1, y2 = y
     return (c00 * y0 * y0 + (a * i - c * c) * y1 * y1 + (a * e - b * b) * y2 * y2
             + 2.0 * (c01 * y0 * y1 + c02 * y0 * y2 + (b * c - a * f) * y1 * y2)) / det  # fmt: skip
+
+
+def upper_triangle(i0: int, n: int) -> tuple[int, ...]:
+    """Flat indices into an (n, n) row-major array of the upper triangle of its 3x3 diagonal block at (i0, i0),
+    in :func:`nis`'s order (P00, P01, P02, P11, P12, P22)."""
+    return tuple((i0 + i) * n + i0 + j for i in range(3) for j in range(i, 3))
 
 
 class GateVerdict(NamedTuple):

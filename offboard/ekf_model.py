@@ -61,13 +61,25 @@ _F_VALUES = struct.Struct(f"={len(_F_ENTRIES)}d")
 _F_ENTRIES_FLAT = np.array([r * N_STATES + c for r, c in _F_ENTRIES])
 
 
+class Trig(NamedTuple):
+    """The attitude's trigonometry that the model uses: sin / cos of roll, sin / cos of pitch and tan / sec of
+    pitch, cos(theta) floored (:data:`COS_THETA_FLOOR`: the kinematics divide by it)."""
+
+    sin_phi: float
+    cos_phi: float
+    sin_theta: float
+    cos_theta: float
+    tan_theta: float
+    sec_theta: float
+
+
 class Partials(NamedTuple):
     """The model at one (x, u): the derivative and its partial derivatives, by 3x3 block (lists of rows).
 
     ``xdot`` (12); ``dacc_dvel`` = d v'/d v (the drag; None without drag: zero); ``dacc_dang`` = d v'/d [phi,
     theta, psi]; ``deta_droll``, ``deta_dpitch`` = d eta'/d phi, d eta'/d theta (3 each; eta' does not depend on
     psi); ``W`` = d eta'/d w (body rates -> Euler rates); ``drate_drate`` = d w'/d w (Euler's equations);
-    ``trig`` = (sin phi, cos phi, sin theta, cos theta floored) for the discretisation.
+    ``trig`` (:class:`Trig`) for the discretisation.
     """
 
     xdot: list[float]
@@ -77,33 +89,34 @@ class Partials(NamedTuple):
     deta_dpitch: list[float]
     W: list[list[float]]
     drate_drate: list[list[float]]
-    trig: tuple[float, float, float, float]
+    trig: Trig
 
 
-def euler_kinematics(
-    sin_phi: float, cos_phi: float, sin_theta: float, cos_theta: float, w: tuple[float, float, float]
-) -> tuple[list[float], list[float], list[float]]:
-    """``eta' = W(phi, theta) w`` for a body-frame vector w = (p, q, r), and its partial derivatives
-    (cos_theta already floored, :data:`COS_THETA_FLOOR`).
+def euler_kinematics(trig: Trig, p: float, q: float, r: float) -> tuple[list[float], list[float], list[float]]:
+    """``eta' = W(phi, theta) w`` for a body-frame vector w = (p, q, r), and its partial derivatives.
 
     Returns ``(eta', d eta'/d phi, d eta'/d theta)``, each a 3-list. Used for the angle rows of A (w = the body
     rates) and of G (w = the angular acceleration).
     """
-    p, q, r = w
-    sf, cf, st = sin_phi, cos_phi, sin_theta
-    tt, sec = st / cos_theta, 1.0 / cos_theta
+    sf, cf, st, _, tt, sec = trig
     s = q * sf + r * cf  # (q, r) projected on the roll-rotated z axis
     ds_dphi = q * cf - r * sf
-    eta_dot = [p + s * tt, q * cf - r * sf, s * sec]
-    d_dphi = [ds_dphi * tt, -q * sf - r * cf, ds_dphi * sec]
-    d_dtheta = [s * sec * sec, 0.0, s * st * sec * sec]
-    return eta_dot, d_dphi, d_dtheta
+    return ([p + s * tt, ds_dphi, s * sec], [ds_dphi * tt, -q * sf - r * cf, ds_dphi * sec],
+            [s * sec * sec, 0.0, s * st * sec * sec])  # fmt: skip
 
 
-def kinematics_matrix(sin_phi: float, cos_phi: float, sin_theta: float, cos_theta: float) -> list[list[float]]:
-    """W (3 rows) with ``eta' = W w``: body rates (FRD) to ZYX Euler-angle rates (cos_theta floored)."""
-    tt, sec = sin_theta / cos_theta, 1.0 / cos_theta
-    return [[1.0, sin_phi * tt, cos_phi * tt], [0.0, cos_phi, -sin_phi], [0.0, sin_phi * sec, cos_phi * sec]]
+def kinematics_matrix(trig: Trig) -> list[list[float]]:
+    """W (3 rows) with ``eta' = W w``: body rates (FRD) to ZYX Euler-angle rates."""
+    sf, cf, _, _, tt, sec = trig
+    return [[1.0, sf * tt, cf * tt], [0.0, cf, -sf], [0.0, sf * sec, cf * sec]]
+
+
+def attitude_trig(phi: float, theta: float) -> Trig:
+    """:class:`Trig` of roll phi and pitch theta (rad)."""
+    c_theta = math.cos(theta)
+    ct = math.copysign(max(abs(c_theta), COS_THETA_FLOOR), c_theta)
+    st = math.sin(theta)
+    return Trig(math.sin(phi), math.cos(phi), st, ct, st / ct, 1.0 / ct)
 
 
 def partials(x: ArrayLike, u: ArrayLike, h_z: float, dm: DesignModel,
@@ -115,27 +128,31 @@ def partials(x: ArrayLike, u: ArrayLike, h_z: float, dm: DesignModel,
     u1, u2, u3, u4 = u.tolist() if isinstance(u, np.ndarray) else u
     m, g = dm.mass_kg, dm.gravity_m_s2
     ixx, iyy, izz = dm.ixx_kg_m2, dm.iyy_kg_m2, dm.izz_kg_m2
-    sf, cf, st, sp, cp = math.sin(phi), math.cos(phi), math.sin(theta), math.sin(psi), math.cos(psi)
-    ct = math.copysign(max(abs(math.cos(theta)), COS_THETA_FLOOR), math.cos(theta))
+    trig = attitude_trig(phi, theta)
+    sf, cf, st, ct, _, _ = trig
+    sp, cp = math.sin(psi), math.cos(psi)
 
     # velocity: v' = g e3 - (U1/m) b3 - drag, with b3 = R e3 (body z in NED) and its derivatives by the angles
-    b3 = (cp * st * cf + sp * sf, sp * st * cf - cp * sf, ct * cf)
-    db3_droll = (-cp * st * sf + sp * cf, -sp * st * sf - cp * cf, -ct * sf)
-    db3_dpitch = (cp * ct * cf, sp * ct * cf, -st * cf)
-    db3_dyaw = (-sp * st * cf + cp * sf, cp * st * cf + sp * sf, 0.0)
+    cpst, spst = cp * st, sp * st
+    b3n, b3e, b3d = cpst * cf + sp * sf, spst * cf - cp * sf, ct * cf
+    db3n_droll, db3e_droll, db3d_droll = sp * cf - cpst * sf, -spst * sf - cp * cf, -ct * sf
+    db3n_dpitch, db3e_dpitch, db3d_dpitch = cp * ct * cf, sp * ct * cf, -st * cf
+    db3n_dyaw, db3e_dyaw = cp * sf - spst * cf, b3n  # (d b3/d psi = e3 x b3: no vertical part)
     k = u1 / m  # thrust acceleration
-    acc = [-k * b3[0], -k * b3[1], g - k * b3[2]]
-    dacc_dang = [[-k * db3_droll[0], -k * db3_dpitch[0], -k * db3_dyaw[0]],
-                 [-k * db3_droll[1], -k * db3_dpitch[1], -k * db3_dyaw[1]],
-                 [-k * db3_droll[2], -k * db3_dpitch[2], -k * db3_dyaw[2]]]  # fmt: skip
+    nk = -k
+    acc = [nk * b3n, nk * b3e, g - k * b3d]
+    dacc_dang = [[nk * db3n_droll, nk * db3n_dpitch, nk * db3n_dyaw],
+                 [nk * db3e_droll, nk * db3e_dpitch, nk * db3e_dyaw],
+                 [nk * db3d_droll, nk * db3d_dpitch, 0.0]]  # fmt: skip
     dacc_dvel = None
     c_xy, c_z = dm.drag_xy_n_s_m / m, dm.drag_z_n_s_m / m
     if c_xy != 0.0 or c_z != 0.0:  # drag/m = -(c_xy v + dc b3 (b3 . v))
-        v = (vn, ve, vd)
+        b3, v = (b3n, b3e, b3d), (vn, ve, vd)
         dc = c_z - c_xy
-        b3v = b3[0] * vn + b3[1] * ve + b3[2] * vd
+        b3v = b3n * vn + b3e * ve + b3d * vd
         dacc_dvel = [[-(c_xy if i == j else 0.0) - dc * b3[i] * b3[j] for j in range(3)] for i in range(3)]
-        for j, db3 in enumerate((db3_droll, db3_dpitch, db3_dyaw)):
+        for j, db3 in enumerate(((db3n_droll, db3e_droll, db3d_droll), (db3n_dpitch, db3e_dpitch, db3d_dpitch),
+                                 (db3n_dyaw, db3e_dyaw, 0.0))):  # fmt: skip
             db3v = db3[0] * vn + db3[1] * ve + db3[2] * vd
             for i in range(3):
                 dacc_dang[i][j] -= dc * (db3[i] * b3v + b3[i] * db3v)
@@ -145,20 +162,17 @@ def partials(x: ArrayLike, u: ArrayLike, h_z: float, dm: DesignModel,
         acc = [acc[0] + accel_ned_m_s2[0], acc[1] + accel_ned_m_s2[1], acc[2] + accel_ned_m_s2[2]]
 
     # angles: eta' = W(eta) w
-    eta_dot, deta_droll, deta_dpitch = euler_kinematics(sf, cf, st, ct, (p, q, r))
+    eta_dot, deta_droll, deta_dpitch = euler_kinematics(trig, p, q, r)
 
     # rates: Euler's equations with the rotor momentum h_z (offboard.lqt)
-    p_dot = ((iyy - izz) * q * r - q * h_z + u2) / ixx
-    q_dot = ((izz - ixx) * p * r + p * h_z + u3) / iyy
-    r_dot = ((ixx - iyy) * p * q + u4) / izz
-    dpdot_dq, dpdot_dr = ((iyy - izz) * r - h_z) / ixx, (iyy - izz) * q / ixx
-    dqdot_dp, dqdot_dr = ((izz - ixx) * r + h_z) / iyy, (izz - ixx) * p / iyy
-    drdot_dp, drdot_dq = (ixx - iyy) * q / izz, (ixx - iyy) * p / izz
-    drate_drate = [[0.0, dpdot_dq, dpdot_dr], [dqdot_dp, 0.0, dqdot_dr], [drdot_dp, drdot_dq, 0.0]]
-
-    xdot = [vn, ve, vd, *acc, *eta_dot, p_dot, q_dot, r_dot]
-    return Partials(xdot, dacc_dvel, dacc_dang, deta_droll, deta_dpitch, kinematics_matrix(sf, cf, st, ct),
-                    drate_drate, (sf, cf, st, ct))  # fmt: skip
+    jyz, jzx, jxy = iyy - izz, izz - ixx, ixx - iyy
+    drate_drate = [[0.0, (jyz * r - h_z) / ixx, jyz * q / ixx],
+                   [(jzx * r + h_z) / iyy, 0.0, jzx * p / iyy],
+                   [jxy * q / izz, jxy * p / izz, 0.0]]  # fmt: skip
+    xdot = [vn, ve, vd, *acc, *eta_dot,
+            (jyz * q * r - q * h_z + u2) / ixx, (jzx * p * r + p * h_z + u3) / iyy, (jxy * p * q + u4) / izz]
+    return Partials(xdot, dacc_dvel, dacc_dang, deta_droll, deta_dpitch, kinematics_matrix(trig), drate_drate,
+                    trig)  # fmt: skip
 
 
 def derivative(x: ArrayLike, u: ArrayLike, h_z: float, dm: DesignModel) -> FloatArray:
@@ -194,8 +208,7 @@ def taylor_step(x: ArrayLike, u: ArrayLike, h: float, h_z: float, dm: DesignMode
     xs = x.tolist() if isinstance(x, np.ndarray) else list(x)
     d = partials(xs, u, h_z, dm, accel_ned_m_s2)
     xdot = d.xdot
-    sf, cf, st, ct = d.trig
-    g_angles, dg_droll, dg_dpitch = euler_kinematics(sf, cf, st, ct, (xdot[RATE_P], xdot[RATE_Q], xdot[RATE_R]))
+    g_angles, dg_droll, dg_dpitch = euler_kinematics(d.trig, xdot[RATE_P], xdot[RATE_Q], xdot[RATE_R])
     hh = 0.5 * h * h
     (dvn_droll, dvn_dpitch, dvn_dyaw), (dve_droll, dve_dpitch, dve_dyaw), (dvd_droll, dvd_dpitch, dvd_dyaw) = \
         d.dacc_dang  # fmt: skip

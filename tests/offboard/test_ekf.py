@@ -14,7 +14,7 @@ from scipy.stats import chi2
 
 from offboard.config import load_config
 from offboard.ekf import QuadEkf
-from offboard.ekf_guards import nis
+from offboard.ekf_guards import nis, upper_triangle
 from offboard.ekf_model import derivative, discrete_step, jacobian
 
 CFG = load_config()
@@ -194,10 +194,12 @@ def test_nis_is_the_innovation_chi_square() -> None:
         P_block, r = A @ A.T, rng.uniform(1e-6, 1e-2, 3)
         y = rng.normal(scale=0.5, size=3)
         expect = float(y @ np.linalg.solve(P_block + np.diag(r), y))
-        assert math.isclose(nis(y.tolist(), P_block.tolist(), r.tolist()), expect, rel_tol=1e-9)
+        upper = P_block.take(upper_triangle(0, 3)).tolist()
+        assert upper == [P_block[0, 0], P_block[0, 1], P_block[0, 2], P_block[1, 1], P_block[1, 2], P_block[2, 2]]
+        assert math.isclose(nis(y.tolist(), upper, r.tolist()), expect, rel_tol=1e-9)
     y = [1.0, 0.0, 0.0]
-    assert nis(y, [[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0]], [0.0, 0.0, 0.0]) == math.inf
-    assert nis(y, [[-1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0]], [0.0, 0.0, 0.0]) == math.inf  # det > 0
+    assert nis(y, [1.0, 0.0, 0.0, -1.0, 0.0, 1.0], [0.0, 0.0, 0.0]) == math.inf
+    assert nis(y, [-1.0, 0.0, 0.0, -1.0, 0.0, 1.0], [0.0, 0.0, 0.0]) == math.inf  # det > 0
 
 
 def test_yaw_residuals_are_wrapped() -> None:
