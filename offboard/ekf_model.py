@@ -25,7 +25,6 @@ the paper says.
 from __future__ import annotations
 
 import math
-import struct
 from collections.abc import Sequence
 from typing import NamedTuple
 
@@ -55,9 +54,6 @@ _F_ENTRIES = (
     (YAW, RATE_P), (YAW, RATE_Q), (YAW, RATE_R),
     (RATE_P, RATE_Q), (RATE_P, RATE_R), (RATE_Q, RATE_P), (RATE_Q, RATE_R), (RATE_R, RATE_P), (RATE_R, RATE_Q),
 )  # fmt: skip
-#: the values of _F_ENTRIES as one float64 buffer: struct converts Python floats at a fifth of np.array's cost
-#: per element (numpy discovers the type and shape of each list element), and F is written once a step
-_F_VALUES = struct.Struct(f"={len(_F_ENTRIES)}d")
 _F_ENTRIES_FLAT = np.array([r * N_STATES + c for r, c in _F_ENTRIES])
 
 
@@ -215,7 +211,7 @@ def taylor_step(x: ArrayLike, u: ArrayLike, h: float, h_z: float, dm: DesignMode
     (_, dpdot_dq, dpdot_dr), (dqdot_dp, _, dqdot_dr), (drdot_dp, drdot_dq, _) = d.drate_drate
     (w_rp, w_rq, w_rr), (w_pp, w_pq, w_pr), (w_yp, w_yq, w_yr) = d.W  # W's rows: roll, pitch, yaw
     F = _IDENTITY.copy()
-    F.reshape(-1)[_F_ENTRIES_FLAT] = np.frombuffer(_F_VALUES.pack(  # the entries of _F_ENTRIES, in its order
+    F.reshape(-1)[_F_ENTRIES_FLAT] = [  # the entries of _F_ENTRIES, in its order (one write instead of 41)
         # position rows: p+ = p + h v + h^2/2 v'
         h, h, h,
         hh * dvn_droll, hh * dvn_dpitch, hh * dvn_dyaw,
@@ -245,7 +241,7 @@ def taylor_step(x: ArrayLike, u: ArrayLike, h: float, h_z: float, dm: DesignMode
         h * dpdot_dq, h * dpdot_dr,
         h * dqdot_dp, h * dqdot_dr,
         h * drdot_dp, h * drdot_dq,
-    ))  # fmt: skip
+    ]  # fmt: skip
     if d.dacc_dvel is not None:  # (the drag) on the position and velocity rows' velocity columns
         for i, row in enumerate(d.dacc_dvel):
             for j, dv_dv in enumerate(row):
