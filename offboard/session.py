@@ -18,7 +18,7 @@ Data flow (the separation the tests check): LOCAL_POSITION_NED / ATTITUDE -> est
 (:class:`offboard.setpoint.SetpointCycle`) -> setpoint; ODOMETRY / SIM_STATE -> :class:`offboard.scoring.Scorer`
 only.
 
-(About 480 lines, over the project's 400-line guide: the phases, the message intake and the sensor and link
+(About 510 lines, over the project's 400-line guide: the phases, the message intake and the sensor and link
 checks are one state machine whose transitions read each other's fields; split, each half would reach into
 the other.)
 """
@@ -297,7 +297,10 @@ class FlightSession:
             self._phase_logic(t_s)
             self._check_sensors(t_s)
             out.extend(self.commands.poll(t_s))
-            if self._streaming() and self.estimator.ready():
+            streaming = self._streaming()
+            if self.phase == Phase.LAND:
+                self.offboard_active = streaming  # our setpoints fly it until it has left OFFBOARD
+            if streaming and self.estimator.ready():
                 out.extend(self._control_cycle(t_s))
             elif self.estimator.ready():  # the vehicle's own controller flies (take-off, landing): input unknown
                 self.estimator.set_input(t_s, self.setpoints.hover_u, thrust_known=False, torques_known=False)
@@ -315,10 +318,8 @@ class FlightSession:
         seen, or the vehicle would hold the last actuator setpoint open loop until COM_OF_LOSS_T)."""
         if self.phase in (Phase.OFFBOARD, Phase.FLY):
             return True
-        landing_in_offboard = (self.phase == Phase.LAND and self.vehicle.armed
-                               and self.vehicle.custom_mode == msgs.MODE_OFFBOARD)  # fmt: skip
-        self.offboard_active = landing_in_offboard
-        return landing_in_offboard
+        return (self.phase == Phase.LAND and self.vehicle.armed
+                and self.vehicle.custom_mode == msgs.MODE_OFFBOARD)  # fmt: skip
 
     def _enter(self, phase: Phase, t_s: float) -> None:
         if phase != self.phase or math.isnan(self.phase_t_s):

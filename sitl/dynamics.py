@@ -1,6 +1,6 @@
 """The quadrotor plant: Bresciani's rigid-body model (docs/paper.md), full rotation, fixed-step RK4.
 
-(About 470 lines, over the project's 400-line guide: the model, its derivative, the integrator and the
+(About 490 lines, over the project's 400-line guide: the model, its derivative, the integrator and the
 drag/wind and motor-lag terms are read together when checking the physics against the paper.)
 
 State (world NED, body FRD, SI):
