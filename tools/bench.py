@@ -532,7 +532,7 @@ def _ok(key: str, value: float) -> str:
     target, op, _, _ = TARGETS[key]
     if not op or math.isnan(target):
         return ""
-    good = value <= target if op == "<=" else value >= target
+    good = {"<=": value <= target, "<": value < target, ">=": value >= target, ">": value > target}[op]
     return "yes" if good else "NO"
 
 
