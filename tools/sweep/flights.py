@@ -86,6 +86,11 @@ def _tail(*paths: Path) -> str:
     return "\n".join(parts)
 
 
+def vehicle_crashed(report: dict[str, Any]) -> bool:
+    """Whether the offboard's report says the vehicle disarmed itself in flight (an outcome, not a fault)."""
+    return bool(report.get("result", {}).get("crashed"))
+
+
 def fly_udp(task: Task, workdir: Path) -> dict[str, Any]:
     """The flight as two processes over loopback; returns the offboard's report (also when the vehicle crashed)."""
     tag = task.key
@@ -106,7 +111,7 @@ def fly_udp(task: Task, workdir: Path) -> dict[str, Any]:
     if not report.exists():
         raise FlightError(f"quad-offboard exited with {code} and wrote no report", _tail(olog, vlog))
     doc = json.loads(report.read_text())
-    if code != 0 and not doc.get("result", {}).get("crashed"):  # (a crash is an outcome: the report says so)
+    if code != 0 and not vehicle_crashed(doc):
         raise FlightError(f"quad-offboard exited with {code}", _tail(olog, vlog))
     return doc
 
@@ -137,7 +142,7 @@ def run_task(task: Task, workdir: str, retries: int = 1) -> dict[str, Any]:
             error, tail = f"{type(exc).__name__}: {exc}", traceback.format_exc()[-LOG_TAIL_CHARS:]
         else:
             result = report.get("result", {})
-            ok, crashed = bool(result.get("ok")), bool(result.get("crashed"))
+            ok, crashed = bool(result.get("ok")), vehicle_crashed(report)
             row.update(metrics_from_report(report), status="ok" if ok else "crashed" if crashed else "failed",
                        attempts=attempt, wall_s=time.perf_counter() - t0,
                        error="" if ok else str(result.get("message", "flight failed")))

@@ -188,13 +188,13 @@ def fly_memory(task: Task, workdir: Path) -> dict[str, Any]:
     Raises:
         tools.sweep.flights.FlightError: the flight failed (its message).
     """
-    from tools.sweep.flights import FlightError, offboard_args, vehicle_args
+    from tools.sweep.flights import FlightError, offboard_args, vehicle_args, vehicle_crashed
 
     report_path = workdir / f"{task.key}.json"
     try:
         flight = MemoryLink(vehicle_args(task), [*offboard_args(task), "--report", str(report_path)]).fly()
     except MemoryLinkError as exc:
         raise FlightError(str(exc)) from exc
-    if flight.outcome.exit_code != 0 and not flight.report.get("result", {}).get("crashed"):
+    if flight.outcome.exit_code != 0 and not vehicle_crashed(flight.report):
         raise FlightError(f"the flight ended with exit code {flight.outcome.exit_code}: {flight.outcome.message}")
     return flight.report
