@@ -3,7 +3,9 @@
 The wrapper validates its inputs, clamps dt and fails safe: it never raises inside the loop. A non-finite
 estimate or reference gives a level hover-thrust command with ``fallback=True``. With
 ``[controller] disturbance_bandwidth_rad_s`` > 0 a disturbance observer (:mod:`offboard.disturbance`) estimates
-the unmodelled acceleration (wind, drag, mass error) and the NLQT cancels it.
+the unmodelled acceleration (wind, drag, mass error) and the NLQT cancels it. With a motor lag in the design
+model the wrapper reconstructs the torque the rotors make now from its own commands through that lag (the
+EKF's input model, :func:`offboard.ekf_model.lagged_input`) for the lag-aware attitude LQT (offboard.lqt).
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from numpy.typing import NDArray
 
 from offboard.config import DesignModel, OffboardConfig, load_config
 from offboard.disturbance import DisturbanceObserver, model_acceleration
+from offboard.ekf_model import lagged_input
 from offboard.frames import euler_to_quat
 from offboard.lqt import AttitudeLqt, Mixer
 from offboard.nlqt import NlqtTranslation
@@ -131,18 +134,26 @@ class NlqtController:
         #: the disturbance observer (None: off)
         self.disturbance = DisturbanceObserver(bw, self.config.controller.dt_max_s) if bw > 0 else None
         self._thrust_prev_n: float | None = None
+        self._lag_s = self.config.design_model.motor_time_constant_s
+        #: the last command [U1 N, U2, U3, U4 N m] (held until the next) and the lag state: what the rotors make
+        #: now by the design model's motor lag (both all zero before the first command)
+        self._u_cmd = [0.0] * 4
+        self._u_now = [0.0] * 4
 
     def reset(self) -> None:
-        """Forget the previous step (time, rotor momentum, disturbance estimate)."""
+        """Forget the previous step (time, rotor momentum, disturbance estimate, lag state)."""
         self._t_prev = None
         self._h_z = 0.0
         self._thrust_prev_n = None
+        self._u_cmd = [0.0] * 4
+        self._u_now = [0.0] * 4
         if self.disturbance is not None:
             self.disturbance.reset()
 
     def _fallback(self, t_s: float, dt: float) -> Command:
         cmd = Command.hover(t_s, self.config.design_model, self._yaw_hold, dt)
         self._thrust_prev_n = cmd.thrust_n
+        self._u_cmd = [cmd.thrust_n, 0.0, 0.0, 0.0]
         return cmd
 
     def update(self, t_s: float, estimate: Estimate, reference_trajectory: Trajectory) -> Command:
@@ -156,6 +167,8 @@ class NlqtController:
         else:
             dt = min(t_s - self._t_prev, self.config.controller.dt_max_s)
         self._t_prev = t_s
+        if self._lag_s > 0.0 and dt > 0.0:  # the lag state at t_s, the last command held since the last step
+            self._u_now = lagged_input(self._u_cmd, self._u_now, dt, self._lag_s)[1]
         est = estimate.floats() if isinstance(estimate, Estimate) else None
         if est is None:
             logger.warning("controller: invalid estimate at t=%.3f s, fallback command", t_s)
@@ -178,11 +191,14 @@ class NlqtController:
             logger.warning("controller: non-finite NLQT output at t=%.3f s, fallback command", t_s)
             return self._fallback(t_s, dt)
         self._yaw_hold = nl.euler_d_rad[2]
-        att = self._att.torque(eul, rate, nl.euler_d_rad, nl.euler_rate_d_rad_s, nl.euler_acc_d_rad_s2, self._h_z)
+        att = self._att.torque(eul, rate, nl.euler_d_rad, nl.euler_rate_d_rad_s, nl.euler_acc_d_rad_s2, self._h_z,
+                               self._u_now[1:] if self._lag_s > 0.0 else None)
         # saturation: keep U1 (the altitude loop's), shrink the torques (roll/pitch first, then yaw)
         wrench = self._mixer.desaturate(nl.thrust_n, att.torque_frd_n_m)
         self._h_z = self._mixer.rotor_momentum(list(map(math.sqrt, wrench.rotor_speed_sq)))
         self._thrust_prev_n = wrench.thrust_n
+        if self._lag_s > 0.0:
+            self._u_cmd = [wrench.thrust_n, *wrench.torque_frd_n_m]
         return Command(
             t_s=t_s,
             thrust_n=wrench.thrust_n,

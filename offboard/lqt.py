@@ -5,6 +5,16 @@ Here each axis is closed on [angle, rate] as a double integrator with b = 1/I (s
 translational NLQT, :func:`offboard.nlqt.lqt_gain_2x2`): ``K = [sqrt(q/r), sqrt(2 I sqrt(q/r))]``,
 ``wn = sqrt(sqrt(q/r)/I)``, zeta = 0.707. Output: body torques U2, U3, U4 (N m, FRD).
 
+Motor lag. When the design model declares one (``motor_time_constant_s`` = tau > 0: the rotors follow their
+command as ``T' = (T_cmd - T) / tau``), each axis is designed on the lag-augmented model instead:
+state [angle, rate, torque], ``angle' = rate``, ``rate' = torque / I``, ``torque' = (u - torque) / tau``, the
+same weights (q on the angle, r on the commanded torque u), the LQR gain ``K = [K1, K2, K3]`` from the
+continuous algebraic Riccati equation (:func:`lag_lqt_gain`). The torque state is not measured: the controller
+reconstructs it from its own commands through the same lag (:class:`offboard.controller.NlqtController`, as the
+EKF's input model does). Ignoring the lag left the packaged 30 rad/s loop about 9 deg of phase margin on a
+25 ms lag and a 4 ms control tick; the lag-aware gains leave about 36 deg (tests/offboard/test_lag_lqt.py).
+With tau = 0 the closed-form 2x2 gains and arithmetic below are used unchanged.
+
 Rotor spin table (one place; docs/paper.md Fig. 1 reading): rotors 1 front (+x), 2 right (+y), 3 rear, 4 left;
 1 and 3 spin clockwise seen from above, i.e. their angular velocity points down = +z FRD; 2 and 4
 anticlockwise
@@ -29,6 +39,7 @@ from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.linalg import solve_continuous_are
 
 from offboard.config import DesignModel, OffboardConfig
 from offboard.nlqt import lqt_gain_2x2
@@ -164,6 +175,42 @@ def body_angular_acceleration(
     )
 
 
+def lag_lqt_gain(q: float, r: float, inertia_kg_m2: float, tau_s: float) -> tuple[float, float, float]:
+    """LQR gain [K1 (N m/rad), K2 (N m s/rad), K3 (-)] of one attitude axis with a first-order motor lag.
+
+    Model (module docstring): x = [angle, rate, torque], ``A = [[0, 1, 0], [0, 0, 1/I], [0, 0, -1/tau]]``,
+    ``B = [0, 0, 1/tau]``; cost ``int q angle^2 + r u^2 dt``; ``K = R^-1 B^T S`` with S from the continuous ARE.
+    The torque command is ``u = -K x`` (about the reference). K1 = sqrt(q/r) as in the lag-free design.
+    """
+    if not tau_s > 0.0:
+        raise ValueError(f"motor time constant {tau_s!r} s: the lag-augmented design needs tau > 0")
+    a = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0 / inertia_kg_m2], [0.0, 0.0, -1.0 / tau_s]])
+    b = np.array([[0.0], [0.0], [1.0 / tau_s]])
+    s = solve_continuous_are(a, b, np.diag([q, 0.0, 0.0]), np.array([[r]]))
+    k = (b.T @ s)[0] / r
+    return float(k[0]), float(k[1]), float(k[2])
+
+
+#: With a motor lag, a large angle error does not ask for more rate than this fraction of the design model's
+#: torque authority at hover (:func:`hover_angular_authority`) can brake to zero over the error:
+#: ``(K1/K2) |e| <= sqrt(2 f alpha |e|)`` (the "square-root controller" of PX4's and ArduPilot's attitude loops).
+#: Linear below ``|e| = 2 f alpha (K2/K1)^2`` (0.21 rad for the realistic overlay's roll). Without it the stiff
+#: lag-aware loop (q = 200) saturated the rotors on a hand-over in gusts with the design mass 20 % high (roll
+#: error 0.33 rad asking for 4.7 N m of 0.6 available), overshot and flipped (seed 1); with 0.5 every cell of
+#: issue 18's table flies on seeds 0-2, and 0.8 flipped again (tests/offboard/test_lag_lqt.py).
+BRAKING_FRACTION = 0.5
+
+
+def hover_angular_authority(dm: DesignModel) -> tuple[float, float, float]:
+    """The largest angular acceleration (rad/s^2) about x, y, z the design model's rotors make at hover while
+    keeping the collective thrust: the room ``min(Om_max^2 - Om_h^2, Om_h^2 - Om_min^2)`` on the two rotors of an
+    axis (four for yaw), ``Om_h^2 = m g / (4 b)``."""
+    hover = dm.mass_kg * dm.gravity_m_s2 / (4.0 * dm.thrust_coeff_n_s2)
+    room = max(min(dm.rotor_speed_max_rad_s**2 - hover, hover - dm.rotor_speed_min_rad_s**2), 0.0)
+    roll_pitch = 2.0 * dm.arm_length_m * dm.thrust_coeff_n_s2 * room
+    return roll_pitch / dm.ixx_kg_m2, roll_pitch / dm.iyy_kg_m2, 4.0 * dm.drag_coeff_n_m_s2 * room / dm.izz_kg_m2
+
+
 class AttitudeCommand(NamedTuple):
     """:meth:`AttitudeLqt.torque`'s output: [U2, U3, U4] (N m, FRD) and the desired body rate (rad/s, FRD)."""
 
@@ -180,21 +227,32 @@ class AttitudeLqt:
     feedforwards ([attitude_lqt] feedforward_accel, feedforward_gyro). With both on, the closed-loop error
     obeys
     ``I e'' + K2 e' + K1 e = 0`` per axis.
+
+    With a motor lag in the design model (module docstring) the feedforward torque ``tau_d = I w'_d + w x (I w +
+    h)`` is also the torque state's reference, and ``K3 (tau_d - tau_hat)`` is added, tau_hat the torque the
+    rotors make now (reconstructed by the caller from the commands through the lag). The feedforward of
+    ``tau tau_d'`` (the lag's own lead on the reference) is left out: on the project's trajectories tau_d
+    changes slowly against the 25 ms lag.
     """
 
     def __init__(self, config: OffboardConfig) -> None:
         dm, a = config.design_model, config.attitude_lqt
         self._inertia = np.array(dm.inertia_kg_m2)
-        gains = [
-            lqt_gain_2x2(q, r, 1.0 / i)
-            for q, r, i in (
-                (a.q_roll, a.r_roll, dm.ixx_kg_m2),
-                (a.q_pitch, a.r_pitch, dm.iyy_kg_m2),
-                (a.q_yaw, a.r_yaw, dm.izz_kg_m2),
-            )
-        ]
+        axes = ((a.q_roll, a.r_roll, dm.ixx_kg_m2), (a.q_pitch, a.r_pitch, dm.iyy_kg_m2),
+                (a.q_yaw, a.r_yaw, dm.izz_kg_m2))  # fmt: skip
+        #: the motor lag the gains are designed for (s; 0: none, the closed-form 2x2 design)
+        self.motor_time_constant_s = dm.motor_time_constant_s
+        if self.motor_time_constant_s > 0.0:
+            gains = [lag_lqt_gain(q, r, i, self.motor_time_constant_s) for q, r, i in axes]
+        else:
+            gains = [(*lqt_gain_2x2(q, r, 1.0 / i), 0.0) for q, r, i in axes]
         self.k_angle_n_m_rad = np.array([g[0] for g in gains])
         self.k_rate_n_m_s_rad = np.array([g[1] for g in gains])
+        #: gain on the torque-state error (-, 0 without a motor lag)
+        self.k_torque = np.array([g[2] for g in gains])
+        self._kt = tuple(float(v) for v in self.k_torque)
+        #: per axis, the angular deceleration (rad/s^2) the angle term may plan to brake with (lag only)
+        self.braking_rad_s2 = tuple(BRAKING_FRACTION * a for a in hover_angular_authority(dm))
         self._ka = tuple(float(v) for v in self.k_angle_n_m_rad)
         self._kr = tuple(float(v) for v in self.k_rate_n_m_s_rad)
         self._ii = dm.inertia_kg_m2
@@ -209,6 +267,7 @@ class AttitudeLqt:
         euler_rate_d_rad_s: Sequence[float],
         euler_acc_d_rad_s2: Sequence[float],
         h_z: float = 0.0,
+        torque_now_frd_n_m: Sequence[float] | None = None,
     ) -> AttitudeCommand:
         """Body torques [U2, U3, U4] (N m) and the desired body rate w_d (rad/s) (class docstring).
 
@@ -216,6 +275,8 @@ class AttitudeLqt:
             euler_rad, rate_frd_rad_s: estimated attitude [phi, theta, psi] and body rates [p, q, r].
             euler_d_rad, euler_rate_d_rad_s, euler_acc_d_rad_s2: desired Euler angles and derivatives.
             h_z: rotor angular momentum along body z (kg m^2/s), for the gyroscopic feedforward.
+            torque_now_frd_n_m: with a motor lag, the torque the rotors make now (N m, FRD; the lag state,
+                reconstructed from the commands); None or no lag: not used.
         """
         phi, th, psi = euler_rad
         p, q, r = rate_frd_rad_s
@@ -238,6 +299,8 @@ class AttitudeLqt:
         else:
             wd = wdd = (0.0, 0.0, 0.0)
         (ka1, ka2, ka3), (kr1, kr2, kr3), (ixx, iyy, izz) = self._ka, self._kr, self._ii
+        if self.motor_time_constant_s > 0.0 and torque_now_frd_n_m is not None:
+            return AttitudeCommand(self._lag_aware(eb, wd, wdd, (p, q, r), h_z, torque_now_frd_n_m), wd)
         tau1 = ka1 * eb[0] + kr1 * (wd[0] - p) + ixx * wdd[0]
         tau2 = ka2 * eb[1] + kr2 * (wd[1] - q) + iyy * wdd[1]
         tau3 = ka3 * eb[2] + kr3 * (wd[2] - r) + izz * wdd[2]
@@ -248,14 +311,40 @@ class AttitudeLqt:
             tau3 += p * hy - q * hx
         return AttitudeCommand((tau1, tau2, tau3), wd)
 
+    def _lag_aware(self, eb: Sequence[float], wd: Sequence[float], wdd: Sequence[float], rate: Sequence[float],
+                   h_z: float, torque_now: Sequence[float]) -> tuple[float, float, float]:
+        """The torque command with a motor lag (class docstring): ``tau_d + K1 e + K2 (w_d - w) + K3 (tau_d -
+        tau_hat)``, tau_d the feedforward torque (N m), the angle term within its braking limit
+        (:data:`BRAKING_FRACTION`)."""
+        p, q, r = rate
+        ixx, iyy, izz = self._ii
+        ff = [ixx * wdd[0], iyy * wdd[1], izz * wdd[2]]
+        if self._ff_gyro:
+            hx, hy, hz = ixx * p, iyy * q, izz * r + h_z  # I w + h
+            ff[0] += q * hz - r * hy
+            ff[1] += r * hx - p * hz
+            ff[2] += p * hy - q * hx
+        out = []
+        for ka, kr, kt, e, w_d, w, f, t, brake in zip(self._ka, self._kr, self._kt, eb, wd, rate, ff, torque_now,
+                                                      self.braking_rad_s2, strict=True):
+            # the angle term asks for the rate (K1 / K2) e: at most the rate it can brake to zero over |e|
+            rate_max = math.sqrt(2.0 * brake * abs(e))
+            if ka * abs(e) > kr * rate_max:
+                e = math.copysign(rate_max * kr / ka, e)
+            out.append(ka * e + kr * (w_d - w) + f + kt * (f - t))
+        return out[0], out[1], out[2]
+
 
 __all__ = [
+    "BRAKING_FRACTION",
     "SPIN_DIRECTION",
     "AttitudeCommand",
     "AttitudeLqt",
     "Mixer",
     "Wrench",
     "body_angular_acceleration",
+    "hover_angular_authority",
+    "lag_lqt_gain",
     "mixing_matrix",
     "rotor_momentum_z",
 ]
