@@ -10,16 +10,13 @@ SIM_STATE), and for the mass error the physics of a hover (the plant of mass m l
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pytest
 
 import offboard
-from offboard.config import load_config
 from tools.sweep.memory_link import MemoryLink
 
 G = 9.81
@@ -86,40 +83,29 @@ def _fly_realistic(seed: int, vehicle: list[str], offboard: list[str]) -> dict[s
     return flight.report
 
 
-def _loop_phase_margin_deg(k_angle: float, k_rate: float, inertia: float, lag_s: float, delay_s: float) -> float:
-    """Phase margin (deg) of one attitude axis: the LQT's torque ``k_angle e + k_rate e'`` on the plant's
-    ``1 / (I s^2)`` through a first-order motor lag and a pure delay (one control tick), L(jw) evaluated on a
-    fine grid (an independent frequency-response reference for what the overlay's gains leave)."""
-    w = np.logspace(0, 4, 100_000)
-    s = 1j * w
-    loop = (k_rate * s + k_angle) * np.exp(-s * delay_s) / (inertia * s**2 * (1.0 + lag_s * s))
-    i = int(np.argmin(np.abs(np.abs(loop) - 1.0)))
-    return 180.0 + math.degrees(float(np.angle(loop[i])))
-
-
-@pytest.mark.parametrize("inertia_scale", [0.8, 1.0])
-def test_the_wind_overlays_attitude_loop_keeps_a_phase_margin_against_the_motor_lag(inertia_scale: float) -> None:
-    """The packaged 30 rad/s attitude loop leaves about 9 deg (7 deg with a design inertia 20 % low) against the
-    realistic airframe's 25 ms motor lag and a 4 ms tick: gusts that saturate the rotors then grow a ~2.3 Hz roll
-    oscillation (the 5 m/s + 1.54 m/s flights of seeds 1 and 2 diverged) and -20 % design inertia flew 0.2-0.8 m.
-    The wind overlay's softer attitude weights keep at least 12 deg in both cases."""
-    from offboard.lqt import AttitudeLqt
-
-    packaged, overlay = load_config(), load_config(WIND_CONFIG)
-    for cfg, floor, ceiling in ((overlay, 12.0, 90.0), (packaged, 0.0, 10.0)):
-        dm = dataclasses.replace(cfg.design_model, ixx_kg_m2=cfg.design_model.ixx_kg_m2 * inertia_scale)
-        att = AttitudeLqt(dataclasses.replace(cfg, design_model=dm))
-        pm = _loop_phase_margin_deg(float(att.k_angle_n_m_rad[0]), float(att.k_rate_n_m_s_rad[0]),
-                                    cfg.design_model.ixx_kg_m2, overlay.design_model.motor_time_constant_s, 0.004)
-        assert floor <= pm <= ceiling, (cfg is overlay, inertia_scale, pm)
+# The overlay's attitude loop and its phase margin against the motor lag: tests/offboard/test_lag_lqt.py.
 
 
 def test_moderate_turbulence_on_a_seed_that_diverged_before_is_tracked_far_better_than_px4() -> None:
-    """Seed 1's gusts (5 m/s + 1.54 m/s) drove the earlier overlay (30 rad/s attitude loop) to metres within a
-    second of the hand-over, the estimate right all along. The reference is the vehicle's own px4 cascade in the
-    same gusts (same seed): the NLQT must be under half its error (issue 18), and its estimate must stay sane."""
+    """Seed 1's gusts (5 m/s + 1.54 m/s) drove the earlier overlay (30 rad/s attitude loop, the motor lag not
+    modelled) to metres within a second of the hand-over, the estimate right all along. The reference is the
+    vehicle's own px4 cascade in the same gusts (same seed): the NLQT must be under half its error (issue 18), and
+    its estimate must stay sane."""
     nlqt = _fly_realistic(1, GUSTS, ["--config", WIND_CONFIG])
     px4 = _fly_realistic(1, GUSTS, ["--controller", "px4"])
     assert nlqt["control"]["saturated"] < 0.01 * nlqt["control"]["ticks"], nlqt["control"]
     assert _position_rmse_m(nlqt) <= 0.5 * _position_rmse_m(px4), (nlqt["tracking_rmse"], px4["tracking_rmse"])
     assert nlqt["estimator"]["covariance_repairs"] == 0
+
+
+def test_twenty_percent_too_much_design_mass_in_seed_1s_gusts_flies() -> None:
+    """The cell that diverged with the lag ignored (1.5 m, 25 rad/s overlay) and with the stiff lag-aware loop
+    before its braking limit (a flip at the hand-over: offboard/lqt.py BRAKING_FRACTION). The reference is the
+    same flight with the design mass right: within 3x of it, the rotors almost never saturated, and the mismatch
+    shows in the velocity NIS."""
+    heavy = _fly_realistic(1, GUSTS, ["--config", WIND_CONFIG, "--model-mass-scale", "1.2"])
+    matched = _fly_realistic(1, GUSTS, ["--config", WIND_CONFIG])
+    assert _position_rmse_m(heavy) < 3.0 * _position_rmse_m(matched), (heavy["tracking_rmse"],
+                                                                       matched["tracking_rmse"])
+    assert heavy["control"]["saturated"] < 0.01 * heavy["control"]["ticks"], heavy["control"]
+    assert heavy["estimator"]["covariance_repairs"] == 0
