@@ -86,25 +86,31 @@ def _fly_realistic(seed: int, vehicle: list[str], offboard: list[str]) -> dict[s
 # The overlay's attitude loop and its phase margin against the motor lag: tests/offboard/test_lag_lqt.py.
 
 
-def test_moderate_turbulence_on_a_seed_that_diverged_before_is_tracked_far_better_than_px4() -> None:
+@pytest.fixture(scope="module")
+def seed_1_gusts() -> dict[str, Any]:
+    """The wind overlay's flight in seed 1's gusts (shared by the two tests below)."""
+    return _fly_realistic(1, GUSTS, ["--config", WIND_CONFIG])
+
+
+def test_moderate_turbulence_on_a_seed_that_diverged_before_is_tracked_far_better_than_px4(seed_1_gusts) -> None:
     """Seed 1's gusts (5 m/s + 1.54 m/s) drove the earlier overlay (30 rad/s attitude loop, the motor lag not
     modelled) to metres within a second of the hand-over, the estimate right all along. The reference is the
     vehicle's own px4 cascade in the same gusts (same seed): the NLQT must be under half its error (issue 18), and
     its estimate must stay sane."""
-    nlqt = _fly_realistic(1, GUSTS, ["--config", WIND_CONFIG])
+    nlqt = seed_1_gusts
     px4 = _fly_realistic(1, GUSTS, ["--controller", "px4"])
     assert nlqt["control"]["saturated"] < 0.01 * nlqt["control"]["ticks"], nlqt["control"]
     assert _position_rmse_m(nlqt) <= 0.5 * _position_rmse_m(px4), (nlqt["tracking_rmse"], px4["tracking_rmse"])
     assert nlqt["estimator"]["covariance_repairs"] == 0
 
 
-def test_twenty_percent_too_much_design_mass_in_seed_1s_gusts_flies() -> None:
+def test_twenty_percent_too_much_design_mass_in_seed_1s_gusts_flies(seed_1_gusts) -> None:
     """The cell that diverged with the lag ignored (1.5 m, 25 rad/s overlay) and with the stiff lag-aware loop
     before its braking limit (a flip at the hand-over: offboard/lqt.py BRAKING_FRACTION). The reference is the
     same flight with the design mass right: within 3x of it, the rotors almost never saturated, and the mismatch
     shows in the velocity NIS."""
     heavy = _fly_realistic(1, GUSTS, ["--config", WIND_CONFIG, "--model-mass-scale", "1.2"])
-    matched = _fly_realistic(1, GUSTS, ["--config", WIND_CONFIG])
+    matched = seed_1_gusts
     assert _position_rmse_m(heavy) < 3.0 * _position_rmse_m(matched), (heavy["tracking_rmse"],
                                                                        matched["tracking_rmse"])
     assert heavy["control"]["saturated"] < 0.01 * heavy["control"]["ticks"], heavy["control"]
