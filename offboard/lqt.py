@@ -197,7 +197,8 @@ def lag_lqt_gain(q: float, r: float, inertia_kg_m2: float, tau_s: float) -> tupl
 #: Linear below ``|e| = 2 f alpha (K2/K1)^2`` (0.21 rad for the realistic overlay's roll). Without it the stiff
 #: lag-aware loop (q = 200) saturated the rotors on a hand-over in gusts with the design mass 20 % high (roll
 #: error 0.33 rad asking for 4.7 N m of 0.6 available), overshot and flipped (seed 1); with 0.5 every cell of
-#: issue 18's table flies on seeds 0-2, and 0.8 flipped again (tests/offboard/test_lag_lqt.py).
+#: issue 18's table flies on seeds 0-2 and 0.8 flipped again (in-memory flights, docs/results.md); on a saturated
+#: 0.5 rad step it cuts the overshoot from about 40 % to 15 % (tests/offboard/test_lag_lqt.py).
 BRAKING_FRACTION = 0.5
 
 
