@@ -64,6 +64,8 @@ FloatArray = NDArray[np.float64]
 #: the 3-vector measurement blocks: name -> first state index (H selects states i0 .. i0+2)
 BLOCKS = {"position": 0, "velocity": 3, "attitude": 6, "rate": 9}
 BLOCK_STATES = {k: np.arange(i0, i0 + 3) for k, i0 in BLOCKS.items()}
+#: how many step lengths' Q the filter keeps (:meth:`QuadEkf._noise_of_step`)
+_NOISE_TABLE_SIZE = 32
 
 
 @dataclass
@@ -179,6 +181,7 @@ class QuadEkf:
         self._thrust_known = True
         self._torques_known = True
         self._q_parts = {(tk, qk): self._noise_parts(tk, qk) for tk in (True, False) for qk in (True, False)}
+        self._noise_table: dict[tuple[float, bool, bool], FloatArray] = {}  # (dt_s, input model) -> Q
         self._last_stamp = dict.fromkeys(BLOCKS, -math.inf)
         self.stats = EkfStats()
         #: a known additive acceleration (NED, m/s^2) the prediction adds (the NLQT's disturbance estimate,
@@ -242,6 +245,18 @@ class QuadEkf:
         parts = self._q_parts[(self._thrust_known, self._torques_known)]
         return (np.array([dt_s**3 / 4.0, dt_s**2 / 2.0, dt_s]) @ parts).reshape(self.n_states, self.n_states)
 
+    def _noise_of_step(self, dt_s: float) -> FloatArray:
+        """:meth:`process_noise` of this step, kept by value: the steps' lengths come from stamps (k x 4 ms in
+        floating point), a handful of values to the last bit, so Q is built once per (dt_s, input model) and
+        looked up after that (at most :data:`_NOISE_TABLE_SIZE` entries; the table starts again when full)."""
+        key = (dt_s, self._thrust_known, self._torques_known)
+        Q = self._noise_table.get(key)
+        if Q is None:
+            if len(self._noise_table) >= _NOISE_TABLE_SIZE:
+                self._noise_table.clear()
+            Q = self._noise_table[key] = self.process_noise(dt_s)
+        return Q
+
     def _noise_parts(self, thrust_known: bool, torques_known: bool) -> FloatArray:
         """The M11, M12, M22 of :meth:`process_noise` for one input model, as the rows of a (3, 144) array."""
         e = self._cfg
@@ -284,7 +299,7 @@ class QuadEkf:
         u_mean, self._u_lagged = lagged_input(self._u, self._u_lagged, dt, self._dm.motor_time_constant_s)
         kf = self._kf
         x_prev, P_prev = kf.x, kf.P  # predict rebinds both: no copies needed
-        kf.Q = self.process_noise(dt)
+        kf.Q = self._noise_of_step(dt)
         kf.predict(u=_Step(dt, u_mean, self._h_z, self.external_accel_ned_m_s2))
         if self.n_states > N_STATES and not self._thrust_known:
             self._hold_disturbance()
@@ -429,7 +444,9 @@ class QuadEkf:
         P[DIST, DIST] = self._P0[DIST, DIST]
 
     def _apply_guard(self, x_prev: FloatArray, P_prev: FloatArray) -> None:
-        self._record(self._guard.check(self._kf.x, self._kf.P, x_prev, P_prev))
+        res = self._guard.check(self._kf.x, self._kf.P, x_prev, P_prev)
+        if res is not None:
+            self._record(res)
 
     def _record(self, res: GuardResult) -> None:
         self._kf.x, self._kf.P = res.x, res.P

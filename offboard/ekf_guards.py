@@ -48,11 +48,10 @@ EIGEN_FLOOR_REL = 1e-9
 
 def wrap_state_angles(x: FloatArray) -> None:
     """Roll and yaw of a state (12,) or (12, 1) wrapped to [-pi, pi) in place (pitch stays in its range)."""
-    flat = x.reshape(-1)
     for i in (ROLL, YAW):
-        angle = flat.item(i)  # (a Python float: compared without numpy scalars)
+        angle = x.item(i)  # (by flat index, for either shape; a Python float: compared without numpy scalars)
         if not -math.pi <= angle < math.pi:
-            flat[i] = wrap_pi(angle)
+            x.reshape(-1)[i] = wrap_pi(angle)
 
 
 def innovation(z: list[float], predicted: list[float], angles: bool) -> list[float]:
@@ -174,18 +173,19 @@ class CovarianceGuard:
         self._cap = (VARIANCE_CAP_FACTOR * P0.diagonal()).tolist()
         self._cap_min = min(self._cap)
 
-    def check(self, x: FloatArray, P: FloatArray, x_prev: FloatArray, P_prev: FloatArray) -> GuardResult:
-        """The state and covariance after a step (x, P), given those before it (x_prev, P_prev)."""
+    def check(self, x: FloatArray, P: FloatArray, x_prev: FloatArray, P_prev: FloatArray) -> GuardResult | None:
+        """What to keep after a step (x, P), given the state and covariance before it (x_prev, P_prev): None when
+        (x, P) are sound and within the cap (kept as they are), else the repaired or capped :class:`GuardResult`."""
         d = P.diagonal().tolist()
         # a non-finite entry of F P F^T + Q or of an update reaches the diagonal too (an inf in a row of F gives
-        # F_ik^2 P_kk there), so the diagonal stands for all of P
+        # F_ik^2 P_kk there), so the diagonal stands for all of P; a non-finite x makes its sum non-finite
         if not (math.isfinite(sum(x.ravel().tolist())) and math.isfinite(sum(d)) and min(d) > 0.0):
             return self.repair(x_prev, P_prev)
         cap = self._cap
         if max(d) > self._cap_min and any(map(operator.gt, d, cap)):
             sc = np.array([min(1.0, math.sqrt(ci / di)) for di, ci in zip(d, cap, strict=True)])
             return GuardResult(x, condition(P * np.outer(sc, sc)), False, True)
-        return GuardResult(x, P, False, False)
+        return None
 
     def repair(self, x_prev: FloatArray, P_prev: FloatArray) -> GuardResult:
         """Drop a broken step: the state before it, the covariance before it re-opened by the initial one."""
