@@ -201,7 +201,7 @@ def taylor_step(x: ArrayLike, u: ArrayLike, h: float, h_z: float, dm: DesignMode
     its angle rows ``d(W w')/d eta`` (w' held) on the angle columns and ``W dw'/dw`` on the rate columns (the
     dW/dt w part of the angular acceleration, quadratic in the rates, is left out of g).
     """
-    xs = x.tolist() if isinstance(x, np.ndarray) else list(x)
+    xs = x.tolist() if isinstance(x, np.ndarray) else x
     d = partials(xs, u, h_z, dm, accel_ned_m_s2)
     xdot = d.xdot
     g_angles, dg_droll, dg_dpitch = euler_kinematics(d.trig, xdot[RATE_P], xdot[RATE_Q], xdot[RATE_R])
@@ -284,7 +284,7 @@ def _substeps(x: ArrayLike, u: ArrayLike, dt_s: float, dm: DesignModel, h_z: flo
               accel_ned_m_s2: Sequence[float] | None, with_g: bool) -> tuple[FloatArray, FloatArray, FloatArray | None]:
     n = max(1, math.ceil(dt_s / max_step_s - 1e-9))
     h = dt_s / n
-    xs = np.asarray(x, dtype=float).tolist()
+    xs = x.tolist() if isinstance(x, np.ndarray) else [float(v) for v in x]
     B = None
     if with_g:
         B = np.zeros((N_STATES, 3))
@@ -325,9 +325,9 @@ def augmented_step(x: ArrayLike, u: ArrayLike, dt_s: float, dm: DesignModel, h_z
     d (3, NED, m/s^2)], d a random walk (held over the step) added to v'. ``accel_ned_m_s2``: a known
     acceleration added too (the disturbance observer's, offboard.disturbance). Returns (x_next, F = dx_next/dx),
     (12,) and (12, 12) or (15,) and (15, 15) with ``F = [[F12, G], [0, I]]`` (:func:`disturbed_step`)."""
+    if len(x) == N_STATES:
+        return discrete_step(x, u, dt_s, dm, h_z, max_step_s, accel_ned_m_s2)
     xs = np.asarray(x, dtype=float)
-    if xs.shape[0] == N_STATES:
-        return discrete_step(xs, u, dt_s, dm, h_z, max_step_s, accel_ned_m_s2)
     d = xs[DIST].tolist()
     if accel_ned_m_s2 is not None:
         d = [d[0] + accel_ned_m_s2[0], d[1] + accel_ned_m_s2[1], d[2] + accel_ned_m_s2[2]]
