@@ -423,7 +423,7 @@ class QuadEkf:
             return
         kf.x = x_prev + X.T @ y
         P_new = P - X.T @ HP
-        P_new += P_new.T  # symmetrised in place (numpy buffers the overlapping transpose)
+        P_new = P_new + P_new.T  # symmetrised (a new sum: in place, numpy would buffer the overlapping transpose)
         P_new *= 0.5
         kf.P = P_new
         wrap_state_angles(kf.x)

@@ -296,7 +296,8 @@ class EkfEstimator:
         if t_s <= ekf.t_s:
             ekf.predict_to(t_s)
             e = ekf.estimate()
-            return e._replace(disturbance_ned_m_s2=self._smooth(t_s, e.disturbance_ned_m_s2))
+            d = e.disturbance_ned_m_s2
+            return e if d is None else e._replace(disturbance_ned_m_s2=self._smooth(t_s, d))
         x = ekf.mean_at(t_s, [(t, u) for t, u, _, _ in self._inputs])
         return Estimate(x[0:3], x[3:6], x[6:9], x[9:12], self._smooth(t_s, ekf.feedforward(x)))
 
