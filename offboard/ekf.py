@@ -117,19 +117,21 @@ class _DesignModelFilter(ExtendedKalmanFilter):
 def _floats4(v: ArrayLike) -> list[float] | None:
     """A finite 4-vector (an input U1..U4) as floats, else None."""
     try:
-        out = list(map(float, v.tolist() if isinstance(v, np.ndarray) else v))
-    except (TypeError, ValueError):
+        a, b, c, d = v.tolist() if isinstance(v, np.ndarray) else v
+        out = [float(a), float(b), float(c), float(d)]
+    except (TypeError, ValueError):  # (not four numbers)
         return None
-    return out if len(out) == 4 and math.isfinite(sum(out)) else None
+    return out if math.isfinite(out[0] + out[1] + out[2] + out[3]) else None
 
 
 def _floats3(v: ArrayLike) -> list[float] | None:
     """A finite 3-vector as floats, else None."""
     try:
-        out = list(map(float, v.tolist() if isinstance(v, np.ndarray) else v))
-    except (TypeError, ValueError):
+        a, b, c = v.tolist() if isinstance(v, np.ndarray) else v
+        out = [float(a), float(b), float(c)]
+    except (TypeError, ValueError):  # (not three numbers)
         return None
-    return out if len(out) == 3 and math.isfinite(out[0] + out[1] + out[2]) else None
+    return out if math.isfinite(out[0] + out[1] + out[2]) else None
 
 
 class QuadEkf:

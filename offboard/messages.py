@@ -166,7 +166,7 @@ def actuator_target(
     mav: mavlink.MAVLink, target: int, t_s: float, controls: list[float]
 ) -> mavlink.MAVLink_message:
     """SET_ACTUATOR_CONTROL_TARGET group 0: [roll, pitch, yaw, thrust] normalised, stamped t_s (s)."""
-    c = [float(x) for x in controls[:4]] + [0.0] * 4
+    c = [*map(float, controls[:4]), 0.0, 0.0, 0.0, 0.0]
     return mav.set_actuator_control_target_encode(_us(t_s), 0, target, 1, c)
 
 
