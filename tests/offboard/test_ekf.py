@@ -392,3 +392,19 @@ def test_covariance_stays_symmetric_pd_under_a_bad_input_model(seed, thrust_scal
         np.linalg.cholesky(P)  # raises if not positive definite
         assert np.all(np.isfinite(ekf.x))
     assert ekf.stats.covariance_repairs == 0
+
+
+def test_each_predict_adds_the_process_noise_of_its_own_length_and_input_model() -> None:
+    """The filter keeps Q per (step length, input model) by value: every step must still get the Q of ITS length
+    and input model (a stale Q would fail here), against F P F^T + Q built from the model and process_noise."""
+    ekf = QuadEkf(CFG, x0=np.r_[0.0, 1.0, -2.0, 0.1, 0.0, 0.0, 0.05, -0.03, 0.2, 0.0, 0.0, 0.0])
+    t = 0.0
+    for dt, known in ((DT, True), (DT, True), (DT, False), (DT / 2, False), (DT, True), (3 * DT, True)):
+        ekf.set_input_model(known, known)
+        x, P = ekf.x, ekf.covariance
+        _, F = discrete_step(x, HOVER_U, dt, DM, 0.0, E.max_step_s)
+        t += dt
+        assert ekf.predict_to(t)
+        expected = F @ P @ F.T + ekf.process_noise(dt)
+        np.testing.assert_allclose(ekf.covariance, expected, rtol=1e-12, atol=1e-18)
+    assert not np.allclose(ekf.process_noise(DT), (ekf.set_input_model(False, False), ekf.process_noise(DT))[1])
