@@ -77,6 +77,12 @@ class SessionSettings:
     track_duration_s: the tracking phase; attitude_rates: send the desired body rates as feedforward with
     --output attitude; end: 'land' (NAV_LAND, then wait for the disarm) or 'hover' (finish when the plan ends,
     the vehicle left holding its last setpoint in OFFBOARD: for sweeps, which score only the tracking window).
+    input_from_mode_command: the estimator models our setpoints as the vehicle's input from the tick that sends
+    DO_SET_MODE OFFBOARD (the vehicle switches when the command arrives, one uplink later: when that tick's
+    setpoint acts), not from the command's ACK. Over a lossy link a lost ACK costs a retry (0.5 s) in which the
+    vehicle flies our actuator setpoints while the estimator, told "input unknown", follows the delayed gyro
+    alone; behind 20 +- 10 ms each way the 30 rad/s attitude loop then went into a limit cycle (body rates to
+    14 rad/s for 5 s) in 8 of 40 seeded flights (tests/offboard_process/test_offproc_rt_lossy_entry.py).
     """
 
     controller: str = "nlqt"
@@ -90,6 +96,7 @@ class SessionSettings:
     land_timeout_s: float = 60.0
     hold_s: float = 0.5
     end: str = "land"
+    input_from_mode_command: bool = True
 
 
 @dataclass
@@ -417,6 +424,7 @@ class FlightSession:
                 self._enter(Phase.FLY, t_s)
             elif not self._mode_sent and age >= s.offboard_stream_s:  # setpoints have streamed: ask for OFFBOARD
                 self._mode_sent = True
+                self.offboard_active = s.input_from_mode_command  # (SessionSettings: from here our input flies)
                 self._command_long(msgs.CMD_DO_SET_MODE, 1.0, float(msgs.PX4_MAIN_OFFBOARD), 0.0)
             elif self._timed_out is not None:
                 self._finish(Phase.FAILED, EXIT_FLIGHT_FAILED, "no answer to the OFFBOARD mode command")
