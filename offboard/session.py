@@ -82,7 +82,8 @@ class SessionSettings:
     setpoint acts), not from the command's ACK. Over a lossy link a lost ACK costs a retry (0.5 s) in which the
     vehicle flies our actuator setpoints while the estimator, told "input unknown", follows the delayed gyro
     alone; behind 20 +- 10 ms each way the 30 rad/s attitude loop then went into a limit cycle (body rates to
-    14 rad/s for 5 s) in 8 of 40 seeded flights (tests/offboard_process/test_offproc_rt_lossy_entry.py).
+    14 rad/s for 5 s) in 9 of 40 seeded flights (``python -m tools.netem_memory``), none with this on
+    (tests/offboard_process/test_offproc_rt_lossy_entry.py). Off: from the ACK, as before.
     """
 
     controller: str = "nlqt"

@@ -61,6 +61,10 @@ def lossy_vs_clean(vehicle_factory, tmp_path: Path, duration: str | None) -> tup
 
 def _check(clean: dict, lossy: dict, stats: dict) -> None:
     down, up = stats["down"], stats["up"]
+    figures = {"clean_rmse_mm": round(_rmse_3d(clean) * 1e3, 3), "lossy_rmse_mm": round(_rmse_3d(lossy) * 1e3, 3),
+               "ratio": round(_rmse_3d(lossy) / _rmse_3d(clean), 2), "relay": stats,
+               "estimator": {k: lossy["estimator"][k] for k in ("late", "duplicate", "reorder_lag_s")}}  # fmt: skip
+    print(json.dumps(figures))  # the figures a run reports (pytest -s)
     assert down["lost"] > 0.15 * down["received"] and up["lost"] > 0.15 * up["received"], stats
     assert down["duplicated"] > 0 and down["reordered"] > 0, stats
     phases = [p["phase"] for p in lossy["result"]["phases"]]
