@@ -1,8 +1,8 @@
 """The hand-over to OFFBOARD through a lossy link, with the real vehicle core in memory (tools.netem_memory).
 
 Through 20 % loss and 20 +- 10 ms each way (issue 17's link), 9 of 40 seeded full-S2 flights went into a roll
-and pitch limit cycle right after the vehicle entered OFFBOARD (body rates to 14 rad/s for 5 s; 13 mm to
-6.9 m RMSE, five crashes). In every one the COMMAND_ACK of DO_SET_MODE OFFBOARD had been lost: for the 0.5 s
+and pitch limit cycle right after the vehicle entered OFFBOARD (body rates to 14 rad/s for 5 s; 13 mm and
+50 mm RMSE, seven crashes). In every one the COMMAND_ACK of DO_SET_MODE OFFBOARD had been lost: for the 0.5 s
 or more until a retry's ACK the vehicle flew our actuator setpoints while the offboard's estimator was told "input
 unknown" and followed the delayed gyro alone. Shaper seed 3 is one of them; the estimator now models our
 setpoints as applied from the tick that sends the mode command (SessionSettings.input_from_mode_command).
