@@ -6,14 +6,13 @@ status carries the latest :class:`BatteryReading`.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from sitl.airframe import BatteryParams
 
 
-@dataclass(frozen=True)
-class BatteryReading:
-    """Battery state for BATTERY_STATUS / SYS_STATUS."""
+class BatteryReading(NamedTuple):
+    """Battery state for BATTERY_STATUS / SYS_STATUS (a NamedTuple: a new one at every update, 100 Hz)."""
 
     voltage_v: float
     current_a: float

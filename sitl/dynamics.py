@@ -452,23 +452,20 @@ class Quadrotor:
 
     # ------------------------------------------------------------------ views
     def snapshot(self) -> PlantState:
-        """The true state as an immutable :class:`PlantState`."""
-        x = self.x
-        w = self.rotor_speed_rad_s
-        return PlantState(t_s=self.t_s, pos_ned_m=(x[0], x[1], x[2]), vel_ned_m_s=(x[3], x[4], x[5]),
-                          quat_wxyz=(x[6], x[7], x[8], x[9]), rate_frd_rad_s=(x[10], x[11], x[12]),
-                          rotor_speed_rad_s=(w[0], w[1], w[2], w[3]), accel_ned_m_s2=self.accel_ned_m_s2,
-                          on_ground=self.on_ground)
+        """The true state as an immutable :class:`PlantState` (its fields in order: built positionally, several
+        times a tick, at half the cost of keywords)."""
+        pn, pe, pd, vn, ve, vd, qw, qx, qy, qz, p, q, r = self.x
+        return PlantState(self.t_s, (pn, pe, pd), (vn, ve, vd), (qw, qx, qy, qz), (p, q, r),
+                          tuple(self.rotor_speed_rad_s), self.accel_ned_m_s2, self.on_ground)
 
     def true_state(self) -> TrueState:
-        """The current :class:`TrueState` (``R(q)`` computed once for both body-frame views)."""
-        x = self.x
-        r = rotation_matrix(x[6:10])
+        """The current :class:`TrueState` (``R(q)`` computed once for both body-frame views; fields in order)."""
+        state = self.snapshot()
+        q = state.quat_wxyz
+        r = rotation_matrix(q)
         an, ae, ad = self.accel_ned_m_s2
-        return TrueState(state=self.snapshot(), euler_rad=euler_from_quat(x[6:10]),
-                         specific_force_frd_m_s2=_transpose_times(r, (an, ae, ad - self._g)),
-                         vel_frd_m_s=_transpose_times(r, x[3:6]),
-                         wind_ned_m_s=(self.wind_ned_m_s[0], self.wind_ned_m_s[1], self.wind_ned_m_s[2]))
+        return TrueState(state, euler_from_quat(q), _transpose_times(r, (an, ae, ad - self._g)),
+                         _transpose_times(r, state.vel_ned_m_s), tuple(self.wind_ned_m_s))
 
     def body_to_ned(self) -> tuple[float, ...]:
         """``R(q)`` of the current attitude, row-major (:func:`rotation_matrix`)."""

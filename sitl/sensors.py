@@ -150,14 +150,13 @@ class SensorSuite:
             return latest
         pos, vel, att, rates, accel, gyro = self.sensors.values()  # NAMES order
         s = truth.state
-        out = SensorReadings(
-            pos_ned_m=Reading(t, pos.measure(s.pos_ned_m)) if pos.due(t) else latest.pos_ned_m,
-            vel_ned_m_s=Reading(t, vel.measure(s.vel_ned_m_s)) if vel.due(t) else latest.vel_ned_m_s,
-            euler_rad=Reading(t, att.measure(truth.euler_rad)) if att.due(t) else latest.euler_rad,
-            rate_frd_rad_s=Reading(t, rates.measure(s.rate_frd_rad_s)) if rates.due(t) else latest.rate_frd_rad_s,
-            accel_frd_m_s2=(Reading(t, accel.measure(truth.specific_force_frd_m_s2)) if accel.due(t)
-                            else latest.accel_frd_m_s2),
-            gyro_frd_rad_s=Reading(t, gyro.measure(s.rate_frd_rad_s)) if gyro.due(t) else latest.gyro_frd_rad_s,
+        out = SensorReadings(  # its fields in order (positional: a new value at every sample)
+            Reading(t, pos.measure(s.pos_ned_m)) if pos.due(t) else latest.pos_ned_m,
+            Reading(t, vel.measure(s.vel_ned_m_s)) if vel.due(t) else latest.vel_ned_m_s,
+            Reading(t, att.measure(truth.euler_rad)) if att.due(t) else latest.euler_rad,
+            Reading(t, rates.measure(s.rate_frd_rad_s)) if rates.due(t) else latest.rate_frd_rad_s,
+            Reading(t, accel.measure(truth.specific_force_frd_m_s2)) if accel.due(t) else latest.accel_frd_m_s2,
+            Reading(t, gyro.measure(s.rate_frd_rad_s)) if gyro.due(t) else latest.gyro_frd_rad_s,
         )
         self.next_due_s = min(pos.next_t_s, vel.next_t_s, att.next_t_s, rates.next_t_s, accel.next_t_s,
                               gyro.next_t_s)

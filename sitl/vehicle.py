@@ -132,7 +132,7 @@ class Vehicle(NavigationMixin, FailsafeMixin):
 
     def status(self) -> VehicleStatus:
         """The vehicle now, as a frozen value (see :mod:`sitl.status`)."""
-        p = self.params
+        p = self.params.values  # name -> value (a plain dict read: a status is built about once a tick)
         battery = self.sim.battery_reading
         ap = self.autopilot
         failures = self.failures
@@ -204,15 +204,17 @@ class Vehicle(NavigationMixin, FailsafeMixin):
         """Why arming would be refused now ('' if it would not)."""
         if not self.landed:
             return "vehicle not landed"
-        if self.sim.battery_reading.remaining_frac <= self.params["BAT_LOW_THR"]:
+        p = self.params.values  # name -> value (the status asks this every tick)
+        if self.sim.battery_reading.remaining_frac <= p["BAT_LOW_THR"]:
             return "battery low"
-        if self.mode == Mode.OFFBOARD and not self.offboard_fresh(self.params["COM_OF_LOSS_T"]):
+        if self.mode == Mode.OFFBOARD and not self.offboard_fresh(p["COM_OF_LOSS_T"]):
             return "no offboard signal"
         if self.mode == Mode.MISSION and not self.navigator.mission:
             return "no mission"
-        if self.fence_violation(predict=False):
-            return f"geofence: {self.fence_violation(predict=False)}"
-        if self.params["NAV_DLL_ACT"] != 0 and self.gcs_lost():
+        fence = self.fence_violation(predict=False)
+        if fence:
+            return f"geofence: {fence}"
+        if p["NAV_DLL_ACT"] != 0 and self.gcs_lost():
             return "no connection to the ground station (NAV_DLL_ACT is set)"
         if self.failures.any:
             return "injected failure in force (restore it with FAILURE_TYPE_OK)"

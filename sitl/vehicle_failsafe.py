@@ -86,7 +86,7 @@ class FailsafeMixin:
     # ------------------------------------------------------------------ each control tick
     def _run_failsafes(self: Vehicle, state: PlantState, fence_due: bool) -> None:
         """Measure the conditions, arbitrate, fly the decision (at once back when nothing fails: every tick)."""
-        p = self.params
+        p = self.params.values  # name -> value, read as a plain dict (every control tick)
         armed = self.armed
         if self.cut_links != (_CUT if self.failures.link_cut else _NOT_CUT):  # an injection since the last tick
             self.cut_links = _CUT if self.failures.link_cut else _NOT_CUT

@@ -45,7 +45,7 @@ class NavigationMixin:
 
     def fence_violation(self, predict: bool) -> str:
         """Why the vehicle is (``predict``: is about to be) outside the geofence; '' if it is inside."""
-        p = self.params
+        p = self.params.values  # name -> value (the pre-arm check reads it every tick)
         if not self.navigator.fence.areas and p["GF_MAX_HOR_DIST"] <= 0 and p["GF_MAX_VER_DIST"] <= 0:
             return ""  # no fence and no distance limit: nothing to breach
         st = self.plant.snapshot()
