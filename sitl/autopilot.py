@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from sitl.airframe import Airframe
 from sitl.control.cascade import (
@@ -33,8 +33,7 @@ Vec3 = tuple[float, float, float]
 FRAME_LOCAL_NED, FRAME_LOCAL_OFFSET_NED, FRAME_BODY_NED, FRAME_BODY_OFFSET_NED = 1, 7, 8, 9
 
 
-@dataclass(frozen=True)
-class PositionTarget:
+class PositionTarget(NamedTuple):
     """SET_POSITION_TARGET_LOCAL_NED, validated (NaN = ignored by the type mask)."""
 
     frame: int
@@ -45,8 +44,7 @@ class PositionTarget:
     yaw_rate_rad_s: float
 
 
-@dataclass(frozen=True)
-class AttitudeTarget:
+class AttitudeTarget(NamedTuple):
     """SET_ATTITUDE_TARGET, validated: quaternion (NaN: use rates) or body rates, thrust 0..1."""
 
     quat_wxyz: tuple[float, float, float, float]
@@ -54,8 +52,7 @@ class AttitudeTarget:
     thrust_norm: float
 
 
-@dataclass(frozen=True)
-class ActuatorTarget:
+class ActuatorTarget(NamedTuple):
     """SET_ACTUATOR_CONTROL_TARGET group 0, validated: torques -1..1 of SIM_TRQ_*_MAX, thrust 0..1."""
 
     roll: float

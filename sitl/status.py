@@ -104,7 +104,8 @@ class VehicleStatus(NamedTuple):
         readings: the latest noisy sensor readings, each with its own sample time.
         home: the geodetic origin of the local frame.
         mode, armed, landed_state: the commander's state (``landed_state`` a MAV_LANDED_STATE).
-        prearm_failure: why arming would be refused now ('' if it would not).
+        prearm_failure: why arming would be refused now ('' if it would not, and so while armed: arming again is
+            accepted).
         battery: the latest battery reading.
         battery_low, battery_critical: the remaining charge is at or below BAT_LOW_THR / BAT_CRIT_THR.
         control: the controller's latest output (its attitude, rate and thrust targets).

@@ -140,7 +140,7 @@ class Vehicle(NavigationMixin, FailsafeMixin):
         unhealthy = failures.unhealthy | (GEOFENCE_BIT if self._fence_why else 0)
         return VehicleStatus(
             truth=self.sim.truth(), readings=readings, home=self.home, mode=self.mode, armed=self.armed,
-            landed_state=self.landed_state, prearm_failure=self.prearm_failure(), battery=battery,
+            landed_state=self.landed_state, prearm_failure="" if self.armed else self.prearm_failure(), battery=battery,
             battery_low=battery.remaining_frac <= p["BAT_LOW_THR"],
             battery_critical=battery.remaining_frac <= p["BAT_CRIT_THR"], control=ap.last_output,
             collective_norm=ap.collective_norm(), position_target=ap.last_position_sp,

@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass
 from typing import NamedTuple, Protocol
 
 from sitl.airframe import Airframe
@@ -65,8 +64,7 @@ class StateLike(Protocol):
     def rate_frd_rad_s(self) -> tuple[float, float, float]: ...
 
 
-@dataclass(frozen=True)
-class VehicleState:
+class VehicleState(NamedTuple):
     """A state estimate: position NED (m), velocity NED (m/s), attitude [w,x,y,z], rates FRD (rad/s)."""
 
     pos_ned_m: Vec3
@@ -75,8 +73,7 @@ class VehicleState:
     rate_frd_rad_s: Vec3
 
 
-@dataclass(frozen=True)
-class Setpoint:
+class Setpoint(NamedTuple):
     """Trajectory setpoint, like SET_POSITION_TARGET_LOCAL_NED (any subset; NaN = not set).
 
     Attributes:
@@ -94,8 +91,7 @@ class Setpoint:
     yaw_rate_rad_s: float = NAN
 
 
-@dataclass(frozen=True)
-class AttitudeSetpoint:
+class AttitudeSetpoint(NamedTuple):
     """Attitude or body-rate setpoint with normalised thrust, like SET_ATTITUDE_TARGET.
 
     Attributes:
@@ -110,8 +106,7 @@ class AttitudeSetpoint:
     rate_frd_rad_s: Vec3 = NAN3
 
 
-@dataclass(frozen=True)
-class TorqueSetpoint:
+class TorqueSetpoint(NamedTuple):
     """Direct collective thrust (N) and body torques FRD (N m): the paper's U1..U4, bypassing the loops."""
 
     u1_n: float

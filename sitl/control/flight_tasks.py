@@ -30,7 +30,7 @@ Heights are "above home": ``home_down_m - down``; the ground is at ``home_down_m
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from sitl.control.attitude import yaw_of
 from sitl.control.cascade import NAN, Setpoint, StateLike
@@ -40,8 +40,7 @@ Vec3 = tuple[float, float, float]
 _BRAKE = 0.8  # brake on this fraction of the acceleration limit: the discrete reference never overshoots
 
 
-@dataclass(frozen=True)
-class TaskOutput:
+class TaskOutput(NamedTuple):
     """What a task asks for this tick: the setpoint and whether its goal is reached."""
 
     setpoint: Setpoint
