@@ -51,9 +51,9 @@ class Battery:
         ocv = self.open_circuit_v()
         current = max(0.0, shaft_power_w) / p.efficiency / max(ocv, 1e-3) + p.avionics_current_a
         self.current_a = current
-        self.voltage_v = max(0.0, ocv - current * p.internal_resistance_ohm)
-        self.consumed_mah += current * dt_s / 3.6
-        return self.reading()
+        self.voltage_v = voltage = max(0.0, ocv - current * p.internal_resistance_ohm)
+        self.consumed_mah = consumed = self.consumed_mah + current * dt_s / 3.6
+        return BatteryReading(voltage, current, consumed, self.remaining_frac, p.cells)
 
     def reading(self) -> BatteryReading:
         """The last computed reading."""

@@ -352,23 +352,24 @@ class Quadrotor:
             cw1, cw2, cw3, cw4 = cmd
             ow1, ow2, ow3, ow4 = w0
             w_end = [cw1 + (ow1 - cw1) * lf, cw2 + (ow2 - cw2) * lf, cw3 + (ow3 - cw3) * lf, cw4 + (ow4 - cw4) * lf]
-        else:
+            ue = None
+        else:  # the rotors sit at their commands for the whole step: one wrench per command, not per step
             w_end = list(cmd)
+            ue = self._cmd_wrench
+            if ue is None:
+                ue = self._cmd_wrench = self.wrench(w_end)
 
-        if self.on_ground and not self._lifts_off(self.thrust(w_end)):
+        if self.on_ground and not self._lifts_off(self.thrust(w_end) if ue is None else ue[0]):
             self._rest_on_ground()
             self.rotor_speed_rad_s = w_end
             self.t_s = on_time_grid(self.t_s + h)
             return
         self.on_ground = False
-        if lag:  # the wrench at the end, the start and (for the two middle stages) half-way through the step
+        if ue is None:  # motor lag: the wrench at the end, the start and (for the two middle stages) half-way through
             lh = self._lag_half
             w_half = (cw1 + (ow1 - cw1) * lh, cw2 + (ow2 - cw2) * lh, cw3 + (ow3 - cw3) * lh, cw4 + (ow4 - cw4) * lh)
             ue, u0, uh = self.wrench(w_end), self.wrench(w0), self.wrench(w_half)
-        else:  # the rotors sit at their commands for the whole step: one wrench per command, not per step
-            ue = self._cmd_wrench
-            if ue is None:
-                ue = self._cmd_wrench = self.wrench(w_end)
+        else:
             u0 = uh = ue
 
         # RK4 on the 10 states that feed the derivative (vel, quat, rates); position integrates the stage
@@ -486,5 +487,5 @@ class Quadrotor:
 
     def shaft_power_w(self) -> float:
         """Mechanical power the four rotors draw, ``sum(d Om_i^3)`` (W)."""
-        d = self.airframe.rotor.drag_coeff_n_m_s2
-        return d * sum(w * w * w for w in self.rotor_speed_rad_s)
+        w1, w2, w3, w4 = self.rotor_speed_rad_s
+        return self.airframe.rotor.drag_coeff_n_m_s2 * (w1 * w1 * w1 + w2 * w2 * w2 + w3 * w3 * w3 + w4 * w4 * w4)

@@ -160,7 +160,7 @@ class Vehicle(NavigationMixin, FailsafeMixin):
         flying vehicle counts a setpoint every tick, and its status is read about once a tick)."""
         c = self._counters
         if c is None:
-            c = self._counters = Counters(**self._counts)
+            c = self._counters = Counters._make(self._counts.values())  # the dict holds them in field order
         return c
 
     def count(self, name: str) -> None:
