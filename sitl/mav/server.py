@@ -131,7 +131,9 @@ class MavServer:
                     continue
                 handler = self.handlers.get(mtype)
                 if handler is not None:
-                    self._send_replies(link, handler(link, peer, msg))
+                    replies = handler(link, peer, msg)
+                    if replies:
+                        self._send_replies(link, replies)
             except Exception:  # a handler bug must not take the vehicle down
                 link.stats.handler_errors += 1
                 log.exception("error handling %s from %s", msg.get_type(), addr)
@@ -243,7 +245,11 @@ class MavServer:
         is being paced out."""
         if self.parameters.pacing:
             return -math.inf
-        return min(link.streams.next_due_s for link in self._links)
+        due = math.inf
+        for link in self._links:  # (a plain loop: this runs after every datagram)
+            if link.streams.next_due_s < due:
+                due = link.streams.next_due_s
+        return due
 
     def _rebooted(self) -> None:
         """After the vehicle's reboot: every link streams its defaults again, transfers are forgotten (the links,

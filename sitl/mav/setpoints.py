@@ -186,12 +186,12 @@ def actuator_target(msg: mavlink.MAVLink_message) -> Parsed:
     """SET_ACTUATOR_CONTROL_TARGET group 0: roll, pitch, yaw torque -1..1 and thrust 0..1 (controls 0..3)."""
     if msg.group_mlx != 0:
         return f"actuator group {msg.group_mlx} not supported (only 0)"
-    c = tuple(msg.controls[:4])
-    if not all(map(math.isfinite, c)):
+    roll, pitch, yaw, thrust = msg.controls[:4]
+    if not (math.isfinite(roll) and math.isfinite(pitch) and math.isfinite(yaw) and math.isfinite(thrust)):
         return "actuator controls not finite"
-    if not (all(-1.0 <= x <= 1.0 for x in c[:3]) and 0.0 <= c[3] <= 1.0):
+    if not (-1.0 <= roll <= 1.0 and -1.0 <= pitch <= 1.0 and -1.0 <= yaw <= 1.0 and 0.0 <= thrust <= 1.0):
         return "actuator controls out of range (roll/pitch/yaw -1..1, thrust 0..1)"
-    return ActuatorTarget(roll=c[0], pitch=c[1], yaw=c[2], thrust=c[3])
+    return ActuatorTarget(roll, pitch, yaw, thrust)
 
 
 SETPOINT_PARSERS: dict[str, Callable[[mavlink.MAVLink_message], Parsed]] = {
