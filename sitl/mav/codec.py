@@ -1,13 +1,14 @@
 """The vehicle's one MAVLink codec: everything that turns bytes into messages and back.
 
 pymavlink's generated dialect is the codec: its message classes (built with keyword fields) are the messages,
-its ``MAVLink`` object carries a link's identity and sequence numbers, its parser decodes. This module adds
+its ``MAVLink`` object carries a link's identity and sequence numbers, its ``decode`` decodes. This module adds
 only what a UDP vehicle needs around it, all derived from pymavlink's own message metadata (field order and
 types, array lengths, CRC extra, message ids):
 
 * :class:`Encoder` (one per link): ``encode(msg)`` -> one MAVLink 2 frame, advancing the link's sequence.
-* :class:`DatagramParser` (one per peer): ``parse(datagram)`` -> messages. A UDP datagram carries whole frames,
-  so whatever a datagram leaves unfinished is discarded: a truncated frame never swallows the next good one.
+* :class:`DatagramParser` (one per peer): ``parse(datagram)`` -> messages. A UDP datagram carries whole frames:
+  each is cut at its length byte for pymavlink's ``decode``, and whatever a datagram leaves unfinished is
+  discarded: a truncated frame never swallows the next good one.
   Garbage, bad CRCs and unknown message ids are counted (:class:`ParseStats`), never raised.
 * :class:`ProtocolVersionMessage`: PROTOCOL_VERSION (300), which pymavlink's ``common`` dialect lacks, in the
   shape pymavlink generates, its CRC extra computed from its definition (:func:`crc_extra`).
@@ -16,7 +17,7 @@ types, array lengths, CRC extra, message ids):
 
 One fast path sits behind those interfaces, a generic reading of pymavlink's metadata (no message is packed
 by hand), kept for the figure its docstring names: :class:`FastPacker` (every frame the vehicle sends). Decoding
-is pymavlink's parser: a metadata-driven frame decoder bought 9 % of ``lockstep_peer_rtf`` (20.1x against 18.4x,
+is pymavlink's: a metadata-driven frame decoder bought 9 % of ``lockstep_peer_rtf`` (20.1x against 18.4x,
 medians of 6 interleaved 20 s runs, 2026-12-17 20:52 UTC), under the 10 % rule, and was removed.
 """
 
