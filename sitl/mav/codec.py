@@ -1,14 +1,13 @@
 """The vehicle's one MAVLink codec: everything that turns bytes into messages and back.
 
 pymavlink's generated dialect is the codec: its message classes (built with keyword fields) are the messages,
-its ``MAVLink`` object carries a link's identity and sequence numbers, its ``decode`` decodes. This module adds
+its ``MAVLink`` object carries a link's identity and sequence numbers, its parser decodes. This module adds
 only what a UDP vehicle needs around it, all derived from pymavlink's own message metadata (field order and
 types, array lengths, CRC extra, message ids):
 
 * :class:`Encoder` (one per link): ``encode(msg)`` -> one MAVLink 2 frame, advancing the link's sequence.
-* :class:`DatagramParser` (one per peer): ``parse(datagram)`` -> messages. A UDP datagram carries whole frames:
-  each is cut at its length byte for pymavlink's ``decode``, and whatever a datagram leaves unfinished is
-  discarded: a truncated frame never swallows the next good one.
+* :class:`DatagramParser` (one per peer): ``parse(datagram)`` -> messages. A UDP datagram carries whole frames,
+  so whatever a datagram leaves unfinished is discarded: a truncated frame never swallows the next good one.
   Garbage, bad CRCs and unknown message ids are counted (:class:`ParseStats`), never raised.
 * :class:`ProtocolVersionMessage`: PROTOCOL_VERSION (300), which pymavlink's ``common`` dialect lacks, in the
   shape pymavlink generates, its CRC extra computed from its definition (:func:`crc_extra`).
@@ -17,8 +16,11 @@ types, array lengths, CRC extra, message ids):
 
 One fast path sits behind those interfaces, a generic reading of pymavlink's metadata (no message is packed
 by hand), kept for the figure its docstring names: :class:`FastPacker` (every frame the vehicle sends). Decoding
-is pymavlink's: a metadata-driven frame decoder bought 9 % of ``lockstep_peer_rtf`` (20.1x against 18.4x,
-medians of 6 interleaved 20 s runs, 2026-12-17 20:52 UTC), under the 10 % rule, and was removed.
+is pymavlink's parser: a metadata-driven frame decoder bought 9 % of ``lockstep_peer_rtf`` (20.1x against 18.4x,
+medians of 6 interleaved 20 s runs, 2026-12-17 20:52 UTC), under the 10 % rule, and was removed. So was cutting
+each whole frame at its length byte for pymavlink's own ``decode`` (skipping its byte-wise parser): 4.3 % of an
+idle lockstep tick's instructions (508.3k -> 486.3k) and 3.5 % of a flying one (1012.8k -> 977.8k), callgrind,
+300 ticks, 2026-12-18 01:22 UTC.
 """
 
 from __future__ import annotations
@@ -274,14 +276,7 @@ class ParseStats:
 
 @dataclass
 class DatagramParser:
-    """Turns datagrams into messages; never raises.
-
-    A UDP datagram carries whole frames, so each frame is cut at its length byte and handed to pymavlink's own
-    ``decode`` (CRC, signature, payload, message object). pymavlink's byte-by-byte parser state machine costs
-    as much again as that decode (28k instructions for a TIMESYNC frame over 41k, callgrind, 2026-12-18); it
-    takes over from the first byte that does not start a frame whose header is sound and which the datagram holds
-    whole (garbage, a truncated frame, bad incompat flags): it resynchronises, and counts what it drops.
-    """
+    """Turns datagrams into messages; never raises."""
 
     mav: mavlink.MAVLink = field(default_factory=lambda: _robust(mavlink.MAVLink(None)))
     stats: ParseStats = field(default_factory=ParseStats)
@@ -289,46 +284,8 @@ class DatagramParser:
     def parse(self, data: bytes) -> list[Message]:
         """Messages decoded from one datagram (bad frames counted and dropped)."""
         self.stats.datagrams += 1
-        out: list[Message] = []
-        n = len(data)
-        i = 0
-        while i < n:
-            end = _frame_end(data, i, n)
-            if end < 0:  # not a whole, sound frame here: pymavlink's parser takes the rest
-                self._parse_rest(data[i:], out)
-                break
-            try:
-                msg = self.mav.decode(bytearray(data[i:end]))
-            except mavlink.MAVError as exc:
-                self._count_bad(str(exc.message))
-            except Exception as exc:  # pymavlink can raise on pathological input
-                log.debug("decode error: %s", exc)
-                self.stats.bad_data += 1
-            else:
-                self._keep(msg, out)
-            i = end
-        self.stats.messages += len(out)
-        return out
-
-    def _keep(self, msg: Message, out: list[Message]) -> None:
-        if isinstance(msg, mavlink.MAVLink_bad_data):
-            self._count_bad(str(msg.reason))
-        elif msg.get_type() == "UNKNOWN" or msg.get_msgId() < 0:
-            self.stats.unknown_ids += 1
-        else:
-            out.append(msg)
-
-    def _count_bad(self, reason: str) -> None:
-        if "unknown MAVLink message ID" in reason:
-            self.stats.unknown_ids += 1
-        elif reason == "Invalid signature":
-            self.stats.signing_refused += 1
-        else:
-            self.stats.bad_data += 1
-
-    def _parse_rest(self, data: bytes, out: list[Message]) -> None:
-        """What pymavlink's parser makes of ``data`` (a datagram's tail); its unfinished remainder dropped."""
         mav = self.mav
+        out: list[Message] = []
         try:
             msgs = mav.parse_buffer(data) or []
         except Exception as exc:  # pymavlink can raise on pathological input even when robust
@@ -336,7 +293,19 @@ class DatagramParser:
             msgs = []
             self.stats.bad_data += 1
         for msg in msgs:
-            self._keep(msg, out)
+            if isinstance(msg, mavlink.MAVLink_bad_data):
+                reason = str(msg.reason)
+                if "unknown MAVLink message ID" in reason:
+                    self.stats.unknown_ids += 1
+                elif reason == "Invalid signature":
+                    self.stats.signing_refused += 1
+                else:
+                    self.stats.bad_data += 1
+                continue
+            if msg.get_type() == "UNKNOWN" or msg.get_msgId() < 0:
+                self.stats.unknown_ids += 1
+                continue
+            out.append(msg)
         if len(mav.buf) - mav.buf_index > 0:
             self.stats.truncated += 1
         # A datagram holds whole frames: drop any unfinished remainder.
@@ -344,25 +313,8 @@ class DatagramParser:
         mav.buf_index = 0
         mav.expected_length = mavlink.HEADER_LEN_V1 + 2
         mav.have_prefix_error = False
-
-
-def _frame_end(data: bytes, i: int, n: int) -> int:
-    """Where the frame starting at ``data[i]`` ends, if ``data`` (of length ``n``) holds it whole and its header
-    is sound (a MAVLink 2 or 1 start byte; MAVLink 2: no incompat flag but signing); else -1."""
-    if i + 3 > n:
-        return -1
-    magic, length, incompat = data[i], data[i + 1], data[i + 2]
-    if magic == mavlink.PROTOCOL_MARKER_V2:
-        if incompat & ~mavlink.MAVLINK_IFLAG_SIGNED:
-            return -1
-        end = i + mavlink.HEADER_LEN_V2 + 2 + length
-        if incompat & mavlink.MAVLINK_IFLAG_SIGNED:
-            end += mavlink.MAVLINK_SIGNATURE_BLOCK_LEN
-    elif magic == mavlink.PROTOCOL_MARKER_V1:
-        end = i + mavlink.HEADER_LEN_V1 + 2 + length
-    else:
-        return -1
-    return end if end <= n else -1
+        self.stats.messages += len(out)
+        return out
 
 
 def _robust(mav: mavlink.MAVLink) -> mavlink.MAVLink:

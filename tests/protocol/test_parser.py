@@ -1,7 +1,6 @@
-"""The vehicle's datagram parser (sitl.mav.codec.DatagramParser: pymavlink's decode per whole frame, pymavlink's
-parser from the first byte that does not start one): every datagram decodes on its own, exactly as a fresh
-pymavlink parser decodes it; garbage, bad CRCs, truncated frames and unknown ids are counted as that parser
-reports them, never raised, and never swallow a later good frame."""
+"""The vehicle's datagram parser (sitl.mav.codec.DatagramParser, pymavlink's parser per datagram): every datagram
+decodes on its own, exactly as a fresh pymavlink parser decodes it; garbage, bad CRCs, truncated frames and
+unknown ids are counted, never raised, and never swallow a later good frame."""
 
 from __future__ import annotations
 
@@ -95,29 +94,3 @@ def test_a_truncated_frame_never_swallows_the_next_datagram():
     assert (msg.tc1, msg.ts1) == (5, 4)
 
 
-
-
-def _pymavlink_counts(data: bytes) -> tuple[int, int, int]:
-    """(bad data, unknown ids, truncated) as a fresh pymavlink parser reports them for one datagram."""
-    parser = mavlink.MAVLink(None)
-    parser.robust_parsing = True
-    bad = unknown = 0
-    for m in parser.parse_buffer(data) or []:
-        if isinstance(m, mavlink.MAVLink_bad_data):
-            if "unknown MAVLink message ID" in str(m.reason):
-                unknown += 1
-            else:
-                bad += 1
-        elif isinstance(m, mavlink.MAVLink_unknown):
-            unknown += 1
-    return bad, unknown, int(parser.buf_len() > 0)
-
-
-def test_every_datagram_is_counted_as_pymavlinks_parser_counts_it():
-    # The parser cuts whole frames at their length byte for pymavlink's decode; what it drops must be counted as
-    # pymavlink's own byte-wise parser reports it (bad CRC, garbage, unknown id, truncation), datagram by datagram.
-    for data in _zoo():
-        parser = DatagramParser()
-        parser.parse(data)
-        s = parser.stats
-        assert (s.bad_data, s.unknown_ids, s.truncated) == _pymavlink_counts(data), data.hex()
