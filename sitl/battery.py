@@ -6,14 +6,13 @@ status carries the latest :class:`BatteryReading`.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from sitl.airframe import BatteryParams
 
 
-@dataclass(frozen=True)
-class BatteryReading:
-    """Battery state for BATTERY_STATUS / SYS_STATUS."""
+class BatteryReading(NamedTuple):
+    """Battery state for BATTERY_STATUS / SYS_STATUS (a NamedTuple: a new one at every update, 100 Hz)."""
 
     voltage_v: float
     current_a: float
@@ -52,9 +51,9 @@ class Battery:
         ocv = self.open_circuit_v()
         current = max(0.0, shaft_power_w) / p.efficiency / max(ocv, 1e-3) + p.avionics_current_a
         self.current_a = current
-        self.voltage_v = max(0.0, ocv - current * p.internal_resistance_ohm)
-        self.consumed_mah += current * dt_s / 3.6
-        return self.reading()
+        self.voltage_v = voltage = max(0.0, ocv - current * p.internal_resistance_ohm)
+        self.consumed_mah = consumed = self.consumed_mah + current * dt_s / 3.6
+        return BatteryReading(voltage, current, consumed, self.remaining_frac, p.cells)
 
     def reading(self) -> BatteryReading:
         """The last computed reading."""

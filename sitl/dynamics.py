@@ -352,23 +352,24 @@ class Quadrotor:
             cw1, cw2, cw3, cw4 = cmd
             ow1, ow2, ow3, ow4 = w0
             w_end = [cw1 + (ow1 - cw1) * lf, cw2 + (ow2 - cw2) * lf, cw3 + (ow3 - cw3) * lf, cw4 + (ow4 - cw4) * lf]
-        else:
+            ue = None
+        else:  # the rotors sit at their commands for the whole step: one wrench per command, not per step
             w_end = list(cmd)
+            ue = self._cmd_wrench
+            if ue is None:
+                ue = self._cmd_wrench = self.wrench(w_end)
 
-        if self.on_ground and not self._lifts_off(self.thrust(w_end)):
+        if self.on_ground and not self._lifts_off(self.thrust(w_end) if ue is None else ue[0]):
             self._rest_on_ground()
             self.rotor_speed_rad_s = w_end
             self.t_s = on_time_grid(self.t_s + h)
             return
         self.on_ground = False
-        if lag:  # the wrench at the end, the start and (for the two middle stages) half-way through the step
+        if ue is None:  # motor lag: the wrench at the end, the start and (for the two middle stages) half-way through
             lh = self._lag_half
             w_half = (cw1 + (ow1 - cw1) * lh, cw2 + (ow2 - cw2) * lh, cw3 + (ow3 - cw3) * lh, cw4 + (ow4 - cw4) * lh)
             ue, u0, uh = self.wrench(w_end), self.wrench(w0), self.wrench(w_half)
-        else:  # the rotors sit at their commands for the whole step: one wrench per command, not per step
-            ue = self._cmd_wrench
-            if ue is None:
-                ue = self._cmd_wrench = self.wrench(w_end)
+        else:
             u0 = uh = ue
 
         # RK4 on the 10 states that feed the derivative (vel, quat, rates); position integrates the stage
@@ -452,23 +453,20 @@ class Quadrotor:
 
     # ------------------------------------------------------------------ views
     def snapshot(self) -> PlantState:
-        """The true state as an immutable :class:`PlantState`."""
-        x = self.x
-        w = self.rotor_speed_rad_s
-        return PlantState(t_s=self.t_s, pos_ned_m=(x[0], x[1], x[2]), vel_ned_m_s=(x[3], x[4], x[5]),
-                          quat_wxyz=(x[6], x[7], x[8], x[9]), rate_frd_rad_s=(x[10], x[11], x[12]),
-                          rotor_speed_rad_s=(w[0], w[1], w[2], w[3]), accel_ned_m_s2=self.accel_ned_m_s2,
-                          on_ground=self.on_ground)
+        """The true state as an immutable :class:`PlantState` (its fields in order: built positionally, several
+        times a tick, at half the cost of keywords)."""
+        pn, pe, pd, vn, ve, vd, qw, qx, qy, qz, p, q, r = self.x
+        return PlantState(self.t_s, (pn, pe, pd), (vn, ve, vd), (qw, qx, qy, qz), (p, q, r),
+                          tuple(self.rotor_speed_rad_s), self.accel_ned_m_s2, self.on_ground)
 
     def true_state(self) -> TrueState:
-        """The current :class:`TrueState` (``R(q)`` computed once for both body-frame views)."""
-        x = self.x
-        r = rotation_matrix(x[6:10])
+        """The current :class:`TrueState` (``R(q)`` computed once for both body-frame views; fields in order)."""
+        state = self.snapshot()
+        q = state.quat_wxyz
+        r = rotation_matrix(q)
         an, ae, ad = self.accel_ned_m_s2
-        return TrueState(state=self.snapshot(), euler_rad=euler_from_quat(x[6:10]),
-                         specific_force_frd_m_s2=_transpose_times(r, (an, ae, ad - self._g)),
-                         vel_frd_m_s=_transpose_times(r, x[3:6]),
-                         wind_ned_m_s=(self.wind_ned_m_s[0], self.wind_ned_m_s[1], self.wind_ned_m_s[2]))
+        return TrueState(state, euler_from_quat(q), _transpose_times(r, (an, ae, ad - self._g)),
+                         _transpose_times(r, state.vel_ned_m_s), tuple(self.wind_ned_m_s))
 
     def body_to_ned(self) -> tuple[float, ...]:
         """``R(q)`` of the current attitude, row-major (:func:`rotation_matrix`)."""
@@ -489,5 +487,5 @@ class Quadrotor:
 
     def shaft_power_w(self) -> float:
         """Mechanical power the four rotors draw, ``sum(d Om_i^3)`` (W)."""
-        d = self.airframe.rotor.drag_coeff_n_m_s2
-        return d * sum(w * w * w for w in self.rotor_speed_rad_s)
+        w1, w2, w3, w4 = self.rotor_speed_rad_s
+        return self.airframe.rotor.drag_coeff_n_m_s2 * (w1 * w1 * w1 + w2 * w2 * w2 + w3 * w3 * w3 + w4 * w4 * w4)

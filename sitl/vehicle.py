@@ -132,7 +132,7 @@ class Vehicle(NavigationMixin, FailsafeMixin):
 
     def status(self) -> VehicleStatus:
         """The vehicle now, as a frozen value (see :mod:`sitl.status`)."""
-        p = self.params
+        p = self.params.values  # name -> value (a plain dict read: a status is built about once a tick)
         battery = self.sim.battery_reading
         ap = self.autopilot
         failures = self.failures
@@ -140,7 +140,7 @@ class Vehicle(NavigationMixin, FailsafeMixin):
         unhealthy = failures.unhealthy | (GEOFENCE_BIT if self._fence_why else 0)
         return VehicleStatus(
             truth=self.sim.truth(), readings=readings, home=self.home, mode=self.mode, armed=self.armed,
-            landed_state=self.landed_state, prearm_failure=self.prearm_failure(), battery=battery,
+            landed_state=self.landed_state, prearm_failure="" if self.armed else self.prearm_failure(), battery=battery,
             battery_low=battery.remaining_frac <= p["BAT_LOW_THR"],
             battery_critical=battery.remaining_frac <= p["BAT_CRIT_THR"], control=ap.last_output,
             collective_norm=ap.collective_norm(), position_target=ap.last_position_sp,
@@ -160,7 +160,7 @@ class Vehicle(NavigationMixin, FailsafeMixin):
         flying vehicle counts a setpoint every tick, and its status is read about once a tick)."""
         c = self._counters
         if c is None:
-            c = self._counters = Counters(**self._counts)
+            c = self._counters = Counters._make(self._counts.values())  # the dict holds them in field order
         return c
 
     def count(self, name: str) -> None:
@@ -204,15 +204,17 @@ class Vehicle(NavigationMixin, FailsafeMixin):
         """Why arming would be refused now ('' if it would not)."""
         if not self.landed:
             return "vehicle not landed"
-        if self.sim.battery_reading.remaining_frac <= self.params["BAT_LOW_THR"]:
+        p = self.params.values  # name -> value (the status asks this every tick)
+        if self.sim.battery_reading.remaining_frac <= p["BAT_LOW_THR"]:
             return "battery low"
-        if self.mode == Mode.OFFBOARD and not self.offboard_fresh(self.params["COM_OF_LOSS_T"]):
+        if self.mode == Mode.OFFBOARD and not self.offboard_fresh(p["COM_OF_LOSS_T"]):
             return "no offboard signal"
         if self.mode == Mode.MISSION and not self.navigator.mission:
             return "no mission"
-        if self.fence_violation(predict=False):
-            return f"geofence: {self.fence_violation(predict=False)}"
-        if self.params["NAV_DLL_ACT"] != 0 and self.gcs_lost():
+        fence = self.fence_violation(predict=False)
+        if fence:
+            return f"geofence: {fence}"
+        if p["NAV_DLL_ACT"] != 0 and self.gcs_lost():
             return "no connection to the ground station (NAV_DLL_ACT is set)"
         if self.failures.any:
             return "injected failure in force (restore it with FAILURE_TYPE_OK)"

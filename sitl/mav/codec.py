@@ -17,7 +17,10 @@ types, array lengths, CRC extra, message ids):
 One fast path sits behind those interfaces, a generic reading of pymavlink's metadata (no message is packed
 by hand), kept for the figure its docstring names: :class:`FastPacker` (every frame the vehicle sends). Decoding
 is pymavlink's parser: a metadata-driven frame decoder bought 9 % of ``lockstep_peer_rtf`` (20.1x against 18.4x,
-medians of 6 interleaved 20 s runs, 2026-12-17 20:52 UTC), under the 10 % rule, and was removed.
+medians of 6 interleaved 20 s runs, 2026-12-17 20:52 UTC), under the 10 % rule, and was removed. So was cutting
+each whole frame at its length byte for pymavlink's own ``decode`` (skipping its byte-wise parser): 4.3 % of an
+idle lockstep tick's instructions (508.3k -> 486.3k) and 3.5 % of a flying one (1012.8k -> 977.8k), callgrind,
+300 ticks, 2026-12-18 01:22 UTC.
 """
 
 from __future__ import annotations
