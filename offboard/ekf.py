@@ -14,7 +14,7 @@ covariance repair and cap and the angle wrapping are :mod:`offboard.ekf_guards`.
   step. With ``[ekf] disturbance_accel_psd_m2_s5`` > 0 the state has 3 more entries, an unmodelled NED
   acceleration (wind, a wrong mass) as a random walk (:func:`offboard.ekf_model.augmented_step`), which the
   NLQT cancels (:meth:`QuadEkf.feedforward`). :meth:`QuadEkf.predict_to` and :meth:`QuadEkf.mean_at` share
-  one propagation step. (About 460 lines, over the 400-line guide: the filter's predict, update and its
+  one propagation step. (About 445 lines, over the 400-line guide: the filter's predict, update and its
   bookkeeping read best together; the model and the guards are their own modules.)
 * **update** (:meth:`QuadEkf.update`): the 3-vector blocks measured at one stamp (time_boot_ms of
   LOCAL_POSITION_NED: position [+ velocity]; of ATTITUDE: Euler angles [+ body rates]; the estimator front-end
@@ -64,8 +64,6 @@ FloatArray = NDArray[np.float64]
 #: the 3-vector measurement blocks: name -> first state index (H selects states i0 .. i0+2)
 BLOCKS = {"position": 0, "velocity": 3, "attitude": 6, "rate": 9}
 BLOCK_STATES = {k: np.arange(i0, i0 + 3) for k, i0 in BLOCKS.items()}
-#: how many step lengths' Q the filter keeps (:meth:`QuadEkf._noise_of_step`)
-_NOISE_TABLE_SIZE = 32
 
 
 @dataclass
@@ -183,7 +181,6 @@ class QuadEkf:
         self._thrust_known = True
         self._torques_known = True
         self._q_parts = {(tk, qk): self._noise_parts(tk, qk) for tk in (True, False) for qk in (True, False)}
-        self._noise_table: dict[tuple[float, bool, bool], FloatArray] = {}  # (dt_s, input model) -> Q
         self._last_stamp = dict.fromkeys(BLOCKS, -math.inf)
         self.stats = EkfStats()
         #: a known additive acceleration (NED, m/s^2) the prediction adds (the NLQT's disturbance estimate,
@@ -247,18 +244,6 @@ class QuadEkf:
         parts = self._q_parts[(self._thrust_known, self._torques_known)]
         return (np.array([dt_s**3 / 4.0, dt_s**2 / 2.0, dt_s]) @ parts).reshape(self.n_states, self.n_states)
 
-    def _noise_of_step(self, dt_s: float) -> FloatArray:
-        """:meth:`process_noise` of this step, kept by value: the steps' lengths come from stamps (k x 4 ms in
-        floating point), a handful of values to the last bit, so Q is built once per (dt_s, input model) and
-        looked up after that (at most :data:`_NOISE_TABLE_SIZE` entries; the table starts again when full)."""
-        key = (dt_s, self._thrust_known, self._torques_known)
-        Q = self._noise_table.get(key)
-        if Q is None:
-            if len(self._noise_table) >= _NOISE_TABLE_SIZE:
-                self._noise_table.clear()
-            Q = self._noise_table[key] = self.process_noise(dt_s)
-        return Q
-
     def _noise_parts(self, thrust_known: bool, torques_known: bool) -> FloatArray:
         """The M11, M12, M22 of :meth:`process_noise` for one input model, as the rows of a (3, 144) array."""
         e = self._cfg
@@ -301,7 +286,7 @@ class QuadEkf:
         u_mean, self._u_lagged = lagged_input(self._u, self._u_lagged, dt, self._dm.motor_time_constant_s)
         kf = self._kf
         x_prev, P_prev = kf.x, kf.P  # predict rebinds both: no copies needed
-        kf.Q = self._noise_of_step(dt)
+        kf.Q = self.process_noise(dt)
         kf.predict(u=_Step(dt, u_mean, self._h_z, self.external_accel_ned_m_s2))
         if self.n_states > N_STATES and not self._thrust_known:
             self._hold_disturbance()

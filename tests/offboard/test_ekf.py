@@ -395,8 +395,8 @@ def test_covariance_stays_symmetric_pd_under_a_bad_input_model(seed, thrust_scal
 
 
 def test_each_predict_adds_the_process_noise_of_its_own_length_and_input_model() -> None:
-    """The filter keeps Q per (step length, input model) by value: every step must still get the Q of ITS length
-    and input model (a stale Q would fail here), against F P F^T + Q built from the model and process_noise."""
+    """Every step gets the Q of ITS length and input model (a stale Q, e.g. from a cache keyed on too little,
+    would fail here), against F P F^T + Q built from the model and process_noise."""
     ekf = QuadEkf(CFG, x0=np.r_[0.0, 1.0, -2.0, 0.1, 0.0, 0.0, 0.05, -0.03, 0.2, 0.0, 0.0, 0.0])
     t = 0.0
     for dt, known in ((DT, True), (DT, True), (DT, False), (DT / 2, False), (DT, True), (3 * DT, True)):
