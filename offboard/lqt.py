@@ -277,7 +277,8 @@ class AttitudeLqt:
             euler_d_rad, euler_rate_d_rad_s, euler_acc_d_rad_s2: desired Euler angles and derivatives.
             h_z: rotor angular momentum along body z (kg m^2/s), for the gyroscopic feedforward.
             torque_now_frd_n_m: with a motor lag, the torque the rotors make now (N m, FRD; the lag state,
-                reconstructed from the commands); None or no lag: not used.
+                reconstructed from the commands; None: taken at its reference, so the K3 term vanishes); no lag:
+                not used.
         """
         phi, th, psi = euler_rad
         p, q, r = rate_frd_rad_s
@@ -300,7 +301,7 @@ class AttitudeLqt:
         else:
             wd = wdd = (0.0, 0.0, 0.0)
         (ka1, ka2, ka3), (kr1, kr2, kr3), (ixx, iyy, izz) = self._ka, self._kr, self._ii
-        if self.motor_time_constant_s > 0.0 and torque_now_frd_n_m is not None:
+        if self.motor_time_constant_s > 0.0:  # gains designed on the lag: its law (and braking limit) only
             return AttitudeCommand(self._lag_aware(eb, wd, wdd, (p, q, r), h_z, torque_now_frd_n_m), wd)
         tau1 = ka1 * eb[0] + kr1 * (wd[0] - p) + ixx * wdd[0]
         tau2 = ka2 * eb[1] + kr2 * (wd[1] - q) + iyy * wdd[1]
@@ -313,7 +314,7 @@ class AttitudeLqt:
         return AttitudeCommand((tau1, tau2, tau3), wd)
 
     def _lag_aware(self, eb: Sequence[float], wd: Sequence[float], wdd: Sequence[float], rate: Sequence[float],
-                   h_z: float, torque_now: Sequence[float]) -> tuple[float, float, float]:
+                   h_z: float, torque_now: Sequence[float] | None) -> tuple[float, float, float]:
         """The torque command with a motor lag (class docstring): ``tau_d + K1 e + K2 (w_d - w) + K3 (tau_d -
         tau_hat)``, tau_d the feedforward torque (N m), the angle term within its braking limit
         (:data:`BRAKING_FRACTION`)."""
@@ -325,6 +326,8 @@ class AttitudeLqt:
             ff[0] += q * hz - r * hy
             ff[1] += r * hx - p * hz
             ff[2] += p * hy - q * hx
+        if torque_now is None:
+            torque_now = ff
         out = []
         for ka, kr, kt, e, w_d, w, f, t, brake in zip(self._ka, self._kr, self._kt, eb, wd, rate, ff, torque_now,
                                                       self.braking_rad_s2, strict=True):
