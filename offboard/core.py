@@ -51,7 +51,7 @@ from offboard.config import OffboardConfig
 from offboard.connect import Connector, ConnectSettings, ConnectState, actuator_scale, estimator_config
 from offboard.estimation import MAX_REORDER_LAG_S, make_estimator
 from offboard.link import COMPANION_COMPID, Addr, Endpoint, MavCodec
-from offboard.loop_stats import LoopTiming
+from offboard.loop_stats import OVERLOAD_WINDOW_S, LoopTiming
 from offboard.reference import Trajectory
 from offboard.scoring import RowsSink
 from offboard.session import EXIT_INTERRUPTED, EXIT_LINK_LOST, FlightSession, Phase, SessionSettings
@@ -68,6 +68,8 @@ RESTART_JUMP_S = 0.5
 #: restarts of the vehicle the offboard flies again after; one more ends the run (EXIT_LINK_LOST)
 MAX_RESTARTS = 3
 HEARTBEAT_PERIOD_S = 1.0
+#: real time: a loop missing more than this fraction of its recent deadlines ends the flight by landing
+OVERLOAD_FRACTION = 0.5
 #: real time: a TIMESYNC request this often (wall s) measures the round trip (the setpoints' lead)
 PROBE_PERIOD_S = 0.1
 #: how often the connect phase wants to be polled (its retries), wall s
@@ -248,11 +250,22 @@ class OffboardCore:
         if self._next_tick_s is not None and now_s >= self._next_tick_s:
             period = 1.0 / self.opt.rate_hz
             lateness = now_s - self._next_tick_s
-            self._next_tick_s += period
-            if lateness > 5 * period:  # far behind (suspended?): re-anchor instead of bursting
-                self._next_tick_s = now_s + period
+            skipped = int(lateness / period)  # woke this many periods late: run the newest due tick only
+            self._next_tick_s += (skipped + 1) * period  # (on the same grid)
+            self.timing.skip(skipped)
             if self.newest_stamp_s is not None:
-                self._run_tick(self._vehicle_now(now_s), now_s, lateness)
+                self._run_tick(self._vehicle_now(now_s), now_s, lateness - skipped * period)
+                self._guard_overload()
+
+    def _guard_overload(self) -> None:
+        """Real time: a loop that missed more than :data:`OVERLOAD_FRACTION` of its deadlines over the last
+        :data:`offboard.loop_stats.OVERLOAD_WINDOW_S` (starved of CPU) hands the vehicle to its own controller:
+        the flight ends by landing (AUTO.LAND) rather than flying on setpoints that come too late."""
+        s = self.session
+        frac = self.timing.recent_missed_fraction
+        if s is not None and frac > OVERLOAD_FRACTION and s.in_offboard_flight():
+            s.abort_flight(f"the control loop missed {100 * frac:.0f} % of its deadlines over the last "
+                           f"{OVERLOAD_WINDOW_S:g} s (starved of CPU?)")
 
     def request_land(self, reason: str = "interrupted") -> None:
         """Ctrl-C / SIGTERM: land first if airborne; a second request, or none in flight, ends the run now."""

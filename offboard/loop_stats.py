@@ -65,6 +65,8 @@ _HIST_MIN_US = 0.1
 _HIST_BINS = int(math.log(1e9) / math.log(_HIST_RATIO)) + 2
 #: vehicle seconds of cycles per entry of :attr:`LoopTiming.windows` (one minute)
 WINDOW_S = 60.0
+#: vehicle seconds of deadlines :attr:`LoopTiming.recent_missed_fraction` looks back over
+OVERLOAD_WINDOW_S = 2.0
 
 
 class CycleHistogram:
@@ -97,21 +99,32 @@ class CycleHistogram:
 @dataclass
 class LoopTiming:
     """Cycle times of the control loop and missed deadlines, in constant memory: a histogram of every cycle
-    (:class:`CycleHistogram`), the last :data:`RECENT` cycles (us, for live views), and one summary per
-    :data:`WINDOW_S` of cycles (:attr:`windows`: p50 / p99 / max us, missed; a drift shows there)."""
+    (:class:`CycleHistogram`), the last :data:`RECENT` cycles (us, for live views), one summary per
+    :data:`WINDOW_S` of cycles (:attr:`windows`: p50 / p99 / max us, missed; a drift shows there), and the
+    missed fraction of the last :data:`OVERLOAD_WINDOW_S` of deadlines (:attr:`recent_missed_fraction`, the
+    overload guard's).
+
+    A deadline is missed when its cycle overran the period, started more than a period late, or never ran:
+    a real-time loop that wakes late runs only the newest due tick and skips the older ones (:meth:`skip`),
+    since setpoints computed for moments already past would only queue behind it.
+    """
 
     RECENT = 250
     period_s: float
     late_wakeups: int = 0
     overruns: int = 0
+    skipped: int = 0
     max_lateness_us: float = 0.0
     cycle_max_us: float = 0.0
     recent_us: deque = field(default_factory=lambda: deque(maxlen=LoopTiming.RECENT))
     windows: list[dict] = field(default_factory=list)
     _hist: CycleHistogram = field(default_factory=CycleHistogram)
     _win: CycleHistogram = field(default_factory=CycleHistogram)
+    _missed_cycles: int = 0
     _win_missed: int = 0
     _win_max_us: float = 0.0
+    _recent_missed: deque = field(default_factory=deque)  # 0/1 per deadline, the last OVERLOAD_WINDOW_S
+    _recent_missed_sum: int = 0
 
     def add(self, cycle_s: float, lateness_s: float = 0.0) -> None:
         """One cycle: compute time, and how late it started after its deadline (real-time mode), s."""
@@ -128,7 +141,9 @@ class LoopTiming:
         if lateness_s > self.period_s:
             self.late_wakeups += 1
             missed = 1
+        self._missed_cycles += missed
         self._win_missed += missed
+        self._remember(missed, 1)
         self.max_lateness_us = max(self.max_lateness_us, lateness_s * 1e6)
         if self._win.n >= max(1, round(WINDOW_S / self.period_s)):
             self.windows.append({"cycles": self._win.n, "cycle_p50_us": self._win.percentile(50),
@@ -136,15 +151,43 @@ class LoopTiming:
                                  "missed_deadlines": self._win_missed})  # fmt: skip
             self._win, self._win_missed, self._win_max_us = CycleHistogram(), 0, 0.0
 
+    def skip(self, n: int) -> None:
+        """``n`` deadlines passed without a cycle (the loop woke too late and runs only the newest)."""
+        if n > 0:
+            self.skipped += n
+            self._win_missed += n
+            self._remember(1, n)
+
+    def _remember(self, missed: int, n: int) -> None:
+        keep = max(1, round(OVERLOAD_WINDOW_S / self.period_s))
+        for _ in range(min(n, keep)):
+            self._recent_missed.append(missed)
+            self._recent_missed_sum += missed
+            if len(self._recent_missed) > keep:
+                self._recent_missed_sum -= self._recent_missed.popleft()
+
+    @property
+    def recent_missed_fraction(self) -> float:
+        """Missed deadlines over the last :data:`OVERLOAD_WINDOW_S` (0 until that many deadlines have passed)."""
+        if len(self._recent_missed) < max(1, round(OVERLOAD_WINDOW_S / self.period_s)):
+            return 0.0
+        return self._recent_missed_sum / len(self._recent_missed)
+
     @property
     def cycles(self) -> int:
         """Cycles so far."""
         return self._hist.n
 
     @property
+    def deadlines(self) -> int:
+        """Deadlines so far: the cycles run and the ones skipped."""
+        return self._hist.n + self.skipped
+
+    @property
     def missed_deadlines(self) -> int:
-        """Cycles that overran their period or started more than one period late."""
-        return self.overruns + self.late_wakeups
+        """Deadlines missed: cycles that overran their period or started more than one period late (each
+        counted once), and deadlines skipped."""
+        return self._missed_cycles + self.skipped
 
     def summary(self) -> dict:
         """p50 / p99 / max cycle time (us; percentiles to 2 %), counts, and the per-window summaries."""
@@ -155,10 +198,12 @@ class LoopTiming:
             "cycle_p50_us": self._hist.percentile(50),
             "cycle_p99_us": self._hist.percentile(99),
             "cycle_max_us": self.cycle_max_us if n else None,
+            "deadlines": self.deadlines,
             "missed_deadlines": self.missed_deadlines,
-            "missed_fraction": (self.missed_deadlines / n) if n else None,
+            "missed_fraction": (self.missed_deadlines / self.deadlines) if self.deadlines else None,
             "overruns": self.overruns,
             "late_wakeups": self.late_wakeups,
+            "skipped_deadlines": self.skipped,
             "max_lateness_us": self.max_lateness_us,
             "windows": list(self.windows),
         }

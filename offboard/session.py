@@ -355,8 +355,19 @@ class FlightSession:
             return  # flight rides the outage out on the prediction (offboard/core.py)
         fault = self.sensor_health.check(t_s)
         if fault:
-            self.result_message = f"{fault}: landing"
-            self._enter(Phase.LAND, t_s)
+            self.abort_flight(fault)
+
+    def in_offboard_flight(self) -> bool:
+        """Whether our setpoints fly the vehicle (phases OFFBOARD and FLY)."""
+        return self.phase in (Phase.OFFBOARD, Phase.FLY)
+
+    def abort_flight(self, reason: str) -> None:
+        """In OFFBOARD or FLY: end the flight by landing on the vehicle's own controller (AUTO.LAND, on its own
+        estimate); the exit code says the flight failed, and ``reason`` why."""
+        if self.in_offboard_flight():
+            logger.error("%s: landing", reason)
+            self.result_message = f"{reason}: landing"
+            self._enter(Phase.LAND, self._t_last or 0.0)
 
     def _finish(self, phase: Phase, code: int, message: str) -> None:
         if not self.finished:

@@ -38,8 +38,10 @@ class VehicleClock:
     """
 
     RATE_SAMPLE_S = 0.05
-    #: round trips remembered (the median of these), and the largest lead taken from them (s)
-    ROUND_TRIPS = 31
+    #: round trips remembered (the median of these: about 10 s of probes on a clean link, 16 s through 20 % loss
+    #: each way; 31 let the lead wander +-5 ms behind 20 +- 10 ms and 2 of 40 seeded lossy S2 flights wobble past
+    #: 3x their clean error, 101 none: ``python -m tools.netem_memory --seeds 0-39``), and the largest lead (s)
+    ROUND_TRIPS = 101
     MAX_UPLINK_S = 0.2
 
     def __init__(self, window_s: float = 0.25, rate_window_s: float = 2.0) -> None:
@@ -47,6 +49,7 @@ class VehicleClock:
         self._recent: deque[tuple[float, float]] = deque()  # (arrival wall s, stamp vehicle s)
         self._rate: deque[tuple[float, float]] = deque()  # the same, one per RATE_SAMPLE_S
         self._rtts: deque[float] = deque(maxlen=self.ROUND_TRIPS)
+        self._rtt_median_s = 0.0  # of _rtts (updated as each one comes)
 
     def reset(self) -> None:
         """Forget every sample (the vehicle restarted: its clock began again)."""
@@ -58,13 +61,14 @@ class VehicleClock:
         """A TIMESYNC probe came back after ``rtt_s`` wall seconds."""
         if math.isfinite(rtt_s) and rtt_s >= 0.0:
             self._rtts.append(rtt_s)
+            self._rtt_median_s = statistics.median(self._rtts)
 
     @property
     def uplink_s(self) -> float:
         """Half the median round trip (s, at most MAX_UPLINK_S; 0 before any)."""
         if not self._rtts:
             return 0.0
-        return min(self.MAX_UPLINK_S, 0.5 * statistics.median(self._rtts))
+        return min(self.MAX_UPLINK_S, 0.5 * self._rtt_median_s)
 
     @property
     def lead_s(self) -> float:
@@ -72,7 +76,7 @@ class VehicleClock:
         ``median round trip - jitter / 2`` on a symmetric link, at least :attr:`uplink_s` (0 before any)."""
         if not self._rtts:
             return 0.0
-        return min(2.0 * self.MAX_UPLINK_S, max(self.uplink_s, statistics.median(self._rtts) - 0.5 * self.jitter_s))
+        return min(2.0 * self.MAX_UPLINK_S, max(self.uplink_s, self._rtt_median_s - 0.5 * self.jitter_s))
 
     def tick_time(self, wall_s: float) -> float | None:
         """The vehicle time (s) at which a setpoint sent at ``wall_s`` takes effect (None before any sample)."""

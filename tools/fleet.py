@@ -158,7 +158,7 @@ def summarise(fleet: Fleet, codes: dict[int, int]) -> dict[str, Any]:
         rep = json.loads(path.read_text()) if path.exists() else {}
         rmse = rep.get("tracking_rmse") or {}
         lt = rep.get("loop_timing") or {}
-        cycles = lt.get("cycles") or 0
+        cycles = lt.get("deadlines") or lt.get("cycles") or 0  # (deadlines: the cycles run and the skipped)
         missed = lt.get("missed_deadlines") or 0
         rows.append({"sysid": f.sysid, "offset_ne_m": list(off), "exit_code": codes.get(f.sysid),
                      "ok": bool((rep.get("result") or {}).get("ok")),

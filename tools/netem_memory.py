@@ -49,10 +49,12 @@ class ImpairedFlight:
 
 def fly(imp: Impairment, offboard_argv: list[str], seed: int = 5, vehicle_argv: tuple[str, ...] = VEHICLE_ARGV,
         up: Impairment | None = None, on_step: Callable[[Vehicle], None] | None = None,
-        wall_limit_s: float = 300.0) -> ImpairedFlight:  # fmt: skip
+        wall_limit_s: float = 300.0,
+        offboard_wakes: Callable[[float], float] | None = None) -> ImpairedFlight:  # fmt: skip
     """Fly ``quad-offboard offboard_argv`` against ``quad-sitl vehicle_argv`` in real time through ``imp``
     down (and ``up``, default the same), the shapers seeded from ``seed``; ``on_step(vehicle)`` after every
-    physics step.
+    physics step. ``offboard_wakes(t)``: when the offboard's timer asked for wall time ``t`` actually fires
+    (>= t; a control loop starved of CPU), default on time.
 
     Raises:
         RuntimeError: the flight had not ended after ``wall_limit_s`` of virtual wall time.
@@ -89,7 +91,8 @@ def fly(imp: Impairment, offboard_argv: list[str], seed: int = 5, vehicle_argv: 
     while not ocore.finished:
         if wall > wall_limit_s:
             raise RuntimeError(f"the flight had not ended after {wall_limit_s:g} s of virtual wall time")
-        wall = max(wall, min(next_vehicle_s, ocore.next_timer_s(), queue[0][0] if queue else math.inf))
+        timer_s = ocore.next_timer_s() if offboard_wakes is None else max(wall, offboard_wakes(ocore.next_timer_s()))
+        wall = max(wall, min(next_vehicle_s, timer_s, queue[0][0] if queue else math.inf))
         while queue and queue[0][0] <= wall:
             _, _, direction, data = heapq.heappop(queue)
             if direction == "down":
@@ -101,7 +104,7 @@ def fly(imp: Impairment, offboard_argv: list[str], seed: int = 5, vehicle_argv: 
             vcore.advance_to(next_vehicle_s, on_step)
             vcore.heartbeat_floor()
             next_vehicle_s += BATCH_S
-        if wall >= ocore.next_timer_s():
+        if wall >= timer_s:
             ocore.handle_timer(wall)
         outputs()
     report = offboard_cli.write_outputs(args, ocore.outcome(), settings, None)

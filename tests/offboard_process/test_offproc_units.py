@@ -14,7 +14,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from offboard import messages as msgs
 from offboard.estimation import RawEstimator
 from offboard.link import COMPANION_COMPID, Endpoint, LinkError, MavCodec, parse_connect
-from offboard.loop_stats import LoopTiming
+from offboard.loop_stats import OVERLOAD_WINDOW_S, LoopTiming
 from offboard.plan import FlightPlan, septic_coefficients, with_duration
 from offboard.report import CSV_FIELDS, read_csv, write_csv
 from offboard.scoring import pair_by_stamp, rmse_by_axis
@@ -200,6 +200,22 @@ def test_loop_timing_counts_overruns_and_late_starts():
     assert s["missed_deadlines"] == 2 and s["cycles"] == 4
     assert 1000.0 * 0.98 <= s["cycle_p50_us"] <= 2000.0 * 1.02  # (a histogram's percentile: within a 2 % bin)
     assert s["cycle_max_us"] == pytest.approx(5000.0)
+
+
+def test_loop_timing_counts_each_missed_deadline_once_and_the_skipped_ones():
+    lt = LoopTiming(0.004)
+    lt.add(0.005, 0.009)  # overran and started late: one deadline missed, not two
+    lt.skip(3)  # three deadlines passed without a cycle
+    lt.add(0.001, 0.0)
+    s = lt.summary()
+    assert (s["cycles"], s["deadlines"], s["missed_deadlines"], s["skipped_deadlines"]) == (2, 5, 4, 3)
+    assert s["missed_fraction"] == pytest.approx(4 / 5)
+    assert lt.recent_missed_fraction == 0.0  # (under OVERLOAD_WINDOW_S of deadlines: no verdict yet)
+    for _ in range(round(OVERLOAD_WINDOW_S / 0.004)):
+        lt.add(0.001, 0.0)
+    assert lt.recent_missed_fraction == 0.0  # the window has moved past the missed ones
+    lt.skip(10_000)  # a long stall: the window is all missed, its memory bounded
+    assert lt.recent_missed_fraction == 1.0 and len(lt._recent_missed) == round(OVERLOAD_WINDOW_S / 0.004)
 
 
 def test_csv_round_trip():
