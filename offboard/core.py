@@ -149,6 +149,8 @@ class OffboardCore:
         self._now_s = -math.inf
         self._next_heartbeat_s = -math.inf
         self._next_tick_s: float | None = None  # real time: the next control tick's deadline
+        #: lockstep: the last tick request answered (its ts1, ns) and the messages that answered it
+        self._answered: tuple[int, list] | None = None
         self._next_probe_s = -math.inf  # real time: the next TIMESYNC round-trip probe (wall s)
         self._probe_ns: int | None = None  # the probe in flight (its ts1: our wall time, ns)
         self._restarts_seen = 0
@@ -329,6 +331,8 @@ class OffboardCore:
         if self.lockstep:
             if self.session is None:
                 self._send([msgs.timesync_reply(self.codec.mav, ts1_ns, ts1_ns)])
+            elif self._answered is not None and self._answered[0] == ts1_ns:
+                self._send(self._answered[1])  # the vehicle asked again (our answer lost?): the same answer
             elif not self.session.finished:
                 self._run_tick(ts1_ns * 1e-9, now_s, reply_ns=ts1_ns)
             # (once finished no reply: the vehicle falls back to real time, landed or failing safe)
@@ -372,6 +376,7 @@ class OffboardCore:
         self.connector = self._new_connector()
         self.session = None
         self._next_tick_s = None
+        self._answered = None
         self.newest_stamp_s = None
         self.clock.reset()
         self._probe_ns = None
@@ -421,6 +426,7 @@ class OffboardCore:
         out = s.tick(t_s)
         if reply_ns is not None and not s.finished:
             out.append(msgs.timesync_reply(self.codec.mav, reply_ns, reply_ns))
+            self._answered = (reply_ns, out)
         self._send(out)
         self.timing.add(self._cpu() - c0, lateness_s)
         if self._first_tick is None:

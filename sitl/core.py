@@ -72,6 +72,13 @@ class VehicleCore:
         self.server.send(self.server.links[self.lockstep.link], msg, peer)
         return target
 
+    def resend_tick_request(self) -> None:
+        """Lockstep: queue the awaited tick request again if it has gone unanswered too long
+        (:meth:`sitl.mav.lockstep.Lockstep.resend`)."""
+        msg = self.lockstep.resend()
+        if msg is not None:
+            self.server.send(self.server.links[self.lockstep.link], msg, self.lockstep.peer)
+
     def advance_to(self, t_s: float, on_step: Callable[[Vehicle], None] | None = None) -> None:
         """Step the vehicle (and stream) until simulated time ``t_s``; ``on_step(vehicle)`` after each step."""
         v = self.vehicle

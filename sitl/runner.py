@@ -291,6 +291,9 @@ class VehicleRunner:
                 if target_s <= ls.granted_until_s + 1e-9:
                     continue
             await self._wait_grant(w.until_wall_s - time.monotonic())
+            if target_s > ls.granted_until_s + 1e-9:  # no reply yet: the request may have been lost
+                self.core.resend_tick_request()
+                self.flush()
         ls.advanced(target_s)
 
     async def _wait_grant(self, timeout_s: float) -> None:

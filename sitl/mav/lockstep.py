@@ -13,6 +13,8 @@ Lockstep (``--lockstep``), from standard MAVLink only:
    request (tc1 = 0, ts1 = simulated time in ns) to the peer, and waits for the peer's TIMESYNC reply
    (tc1 != 0, ts1 echoed), which allows the next tick. Setpoints the peer sends before its reply act from the
    next tick on.
+   A request unanswered for :data:`RESEND_S` of wall time is sent again (UDP: the request or its reply may be
+   lost, e.g. behind a full socket buffer); the peer answers a repeated request with the reply it already sent.
 4. If replies stop for ``timeout_s`` of wall time the vehicle falls back to real time (the offboard-loss
    failsafe then acts in simulated time as usual); the peer may register again, and a reply hands the clock
    back to it.
@@ -47,6 +49,10 @@ WAIT_S = 10.0  # wall seconds to hold at t = 0 for a first reply
 #: under a peer that was merely slow, failed safe and crashed. PX4's lockstep never falls back.
 TIMEOUT_S = 5.0
 TICK_RANGE_US = (1000.0, 100000.0)
+#: wall seconds before an unanswered tick request goes out again (a reply takes well under a millisecond on
+#: loopback; a lost one stalled the clock for TIMEOUT_S and then a tick in real time: a lockstep flight flooded
+#: by 2000 datagrams/s of strangers at load 5, 2026-12-18)
+RESEND_S = 0.2
 
 
 class WaitKind(enum.Enum):
@@ -92,6 +98,8 @@ class Lockstep:
         self.peer: Addr | None = None
         self.tick_s = 0.004
         self.awaited_ns: int | None = None  # the stamp of the request whose reply allows the next tick
+        self.resends = 0  # tick requests sent again (unanswered for RESEND_S)
+        self._request_wall_s = -math.inf
         self.granted_until_s = 0.0
         self.grants = 0
         self.in_fallback = False
@@ -129,7 +137,17 @@ class Lockstep:
         """This tick's TIMESYNC request to the peer (tc1 = 0, ts1 = ``t_s`` in ns), and the simulated time the
         tick advances to once the peer replies."""
         self.awaited_ns = int(round(t_s * 1e9))
+        self._request_wall_s = self.wall()
         return Timesync(tc1=0, ts1=self.awaited_ns), t_s + self.tick_s
+
+    def resend(self) -> Timesync | None:
+        """The awaited tick request again, once it has gone :data:`RESEND_S` of wall time unanswered (then every
+        RESEND_S); None otherwise."""
+        if self.awaited_ns is None or self.peer is None or self.wall() - self._request_wall_s < RESEND_S:
+            return None
+        self._request_wall_s = self.wall()
+        self.resends += 1
+        return Timesync(tc1=0, ts1=self.awaited_ns)
 
     def grant(self, t_s: float) -> None:
         """Simulated time may run up to ``t_s`` (monotonic; older grants change nothing but the peer's liveness)."""
@@ -153,11 +171,12 @@ class Lockstep:
         if target_s <= self.granted_until_s + 1e-9:
             return Wait(WaitKind.ADVANCE)
         now = self.wall()
+        resend_at = self._request_wall_s + RESEND_S if self.awaited_ns is not None else math.inf
         if self.grants == 0 and now < self._hold_until_wall_s:
-            return Wait(WaitKind.GRANT, self._hold_until_wall_s)
+            return Wait(WaitKind.GRANT, min(self._hold_until_wall_s, resend_at))
         if now - self._last_grant_wall_s < self.timeout_s:
             self.in_fallback = False
-            return Wait(WaitKind.GRANT, self._last_grant_wall_s + self.timeout_s)
+            return Wait(WaitKind.GRANT, min(self._last_grant_wall_s + self.timeout_s, resend_at))
         if not self.in_fallback:
             self.in_fallback = True
             return Wait(WaitKind.REAL_TIME, reanchor_at_s=self._last_target_s)

@@ -245,3 +245,35 @@ def test_a_second_autopilot_with_our_sysid_is_never_used():
     assert set(sent) == {("10.0.0.1", 1)}
     twin = [s for s in out.binding["strangers"] if s["address"] == "10.0.0.2:2"]
     assert twin and twin[0]["sysid"] == 1 and twin[0]["messages"] > 0 and "another address" in twin[0]["reason"]
+
+
+class _AskingTwiceVehicle(ScriptedVehicle):
+    """A scripted vehicle that sends each lockstep tick request a second time in a datagram of its own, as the
+    SITL vehicle does when no reply came within sitl.mav.lockstep.RESEND_S (the request or the reply lost)."""
+
+    def poll(self, wall_s: float) -> list[bytes]:
+        out = super().poll(wall_s)
+        parser = mavlink.MAVLink(None)
+        again = [m.ts1 for d in out for m in parser.parse_buffer(d) or [] if m.get_type() == "TIMESYNC" and m.tc1 == 0]
+        return out + [self.mav.timesync_encode(0, ts1).pack(self.mav) for ts1 in again]
+
+
+def test_a_repeated_tick_request_gets_the_same_answer_without_another_cycle():
+    runs = []
+    for vehicle in (ScriptedVehicle, _AskingTwiceVehicle):
+        veh = vehicle(CFG.design_model)
+        core = _core(track_s=1.0)
+        sent = fly(core, [veh])
+        runs.append((core.outcome(), sent[veh.address]))
+    (clean, sent_clean), (doubled, sent_doubled) = runs
+    assert clean.exit_code == doubled.exit_code == EXIT_OK, doubled.message
+    assert doubled.session.ticks == clean.session.ticks  # one control cycle per tick, not per request
+    assert doubled.session.scores()["tracking_rmse"] == clean.session.scores()["tracking_rmse"]
+
+    def answers(sent):  # the lockstep answers (setpoint + TIMESYNC reply: ids and payloads), in order
+        parser = mavlink.MAVLink(None)
+        return [tuple((m.get_msgId(), bytes(m.get_payload())) for m in ms) for d in sent
+                if (ms := parser.parse_buffer(d) or []) and ms[-1].get_type() == "TIMESYNC" and ms[-1].tc1 != 0]
+
+    a_clean, a_doubled = answers(sent_clean), answers(sent_doubled)
+    assert len(a_clean) > 250 and a_doubled[::2] == a_clean and a_doubled[1::2] == a_clean  # each one sent twice

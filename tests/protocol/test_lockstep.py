@@ -9,7 +9,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from sitl.mav.codec import Encoder
 from sitl.mav.links import Command, Link, Peer, StreamTable
-from sitl.mav.lockstep import Lockstep, WaitKind
+from sitl.mav.lockstep import RESEND_S, Lockstep, WaitKind
 
 PEER = ("127.0.0.1", 14541)
 OTHER = ("127.0.0.1", 9999)
@@ -106,9 +106,17 @@ def test_without_replies_it_falls_back_to_real_time_and_a_reply_hands_the_clock_
     msg, target2 = ls.request(target)
     c.wall += 0.5 * ls.timeout_s
     w = ls.next_wait(target2)
-    assert w.kind is WaitKind.GRANT and w.until_wall_s == pytest.approx(c.wall + 0.5 * ls.timeout_s)  # time-out
+    assert w.kind is WaitKind.GRANT and w.until_wall_s < c.wall  # the request is overdue: send it again now
+    assert ls.resend() is not None
+    w = ls.next_wait(target2)
+    assert w.kind is WaitKind.GRANT and w.until_wall_s == pytest.approx(c.wall + RESEND_S)  # (before the time-out)
+    c.wall += 0.4 * ls.timeout_s
+    while ls.resend() is not None:  # a peer that never answers: re-sent every RESEND_S, to the time-out
+        pass
+    w = ls.next_wait(target2)
+    assert w.kind is WaitKind.GRANT and w.until_wall_s == pytest.approx(min(c.wall + RESEND_S, 50.0 + ls.timeout_s))
     assert ls.peer_active()
-    c.wall += 0.6 * ls.timeout_s
+    c.wall += 0.2 * ls.timeout_s  # (1.1 time-outs since the last reply)
     w = ls.next_wait(target2)
     assert w.kind is WaitKind.REAL_TIME and w.reanchor_at_s == pytest.approx(target) and ls.in_fallback
     assert not ls.peer_active()
@@ -131,3 +139,31 @@ def test_a_new_registration_makes_its_sender_the_peer():
     assert ls.next_wait(target).kind is WaitKind.GRANT
     _reply(ls, off, msg.ts1, addr=OTHER)
     assert ls.next_wait(target).kind is WaitKind.ADVANCE
+
+
+def test_an_unanswered_tick_request_goes_out_again_after_resend_s():
+    ls, c, links = _lockstep()
+    assert _register(ls, links["offboard"]) == mavlink.MAV_RESULT_ACCEPTED
+    _reply(ls, links["offboard"], 0)  # the first reply: the clock is the peer's
+    msg, target = ls.request(0.004)
+    assert ls.resend() is None  # just sent
+    w = ls.next_wait(target)
+    assert w.kind is WaitKind.GRANT and w.until_wall_s == pytest.approx(c.wall + RESEND_S)  # wakes to re-send
+    c.wall += RESEND_S
+    again = ls.resend()
+    assert again is not None and (again.tc1, again.ts1) == (0, msg.ts1) and ls.resends == 1
+    assert ls.resend() is None  # not again until another RESEND_S
+    _reply(ls, links["offboard"], msg.ts1)  # the answer to either copy
+    assert ls.next_wait(target).kind is WaitKind.ADVANCE
+    ls.advanced(target)
+    assert ls.resend() is None  # nothing awaited any more
+    c.wall += 10 * RESEND_S
+    assert ls.resend() is None
+
+
+def test_a_lost_request_at_the_registration_is_sent_again_before_the_hold_ends():
+    ls, c, links = _lockstep()
+    _register(ls, links["offboard"])
+    msg, target = ls.request(0.0)
+    w = ls.next_wait(target)
+    assert w.kind is WaitKind.GRANT and w.until_wall_s == pytest.approx(c.wall + RESEND_S)
