@@ -283,38 +283,127 @@ class DatagramParser:
 
     def parse(self, data: bytes) -> list[Message]:
         """Messages decoded from one datagram (bad frames counted and dropped)."""
-        self.stats.datagrams += 1
+        stats = self.stats
+        stats.datagrams += 1
         mav = self.mav
         out: list[Message] = []
+        # The unsigned MAVLink 2 frames of known messages that open the datagram (a lockstep peer's every
+        # datagram): FrameDecoder. From the first other byte on (MAVLink 1, signed, bad CRC, unknown id,
+        # garbage, a truncated frame, or a parser that checks signatures): pymavlink's parser.
+        i = 0
+        if mav.signing.secret_key is None:
+            n = len(data)
+            while n - i >= 12 and data[i] == 0xFD and not data[i + 2]:
+                end = i + 12 + data[i + 1]
+                decoder = _DECODERS.get(data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16)
+                if end > n or decoder is None:
+                    break
+                msg = decoder.decode(data, i, end)
+                if msg is None:  # bad CRC
+                    break
+                out.append(msg)
+                i = end
+            if i == n:
+                stats.messages += len(out)
+                return out
+            if i:
+                data = data[i:]
         try:
             msgs = mav.parse_buffer(data) or []
         except Exception as exc:  # pymavlink can raise on pathological input even when robust
             log.debug("parser error: %s", exc)
             msgs = []
-            self.stats.bad_data += 1
+            stats.bad_data += 1
         for msg in msgs:
             if isinstance(msg, mavlink.MAVLink_bad_data):
                 reason = str(msg.reason)
                 if "unknown MAVLink message ID" in reason:
-                    self.stats.unknown_ids += 1
+                    stats.unknown_ids += 1
                 elif reason == "Invalid signature":
-                    self.stats.signing_refused += 1
+                    stats.signing_refused += 1
                 else:
-                    self.stats.bad_data += 1
+                    stats.bad_data += 1
                 continue
             if msg.get_type() == "UNKNOWN" or msg.get_msgId() < 0:
-                self.stats.unknown_ids += 1
+                stats.unknown_ids += 1
                 continue
             out.append(msg)
         if len(mav.buf) - mav.buf_index > 0:
-            self.stats.truncated += 1
+            stats.truncated += 1
         # A datagram holds whole frames: drop any unfinished remainder.
         mav.buf = bytearray()
         mav.buf_index = 0
         mav.expected_length = mavlink.HEADER_LEN_V1 + 2
         mav.have_prefix_error = False
-        self.stats.messages += len(out)
+        stats.messages += len(out)
         return out
+
+
+class FrameDecoder:
+    """Decodes one unsigned MAVLink 2 frame of one message class into the object pymavlink's ``decode`` makes
+    (the same constructor arguments, ``_header``, ``_msgbuf``, ``_payload``, ``_crc``), from pymavlink's metadata:
+    the class's struct, its ``orders`` and ``lengths`` (arrays, ``char[]`` fields).
+
+    pymavlink's parser walks a datagram through ``parse_char`` twice per frame (buffer copies, a header
+    object, its CRC class); this decoder takes the frame where it stands. FIGURE (the 10 % rule; see the
+    module docstring for the measurement): quad-bench's ``lockstep_peer_rtf``.
+
+    Args:
+        msg_cls: a pymavlink message class.
+    """
+
+    _CRC = struct.Struct("<H")
+
+    def __init__(self, msg_cls: type) -> None:
+        self.cls = msg_cls
+        self._unpack = msg_cls.unpacker.unpack
+        self._size = msg_cls.unpacker.size
+        self._crc_extra = bytes([msg_cls.crc_extra])
+        lengths, orders = msg_cls.lengths, msg_cls.orders
+        #: constructor argument i: (index in the unpacked tuple, array length or 0 for a scalar or char[])
+        self._args: list[tuple[int, int]] = []
+        for order in orders:
+            tip = sum(lengths[:order])
+            self._args.append((tip, lengths[order] if lengths[order] > 1 else 0))
+        self._chars = [i for i, ftype in enumerate(msg_cls.fieldtypes) if ftype == "char"]  # fieldnames order
+        plain = len(orders) > 1 and not self._chars and all(n == 0 for _, n in self._args)
+        #: a message without arrays or strings: its arguments are the unpacked tuple reordered
+        self._reorder: Callable[[tuple], tuple] | None = (operator.itemgetter(*(t for t, _ in self._args))
+                                                          if plain else None)
+
+    def decode(self, data: bytes, start: int, end: int) -> Message | None:
+        """The message of the frame ``data[start:end]`` (unsigned MAVLink 2, its id this decoder's); None if its
+        CRC is wrong."""
+        crc = self._CRC.unpack_from(data, end - 2)[0]
+        if _crc16(data[start + 1:end - 2] + self._crc_extra, 0xFFFF) != crc:
+            return None
+        mlen = data[start + 1]
+        payload = data[start + 10:end - 2]
+        size = self._size
+        if mlen < size:  # MAVLink 2 trims trailing zeros
+            payload += bytes(size - mlen)
+        elif mlen > size:  # a newer extension this dialect does not know: ignored, as pymavlink does
+            payload = payload[:size]
+        t = self._unpack(payload)
+        if self._reorder is not None:
+            args = self._reorder(t)
+        else:
+            args = [t[tip] if n == 0 else list(t[tip:tip + n]) for tip, n in self._args]
+            for i in self._chars:
+                args[i] = args[i].rstrip(b"\x00")
+        m = self.cls(*args)
+        m._signed = False
+        msgbuf = bytearray(data[start:end])
+        m._msgbuf = msgbuf
+        m._payload = msgbuf[6:-2]
+        m._crc = crc
+        m._header = _Header(m.id, 0, data[start + 3], mlen, data[start + 4], data[start + 5], data[start + 6])
+        return m
+
+
+_Header = mavlink.MAVLink_header
+#: message id -> its decoder, for every message of the dialect
+_DECODERS: dict[int, FrameDecoder] = {cls.id: FrameDecoder(cls) for cls in mavlink.mavlink_map.values()}
 
 
 def _robust(mav: mavlink.MAVLink) -> mavlink.MAVLink:
