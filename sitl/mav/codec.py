@@ -359,6 +359,7 @@ class FrameDecoder:
         self._unpack = msg_cls.unpacker.unpack
         self._size = msg_cls.unpacker.size
         self._crc_extra = bytes([msg_cls.crc_extra])
+        self._id = msg_cls.id  # (the class's: a message may have a field named ``id``, as STATUSTEXT has)
         lengths, orders = msg_cls.lengths, msg_cls.orders
         #: constructor argument i: (index in the unpacked tuple, array length or 0 for a scalar or char[])
         self._args: list[tuple[int, int]] = []
@@ -397,7 +398,7 @@ class FrameDecoder:
         m._msgbuf = msgbuf
         m._payload = msgbuf[6:-2]
         m._crc = crc
-        m._header = _Header(m.id, 0, data[start + 3], mlen, data[start + 4], data[start + 5], data[start + 6])
+        m._header = _Header(self._id, 0, data[start + 3], mlen, data[start + 4], data[start + 5], data[start + 6])
         return m
 
 
