@@ -67,21 +67,25 @@ class NoisySensor:
 
     def _set_sigma(self, var: Sequence[float]) -> None:
         self.sigma: tuple[float, ...] = tuple(math.sqrt(v) for v in var)  # standard deviation per axis
-        self._noisy = any(s > 0.0 for s in self.sigma)
+        #: whether it adds noise (a noise-free sensor reads the truth itself)
+        self.noisy = any(s > 0.0 for s in self.sigma)
 
     def due(self, t_s: float) -> bool:
         """True when a sample is due at simulated time ``t_s``; advances the schedule."""
         if t_s + 1e-9 < self.next_t_s:
             return False
-        # Keep a fixed grid; skip missed slots rather than bursting.
+        self.advance(t_s)
+        return True
+
+    def advance(self, t_s: float) -> None:
+        """The schedule after a sample at ``t_s``: a fixed grid, missed slots skipped rather than burst."""
         # Slots passed (t_s may be up to 1e-9 s before the slot: the quotient is then above -1, and int() truncates)
         n = int((t_s - self.next_t_s) / self.period_s + 1e-9) + 1
         self.next_t_s = on_time_grid(self.next_t_s + n * self.period_s)  # on the plant's time grid
-        return True
 
     def measure(self, truth: Sequence[float]) -> tuple[float, ...]:
         """Truth plus noise, as a new tuple (the truth is not modified)."""
-        if not self._noisy:
+        if not self.noisy:
             return tuple(truth)
         noise = self.rng.standard_normal(self.dim).tolist()  # one standard-normal draw per axis
         return tuple(v + n * s for v, n, s in zip(truth, noise, self.sigma, strict=True))
@@ -135,6 +139,7 @@ class SensorSuite:
         self.sensors: dict[str, NoisySensor] = {
             name: NoisySensor(getattr(config, name), 3, rng) for name in self.NAMES
         }
+        self._in_order = tuple(self.sensors.values())  # NAMES order = SensorReadings' field order
         #: Earliest time any sensor is due (s): lets the caller skip :meth:`sample` cheaply.
         self.next_due_s = 0.0
 
@@ -148,16 +153,19 @@ class SensorSuite:
         t = truth.state.t_s
         if not self.due(t):
             return latest
-        pos, vel, att, rates, accel, gyro = self.sensors.values()  # NAMES order
         s = truth.state
-        out = SensorReadings(  # its fields in order (positional: a new value at every sample)
-            Reading(t, pos.measure(s.pos_ned_m)) if pos.due(t) else latest.pos_ned_m,
-            Reading(t, vel.measure(s.vel_ned_m_s)) if vel.due(t) else latest.vel_ned_m_s,
-            Reading(t, att.measure(truth.euler_rad)) if att.due(t) else latest.euler_rad,
-            Reading(t, rates.measure(s.rate_frd_rad_s)) if rates.due(t) else latest.rate_frd_rad_s,
-            Reading(t, accel.measure(truth.specific_force_frd_m_s2)) if accel.due(t) else latest.accel_frd_m_s2,
-            Reading(t, gyro.measure(s.rate_frd_rad_s)) if gyro.due(t) else latest.gyro_frd_rad_s,
-        )
-        self.next_due_s = min(pos.next_t_s, vel.next_t_s, att.next_t_s, rates.next_t_s, accel.next_t_s,
-                              gyro.next_t_s)
-        return out
+        limit = t + 1e-9
+        nxt = math.inf
+        out = []
+        for sensor, value, previous in zip(self._in_order, (s.pos_ned_m, s.vel_ned_m_s, truth.euler_rad,
+                                                            s.rate_frd_rad_s, truth.specific_force_frd_m_s2,
+                                                            s.rate_frd_rad_s), latest):
+            if limit >= sensor.next_t_s:
+                sensor.advance(t)
+                out.append(Reading(t, sensor.measure(value) if sensor.noisy else value))  # value: a tuple already
+            else:
+                out.append(previous)
+            if sensor.next_t_s < nxt:
+                nxt = sensor.next_t_s
+        self.next_due_s = nxt
+        return SensorReadings._make(out)
