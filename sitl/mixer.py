@@ -101,9 +101,12 @@ class Mixer:
 
     def mix(self, speeds_rad_s: tuple[float, float, float, float]) -> tuple[float, float, float, float]:
         """Rotor speeds (rad/s, shape (4,)) -> (U1 N, U2 N m, U3 N m, U4 N m)."""
-        sq = [w * w for w in speeds_rad_s]
-        return tuple(row[0] * sq[0] + row[1] * sq[1] + row[2] * sq[2] + row[3] * sq[3]  # type: ignore[return-value]
-                     for row in self._m)
+        w1, w2, w3, w4 = speeds_rad_s
+        s1, s2, s3, s4 = w1 * w1, w2 * w2, w3 * w3, w4 * w4
+        u = []
+        for row in self._m:  # (a plain loop: a generator costs twice as much, and this runs every control tick)
+            u.append(row[0] * s1 + row[1] * s2 + row[2] * s3 + row[3] * s4)
+        return tuple(u)  # type: ignore[return-value]
 
     def inverse(self, u1_n: float, u2_n_m: float, u3_n_m: float, u4_n_m: float) -> MixResult:
         """(U1 N, U2 N m, U3 N m, U4 N m) -> rotor speeds, clamped to the rotor limits.
@@ -111,14 +114,14 @@ class Mixer:
         Non-finite inputs are treated as zero (the caller is expected to have rejected them already);
         the result is then flagged as saturated on every rotor so the event is never hidden.
         """
-        u = (u1_n, u2_n_m, u3_n_m, u4_n_m)
-        bad = not all(map(math.isfinite, u))
+        u1, u2, u3, u4 = u1_n, u2_n_m, u3_n_m, u4_n_m
+        bad = not all(map(math.isfinite, (u1, u2, u3, u4)))
         if bad:
-            u = (0.0, 0.0, 0.0, 0.0)
+            u1 = u2 = u3 = u4 = 0.0
         lo, hi = self._sq_min, self._sq_max
         speeds, sat = [], []
         for row in self._inv:
-            s, saturated = _clamp(row[0] * u[0] + row[1] * u[1] + row[2] * u[2] + row[3] * u[3], lo, hi)
+            s, saturated = _clamp(row[0] * u1 + row[1] * u2 + row[2] * u3 + row[3] * u4, lo, hi)
             speeds.append(math.sqrt(s))
             sat.append(saturated)
         sp = (speeds[0], speeds[1], speeds[2], speeds[3])

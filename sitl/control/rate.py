@@ -157,9 +157,12 @@ class Allocator:
             mix = self.mixer.inverse(u1, u2, u3, u4)
             return self._result(mix, (u1, u2, u3, u4), mix.achieved, False, mix.saturated)
         c = inv[0][0] * u1
-        rp = [row[1] * u2 + row[2] * u3 for row in inv]
-        yw = [row[3] * u4 for row in inv]
-        s = [c + r + y for r, y in zip(rp, yw, strict=True)]
+        rp, yw, s = [], [], []  # per rotor: roll/pitch, yaw and total squared speed (plain loops: every tick)
+        for row in inv:
+            r, y = row[1] * u2 + row[2] * u3, row[3] * u4
+            rp.append(r)
+            yw.append(y)
+            s.append(c + r + y)
         if min(s) >= lo and max(s) <= hi:
             return Allocation(self.mixer.inverse(u1, u2, u3, u4), _NO_SAT3, _NO_SAT3, False, _NO_SAT)
         rmin, rmax = min(rp), max(rp)
