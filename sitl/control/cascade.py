@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import logging
 import math
+import operator
 from typing import NamedTuple, Protocol
 
 from sitl.airframe import Airframe
@@ -234,7 +235,7 @@ class Cascade:
         q = tuple(map(float, state.quat_wxyz))
         rates = tuple(map(float, state.rate_frd_rad_s))
         if (len(q) != 4 or len(rates) != 3 or not _finite(q + rates)
-                or not 0.5 < math.fsum(v * v for v in q) < 2.0):
+                or not 0.5 < math.fsum(map(operator.mul, q, q)) < 2.0):
             return self._safe_output("attitude or rate estimate not finite")
         q = qnormalize(q)  # type: ignore[arg-type]
         pos = tuple(map(float, state.pos_ned_m))

@@ -75,7 +75,7 @@ class LandDetector:
         still = abs(vd) < p.lndmc_z_vel_max and math.hypot(vn, ve) < p.lndmc_xy_vel_max
         low = thrust_norm <= p.mpc_thr_min + 0.3 * (p.mpc_thr_hover - p.mpc_thr_min)
         rot = math.radians(p.lndmc_rot_max)
-        rotating = any(abs(r) > rot for r in rate_frd_rad_s)
+        rotating = max(map(abs, rate_frd_rad_s)) > rot
         contact = still and (low or descent_commanded) and (on_ground is None or on_ground)
         maybe = contact and low and not rotating
         if not contact:
