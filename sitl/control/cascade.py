@@ -238,8 +238,6 @@ class Cascade:
                 or not 0.5 < math.fsum(map(operator.mul, q, q)) < 2.0):
             return self._safe_output("attitude or rate estimate not finite")
         q = qnormalize(q)  # type: ignore[arg-type]
-        pos = tuple(map(float, state.pos_ned_m))
-        vel = tuple(map(float, state.vel_ned_m_s))
         if landed:
             self.pos.reset()
             self.rate.reset()
@@ -280,7 +278,9 @@ class Cascade:
             self._yaw_hold = yaw_of(q)
             return self._rates_to_output(dt, q, rates, rate_sp, thrust, landed, mode, reason, q_sp=q_sp)
 
-        # ---- trajectory setpoint
+        # ---- trajectory setpoint (the only one that reads position and velocity)
+        pos = tuple(map(float, state.pos_ned_m))
+        vel = tuple(map(float, state.vel_ned_m_s))
         if not (len(pos) == 3 and len(vel) == 3 and _finite(pos + vel)):
             self.pos.reset()
             q_sp = quat_from_yaw(self._yaw_hold)
