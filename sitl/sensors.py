@@ -159,7 +159,7 @@ class SensorSuite:
         out = []
         for sensor, value, previous in zip(self._in_order, (s.pos_ned_m, s.vel_ned_m_s, truth.euler_rad,
                                                             s.rate_frd_rad_s, truth.specific_force_frd_m_s2,
-                                                            s.rate_frd_rad_s), latest):
+                                                            s.rate_frd_rad_s), latest, strict=True):
             if limit >= sensor.next_t_s:
                 sensor.advance(t)
                 out.append(Reading(t, sensor.measure(value) if sensor.noisy else value))  # value: a tuple already

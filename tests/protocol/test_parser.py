@@ -70,7 +70,8 @@ def _zoo() -> list[bytes]:
             bytes(unknown_id), ts + bytes(unknown_id), v1, act + v1, act + act + ts, _oversized_frame(),
             c.set_attitude_target_encode(1, 7, 1, 7, [1, 0, 0, 0], 0, 0, 0, math.nan).pack(c),
             c.set_position_target_local_ned_encode(1, 9, 1, 6, 2552, math.inf, 0, -2, 0, 0, 0, 0, 0, 0, 0, 0).pack(c),
-            c.param_set_encode(1, 1, b"MPC_XY_VEL_MAX", 5.0, 9).pack(c) + c.param_request_read_encode(1, 1, b"", 3).pack(c),
+            c.param_set_encode(1, 1, b"MPC_XY_VEL_MAX", 5.0, 9).pack(c)
+            + c.param_request_read_encode(1, 1, b"", 3).pack(c),
             c.statustext_encode(4, b"a text", 7, 2).pack(c) + ts]
 
 
