@@ -20,7 +20,12 @@ is pymavlink's parser: a metadata-driven frame decoder bought 9 % of ``lockstep_
 medians of 6 interleaved 20 s runs, 2026-12-17 20:52 UTC), under the 10 % rule, and was removed. So was cutting
 each whole frame at its length byte for pymavlink's own ``decode`` (skipping its byte-wise parser): 4.3 % of an
 idle lockstep tick's instructions (508.3k -> 486.3k) and 3.5 % of a flying one (1012.8k -> 977.8k), callgrind,
-300 ticks, 2026-12-18 01:22 UTC.
+300 ticks, 2026-12-18 01:22 UTC. A decoder of whole unsigned MAVLink 2 frames from pymavlink's metadata (struct,
+``orders``, ``lengths``; pymavlink's parser for anything else) was tried once more and removed: 8.2 % of an idle
+tick (508.1k -> 466.2k instructions; 9.1 % of the vehicle's own part, the harness's peer costs 46k) and 8.0 % of a
+flying one (987.5k -> 908.8k), callgrind, 300 ticks, 2026-12-18 03:53 UTC. ``lockstep_peer_rtf`` could gain at
+most those 9.1 % if the vehicle's Python were the whole round trip, and the round trip also holds the peer, the
+system calls and the event loop; the wall-clock A/B could not be taken (load 4 on 2 cores, 03:40-03:52 UTC).
 """
 
 from __future__ import annotations
@@ -283,128 +288,38 @@ class DatagramParser:
 
     def parse(self, data: bytes) -> list[Message]:
         """Messages decoded from one datagram (bad frames counted and dropped)."""
-        stats = self.stats
-        stats.datagrams += 1
+        self.stats.datagrams += 1
         mav = self.mav
         out: list[Message] = []
-        # The unsigned MAVLink 2 frames of known messages that open the datagram (a lockstep peer's every
-        # datagram): FrameDecoder. From the first other byte on (MAVLink 1, signed, bad CRC, unknown id,
-        # garbage, a truncated frame, or a parser that checks signatures): pymavlink's parser.
-        i = 0
-        if mav.signing.secret_key is None:
-            n = len(data)
-            while n - i >= 12 and data[i] == 0xFD and not data[i + 2]:
-                end = i + 12 + data[i + 1]
-                decoder = _DECODERS.get(data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16)
-                if end > n or decoder is None:
-                    break
-                msg = decoder.decode(data, i, end)
-                if msg is None:  # bad CRC
-                    break
-                out.append(msg)
-                i = end
-            if i == n:
-                stats.messages += len(out)
-                return out
-            if i:
-                data = data[i:]
         try:
             msgs = mav.parse_buffer(data) or []
         except Exception as exc:  # pymavlink can raise on pathological input even when robust
             log.debug("parser error: %s", exc)
             msgs = []
-            stats.bad_data += 1
+            self.stats.bad_data += 1
         for msg in msgs:
             if isinstance(msg, mavlink.MAVLink_bad_data):
                 reason = str(msg.reason)
                 if "unknown MAVLink message ID" in reason:
-                    stats.unknown_ids += 1
+                    self.stats.unknown_ids += 1
                 elif reason == "Invalid signature":
-                    stats.signing_refused += 1
+                    self.stats.signing_refused += 1
                 else:
-                    stats.bad_data += 1
+                    self.stats.bad_data += 1
                 continue
             if msg.get_type() == "UNKNOWN" or msg.get_msgId() < 0:
-                stats.unknown_ids += 1
+                self.stats.unknown_ids += 1
                 continue
             out.append(msg)
         if len(mav.buf) - mav.buf_index > 0:
-            stats.truncated += 1
+            self.stats.truncated += 1
         # A datagram holds whole frames: drop any unfinished remainder.
         mav.buf = bytearray()
         mav.buf_index = 0
         mav.expected_length = mavlink.HEADER_LEN_V1 + 2
         mav.have_prefix_error = False
-        stats.messages += len(out)
+        self.stats.messages += len(out)
         return out
-
-
-class FrameDecoder:
-    """Decodes one unsigned MAVLink 2 frame of one message class into the object pymavlink's ``decode`` makes
-    (the same constructor arguments, ``_header``, ``_msgbuf``, ``_payload``, ``_crc``), from pymavlink's metadata:
-    the class's struct, its ``orders`` and ``lengths`` (arrays, ``char[]`` fields).
-
-    pymavlink's parser walks a datagram through ``parse_char`` twice per frame (buffer copies, a header
-    object, its CRC class); this decoder takes the frame where it stands. FIGURE (the 10 % rule; see the
-    module docstring for the measurement): quad-bench's ``lockstep_peer_rtf``.
-
-    Args:
-        msg_cls: a pymavlink message class.
-    """
-
-    _CRC = struct.Struct("<H")
-
-    def __init__(self, msg_cls: type) -> None:
-        self.cls = msg_cls
-        self._unpack = msg_cls.unpacker.unpack
-        self._size = msg_cls.unpacker.size
-        self._crc_extra = bytes([msg_cls.crc_extra])
-        self._id = msg_cls.id  # (the class's: a message may have a field named ``id``, as STATUSTEXT has)
-        lengths, orders = msg_cls.lengths, msg_cls.orders
-        #: constructor argument i: (index in the unpacked tuple, array length or 0 for a scalar or char[])
-        self._args: list[tuple[int, int]] = []
-        for order in orders:
-            tip = sum(lengths[:order])
-            self._args.append((tip, lengths[order] if lengths[order] > 1 else 0))
-        self._chars = [i for i, ftype in enumerate(msg_cls.fieldtypes) if ftype == "char"]  # fieldnames order
-        plain = len(orders) > 1 and not self._chars and all(n == 0 for _, n in self._args)
-        #: a message without arrays or strings: its arguments are the unpacked tuple reordered
-        self._reorder: Callable[[tuple], tuple] | None = (operator.itemgetter(*(t for t, _ in self._args))
-                                                          if plain else None)
-
-    def decode(self, data: bytes, start: int, end: int) -> Message | None:
-        """The message of the frame ``data[start:end]`` (unsigned MAVLink 2, its id this decoder's); None if its
-        CRC is wrong."""
-        crc = self._CRC.unpack_from(data, end - 2)[0]
-        if _crc16(data[start + 1:end - 2] + self._crc_extra, 0xFFFF) != crc:
-            return None
-        mlen = data[start + 1]
-        payload = data[start + 10:end - 2]
-        size = self._size
-        if mlen < size:  # MAVLink 2 trims trailing zeros
-            payload += bytes(size - mlen)
-        elif mlen > size:  # a newer extension this dialect does not know: ignored, as pymavlink does
-            payload = payload[:size]
-        t = self._unpack(payload)
-        if self._reorder is not None:
-            args = self._reorder(t)
-        else:
-            args = [t[tip] if n == 0 else list(t[tip:tip + n]) for tip, n in self._args]
-            for i in self._chars:
-                args[i] = args[i].rstrip(b"\x00")
-        m = self.cls(*args)
-        m._signed = False
-        msgbuf = bytearray(data[start:end])
-        m._msgbuf = msgbuf
-        m._payload = msgbuf[6:-2]
-        m._crc = crc
-        m._header = _Header(self._id, 0, data[start + 3], mlen, data[start + 4], data[start + 5], data[start + 6])
-        return m
-
-
-_Header = mavlink.MAVLink_header
-#: message id -> its decoder, for every message of the dialect
-_DECODERS: dict[int, FrameDecoder] = {cls.id: FrameDecoder(cls) for cls in mavlink.mavlink_map.values()}
 
 
 def _robust(mav: mavlink.MAVLink) -> mavlink.MAVLink:
