@@ -23,9 +23,10 @@ idle lockstep tick's instructions (508.3k -> 486.3k) and 3.5 % of a flying one (
 300 ticks, 2026-12-18 01:22 UTC. A decoder of whole unsigned MAVLink 2 frames from pymavlink's metadata (struct,
 ``orders``, ``lengths``; pymavlink's parser for anything else) was tried once more and removed: 8.2 % of an idle
 tick (508.1k -> 466.2k instructions; 9.1 % of the vehicle's own part, the harness's peer costs 46k) and 8.0 % of a
-flying one (987.5k -> 908.8k), callgrind, 300 ticks, 2026-12-18 03:53 UTC. ``lockstep_peer_rtf`` could gain at
-most those 9.1 % if the vehicle's Python were the whole round trip, and the round trip also holds the peer, the
-system calls and the event loop; the wall-clock A/B could not be taken (load 4 on 2 cores, 03:40-03:52 UTC).
+flying one (987.5k -> 908.8k), callgrind, 300 ticks, 2026-12-18 03:53 UTC. With the vehicle's part 9.1 % smaller,
+``lockstep_peer_rtf`` rises 10.0 % only if that part were the whole round trip, which also holds the peer's reply,
+the system calls and the event loop (the decoder of 2026-12-17 above: 9 %); the wall-clock A/B could not be taken
+(load 2-5 on 2 cores, 03:40-04:20 UTC).
 """
 
 from __future__ import annotations
