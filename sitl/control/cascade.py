@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import logging
 import math
+import operator
 from typing import NamedTuple, Protocol
 
 from sitl.airframe import Airframe
@@ -234,11 +235,9 @@ class Cascade:
         q = tuple(map(float, state.quat_wxyz))
         rates = tuple(map(float, state.rate_frd_rad_s))
         if (len(q) != 4 or len(rates) != 3 or not _finite(q + rates)
-                or not 0.5 < math.fsum(v * v for v in q) < 2.0):
+                or not 0.5 < math.fsum(map(operator.mul, q, q)) < 2.0):
             return self._safe_output("attitude or rate estimate not finite")
         q = qnormalize(q)  # type: ignore[arg-type]
-        pos = tuple(map(float, state.pos_ned_m))
-        vel = tuple(map(float, state.vel_ned_m_s))
         if landed:
             self.pos.reset()
             self.rate.reset()
@@ -279,7 +278,9 @@ class Cascade:
             self._yaw_hold = yaw_of(q)
             return self._rates_to_output(dt, q, rates, rate_sp, thrust, landed, mode, reason, q_sp=q_sp)
 
-        # ---- trajectory setpoint
+        # ---- trajectory setpoint (the only one that reads position and velocity)
+        pos = tuple(map(float, state.pos_ned_m))
+        vel = tuple(map(float, state.vel_ned_m_s))
         if not (len(pos) == 3 and len(vel) == 3 and _finite(pos + vel)):
             self.pos.reset()
             q_sp = quat_from_yaw(self._yaw_hold)
