@@ -55,6 +55,7 @@ from offboard.ekf_model import (
     augmented_step,
     disturbance_feedforward,
     lagged_input,
+    propagate_mean,
     tilt_balance,
 )
 from offboard.lqt import Mixer
@@ -180,7 +181,7 @@ class QuadEkf:
         self._mixer = Mixer(dm)
         self._thrust_known = True
         self._torques_known = True
-        self._q_parts = {(tk, qk): self._noise_parts(tk, qk) for tk in (True, False) for qk in (True, False)}
+        self._q_entries = {(tk, qk): self._noise_entries(tk, qk) for tk in (True, False) for qk in (True, False)}
         self._last_stamp = dict.fromkeys(BLOCKS, -math.inf)
         self.stats = EkfStats()
         #: a known additive acceleration (NED, m/s^2) the prediction adds (the NLQT's disturbance estimate,
@@ -236,26 +237,30 @@ class QuadEkf:
         self._thrust_known, self._torques_known = bool(thrust_known), bool(torques_known)
 
     def process_noise(self, dt_s: float) -> FloatArray:
-        """Q (12, 12) of one step of dt_s: per axis q [[h^3/4, h^2/2], [h^2/2, h]] on [position, velocity] and
-        [angle, rate] (rank one: a fused velocity / rate corrects position / angle by the same acceleration). Q is
-        linear in the three powers of dt: ``dt^3/4 M11 + dt^2/2 M12 + dt M22``, the M's (the noise densities at
-        their places) fixed by the input model (:meth:`set_input_model`); the sum is one product with the M's
-        stacked as rows (3, 144)."""
-        parts = self._q_parts[(self._thrust_known, self._torques_known)]
-        return (np.array([dt_s**3 / 4.0, dt_s**2 / 2.0, dt_s]) @ parts).reshape(self.n_states, self.n_states)
+        """Q (n_states, n_states) of one step of dt_s: per axis q [[h^3/4, h^2/2], [h^2/2, h]] on [position,
+        velocity] and [angle, rate] (rank one: a fused velocity / rate corrects position / angle by the same
+        acceleration), q the noise density of the input model (:meth:`set_input_model`), and ``q_d h`` on the
+        disturbance states (a random walk). Q is sparse: its entries are written at their places in a zero
+        matrix (:meth:`_noise_entries`)."""
+        flat, density, power = self._q_entries[(self._thrust_known, self._torques_known)]
+        h = (dt_s**3 / 4.0, dt_s**2 / 2.0, dt_s)
+        Q = np.zeros(self.n_states * self.n_states)
+        Q[flat] = [q * h[k] for q, k in zip(density, power, strict=True)]
+        return Q.reshape(self.n_states, self.n_states)
 
-    def _noise_parts(self, thrust_known: bool, torques_known: bool) -> FloatArray:
-        """The M11, M12, M22 of :meth:`process_noise` for one input model, as the rows of a (3, 144) array."""
+    def _noise_entries(self, thrust_known: bool, torques_known: bool) -> tuple[FloatArray, list[float], list[int]]:
+        """Where :meth:`process_noise`'s Q is not zero for one input model: (flat indices, the noise density at
+        each, which power of dt it takes: 0 for h^3/4, 1 for h^2/2, 2 for h)."""
         e = self._cfg
         qa = e.accel_noise_psd_m2_s3 if thrust_known else e.accel_noise_psd_unknown_input_m2_s3
         qw = e.ang_accel_noise_psd_rad2_s3 if torques_known else e.ang_accel_noise_psd_unknown_input_rad2_s3
         n = self.n_states
-        m11, m12, m22 = np.zeros((3, n, n))
+        entries = []  # (row, column, density, power)
         for i, q in ((0, qa), (1, qa), (2, qa), (6, qw), (7, qw), (8, qw)):
-            m11[i, i], m12[i, i + 3], m12[i + 3, i], m22[i + 3, i + 3] = q, q, q, q
-        for i in range(N_STATES, n):  # the disturbance states: a random walk
-            m22[i, i] = e.disturbance_accel_psd_m2_s5
-        return np.stack([m11, m12, m22]).reshape(3, n * n)
+            entries += [(i, i, q, 0), (i, i + 3, q, 1), (i + 3, i, q, 1), (i + 3, i + 3, q, 2)]
+        entries += [(i, i, e.disturbance_accel_psd_m2_s5, 2) for i in range(N_STATES, n)]  # a random walk
+        return (np.array([r * n + c for r, c, _, _ in entries]), [q for _, _, q, _ in entries],
+                [k for _, _, _, k in entries])  # fmt: skip
 
     def _set_input(self, u: ArrayLike) -> None:
         """Hold a new commanded input (a non-finite one is counted and ignored); h_z from its rotor speeds."""
@@ -308,7 +313,7 @@ class QuadEkf:
             dt = t_next - t
             if dt > 0.0:  # predict_to's step (the lag, the disturbance, the known acceleration): the mean only
                 u_mean, lagged = lagged_input(u, lagged, dt, tau)
-                x = augmented_step(x, u_mean, dt, self._dm, h_z, self._cfg.max_step_s, accel)[0]
+                x = propagate_mean(x, u_mean, dt, self._dm, h_z, self._cfg.max_step_s, accel)
                 wrap_state_angles(x)
                 t = t_next
             ul = None if u_next is None else _floats4(u_next)

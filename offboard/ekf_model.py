@@ -192,9 +192,11 @@ def jacobian(x: ArrayLike, u: ArrayLike, h_z: float, dm: DesignModel) -> FloatAr
 
 
 def taylor_step(x: ArrayLike, u: ArrayLike, h: float, h_z: float, dm: DesignModel,
-                accel_ned_m_s2: Sequence[float] | None = None) -> tuple[list[float], FloatArray]:
+                accel_ned_m_s2: Sequence[float] | None = None,
+                jacobian: bool = True) -> tuple[list[float], FloatArray | None]:
     """One second-order Taylor step of h seconds: (x+ (12 floats), F = dx+/dx (12, 12)) (module docstring),
-    with ``accel_ned_m_s2`` (3, m/s^2) added to v' if given (:func:`partials`).
+    with ``accel_ned_m_s2`` (3, m/s^2) added to v' if given (:func:`partials`); F is None with ``jacobian``
+    False (the mean only: a prediction ahead of the filter, a sigma point).
 
     ``x+ = x + h x' + h^2/2 g`` with ``g = [v', 0, W w', 0]``, and ``F = I + h A + h^2/2 G`` with ``G = dg/dx``,
     written entry by entry from the named partial derivatives: G's position rows are the velocity rows of A;
@@ -206,6 +208,14 @@ def taylor_step(x: ArrayLike, u: ArrayLike, h: float, h_z: float, dm: DesignMode
     xdot = d.xdot
     g_angles, dg_droll, dg_dpitch = euler_kinematics(d.trig, xdot[RATE_P], xdot[RATE_Q], xdot[RATE_R])
     hh = 0.5 * h * h
+    pn, pe, pd, vn, ve, vd, roll, pitch, yaw, p, q, r = xs
+    (dpn, dpe, dpd, dvn, dve, dvd, droll, dpitch, dyaw, dp, dq, dr), (g_roll, g_pitch, g_yaw) = xdot, g_angles
+    x_next = [pn + h * dpn + hh * dvn, pe + h * dpe + hh * dve, pd + h * dpd + hh * dvd,
+              vn + h * dvn, ve + h * dve, vd + h * dvd,
+              roll + h * droll + hh * g_roll, pitch + h * dpitch + hh * g_pitch, yaw + h * dyaw + hh * g_yaw,
+              p + h * dp, q + h * dq, r + h * dr]  # fmt: skip
+    if not jacobian:
+        return x_next, None
     (dvn_droll, dvn_dpitch, dvn_dyaw), (dve_droll, dve_dpitch, dve_dyaw), (dvd_droll, dvd_dpitch, dvd_dyaw) = \
         d.dacc_dang  # fmt: skip
     (_, dpdot_dq, dpdot_dr), (dqdot_dp, _, dqdot_dr), (drdot_dp, drdot_dq, _) = d.drate_drate
@@ -247,12 +257,6 @@ def taylor_step(x: ArrayLike, u: ArrayLike, h: float, h_z: float, dm: DesignMode
             for j, dv_dv in enumerate(row):
                 F[PN + i, VN + j] += hh * dv_dv
                 F[VN + i, VN + j] += h * dv_dv
-    pn, pe, pd, vn, ve, vd, roll, pitch, yaw, p, q, r = xs
-    (dpn, dpe, dpd, dvn, dve, dvd, droll, dpitch, dyaw, dp, dq, dr), (g_roll, g_pitch, g_yaw) = xdot, g_angles
-    x_next = [pn + h * dpn + hh * dvn, pe + h * dpe + hh * dve, pd + h * dpd + hh * dvd,
-              vn + h * dvn, ve + h * dve, vd + h * dvd,
-              roll + h * droll + hh * g_roll, pitch + h * dpitch + hh * g_pitch, yaw + h * dyaw + hh * g_yaw,
-              p + h * dp, q + h * dq, r + h * dr]  # fmt: skip
     return x_next, F
 
 
@@ -281,10 +285,15 @@ def disturbed_step(
 
 
 def _substeps(x: ArrayLike, u: ArrayLike, dt_s: float, dm: DesignModel, h_z: float, max_step_s: float,
-              accel_ned_m_s2: Sequence[float] | None, with_g: bool) -> tuple[FloatArray, FloatArray, FloatArray | None]:
+              accel_ned_m_s2: Sequence[float] | None, with_g: bool,
+              jacobian: bool = True) -> tuple[FloatArray, FloatArray, FloatArray | None]:
     n = max(1, math.ceil(dt_s / max_step_s - 1e-9))
     h = dt_s / n
     xs = x.tolist() if isinstance(x, np.ndarray) else [float(v) for v in x]
+    if not jacobian:  # the mean only (propagate_mean)
+        for _ in range(n):
+            xs = taylor_step(xs, u, h, h_z, dm, accel_ned_m_s2, jacobian=False)[0]
+        return np.array(xs), None, None
     B = None
     if with_g:
         B = np.zeros((N_STATES, 3))
@@ -328,15 +337,33 @@ def augmented_step(x: ArrayLike, u: ArrayLike, dt_s: float, dm: DesignModel, h_z
     if len(x) == N_STATES:
         return discrete_step(x, u, dt_s, dm, h_z, max_step_s, accel_ned_m_s2)
     xs = np.asarray(x, dtype=float)
-    d = xs[DIST].tolist()
-    if accel_ned_m_s2 is not None:
-        d = [d[0] + accel_ned_m_s2[0], d[1] + accel_ned_m_s2[1], d[2] + accel_ned_m_s2[2]]
-    x12, F12, G = disturbed_step(xs[:N_STATES], u, dt_s, dm, h_z, max_step_s, d)
+    x12, F12, G = disturbed_step(xs[:N_STATES], u, dt_s, dm, h_z, max_step_s, _held_acceleration(xs, accel_ned_m_s2))
     n = N_STATES + N_DISTURBANCE
     F = np.eye(n)
     F[:N_STATES, :N_STATES] = F12
     F[:N_STATES, DIST] = G
     return np.concatenate([x12, xs[DIST]]), F
+
+
+def propagate_mean(x: ArrayLike, u: ArrayLike, dt_s: float, dm: DesignModel, h_z: float, max_step_s: float,
+                   accel_ned_m_s2: Sequence[float] | None = None) -> FloatArray:
+    """:func:`augmented_step`'s x_next alone, the same sub-steps and numbers without building the Jacobian: the
+    mean propagated ahead of the filter (:meth:`offboard.ekf.QuadEkf.mean_at`) and the sigma points
+    (offboard.ukf). x (12,) or (15,) with the disturbance states (held over the step)."""
+    if len(x) == N_STATES:
+        return _substeps(x, u, dt_s, dm, h_z, max_step_s, accel_ned_m_s2, False, jacobian=False)[0]
+    xs = np.asarray(x, dtype=float)
+    x12 = _substeps(xs[:N_STATES], u, dt_s, dm, h_z, max_step_s, _held_acceleration(xs, accel_ned_m_s2), False,
+                    jacobian=False)[0]  # fmt: skip
+    return np.concatenate([x12, xs[DIST]])
+
+
+def _held_acceleration(xs: FloatArray, accel_ned_m_s2: Sequence[float] | None) -> list[float]:
+    """The acceleration a (15,) state adds to v' over a step: its disturbance states plus the known one."""
+    d = xs[DIST].tolist()
+    if accel_ned_m_s2 is not None:
+        d = [d[0] + accel_ned_m_s2[0], d[1] + accel_ned_m_s2[1], d[2] + accel_ned_m_s2[2]]
+    return d
 
 
 def tilt_balance(x: ArrayLike, dm: DesignModel) -> list[float]:

@@ -25,7 +25,7 @@ from numpy.typing import ArrayLike, NDArray
 from offboard.config import DesignModel, OffboardConfig
 from offboard.ekf import QuadEkf, _Step
 from offboard.ekf_guards import wrap_state_angles
-from offboard.ekf_model import N_STATES, PITCH, ROLL, YAW, augmented_step
+from offboard.ekf_model import N_STATES, PITCH, ROLL, YAW, propagate_mean
 from offboard.estimation import EkfEstimator
 
 FloatArray = NDArray[np.float64]
@@ -59,7 +59,7 @@ class _UnscentedModelFilter:
     def predict(self, u: _Step) -> None:
         """x, P := the unscented prior after ``u.dt_s`` seconds under ``u.u`` (Q added)."""
         sigmas = self.points.sigma_points(self.x[:, 0], self.P)
-        moved = np.array([augmented_step(s, u.u, u.dt_s, self.model, u.h_z, self.max_step_s, u.accel_ned_m_s2)[0]
+        moved = np.array([propagate_mean(s, u.u, u.dt_s, self.model, u.h_z, self.max_step_s, u.accel_ned_m_s2)
                           for s in sigmas])  # fmt: skip
         center = moved[0].copy()
 
