@@ -181,7 +181,7 @@ class QuadEkf:
         self._mixer = Mixer(dm)
         self._thrust_known = True
         self._torques_known = True
-        self._q_entries = {(tk, qk): self._noise_entries(tk, qk) for tk in (True, False) for qk in (True, False)}
+        self._q_parts = {(tk, qk): self._noise_parts(tk, qk) for tk in (True, False) for qk in (True, False)}
         self._last_stamp = dict.fromkeys(BLOCKS, -math.inf)
         self.stats = EkfStats()
         #: a known additive acceleration (NED, m/s^2) the prediction adds (the NLQT's disturbance estimate,
@@ -237,30 +237,26 @@ class QuadEkf:
         self._thrust_known, self._torques_known = bool(thrust_known), bool(torques_known)
 
     def process_noise(self, dt_s: float) -> FloatArray:
-        """Q (n_states, n_states) of one step of dt_s: per axis q [[h^3/4, h^2/2], [h^2/2, h]] on [position,
-        velocity] and [angle, rate] (rank one: a fused velocity / rate corrects position / angle by the same
-        acceleration), q the noise density of the input model (:meth:`set_input_model`), and ``q_d h`` on the
-        disturbance states (a random walk). Q is sparse: its entries are written at their places in a zero
-        matrix (:meth:`_noise_entries`)."""
-        flat, density, power = self._q_entries[(self._thrust_known, self._torques_known)]
-        h = (dt_s**3 / 4.0, dt_s**2 / 2.0, dt_s)
-        Q = np.zeros(self.n_states * self.n_states)
-        Q[flat] = [q * h[k] for q, k in zip(density, power, strict=True)]
-        return Q.reshape(self.n_states, self.n_states)
+        """Q (12, 12) of one step of dt_s: per axis q [[h^3/4, h^2/2], [h^2/2, h]] on [position, velocity] and
+        [angle, rate] (rank one: a fused velocity / rate corrects position / angle by the same acceleration). Q is
+        linear in the three powers of dt: ``dt^3/4 M11 + dt^2/2 M12 + dt M22``, the M's (the noise densities at
+        their places) fixed by the input model (:meth:`set_input_model`); the sum is one product with the M's
+        stacked as rows (3, 144)."""
+        parts = self._q_parts[(self._thrust_known, self._torques_known)]
+        return np.dot((dt_s**3 / 4.0, dt_s**2 / 2.0, dt_s), parts).reshape(self.n_states, self.n_states)
 
-    def _noise_entries(self, thrust_known: bool, torques_known: bool) -> tuple[FloatArray, list[float], list[int]]:
-        """Where :meth:`process_noise`'s Q is not zero for one input model: (flat indices, the noise density at
-        each, which power of dt it takes: 0 for h^3/4, 1 for h^2/2, 2 for h)."""
+    def _noise_parts(self, thrust_known: bool, torques_known: bool) -> FloatArray:
+        """The M11, M12, M22 of :meth:`process_noise` for one input model, as the rows of a (3, 144) array."""
         e = self._cfg
         qa = e.accel_noise_psd_m2_s3 if thrust_known else e.accel_noise_psd_unknown_input_m2_s3
         qw = e.ang_accel_noise_psd_rad2_s3 if torques_known else e.ang_accel_noise_psd_unknown_input_rad2_s3
         n = self.n_states
-        entries = []  # (row, column, density, power)
+        m11, m12, m22 = np.zeros((3, n, n))
         for i, q in ((0, qa), (1, qa), (2, qa), (6, qw), (7, qw), (8, qw)):
-            entries += [(i, i, q, 0), (i, i + 3, q, 1), (i + 3, i, q, 1), (i + 3, i + 3, q, 2)]
-        entries += [(i, i, e.disturbance_accel_psd_m2_s5, 2) for i in range(N_STATES, n)]  # a random walk
-        return (np.array([r * n + c for r, c, _, _ in entries]), [q for _, _, q, _ in entries],
-                [k for _, _, _, k in entries])  # fmt: skip
+            m11[i, i], m12[i, i + 3], m12[i + 3, i], m22[i + 3, i + 3] = q, q, q, q
+        for i in range(N_STATES, n):  # the disturbance states: a random walk
+            m22[i, i] = e.disturbance_accel_psd_m2_s5
+        return np.stack([m11, m12, m22]).reshape(3, n * n)
 
     def _set_input(self, u: ArrayLike) -> None:
         """Hold a new commanded input (a non-finite one is counted and ignored); h_z from its rotor speeds."""
@@ -357,7 +353,8 @@ class QuadEkf:
         self.predict_to(t_s)
         x = self._kf.x[:, 0].tolist()
         upper = self._kf.P.take(self._upper).tolist()  # (6 per block, BLOCKS order)
-        accepted = []
+        accepted = []  # the block names, in BLOCKS order
+        residuals: list[float] = []  # their residuals, one list
         for kind, z in blocks:
             last[kind] = t_s
             i0 = BLOCKS[kind]
@@ -368,7 +365,8 @@ class QuadEkf:
                 st.accepted[kind] += 1
                 st.nis_sum[kind] += value
                 used[kind] = True
-                accepted.append((kind, y))
+                accepted.append(kind)
+                residuals += y
                 continue
             st.gated += 1
             st.gated_by[kind] += 1
@@ -379,7 +377,7 @@ class QuadEkf:
                     reopened[DIST, DIST] += self._P0[DIST, DIST]
                 self._kf.P = reopened
         if accepted:
-            self._fuse(accepted)
+            self._fuse(accepted, residuals)
         return used
 
     def update_position(self, t_s: float, pos_ned_m: ArrayLike, vel_ned_m_s: ArrayLike | None = None) -> bool:
@@ -394,21 +392,22 @@ class QuadEkf:
         m = {"attitude": euler_rad} if rate_frd_rad_s is None else {"attitude": euler_rad, "rate": rate_frd_rad_s}
         return any(self.update(t_s, m).values())
 
-    def _fuse(self, accepted: list[tuple[str, list[float]]]) -> None:
-        """One update with the accepted blocks: H selects their states, R is their diagonal variances, y their
-        residuals as the gate computed them (roll and yaw wrapped). With ``K = P H^T S^-1``, ``S = H P H^T + R``
+    def _fuse(self, accepted: list[str], residuals: list[float]) -> None:
+        """One update with the accepted blocks (their names, in BLOCKS order): H selects their states, R is their
+        diagonal variances, y their residuals as the gate computed them (roll and yaw wrapped; one list, in the
+        blocks' order). With ``K = P H^T S^-1``, ``S = H P H^T + R``
         (solved by Cholesky: :func:`offboard.ekf_guards.solve_spd`): ``x += K y`` and ``P = (I - K H) P``
         (equal to the Joseph form for this optimal K), symmetrised. A non-positive-definite S is a broken
         covariance: the update is dropped and the covariance re-opened (a repair)."""
         kf = self._kf
         x_prev, P = kf.x, kf.P
-        y = np.array([v for _, block in accepted for v in block])[:, None]
+        y = np.array(residuals)[:, None]
         if len(accepted) == len(BLOCKS) and self.n_states == N_STATES:  # every state measured: H = I
             HP, S = P, P + self._R_full
         else:
-            idx = np.concatenate([BLOCK_STATES[k] for k, _ in accepted])
+            idx = np.concatenate([BLOCK_STATES[k] for k in accepted])
             HP = P[idx, :]
-            S = HP[:, idx] + np.diag([v for k, _ in accepted for v in self._R[k]])
+            S = HP[:, idx] + np.diag([v for k in accepted for v in self._R[k]])
         X = solve_spd(S, HP)  # S^-1 H P, so K = X^T (P and S are symmetric)
         if X is None:
             self._record(self._guard.repair(x_prev, P))

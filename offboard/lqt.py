@@ -140,9 +140,16 @@ class Mixer:
         (m00, m01, m02, m03), (m10, m11, m12, m13), (m20, m21, m22, m23), (m30, m31, m32, m33) = M
         b0, b1, b2, b3 = m00 * T, m10 * T, m20 * T, m30 * T
         d0, d1, d2, d3 = m01 * t1 + m02 * t2, m11 * t1 + m12 * t2, m21 * t1 + m22 * t2, m31 * t1 + m32 * t2
+        y0, y1, y2, y3 = m03 * t3, m13 * t3, m23 * t3, m33 * t3
+        p0, p1, p2, p3 = b0 + d0, b1 + d1, b2 + d2, b3 + d3
+        w0, w1, w2, w3 = p0 + y0, p1 + y1, p2 + y2, p3 + y3
+        if (lo <= p0 <= hi and lo <= p1 <= hi and lo <= p2 <= hi and lo <= p3 <= hi
+                and lo <= w0 <= hi and lo <= w1 <= hi and lo <= w2 <= hi and lo <= w3 <= hi):
+            # every rotor fits the whole wrench: both scales are 1 (the same numbers as scaling by 1 below)
+            return Wrench(T, (t1, t2, t3), (w0, w1, w2, w3), saturated)
         s_rp = _max_scale([b0, b1, b2, b3], [d0, d1, d2, d3], lo, hi)
         b0, b1, b2, b3 = b0 + s_rp * d0, b1 + s_rp * d1, b2 + s_rp * d2, b3 + s_rp * d3
-        d0, d1, d2, d3 = m03 * t3, m13 * t3, m23 * t3, m33 * t3
+        d0, d1, d2, d3 = y0, y1, y2, y3
         s_y = _max_scale([b0, b1, b2, b3], [d0, d1, d2, d3], lo, hi)
         # each Om_i^2 clamped to [lo, hi] for rounding only (the scales keep every rotor inside)
         w0, w1, w2, w3 = b0 + s_y * d0, b1 + s_y * d1, b2 + s_y * d2, b3 + s_y * d3
