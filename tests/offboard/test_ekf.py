@@ -15,7 +15,7 @@ from scipy.stats import chi2
 from offboard.config import load_config
 from offboard.ekf import QuadEkf
 from offboard.ekf_guards import nis, upper_triangle
-from offboard.ekf_model import derivative, discrete_step, jacobian
+from offboard.ekf_model import augmented_step, derivative, discrete_step, jacobian, propagate_mean
 
 CFG = load_config()
 DM = CFG.design_model
@@ -64,6 +64,21 @@ def test_discrete_transition_is_the_jacobian_of_the_discrete_step() -> None:
             xm, _ = discrete_step(x - dx, u, dt, DM, 0.0, E.max_step_s)
             F_fd[:, j] = (xp - xm) / (2 * eps)
         np.testing.assert_allclose(F, F_fd, rtol=1e-6, atol=1e-8)
+
+
+@pytest.mark.parametrize("n_states", [12, 15])
+def test_the_mean_alone_is_the_filter_step_without_its_jacobian(n_states) -> None:
+    """propagate_mean (the prediction ahead of the filter, the UKF's sigma points) gives the same numbers as the
+    filter's own step, whose F it does not build: 12 states and 15 (the disturbance states), one and several
+    sub-steps, with a known acceleration."""
+    rng = np.random.default_rng(2)
+    for dt in (0.004, 0.013, 0.0201):
+        x = np.concatenate([_random_state(rng), rng.normal(scale=0.5, size=n_states - 12)])
+        u = [rng.uniform(3, 9), *rng.normal(scale=0.05, size=3)]
+        for accel in (None, (0.1, -0.2, 0.05)):
+            x_next, F = augmented_step(x, u, dt, DM, 2e-4, E.max_step_s, accel)
+            assert F.shape == (n_states, n_states)
+            np.testing.assert_array_equal(propagate_mean(x, u, dt, DM, 2e-4, E.max_step_s, accel), x_next)
 
 
 # ------------------------------------------------------------------ an independent linear Kalman filter
