@@ -80,7 +80,8 @@ class OffboardRuntime:
         if delay > 0:
             self._wake.clear()
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self._wake.wait(), delay)
+                async with asyncio.timeout(delay):  # (wait_for would wrap the wait in a task of its own every tick)
+                    await self._wake.wait()
         while loop.time() < deadline_s and not core.finished:
             await asyncio.sleep(0)
 
