@@ -170,6 +170,7 @@ class QuadEkf:
             "rate": [e.rate_meas_var_rad2_s2] * 3,
         }
         self._R_full = np.diag([v for k in BLOCKS for v in self._R[k]])
+        self._R_column = self._R_full.diagonal()[:, None].copy()  # (12, 1): R's diagonal, to scale rows by
         #: where the four blocks' upper triangles (nis's six entries each, in BLOCKS order) are in the flat P: one
         #: gather per update instead of a slice and a list per block
         self._upper = np.array([upper_triangle(i0, n) for i0 in BLOCKS.values()]).reshape(-1)
@@ -395,14 +396,15 @@ class QuadEkf:
     def _fuse(self, accepted: list[str], residuals: list[float]) -> None:
         """One update with the accepted blocks (their names, in BLOCKS order): H selects their states, R is their
         diagonal variances, y their residuals as the gate computed them (roll and yaw wrapped; one list, in the
-        blocks' order). With ``K = P H^T S^-1``, ``S = H P H^T + R``
-        (solved by Cholesky: :func:`offboard.ekf_guards.solve_spd`): ``x += K y`` and ``P = (I - K H) P``
-        (equal to the Joseph form for this optimal K), symmetrised. A non-positive-definite S is a broken
+        blocks' order). With ``K = P H^T S^-1``, ``S = H P H^T + R`` (solved by Cholesky:
+        :func:`offboard.ekf_guards.solve_spd`): ``x += K y`` and ``P = (I - K H) P`` (equal to the Joseph form for
+        this optimal K; ``R S^-1 P`` when every state is measured), symmetrised. A non-positive-definite S is a broken
         covariance: the update is dropped and the covariance re-opened (a repair)."""
         kf = self._kf
         x_prev, P = kf.x, kf.P
         y = np.array(residuals)[:, None]
-        if len(accepted) == len(BLOCKS) and self.n_states == N_STATES:  # every state measured: H = I
+        every_state = len(accepted) == len(BLOCKS) and self.n_states == N_STATES  # H = I
+        if every_state:
             HP, S = P, P + self._R_full
         else:
             idx = np.concatenate([BLOCK_STATES[k] for k in accepted])
@@ -413,7 +415,8 @@ class QuadEkf:
             self._record(self._guard.repair(x_prev, P))
             return
         kf.x = x_prev + X.T @ y
-        P_new = P - X.T @ HP
+        # with H = I, I - K = I - P S^-1 = R S^-1, so (I - K) P = R X: a row scaling instead of a product
+        P_new = X * self._R_column if every_state else P - X.T @ HP
         P_new = P_new + P_new.T  # symmetrised (a new sum: in place, numpy would buffer the overlapping transpose)
         P_new *= 0.5
         kf.P = P_new
