@@ -268,7 +268,7 @@ class QuadEkf:
         if ul != self._u:
             self._u = ul
             if self._dm.rotor_inertia_kg_m2 != 0.0:
-                self._h_z = self._mixer.rotor_momentum(self._mixer.rotor_speeds(ul[0], ul[1:])[0])
+                self._h_z = self._mixer.wrench_momentum(ul[0], ul[1:])
 
     def predict_to(self, t_s: float, u: ArrayLike | None = None) -> bool:
         """Propagate to time t_s (s) with the commanded input u = [U1 N, U2, U3, U4 N m] (held from now on).
@@ -317,7 +317,7 @@ class QuadEkf:
             if ul is not None and ul != u:
                 u = ul
                 if self._dm.rotor_inertia_kg_m2 != 0.0:
-                    h_z = self._mixer.rotor_momentum(self._mixer.rotor_speeds(ul[0], ul[1:])[0])
+                    h_z = self._mixer.wrench_momentum(ul[0], ul[1:])
         return x
 
     # -------------------------------------------------------------------------------------------- update

@@ -71,6 +71,18 @@ def test_mixing_signs_from_the_spin_table() -> None:
     assert sat
 
 
+def test_wrench_momentum_is_the_momentum_of_the_clamped_rotor_speeds() -> None:
+    """The EKF's one-pass h_z of a wrench equals rotor_momentum of rotor_speeds, inside and beyond the rotor
+    limits (where both clamp), and follows the spin table's sign (a yaw torque speeds up the CCW rotors)."""
+    rng = np.random.default_rng(3)
+    hover = DM.mass_kg * DM.gravity_m_s2
+    for thrust in (hover, 0.1 * hover, 3.0 * hover, -1.0):
+        for _ in range(50):
+            tau = rng.normal(scale=0.3, size=3).tolist()
+            assert MIXER.wrench_momentum(thrust, tau) == MIXER.rotor_momentum(MIXER.rotor_speeds(thrust, tau)[0])
+    assert MIXER.wrench_momentum(hover, [0.0, 0.0, 0.01]) < 0.0 < MIXER.wrench_momentum(hover, [0.0, 0.0, -0.01])
+
+
 def test_gyroscopic_sign_convention() -> None:
     """w x (0, 0, h_z): p' = -q h_z/Ixx, q' = +p h_z/Iyy (Euler's equation, FRD)."""
     a = body_angular_acceleration(np.array([0.0, 1.0, 0.0]), np.zeros(3), 0.1, (1.0, 1.0, 2.0))
