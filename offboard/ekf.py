@@ -14,7 +14,7 @@ covariance repair and cap and the angle wrapping are :mod:`offboard.ekf_guards`.
   step. With ``[ekf] disturbance_accel_psd_m2_s5`` > 0 the state has 3 more entries, an unmodelled NED
   acceleration (wind, a wrong mass) as a random walk (:func:`offboard.ekf_model.augmented_step`), which the
   NLQT cancels (:meth:`QuadEkf.feedforward`). :meth:`QuadEkf.predict_to` and :meth:`QuadEkf.mean_at` share
-  one propagation step. (About 445 lines, over the 400-line guide: the filter's predict, update and its
+  one propagation step. (About 450 lines, over the 400-line guide: the filter's predict, update and its
   bookkeeping read best together; the model and the guards are their own modules.)
 * **update** (:meth:`QuadEkf.update`): the 3-vector blocks measured at one stamp (time_boot_ms of
   LOCAL_POSITION_NED: position [+ velocity]; of ATTITUDE: Euler angles [+ body rates]; the estimator front-end
