@@ -218,7 +218,7 @@ class QuadEkf:
     def estimate(self) -> Estimate:
         """The current estimate as the controller's :class:`Estimate` (one copy of x; the four vectors view it)."""
         x = self._kf.x[:, 0].copy()
-        return Estimate(x[0:3], x[3:6], x[6:9], x[9:12], self.feedforward(x))
+        return Estimate(x[0:3], x[3:6], x[6:9], x[9:12], None if self.n_states == N_STATES else self.feedforward(x))
 
     def feedforward(self, x: FloatArray) -> FloatArray | None:
         """For a state x (n_states,): what the NLQT cancels, the disturbance states plus the model's drag (3, NED,
@@ -351,7 +351,8 @@ class QuadEkf:
         if duplicate:
             st.duplicate += 1
             return used
-        self.predict_to(t_s)
+        if t_s > self._t:
+            self.predict_to(t_s)
         x = self._kf.x[:, 0].tolist()
         upper = self._kf.P.take(self._upper).tolist()  # (6 per block, BLOCKS order)
         accepted = []  # the block names, in BLOCKS order

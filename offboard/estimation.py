@@ -293,8 +293,7 @@ class EkfEstimator:
         ekf = self._ekf
         assert ekf is not None
         self._catch_up(t_s)
-        if t_s <= ekf.t_s:
-            ekf.predict_to(t_s)
+        if t_s <= ekf.t_s:  # (the filter is there already: it never goes back in time)
             e = ekf.estimate()
             d = e.disturbance_ned_m_s2
             return e if d is None else e._replace(disturbance_ned_m_s2=self._smooth(t_s, d))
