@@ -14,7 +14,7 @@ covariance repair and cap and the angle wrapping are :mod:`offboard.ekf_guards`.
   step. With ``[ekf] disturbance_accel_psd_m2_s5`` > 0 the state has 3 more entries, an unmodelled NED
   acceleration (wind, a wrong mass) as a random walk (:func:`offboard.ekf_model.augmented_step`), which the
   NLQT cancels (:meth:`QuadEkf.feedforward`). :meth:`QuadEkf.predict_to` and :meth:`QuadEkf.mean_at` share
-  one propagation step. (About 445 lines, over the 400-line guide: the filter's predict, update and its
+  one propagation step. (About 450 lines, over the 400-line guide: the filter's predict, update and its
   bookkeeping read best together; the model and the guards are their own modules.)
 * **update** (:meth:`QuadEkf.update`): the 3-vector blocks measured at one stamp (time_boot_ms of
   LOCAL_POSITION_NED: position [+ velocity]; of ATTITUDE: Euler angles [+ body rates]; the estimator front-end
@@ -55,6 +55,7 @@ from offboard.ekf_model import (
     augmented_step,
     disturbance_feedforward,
     lagged_input,
+    propagate_mean,
     tilt_balance,
 )
 from offboard.lqt import Mixer
@@ -169,6 +170,7 @@ class QuadEkf:
             "rate": [e.rate_meas_var_rad2_s2] * 3,
         }
         self._R_full = np.diag([v for k in BLOCKS for v in self._R[k]])
+        self._R_column = self._R_full.diagonal()[:, None].copy()  # (12, 1): R's diagonal, to scale rows by
         #: where the four blocks' upper triangles (nis's six entries each, in BLOCKS order) are in the flat P: one
         #: gather per update instead of a slice and a list per block
         self._upper = np.array([upper_triangle(i0, n) for i0 in BLOCKS.values()]).reshape(-1)
@@ -216,7 +218,7 @@ class QuadEkf:
     def estimate(self) -> Estimate:
         """The current estimate as the controller's :class:`Estimate` (one copy of x; the four vectors view it)."""
         x = self._kf.x[:, 0].copy()
-        return Estimate(x[0:3], x[3:6], x[6:9], x[9:12], self.feedforward(x))
+        return Estimate(x[0:3], x[3:6], x[6:9], x[9:12], None if self.n_states == N_STATES else self.feedforward(x))
 
     def feedforward(self, x: FloatArray) -> FloatArray | None:
         """For a state x (n_states,): what the NLQT cancels, the disturbance states plus the model's drag (3, NED,
@@ -242,7 +244,7 @@ class QuadEkf:
         their places) fixed by the input model (:meth:`set_input_model`); the sum is one product with the M's
         stacked as rows (3, 144)."""
         parts = self._q_parts[(self._thrust_known, self._torques_known)]
-        return (np.array([dt_s**3 / 4.0, dt_s**2 / 2.0, dt_s]) @ parts).reshape(self.n_states, self.n_states)
+        return np.dot((dt_s**3 / 4.0, dt_s**2 / 2.0, dt_s), parts).reshape(self.n_states, self.n_states)
 
     def _noise_parts(self, thrust_known: bool, torques_known: bool) -> FloatArray:
         """The M11, M12, M22 of :meth:`process_noise` for one input model, as the rows of a (3, 144) array."""
@@ -266,7 +268,7 @@ class QuadEkf:
         if ul != self._u:
             self._u = ul
             if self._dm.rotor_inertia_kg_m2 != 0.0:
-                self._h_z = self._mixer.rotor_momentum(self._mixer.rotor_speeds(ul[0], ul[1:])[0])
+                self._h_z = self._mixer.wrench_momentum(ul[0], ul[1:])
 
     def predict_to(self, t_s: float, u: ArrayLike | None = None) -> bool:
         """Propagate to time t_s (s) with the commanded input u = [U1 N, U2, U3, U4 N m] (held from now on).
@@ -308,14 +310,14 @@ class QuadEkf:
             dt = t_next - t
             if dt > 0.0:  # predict_to's step (the lag, the disturbance, the known acceleration): the mean only
                 u_mean, lagged = lagged_input(u, lagged, dt, tau)
-                x = augmented_step(x, u_mean, dt, self._dm, h_z, self._cfg.max_step_s, accel)[0]
+                x = propagate_mean(x, u_mean, dt, self._dm, h_z, self._cfg.max_step_s, accel)
                 wrap_state_angles(x)
                 t = t_next
             ul = None if u_next is None else _floats4(u_next)
             if ul is not None and ul != u:
                 u = ul
                 if self._dm.rotor_inertia_kg_m2 != 0.0:
-                    h_z = self._mixer.rotor_momentum(self._mixer.rotor_speeds(ul[0], ul[1:])[0])
+                    h_z = self._mixer.wrench_momentum(ul[0], ul[1:])
         return x
 
     # -------------------------------------------------------------------------------------------- update
@@ -349,10 +351,12 @@ class QuadEkf:
         if duplicate:
             st.duplicate += 1
             return used
-        self.predict_to(t_s)
+        if t_s > self._t:
+            self.predict_to(t_s)
         x = self._kf.x[:, 0].tolist()
         upper = self._kf.P.take(self._upper).tolist()  # (6 per block, BLOCKS order)
-        accepted = []
+        accepted = []  # the block names, in BLOCKS order
+        residuals: list[float] = []  # their residuals, one list
         for kind, z in blocks:
             last[kind] = t_s
             i0 = BLOCKS[kind]
@@ -363,7 +367,8 @@ class QuadEkf:
                 st.accepted[kind] += 1
                 st.nis_sum[kind] += value
                 used[kind] = True
-                accepted.append((kind, y))
+                accepted.append(kind)
+                residuals += y
                 continue
             st.gated += 1
             st.gated_by[kind] += 1
@@ -374,7 +379,7 @@ class QuadEkf:
                     reopened[DIST, DIST] += self._P0[DIST, DIST]
                 self._kf.P = reopened
         if accepted:
-            self._fuse(accepted)
+            self._fuse(accepted, residuals)
         return used
 
     def update_position(self, t_s: float, pos_ned_m: ArrayLike, vel_ned_m_s: ArrayLike | None = None) -> bool:
@@ -389,27 +394,30 @@ class QuadEkf:
         m = {"attitude": euler_rad} if rate_frd_rad_s is None else {"attitude": euler_rad, "rate": rate_frd_rad_s}
         return any(self.update(t_s, m).values())
 
-    def _fuse(self, accepted: list[tuple[str, list[float]]]) -> None:
-        """One update with the accepted blocks: H selects their states, R is their diagonal variances, y their
-        residuals as the gate computed them (roll and yaw wrapped). With ``K = P H^T S^-1``, ``S = H P H^T + R``
-        (solved by Cholesky: :func:`offboard.ekf_guards.solve_spd`): ``x += K y`` and ``P = (I - K H) P``
-        (equal to the Joseph form for this optimal K), symmetrised. A non-positive-definite S is a broken
+    def _fuse(self, accepted: list[str], residuals: list[float]) -> None:
+        """One update with the accepted blocks (their names, in BLOCKS order): H selects their states, R is their
+        diagonal variances, y their residuals as the gate computed them (roll and yaw wrapped; one list, in the
+        blocks' order). With ``K = P H^T S^-1``, ``S = H P H^T + R`` (solved by Cholesky:
+        :func:`offboard.ekf_guards.solve_spd`): ``x += K y`` and ``P = (I - K H) P`` (equal to the Joseph form for
+        this optimal K; ``R S^-1 P`` when every state is measured), symmetrised. A non-positive-definite S is a broken
         covariance: the update is dropped and the covariance re-opened (a repair)."""
         kf = self._kf
         x_prev, P = kf.x, kf.P
-        y = np.array([v for _, block in accepted for v in block])[:, None]
-        if len(accepted) == len(BLOCKS) and self.n_states == N_STATES:  # every state measured: H = I
+        y = np.array(residuals)[:, None]
+        every_state = len(accepted) == len(BLOCKS) and self.n_states == N_STATES  # H = I
+        if every_state:
             HP, S = P, P + self._R_full
         else:
-            idx = np.concatenate([BLOCK_STATES[k] for k, _ in accepted])
+            idx = np.concatenate([BLOCK_STATES[k] for k in accepted])
             HP = P[idx, :]
-            S = HP[:, idx] + np.diag([v for k, _ in accepted for v in self._R[k]])
+            S = HP[:, idx] + np.diag([v for k in accepted for v in self._R[k]])
         X = solve_spd(S, HP)  # S^-1 H P, so K = X^T (P and S are symmetric)
         if X is None:
             self._record(self._guard.repair(x_prev, P))
             return
         kf.x = x_prev + X.T @ y
-        P_new = P - X.T @ HP
+        # with H = I, I - K = I - P S^-1 = R S^-1, so (I - K) P = R X: a row scaling instead of a product
+        P_new = X * self._R_column if every_state else P - X.T @ HP
         P_new = P_new + P_new.T  # symmetrised (a new sum: in place, numpy would buffer the overlapping transpose)
         P_new *= 0.5
         kf.P = P_new
