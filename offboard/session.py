@@ -53,8 +53,6 @@ LINK_QUIET_S = 0.2
 
 EXIT_OK, EXIT_FLIGHT_FAILED, EXIT_USAGE, EXIT_NO_VEHICLE, EXIT_LINK_LOST = 0, 1, 2, 3, 4
 EXIT_INTERRUPTED = 130
-#: the attitude envelope in OFFBOARD and FLY: the NLQT's tilt limit plus this (deg; 35 + 15 by default)
-TILT_MARGIN_DEG = 15.0
 
 
 class Phase(enum.Enum):
@@ -163,7 +161,6 @@ class FlightSession:
         self.controller = controller
         dm = config.design_model
         self._gravity = dm.gravity_m_s2
-        self._tilt_envelope_rad = math.radians(config.nlqt.tilt_max_deg + TILT_MARGIN_DEG)
         self.vehicle = VehicleView()
         self.scorer = Scorer(rows_sink=samples_sink)
         self.control = ControlStats()
@@ -313,7 +310,6 @@ class FlightSession:
                 self.offboard_active = streaming  # our setpoints fly it until it has left OFFBOARD
             if streaming and self.estimator.ready():
                 out.extend(self._control_cycle(t_s))
-                self._check_attitude()
             elif self.estimator.ready():  # the vehicle's own controller flies (take-off, landing): input unknown
                 self.estimator.set_input(t_s, self.setpoints.hover_u, thrust_known=False, torques_known=False)
                 self.estimator.estimate(t_s)  # keep the filter moving
@@ -360,15 +356,6 @@ class FlightSession:
         fault = self.sensor_health.check(t_s)
         if fault:
             self.abort_flight(fault)
-
-    def _check_attitude(self) -> None:
-        """In OFFBOARD and FLY: an estimated tilt beyond the envelope (the NLQT's tilt limit plus
-        :data:`TILT_MARGIN_DEG`) means our control has lost the vehicle (a starved or delayed loop): the vehicle's
-        own controller, at its own rate and without the link's delay, takes it (AUTO.LAND) before its attitude
-        failure detector (PX4's FD_FAIL_R / FD_FAIL_P, 60 deg) would terminate the flight."""
-        if self.in_offboard_flight() and self.setpoints.last_tilt_rad > self._tilt_envelope_rad:
-            self.abort_flight(f"estimated tilt {math.degrees(self.setpoints.last_tilt_rad):.0f} deg beyond the "
-                              f"{math.degrees(self._tilt_envelope_rad):.0f} deg envelope")
 
     def in_offboard_flight(self) -> bool:
         """Whether our setpoints fly the vehicle (phases OFFBOARD and FLY)."""

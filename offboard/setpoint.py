@@ -41,8 +41,6 @@ class SetpointCycle:
     gravity_m_s2: float
     scorer: Scorer
     control: ControlStats
-    #: the tilt of the last estimate a setpoint was made from (rad: the angle between body down and world down)
-    last_tilt_rad: float = 0.0
 
     def run(self, t_s: float, reference: Trajectory, tracking: bool, scoring: bool,
             offboard_active: bool) -> mavlink.MAVLink_message:  # fmt: skip
@@ -50,8 +48,6 @@ class SetpointCycle:
         ``scoring``: give the scorer this tick's reference and estimate; ``offboard_active``: the vehicle
         applies our commands (else its own controller flies)."""
         est = self.estimator.estimate(t_s)
-        roll, pitch = est.euler_rad[0], est.euler_rad[1]
-        self.last_tilt_rad = math.acos(max(-1.0, min(1.0, math.cos(roll) * math.cos(pitch))))
         cmd: Command | None = None
         if self.controller is None:
             r = reference.sample(t_s)

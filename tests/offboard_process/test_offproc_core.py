@@ -9,13 +9,13 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
-from scripted_vehicle import MODE_LOITER, MODE_OFFBOARD, ScriptedVehicle, fly
+from scripted_vehicle import MODE_LOITER, ScriptedVehicle, fly
 
 from offboard.binding import BIND_CONFIRM_S, RESTART_SILENCE_S
 from offboard.config import load_config
 from offboard.core import LINK_LOSS_S, MAX_RESTARTS, OffboardCore, RunOptions
 from offboard.link import Endpoint
-from offboard.session import EXIT_FLIGHT_FAILED, EXIT_LINK_LOST, EXIT_OK, TILT_MARGIN_DEG, SessionSettings
+from offboard.session import EXIT_LINK_LOST, EXIT_OK, SessionSettings
 from offboard.trajectories import make_trajectory
 
 CFG = load_config()
@@ -277,37 +277,3 @@ def test_a_repeated_tick_request_gets_the_same_answer_without_another_cycle():
 
     a_clean, a_doubled = answers(sent_clean), answers(sent_doubled)
     assert len(a_clean) > 250 and a_doubled[::2] == a_clean and a_doubled[1::2] == a_clean  # each one sent twice
-
-
-class _KickedVehicle(ScriptedVehicle):
-    """A scripted vehicle whose roll rate is kicked to 25 rad/s once, 1 s after it entered OFFBOARD (a blow no
-    controller catches within the 50 deg envelope: the vehicle rolls past it before the torque limit stops it)."""
-
-    def __init__(self, *args, **kwargs) -> None:
-        super().__init__(*args, **kwargs)
-        self.entry_s: float | None = None
-        self.max_roll_rad = 0.0
-
-    def _advance(self) -> None:
-        if self.mode == MODE_OFFBOARD and self.entry_s is None:
-            self.entry_s = self.t_s
-        if self.entry_s is not None and abs(self.t_s - (self.entry_s + 1.0)) < 1e-9:
-            self.x = self.x.copy()
-            self.x[9] = 25.0
-        super()._advance()
-        self.max_roll_rad = max(self.max_roll_rad, abs(float(self.x[6])))
-
-
-def test_a_vehicle_tilted_beyond_the_envelope_is_handed_to_its_own_controller():
-    veh = _KickedVehicle(CFG.design_model)
-    core = _core(track_s=5.0)
-    fly(core, [veh])
-    out = core.outcome()
-    assert out.exit_code == EXIT_FLIGHT_FAILED and "envelope" in out.message, out.message
-    assert veh.max_roll_rad > np.radians(CFG.nlqt.tilt_max_deg + TILT_MARGIN_DEG)
-    phases = [p for _, p in out.session.phase_log]
-    assert phases[-2:] == ["land", "failed"] and "fly" in phases
-    commands = [m.command for m in veh.received if m.get_type() in ("COMMAND_LONG", "COMMAND_INT")]
-    assert commands[-1] == 21  # NAV_LAND: the vehicle's own controller lands it
-    land_t = next(t for t, p in out.session.phase_log if p == "land")
-    assert land_t - veh.entry_s < 1.5  # within 0.5 s of the kick (the EKF gates such a jump for 0.2 s), not at the end
