@@ -424,7 +424,10 @@ class FlightSession:
         elif self.phase == Phase.OFFBOARD:
             if self._refused(t_s, "offboard", "OFFBOARD refused by the vehicle"):
                 return
-            if self._acked == msgs.CMD_DO_SET_MODE:
+            # The ACK, or the vehicle's heartbeat in OFFBOARD after we asked (the ACK may be lost; the mode is the
+            # vehicle's word either way, as MAVSDK's flight-mode checks take it)
+            if self._acked == msgs.CMD_DO_SET_MODE or (self._mode_sent
+                                                       and self.vehicle.custom_mode == msgs.MODE_OFFBOARD):
                 self.offboard_active = True
                 assert self.hold_ref is not None
                 self.plan = FlightPlan(self.trajectory, t_s, self.hold_ref.pos_ned_m, self.hold_ref.yaw_rad,

@@ -5,7 +5,8 @@ and pitch limit cycle right after the vehicle entered OFFBOARD (body rates to 14
 50 mm RMSE, seven crashes). In every one the COMMAND_ACK of DO_SET_MODE OFFBOARD had been lost: for the 0.5 s
 or more until a retry's ACK the vehicle flew our actuator setpoints while the offboard's estimator was told "input
 unknown" and followed the delayed gyro alone. Shaper seed 3 is one of them; the estimator now models our
-setpoints as applied from the tick that sends the mode command (SessionSettings.input_from_mode_command).
+setpoints as applied from the tick that sends the mode command (SessionSettings.input_from_mode_command), and
+the session takes the vehicle's heartbeat in OFFBOARD as the switch when the ACK is lost.
 Deterministic (seeded shapers, virtual wall clock); the full flights are slow
 (tests/integration/test_lossy_link.py over UDP, and ``python -m tools.netem_memory --seeds 0-39``).
 """
@@ -42,7 +43,8 @@ def test_a_lost_offboard_ack_does_not_start_a_limit_cycle():
     clean = fly(Impairment(), FLIGHT, on_step=on_step_clean)
     acks = [e for e in lossy.offboard.session.phase_log if e[1] == "fly"]
     assert lossy.report["result"]["exit_code"] == 0, lossy.report["result"]["message"]
-    assert acks and acks[0][0] - seen["t0"] > 0.4  # the first ACK was lost: FLY began at the retry's
+    # the first ACK was lost: FLY began at the next heartbeat in OFFBOARD (0.18 s), not at the ACK (~0.04 s)
+    assert acks and acks[0][0] - seen["t0"] > 0.1
     assert seen["max"] <= 3 * seen_clean["max"], (seen, seen_clean)  # the limit cycle reached 10.9 rad/s here
     assert rmse_3d(lossy.report) <= 3 * rmse_3d(clean.report), (clean.report["tracking_rmse"],
                                                                   lossy.report["tracking_rmse"])  # fmt: skip
