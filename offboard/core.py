@@ -30,7 +30,7 @@ answer to the TIMESYNC probe sent when the link is back, stamped :data:`RESTART_
 connected again from scratch (parameters, streams, lockstep registration) and the flight flown again, up to
 :data:`MAX_RESTARTS` times.
 
-(About 430 lines, a little over the project's 400-line guide: the datagram intake, the timers, the link
+(About 455 lines, a little over the project's 400-line guide: the datagram intake, the timers, the link
 watchdog and the restart handling are one state machine over the same fields; the codec, binding, connect
 phase, session and vehicle clock it drives are their own modules.)
 """

@@ -18,7 +18,7 @@ Data flow (the separation the tests check): LOCAL_POSITION_NED / ATTITUDE -> est
 (:class:`offboard.setpoint.SetpointCycle`) -> setpoint; ODOMETRY / SIM_STATE -> :class:`offboard.scoring.Scorer`
 only.
 
-(About 525 lines, over the project's 400-line guide: the phases, the message intake and the sensor and link
+(About 540 lines, over the project's 400-line guide: the phases, the message intake and the sensor and link
 checks are one state machine whose transitions read each other's fields; split, each half would reach into
 the other.)
 """
