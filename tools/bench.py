@@ -414,7 +414,8 @@ def fleet_holds_real_time(n: int, duration_s: float, rate_hz: float | None = Non
 
 def bench_fleet(quick: bool) -> dict[str, float]:
     """``fleet_vehicles_rt``: the largest fleet (of 10, 8, 6, 4, 3, 2, 1; quick: 10, 5, 2, 1) that holds real time,
-    the offboards at quad-fleet's own rate (:data:`tools.fleet.FLEET_RATE_HZ`, reported beside it)."""
+    the offboards at quad-fleet's own rate and output (:data:`tools.fleet.FLEET_RATE_HZ`, reported beside it;
+    :data:`tools.fleet.FLEET_OUTPUT`)."""
     from tools.fleet import FLEET_RATE_HZ
 
     stated = {"fleet_offboard_rate_hz": FLEET_RATE_HZ}

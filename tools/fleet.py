@@ -8,8 +8,12 @@ their own, each offboard flying only its vehicle (``--sysid``). One live dashboa
 folder holds one folder per vehicle (its .tlog, truth CSV, logs, report, samples, plots) and the fleet summary
 (``fleet.json``, ``fleet.md``: per vehicle tracking RMSE and missed deadlines, and the worst).
 
-Real time on a small machine: the offboards default to ``--rate 50 --spin-us 0`` here (each sleeps between
-ticks instead of polling a core; quad-bench's ``fleet_vehicles_rt`` measures how many pairs keep real time).
+Real time on a small machine: the offboards default to ``--output attitude --rate 25 --spin-us 0`` here. Each
+sends an attitude and thrust for its vehicle's own attitude loop 25 times a second (the NLQT and the EKF as
+always; the vehicle's 250 Hz attitude controller in place of the paper's rotation LQT) and sleeps between ticks
+instead of polling a core. The paper's rotor-torque output needs 50 Hz or more and a CPU that answers within a
+few ms, which ten pairs on two cores do not give (docs/results.md, "Ten pairs"). quad-bench's
+``fleet_vehicles_rt`` measures how many pairs keep real time.
 """
 
 from __future__ import annotations
@@ -32,7 +36,7 @@ from tools.fly import ChildError, Flight
 log = logging.getLogger("quad-fleet")
 
 #: the offboards' loop in a fleet (see the module docstring)
-FLEET_RATE_HZ, FLEET_SPIN_US = 50.0, 0.0
+FLEET_RATE_HZ, FLEET_SPIN_US, FLEET_OUTPUT = 25.0, 0.0, "attitude"
 MISSED_LIMIT = 0.01  # a vehicle keeps real time with fewer missed deadlines than this fraction
 
 
@@ -175,7 +179,7 @@ def summarise(fleet: Fleet, codes: dict[int, int]) -> dict[str, Any]:
             "worst_missed": worst_missed and {"sysid": worst_missed["sysid"], "missed_pct": worst_missed["missed_pct"]},
             "real_time": a.lockstep is False and all((r["missed_pct"] or 0.0) < 100 * MISSED_LIMIT for r in flown),
             "settings": {"vehicles": a.vehicles, "spacing_m": a.spacing, "trajectory": a.trajectory,
-                         "duration_s": a.duration, "rate_hz": a.rate, "spin_us": a.spin_us,
+                         "duration_s": a.duration, "rate_hz": a.rate, "output": a.output, "spin_us": a.spin_us,
                          "lockstep": a.lockstep}}
 
 
@@ -204,14 +208,16 @@ def run_fleet(args: argparse.Namespace, out: Path) -> int:
         args.rate = FLEET_RATE_HZ
     if args.spin_us is None:
         args.spin_us = FLEET_SPIN_US
+    if args.output is None:
+        args.output = FLEET_OUTPUT
     fleet = Fleet(args, out)
     old = signal.signal(signal.SIGINT, fleet.interrupt)
     signal.signal(signal.SIGTERM, fleet.interrupt)
     live = {"auto": None, "live": True, "plain": False}[args.dashboard]
     codes: dict[int, int] = {}
     try:
-        log.info("%d vehicles (system ids 1..%d), %g m apart; offboards at %g Hz, spin %g us; run folder %s",
-                 args.vehicles, args.vehicles, args.spacing, args.rate, args.spin_us, out)
+        log.info("%d vehicles (system ids 1..%d), %g m apart; offboards at %g Hz (%s output), spin %g us; run "
+                 "folder %s", args.vehicles, args.vehicles, args.spacing, args.rate, args.output, args.spin_us, out)
         fleet.start()
         with FleetDashboard(live) as dash:
             codes = fleet.follow(dash)

@@ -50,11 +50,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="telemetry noise variance (position m^2, attitude rad^2)")
     p.add_argument("--estimator", choices=("ekf", "ukf", "none"), default="ekf")
     p.add_argument("--controller", choices=("nlqt", "px4"), default="nlqt")
-    p.add_argument("--output", choices=("actuators", "attitude"), default="actuators")
+    p.add_argument("--output", choices=("actuators", "attitude"), default=None,
+                   help="what the offboard sends: rotor thrust and torques (the paper's LQT; default) or an attitude "
+                        "and thrust for the vehicle's own attitude loop (default with --vehicles N > 1)")
     p.add_argument("--airframe", default="paper", help="paper | realistic | PATH")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--rate", type=float, default=None,
-                   help="control and telemetry rate (Hz; default 250, with --vehicles N > 1: 50)")
+                   help="control and telemetry rate (Hz; default 250, with --vehicles N > 1: 25)")
     p.add_argument("--config", default=None, help="offboard design-model TOML")
     p.add_argument("--spin-us", type=float, default=None,
                    help="real time: the offboard polls for the last SPIN_US of each period instead of sleeping "
@@ -233,6 +235,8 @@ def main(argv: list[str] | None = None) -> int:
         return run_fleet(args, out)
     if args.rate is None:
         args.rate = 250.0
+    if args.output is None:
+        args.output = "actuators"
     flight = Flight(args, out, args.sysid)
     old = signal.signal(signal.SIGINT, flight.interrupt)
     signal.signal(signal.SIGTERM, flight.interrupt)

@@ -69,8 +69,13 @@ def test_three_vehicles_fly_in_formation_seen_by_one_ground_station(tmp_path):
         assert math.radians(lon - lon0) * R_EARTH * math.cos(math.radians(lat0)) == pytest.approx(east, abs=0.02)
     doc = json.loads((out / "fleet.json").read_text())
     assert [v["sysid"] for v in doc["vehicles"]] == [1, 2, 3] and doc["all_ok"]
+    settings = doc["settings"]
+    assert settings["output"] == "attitude" and settings["rate_hz"] == 25.0  # the fleet's own loop (README)
     for v in doc["vehicles"]:
-        assert 0 < v["rmse_xyz_m"] < 0.05 and v["cycles"] > 500  # each tracked its own copy (docs/paper.md)
+        # Each flew its own copy of the 1 m circle in its own frame: a vehicle that hovered or flew another copy
+        # would be ~1 m off; the vehicle's attitude loop tracks it within ~40 mm (docs/results.md, "Ten pairs").
+        assert 0 < v["rmse_xyz_m"] < 0.1
+        assert v["cycles"] >= settings["rate_hz"] * settings["duration_s"]  # a control cycle every period
         folder = out / f"vehicle-{v['sysid']}"
         rep = json.loads((folder / "report.json").read_text())
         assert rep["link"]["binding"]["vehicle_sysid"] == v["sysid"]
