@@ -186,8 +186,11 @@ class VehicleRunner:
             log.info("logging to %s", self.log_dir)
 
     def stop(self) -> None:
-        """Ask the loop to finish (signal handlers call this)."""
+        """Ask the loop to finish (signal handlers call this); a lockstep tick waiting for its peer's reply stops
+        waiting at once."""
         self._stop.set()
+        if self._grant is not None and not self._grant.done():
+            self._grant.set_result(None)
 
     def flush_logs(self) -> None:
         """Flush the tlog and the truth CSV to the OS (a failing disk is logged, never raised)."""
@@ -253,7 +256,8 @@ class VehicleRunner:
             tick = self.core.request_tick()
             target = tick if tick is not None else v.t_s + BATCH_S
             self.flush()
-            await self._lockstep_wait(target)
+            if not await self._lockstep_wait(target):
+                break  # stopped while waiting for the peer: time stays where the peer left it
             if ls.in_fallback != was_fallback:
                 was_fallback = ls.in_fallback
                 if was_fallback:
@@ -270,10 +274,13 @@ class VehicleRunner:
                 self._advance_to(target)
                 self.flush()
 
-    async def _lockstep_wait(self, target_s: float) -> None:
-        """Wait until the lockstep state lets simulated time advance to ``target_s`` (or paces it in real time)."""
+    async def _lockstep_wait(self, target_s: float) -> bool:
+        """Wait until the lockstep state lets simulated time advance to ``target_s`` (or paces it in real time);
+        False if :meth:`stop` came first."""
         ls = self.core.lockstep
         while True:
+            if self._stop.is_set():
+                return False
             w = ls.next_wait(target_s)
             if w.kind is WaitKind.ADVANCE:
                 break
@@ -291,10 +298,11 @@ class VehicleRunner:
                 if target_s <= ls.granted_until_s + 1e-9:
                     continue
             await self._wait_grant(w.until_wall_s - time.monotonic())
-            if target_s > ls.granted_until_s + 1e-9:  # no reply yet: the request may have been lost
+            if target_s > ls.granted_until_s + 1e-9 and not self._stop.is_set():  # no reply yet: lost request?
                 self.core.resend_tick_request()
                 self.flush()
         ls.advanced(target_s)
+        return True
 
     async def _wait_grant(self, timeout_s: float) -> None:
         loop = asyncio.get_running_loop()

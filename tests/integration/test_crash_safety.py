@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 
 import pytest
+from lockstep_peer import LockstepPeer
 from mavutil_client import Gcs
 
 from sitl.mav.streams import ATTITUDE, DEFAULT_RATES_HZ, HEARTBEAT
@@ -104,3 +105,24 @@ def test_sigint_and_sigterm_close_the_logs_with_everything_sent(vehicle_factory,
     (truth,) = logs.glob("truth-*.csv")
     assert _mavlogdump_attitude_ms(tlog)[-1] >= newest_ms  # all it sent, to its last frame
     assert _truth_t_s(truth)[-1] >= newest_ms * 1e-3 - 0.01  # a row every 10 ms of simulated time
+
+
+def test_sigint_stops_a_lockstep_vehicle_at_once_while_it_waits_for_a_silent_peer(vehicle_factory, tmp_path: Path):
+    """The peer answered some ticks and went quiet: the vehicle holds its clock, waiting up to the lockstep
+    time-out (5 s) for the reply. SIGINT ends that wait at once, and the logs are closed whole."""
+    logs = tmp_path / "logs"
+    vp = vehicle_factory("--lockstep", "--log", str(logs))
+    peer = LockstepPeer(vp.api_port)
+    try:
+        peer.connect()
+        peer.run(lambda p: p.ticks >= 50)  # holds tick 50 unanswered
+        time.sleep(0.5)  # the vehicle is waiting for it (and asks again every 0.2 s)
+        t0 = time.monotonic()
+        vp.proc.send_signal(signal.SIGINT)
+        assert vp.proc.wait(15) == 0
+        took_s = time.monotonic() - t0
+    finally:
+        peer.close()
+    assert took_s < 2.5, f"SIGINT took {took_s:.1f} s: it waited for the lockstep time-out (5 s)"
+    (tlog,) = logs.glob("vehicle-*.tlog")
+    assert _mavlogdump_attitude_ms(tlog)[-1] >= 190  # the ticks it flew are in the tlog, to the last frame
