@@ -49,7 +49,7 @@ from offboard import messages as msgs
 from offboard.binding import VehicleBinding
 from offboard.config import OffboardConfig
 from offboard.connect import Connector, ConnectSettings, ConnectState, actuator_scale, estimator_config
-from offboard.estimation import MAX_REORDER_LAG_S, make_estimator
+from offboard.estimation import MAX_REORDER_LAG_S, REORDER_LAG_FRACTION, make_estimator
 from offboard.link import COMPANION_COMPID, Addr, Endpoint, MavCodec
 from offboard.loop_stats import OVERLOAD_WINDOW_S, LoopTiming
 from offboard.reference import Trajectory
@@ -411,10 +411,10 @@ class OffboardCore:
     def _vehicle_now(self, now_s: float) -> float:
         """Real time: the vehicle time of a tick at wall time now_s (:class:`offboard.vehicle_clock.VehicleClock`),
         the time its setpoint takes effect, never before the newest stamp; the estimator's reorder lag follows the
-        link's jitter."""
+        link's jitter (:data:`offboard.estimation.REORDER_LAG_FRACTION` of its delay spread)."""
         assert self.newest_stamp_s is not None
         if self.session is not None:
-            self.session.estimator.reorder_lag_s = min(MAX_REORDER_LAG_S, self.clock.jitter_s)
+            self.session.estimator.reorder_lag_s = min(MAX_REORDER_LAG_S, REORDER_LAG_FRACTION * self.clock.jitter_s)
         return max(self.newest_stamp_s, self.clock.tick_time(now_s) or -math.inf)
 
     def _run_tick(self, t_s: float, now_s: float, lateness_s: float = 0.0, reply_ns: int | None = None) -> None:

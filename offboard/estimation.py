@@ -136,6 +136,14 @@ class RawEstimator:
 MAX_HORIZON_S = 0.3
 #: the longest the front-end holds measurements back to put them in stamp order (s; :attr:`EkfEstimator.reorder_lag_s`)
 MAX_REORDER_LAG_S = 0.03
+#: the reorder lag as a fraction of the delay spread the link shows (:attr:`offboard.vehicle_clock.VehicleClock.
+#: jitter_s`). Holding samples for the whole spread puts every overtaken sample back in order, but the filter
+#: then runs that much further behind, and the estimate is propagated over more inputs whose arrival time at the
+#: vehicle is itself uncertain. Half the spread drops the samples overtaken by more than that (counted ``late``)
+#: and tracks better: 40 seeded flights through 20 % loss and 20 +- 10 ms each way (docs/results.md, "The reorder
+#: lag") gave median 0.752 mm and worst 0.928 mm with half, 0.845 / 0.998 mm with the whole spread, 0.818 / 1.0 mm
+#: with none.
+REORDER_LAG_FRACTION = 0.5
 
 
 class EkfEstimator:
@@ -152,9 +160,10 @@ class EkfEstimator:
     * the measurements of one stamp (LOCAL_POSITION_NED and ATTITUDE carry the same time_boot_ms) are gathered
       and fused in ONE :meth:`offboard.ekf.QuadEkf.update`, in stamp order, once they are older than the newest
       stamp by :attr:`reorder_lag_s` (0 in lockstep: when the next stamp arrives or the estimate is asked for;
-      over a jittery link the runtime sets it to the jitter it sees, so samples overtaken in flight still find
-      their place). A sample older than the filter (its slot already fused) is dropped and counted (``late``),
-      a repeated one (same stamp and block) too (``duplicate``);
+      over a jittery link the runtime sets it to half the delay spread it sees, :data:`REORDER_LAG_FRACTION`,
+      so samples overtaken in flight by less than that still find their place). A sample older than the filter
+      (its slot already fused) is dropped and counted (``late``), a repeated one (same stamp and block) too
+      (``duplicate``);
     * the filter stays at its newest fused stamp; :meth:`estimate` at a later time propagates the mean from
       there with the inputs given since (:meth:`offboard.ekf.QuadEkf.mean_at`), and :meth:`set_input` for a
       later time is held until the filter gets there, so the filter applies each input from the time it was

@@ -21,7 +21,8 @@ class VehicleClock:
     the least delayed sample's, so :meth:`now` is the vehicle's time less the link's smallest delay (which one-way
     stamps cannot see: ~0.1 ms on loopback, 10 ms through ``quad-netem --delay 20 --jitter 10``).
     :attr:`jitter_s` (the spread of ``s - r a`` over the window, vehicle s) is how far samples overtake each other
-    in flight: the reorder lag the EKF front-end waits (:attr:`offboard.estimation.EkfEstimator.reorder_lag_s`).
+    in flight; the EKF front-end waits half of it to put them back in order
+    (:attr:`offboard.estimation.EkfEstimator.reorder_lag_s`, :data:`offboard.estimation.REORDER_LAG_FRACTION`).
 
     A setpoint sent now takes effect at the vehicle :attr:`uplink_s` later: half the median round trip of the
     runtime's TIMESYNC probes (:meth:`on_round_trip`; a symmetric link assumed). The real-time control tick

@@ -101,7 +101,10 @@ def test_s2_through_a_lossy_link_in_memory_tracks_within_3x_the_clean_flight():
     assert est["horizon_moves"] == 0, est
     ce = clean.session.estimator.stats_dict()
     assert ce["late"] == 0 and ce["duplicate"] == 0, ce
-    assert 0.005 < est["reorder_lag_s"] <= 0.03, est  # the front-end waits for the jitter it measured
+    # The front-end waits half the delay spread it measured: the link's ±10 ms spreads the delays over at most
+    # 20 ms (the 1 % reordered datagrams, held 10 ms more, are overtaken further but are few).
+    spread_s = 2 * LOSSY.jitter_ms * 1e-3
+    assert 0.25 * spread_s < est["reorder_lag_s"] <= 0.5 * spread_s + 0.002, est
     assert 0.01 < lossy.clock.uplink_s < 0.03  # half the median round trip of 20 +- 10 ms each way
     assert _rmse_3d(lossy) <= 3 * _rmse_3d(clean)
 
