@@ -97,8 +97,9 @@ class AttitudeSetpoint(NamedTuple):
 
     Attributes:
         thrust_norm: collective thrust 0..1 (``U1 / T_max``).
-        quat_wxyz: attitude [w, x, y, z]; NaN: track ``rate_frd_rad_s`` instead. With a quaternion the
-            rates are ignored.
+        quat_wxyz: attitude [w, x, y, z]; NaN: track ``rate_frd_rad_s`` instead. With a quaternion, as in
+            PX4, the roll and pitch rates are ignored and the yaw rate (if finite) is a yaw-speed feedforward about
+            the world's down axis (PX4's ``yaw_sp_move_rate``).
         rate_frd_rad_s: body rates FRD (rad/s).
     """
 
@@ -266,7 +267,9 @@ class Cascade:
             thrust = min(1.0, max(0.0, sp.thrust_norm))
             if _finite(sp.quat_wxyz):
                 q_sp = qnormalize(sp.quat_wxyz)
-                rate_sp = self.att.update(q, q_sp)
+                r = sp.rate_frd_rad_s  # its yaw rate is a yaw-speed feedforward (PX4's yaw_sp_move_rate)
+                yaw_ff = float(r[2]) if len(r) == 3 and math.isfinite(r[2]) else 0.0
+                rate_sp = self.att.update(q, q_sp, yaw_ff)
                 mode = "attitude"
             else:
                 q_sp = NAN4

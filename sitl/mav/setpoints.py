@@ -147,11 +147,12 @@ def thrust_body(msg: mavlink.MAVLink_message) -> Vec3:
 
 def attitude_target(msg: mavlink.MAVLink_message) -> Parsed:
     """SET_ATTITUDE_TARGET as PX4 reads it: the attitude quaternion (unit within 10 %) if its ignore bit (7)
-    is clear, with the body rates as feed-forward; else the body rates (an ignored axis: zero rate); neither
-    is refused. Thrust from ``thrust`` (0..1), or with type_mask bit 5 (THRUST_BODY_SET) from ``thrust_body``:
-    a multicopter uses its z component (up is negative, so thrust = -thrust_body[2]; x and y are not
-    available to it and are ignored, as PX4's multicopter controller does). A thrust that is ignored (bit 6,
-    without bit 5) is refused: the vehicle needs one."""
+    is clear, with the body yaw rate as a yaw-speed feedforward unless its bit (2) is set (PX4's
+    ``yaw_sp_move_rate``; the roll and pitch rates are not used then); else the body rates (an ignored axis:
+    zero rate); neither is refused. Thrust from ``thrust`` (0..1), or with type_mask bit 5 (THRUST_BODY_SET)
+    from ``thrust_body``: a multicopter uses its z component (up is negative, so thrust = -thrust_body[2]; x
+    and y are not available to it and are ignored, as PX4's multicopter controller does). A thrust that is
+    ignored (bit 6, without bit 5) is refused: the vehicle needs one."""
     mask = msg.type_mask
     use_att = not mask & ATTITUDE_IGNORE
     use_rates = (mask & RATES_IGNORE) != RATES_IGNORE

@@ -94,6 +94,24 @@ def test_attitude_setpoint_10_deg_roll_reached(af):
     assert samples[-1].out.mode == "attitude"
 
 
+def test_an_attitude_setpoints_yaw_rate_is_a_feedforward_as_in_px4():
+    """PX4 reads SET_ATTITUDE_TARGET's body yaw rate beside a quaternion as a yaw-speed feedforward
+    (``yaw_sp_move_rate``). A heading turning at 0.5 rad/s is followed with the attitude P loop's lag without it
+    (about rate / MC_YAW_P, scaled by the yaw weight), and with almost none with it."""
+    rate = 0.5
+    hover = REAL.body.mass_kg * 9.81 / REAL.max_thrust_n
+    lag = {}
+    for ff in (math.nan, rate):
+        loop, _ = hovering(REAL, pos=(0.0, 0.0, -50.0))
+        samples = loop.run(2.0, lambda t, st, ff=ff: AttitudeSetpoint(
+            hover, quat_wxyz=quat_from_euler(0.0, 0.0, rate * t), rate_frd_rad_s=(math.nan, math.nan, ff)))
+        last = samples[-1]
+        err = rate * last.t_s - euler_from_quat(last.state.quat_wxyz)[2]
+        lag[ff == ff] = math.atan2(math.sin(err), math.cos(err))
+    assert lag[False] > 0.05  # without the feedforward the heading trails by the P loop's lag
+    assert abs(lag[True]) < 0.25 * lag[False]
+
+
 def test_body_rate_setpoint_tracked():
     loop, _ = hovering(REAL, pos=(0.0, 0.0, -50.0))
     samples = loop.run(0.6, lambda t, st: AttitudeSetpoint(0.4, rate_frd_rad_s=(0.0, 0.0, 1.0)))
