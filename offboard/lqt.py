@@ -118,15 +118,8 @@ class Mixer:
         return rotor_momentum_z(rotor_speed_rad_s, self._rotor_inertia)
 
     def wrench_momentum(self, thrust_n: float, torque_frd_n_m: Sequence[float]) -> float:
-        """h_z (kg m^2/s) of the rotor speeds that make this wrench: :meth:`rotor_momentum` of
-        :meth:`rotor_speeds`, the same numbers in one pass (the EKF's input model, offboard.ekf)."""
-        t1, t2, t3 = torque_frd_n_m
-        lo, hi = self._lo, self._hi
-        om = []
-        for r0, r1, r2, r3 in self._inverse:
-            w2 = r0 * thrust_n + r1 * t1 + r2 * t2 + r3 * t3
-            om.append(math.sqrt(hi if w2 > hi else w2 if w2 >= lo else lo))
-        return rotor_momentum_z(om, self._rotor_inertia)
+        """h_z (kg m^2/s) of the rotor speeds that make this wrench (the EKF's input model, offboard.ekf)."""
+        return self.rotor_momentum(self.rotor_speeds(thrust_n, torque_frd_n_m)[0])
 
     def desaturate(self, thrust_n: float, torque_frd_n_m: Sequence[float]) -> Wrench:
         """The wrench the rotors can make, keeping the collective thrust.
