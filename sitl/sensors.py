@@ -67,8 +67,7 @@ class NoisySensor:
 
     def _set_sigma(self, var: Sequence[float]) -> None:
         self.sigma: tuple[float, ...] = tuple(math.sqrt(v) for v in var)  # standard deviation per axis
-        #: whether it adds noise (a noise-free sensor reads the truth itself)
-        self.noisy = any(s > 0.0 for s in self.sigma)
+        self._noisy = any(s > 0.0 for s in self.sigma)  # a noise-free sensor reads the truth itself
 
     def due(self, t_s: float) -> bool:
         """True when a sample is due at simulated time ``t_s``; advances the schedule."""
@@ -84,9 +83,10 @@ class NoisySensor:
         self.next_t_s = on_time_grid(self.next_t_s + n * self.period_s)  # on the plant's time grid
 
     def measure(self, truth: Sequence[float]) -> tuple[float, ...]:
-        """Truth plus noise, as a new tuple (the truth is not modified)."""
-        if not self.noisy:
-            return tuple(truth)
+        """Truth plus noise, as a tuple (the truth is not modified; a noise-free sensor's reading is the truth's
+        own tuple)."""
+        if not self._noisy:
+            return truth if type(truth) is tuple else tuple(truth)
         noise = self.rng.standard_normal(self.dim).tolist()  # one standard-normal draw per axis
         return tuple(v + n * s for v, n, s in zip(truth, noise, self.sigma, strict=True))
 
@@ -162,7 +162,7 @@ class SensorSuite:
                                                             s.rate_frd_rad_s), latest, strict=True):
             if limit >= sensor.next_t_s:
                 sensor.advance(t)
-                out.append(Reading(t, sensor.measure(value) if sensor.noisy else value))  # value: a tuple already
+                out.append(Reading(t, sensor.measure(value)))
             else:
                 out.append(previous)
             if sensor.next_t_s < nxt:
