@@ -73,14 +73,11 @@ class NoisySensor:
         """True when a sample is due at simulated time ``t_s``; advances the schedule."""
         if t_s + 1e-9 < self.next_t_s:
             return False
-        self.advance(t_s)
-        return True
-
-    def advance(self, t_s: float) -> None:
-        """The schedule after a sample at ``t_s``: a fixed grid, missed slots skipped rather than burst."""
+        # A fixed grid: missed slots are skipped rather than burst.
         # Slots passed (t_s may be up to 1e-9 s before the slot: the quotient is then above -1, and int() truncates)
         n = int((t_s - self.next_t_s) / self.period_s + 1e-9) + 1
         self.next_t_s = on_time_grid(self.next_t_s + n * self.period_s)  # on the plant's time grid
+        return True
 
     def measure(self, truth: Sequence[float]) -> tuple[float, ...]:
         """Truth plus noise, as a tuple (the truth is not modified; a noise-free sensor's reading is the truth's
@@ -154,17 +151,12 @@ class SensorSuite:
         if not self.due(t):
             return latest
         s = truth.state
-        limit = t + 1e-9
         nxt = math.inf
         out = []
         for sensor, value, previous in zip(self._in_order, (s.pos_ned_m, s.vel_ned_m_s, truth.euler_rad,
                                                             s.rate_frd_rad_s, truth.specific_force_frd_m_s2,
                                                             s.rate_frd_rad_s), latest, strict=True):
-            if limit >= sensor.next_t_s:
-                sensor.advance(t)
-                out.append(Reading(t, sensor.measure(value)))
-            else:
-                out.append(previous)
+            out.append(Reading(t, sensor.measure(value)) if sensor.due(t) else previous)
             if sensor.next_t_s < nxt:
                 nxt = sensor.next_t_s
         self.next_due_s = nxt
