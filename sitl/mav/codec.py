@@ -14,19 +14,17 @@ types, array lengths, CRC extra, message ids):
 * :func:`record`: a light value of a message (a named tuple of its fields in wire order), what the telemetry
   builders build every tick; the encoder packs it, ``rec.message()`` is the pymavlink object.
 
-One fast path sits behind those interfaces, a generic reading of pymavlink's metadata (no message is packed
-by hand), kept for the figure its docstring names: :class:`FastPacker` (every frame the vehicle sends). Decoding
-is pymavlink's parser: a metadata-driven frame decoder bought 9 % of ``lockstep_peer_rtf`` (20.1x against 18.4x,
-medians of 6 interleaved 20 s runs, 2026-12-17 20:52 UTC), under the 10 % rule, and was removed. So was cutting
-each whole frame at its length byte for pymavlink's own ``decode`` (skipping its byte-wise parser): 4.3 % of an
-idle lockstep tick's instructions (508.3k -> 486.3k) and 3.5 % of a flying one (1012.8k -> 977.8k), callgrind,
-300 ticks, 2026-12-18 01:22 UTC. A decoder of whole unsigned MAVLink 2 frames from pymavlink's metadata (struct,
-``orders``, ``lengths``; pymavlink's parser for anything else) was tried once more and removed: 8.2 % of an idle
-tick (508.1k -> 466.2k instructions; 9.1 % of the vehicle's own part, the harness's peer costs 46k) and 8.0 % of a
-flying one (987.5k -> 908.8k), callgrind, 300 ticks, 2026-12-18 03:53 UTC. With the vehicle's part 9.1 % smaller,
-``lockstep_peer_rtf`` rises 10.0 % only if that part were the whole round trip, which also holds the peer's reply,
-the system calls and the event loop (the decoder of 2026-12-17 above: 9 %); the wall-clock A/B could not be taken
-(load 2-5 on 2 cores, 03:40-04:20 UTC).
+Two fast paths sit behind those interfaces, each a reading of pymavlink's metadata (no message is packed or
+unpacked by hand), kept for the figure its docstring names: :class:`FastPacker` (every frame the vehicle sends)
+and :func:`read_timesync` (a datagram of one TIMESYNC: the lockstep peer's reply, every tick). Every other
+datagram takes pymavlink's parser. Tried and removed under the 10 % rule:
+- a metadata-driven decoder of every frame: 9 % of ``lockstep_peer_rtf`` (20.1x against 18.4x, medians of 6
+  interleaved 20 s runs, 2026-12-17 20:52 UTC); once more on 2026-12-18 03:53 UTC: 8.2 % of an idle lockstep
+  tick's instructions (508.1k -> 466.2k) and 8.0 % of a flying one (987.5k -> 908.8k), callgrind, 300 ticks;
+- cutting each frame at its length byte for pymavlink's own ``decode``: 4.3 % of an idle tick's instructions
+  (508.3k -> 486.3k) and 3.5 % of a flying one (1012.8k -> 977.8k), callgrind, 300 ticks, 2026-12-18 01:22 UTC.
+Those decoders still routed every message; the TIMESYNC reader pays because the server also skips the routing
+for it (one handler, no target, no stream change).
 """
 
 from __future__ import annotations
@@ -39,6 +37,7 @@ import struct
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
+from typing import NamedTuple
 
 from pymavlink.dialects.v20 import common as mavlink
 from pymavlink.generator.mavcrc import x25crc
@@ -321,6 +320,45 @@ class DatagramParser:
         mav.have_prefix_error = False
         self.stats.messages += len(out)
         return out
+
+
+# ---------------------------------------------------------------------------------------------- the lockstep tick
+class TimesyncFrame(NamedTuple):
+    """A TIMESYNC frame read by :func:`read_timesync`: its sender and the message (a :func:`record`)."""
+
+    src_system: int
+    src_component: int
+    msg: _RecordBase
+
+
+_TIMESYNC = mavlink.MAVLink_timesync_message
+_TIMESYNC_RECORD = record(_TIMESYNC)
+_TIMESYNC_ID = struct.pack("<HB", _TIMESYNC.id & 0xFFFF, _TIMESYNC.id >> 16)  # the frame's three id bytes
+_TIMESYNC_CRC_EXTRA = bytes([_TIMESYNC.crc_extra])
+_TIMESYNC_SIZE = _TIMESYNC.unpacker.size  # the untrimmed payload (bytes)
+
+
+def read_timesync(data: bytes) -> TimesyncFrame | None:
+    """The TIMESYNC of a datagram that is exactly one unsigned MAVLink 2 TIMESYNC frame with a good CRC; None for
+    any other datagram (which takes :class:`DatagramParser`).
+
+    The one fast path of decoding, for the frame that drives a lockstep vehicle's clock: the peer's reply, one per
+    tick, alone in its datagram. The frame is read from pymavlink's metadata (TIMESYNC's id, CRC extra and
+    struct, the payload's trailing zeros restored) without pymavlink's byte-wise parser, and the server hands it
+    to the lockstep without routing it (:meth:`sitl.mav.server.MavServer.receive`). It buys quad-bench's
+    ``lockstep_peer_rtf``: 25.6x with it, 22.3x without (+15 %; medians of 6 interleaved runs of quad-bench's
+    minimal peer for 60 simulated s, this commit and the one before, 2026-12-18 09:07 UTC, load 0.7-1.2). A signed
+    frame, MAVLink 1, several frames, a truncated or corrupt frame all return None.
+    """
+    n = len(data)
+    if n < 13 or data[0] != 0xFD or data[2] != 0 or n != 12 + data[1] or data[7:10] != _TIMESYNC_ID:
+        return None  # (incompat flags 0: unsigned; the whole datagram one frame; TIMESYNC)
+    payload = data[10:-2]
+    if len(payload) > _TIMESYNC_SIZE or _crc16(data[1:-2] + _TIMESYNC_CRC_EXTRA, 0xFFFF) != int.from_bytes(
+            data[-2:], "little"):
+        return None
+    fields = _TIMESYNC.unpacker.unpack(payload + bytes(_TIMESYNC_SIZE - len(payload)))
+    return TimesyncFrame(data[5], data[6], _TIMESYNC_RECORD._make(fields))
 
 
 def _robust(mav: mavlink.MAVLink) -> mavlink.MAVLink:

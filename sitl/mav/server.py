@@ -11,6 +11,10 @@ list[Send]``; the command microservice has one from command id to handler. The s
 (built once from one :class:`sitl.status.VehicleStatus`, encoded per link), flushes STATUSTEXT to every link,
 paces parameter lists and forgets peers silent for 10 s. Every handler is guarded: no exception escapes into
 the event loop; a failure is logged and counted.
+
+A datagram of one unsigned TIMESYNC frame from a known peer (a lockstep tick's reply) skips the parser and the
+routing: the codec's :func:`sitl.mav.codec.read_timesync` reads it and the TIMESYNC handler takes it (its
+docstring has the figure that fast path buys). While signing is on, every datagram takes the parser.
 """
 
 from __future__ import annotations
@@ -20,13 +24,13 @@ import math
 from collections.abc import Callable, Mapping
 
 from sitl.mav import streams as ids
-from sitl.mav.codec import Encoder, Message, Outgoing
+from sitl.mav.codec import Encoder, Message, Outgoing, TimesyncFrame, read_timesync
 from sitl.mav.commands import CommandService, VehicleCommands
 from sitl.mav.failure_injection import FailureCommands
 from sitl.mav.flyview import FlyViewCommands
 from sitl.mav.ftp import FtpService
 from sitl.mav.identity import Heartbeat, Identity, autopilot_version_builder, protocol_version
-from sitl.mav.links import Addr, Handler, Link, Send, StreamTable
+from sitl.mav.links import Addr, Handler, Link, Peer, Send, StreamTable
 from sitl.mav.lockstep import Lockstep
 from sitl.mav.missions import MissionService
 from sitl.mav.parameters import ParameterService
@@ -108,8 +112,13 @@ class MavServer:
             else:
                 self.tap(data)
         peer, new = link.heard(addr, self.wall())
-        msgs = peer.parser.parse(data)
         signing = self.signing
+        if not new and not signing.active:
+            frame = read_timesync(data)  # a lockstep tick's reply: one TIMESYNC, read without the parser
+            if frame is not None:
+                self._timesync(link, peer, frame)
+                return
+        msgs = peer.parser.parse(data)
         if new:
             if not msgs and signing.active:  # nothing signed from a newcomer: not a peer (gets no telemetry)
                 link.forget(addr)
@@ -138,6 +147,21 @@ class MavServer:
                 link.stats.handler_errors += 1
                 log.exception("error handling %s from %s", msg.get_type(), addr)
         self._next_due_s = self._earliest_due()  # a handler may have set a stream rate or queued parameters
+
+    def _timesync(self, link: Link, peer: Peer, frame: TimesyncFrame) -> None:
+        """A datagram of one TIMESYNC frame (:func:`sitl.mav.codec.read_timesync`, the lockstep's fast path):
+        counted as the parser and the routing below count it, then to the TIMESYNC handler."""
+        peer.parser.stats.datagrams += 1
+        peer.parser.stats.messages += 1
+        link.stats.messages_in += 1
+        peer.sysid, peer.compid = frame.src_system, frame.src_component
+        try:
+            replies = self.handlers["TIMESYNC"](link, peer, frame.msg)
+            if replies:
+                self._send_replies(link, replies)
+        except Exception:  # a handler bug must not take the vehicle down
+            link.stats.handler_errors += 1
+            log.exception("error handling TIMESYNC from %s", peer.addr)
 
     def _for_us(self, msg: Message, mtype: str) -> bool:
         """``msg`` (of type ``mtype``) targets this vehicle, or everyone."""

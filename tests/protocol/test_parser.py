@@ -1,16 +1,19 @@
 """The vehicle's datagram parser (sitl.mav.codec.DatagramParser, pymavlink's parser per datagram): every datagram
 decodes on its own, exactly as a fresh pymavlink parser decodes it; garbage, bad CRCs, truncated frames and
-unknown ids are counted, never raised, and never swallow a later good frame."""
+unknown ids are counted, never raised, and never swallow a later good frame. The lockstep's fast path,
+read_timesync, takes only a datagram of one unsigned TIMESYNC and reads it as pymavlink does."""
 
 from __future__ import annotations
 
 import math
 import struct
 
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
 
 from sitl.mav import codec as codec_mod
-from sitl.mav.codec import DatagramParser
+from sitl.mav.codec import DatagramParser, read_timesync
 
 
 def _canon(x: object) -> object:
@@ -97,3 +100,57 @@ def test_a_truncated_frame_never_swallows_the_next_datagram():
     assert (msg.tc1, msg.ts1) == (5, 4)
 
 
+
+
+def _everything(data: bytes) -> list:
+    """Everything a fresh robust pymavlink parser makes of ``data``, bad data and unknown ids included."""
+    parser = mavlink.MAVLink(None)
+    parser.robust_parsing = True
+    out = list(parser.parse_buffer(data) or [])
+    if len(parser.buf) - parser.buf_index:
+        out.append("unfinished")
+    return out
+
+
+def _read_as_pymavlink_reads(data: bytes) -> bool:
+    """read_timesync(data) is None, or pymavlink makes exactly that one TIMESYNC of the datagram (sender, fields)
+    and nothing else; True when it took the datagram."""
+    frame = read_timesync(data)
+    if frame is None:
+        return False
+    (msg,) = _everything(data)
+    assert msg.get_type() == "TIMESYNC" and not msg._signed
+    assert (frame.src_system, frame.src_component, frame.msg.tc1, frame.msg.ts1) == (
+        msg.get_srcSystem(), msg.get_srcComponent(), msg.tc1, msg.ts1)
+    return True
+
+
+def test_read_timesync_takes_only_a_datagram_of_one_unsigned_timesync_and_reads_it_as_pymavlink():
+    c = mavlink.MAVLink(None, srcSystem=3, srcComponent=191)
+    singles = [c.timesync_encode(tc1, ts1).pack(c) for tc1, ts1 in
+               ((5, 4), (0, 4_000_000), (1, 0), (0, 0), (-1, 2**63 - 1), (2**62, -(2**63)))]
+    assert all(_read_as_pymavlink_reads(d) for d in singles)  # every payload length, zeros trimmed or not
+    ts = singles[0]
+    signed = mavlink.MAVLink(None, srcSystem=3, srcComponent=191)
+    signed.signing.secret_key, signed.signing.sign_outgoing = bytes(32), True
+    refused = [ts + ts, ts[:-1], ts + b"\x00", ts[:-1] + bytes([ts[-1] ^ 1]), _oversized_frame(),
+               _with_crc(ts, incompat=1), _with_crc(ts, incompat=2),
+               c.timesync_encode(5, 4).pack(c, force_mavlink1=True),
+               c.heartbeat_encode(6, 8, 0, 0, 0).pack(c), c.timesync_encode(5, 4).pack(signed)]
+    assert [read_timesync(d) for d in refused] == [None] * len(refused)
+    assert sum(_read_as_pymavlink_reads(d) for d in _zoo()) == 1  # the zoo's lone TIMESYNC
+
+
+@settings(max_examples=300, deadline=None)
+@given(tc1=st.integers(-(2**63), 2**63 - 1), ts1=st.integers(-(2**63), 2**63 - 1),
+       sysid=st.integers(0, 255), compid=st.integers(0, 255), seq=st.integers(0, 255),
+       flip=st.none() | st.tuples(st.integers(0, 40), st.integers(1, 255)))  # fmt: skip
+def test_read_timesync_agrees_with_pymavlink_on_any_timesync_and_any_corruption_of_it(tc1, ts1, sysid, compid,
+                                                                                       seq, flip):
+    c = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+    c.seq = seq
+    data = bytearray(c.timesync_encode(tc1, ts1).pack(c))
+    if flip is not None and flip[0] < len(data):
+        data[flip[0]] ^= flip[1]  # any byte of the frame changed: header, payload or CRC
+    took = _read_as_pymavlink_reads(bytes(data))
+    assert took or flip is not None  # an intact one is always taken

@@ -257,3 +257,18 @@ def test_qgc_connect_sequence_is_answered_without_hanging(h):
         assert ack.result == mavlink.MAV_RESULT_UNSUPPORTED
     (mc,) = h.send(h.client.mission_request_list_encode(1, 1, 0))
     assert mc.count == 0
+
+
+def test_a_timesync_alone_in_its_datagram_is_answered_and_counted_as_any_message():
+    """(A known peer's datagram of one TIMESYNC skips the parser: sitl.mav.codec.read_timesync.)"""
+    h = Harness()
+    h.step(0.1)
+    h.send(h.client.heartbeat_encode(6, 8, 0, 0, 0))  # the client is now a known peer
+    link = h.server.links["gcs"]
+    peer = link.peers[CLIENT]
+    before = (link.stats.datagrams_in, link.stats.messages_in, peer.parser.stats.datagrams, peer.parser.stats.messages)
+    (reply,) = of(h.send(h.client.timesync_encode(0, 1234)), "TIMESYNC")
+    assert (reply.tc1, reply.ts1) == (round(h.vehicle.t_s * 1e9), 1234)
+    after = (link.stats.datagrams_in, link.stats.messages_in, peer.parser.stats.datagrams, peer.parser.stats.messages)
+    assert after == tuple(n + 1 for n in before)
+    assert (peer.sysid, peer.compid) == (255, 190)

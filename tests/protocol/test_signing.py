@@ -214,3 +214,14 @@ def test_setup_signing_with_a_timestamp_beyond_48_bits_is_refused_and_the_vehicl
     assert any("SETUP_SIGNING refused" in t for t in h.texts())
     h.step(1.0)
     assert of(h.replies(), "HEARTBEAT")
+
+
+def test_a_known_peers_unsigned_timesync_is_refused_and_a_signed_one_answered() -> None:
+    """(A known peer's datagram of one TIMESYNC skips the parser while signing is off, never while it is on.)"""
+    h = SignedHarness()
+    h.command(520)  # signed: the client is now a known peer
+    unsigned = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+    assert h.raw(unsigned.timesync_encode(0, 77).pack(unsigned)) == []
+    assert h.server.links["gcs"].stats.signing_refused == 1
+    (reply,) = of(h.send(h.client.timesync_encode(0, 78)), "TIMESYNC")
+    assert reply.ts1 == 78 and reply._signed
