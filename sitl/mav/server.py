@@ -12,9 +12,10 @@ list[Send]``; the command microservice has one from command id to handler. The s
 paces parameter lists and forgets peers silent for 10 s. Every handler is guarded: no exception escapes into
 the event loop; a failure is logged and counted.
 
-A datagram of one unsigned TIMESYNC frame from a known peer (a lockstep tick's reply) skips the parser and the
-routing: the codec's :func:`sitl.mav.codec.read_timesync` reads it and the TIMESYNC handler takes it (its
-docstring has the figure that fast path buys). While signing is on, every datagram takes the parser.
+A datagram of one unsigned TIMESYNC frame from a known peer (the lockstep peer's reply every tick, or anyone's
+request) skips the parser and the routing: the codec's :func:`sitl.mav.codec.read_timesync` reads it and the
+TIMESYNC handler takes it (its docstring has the figure that fast path buys). While signing is on, every
+datagram takes the parser.
 """
 
 from __future__ import annotations
