@@ -115,7 +115,7 @@ class MavServer:
         peer, new = link.heard(addr, self.wall())
         signing = self.signing
         if not new and not signing.active:
-            frame = read_timesync(data)  # a lockstep tick's reply: one TIMESYNC, read without the parser
+            frame = read_timesync(data)  # one TIMESYNC (a lockstep tick's reply), read without the parser
             if frame is not None:
                 self._timesync(link, peer, frame)
                 return
@@ -139,30 +139,35 @@ class MavServer:
                     continue
                 if not msg._signed and signing.active and not signing.admit(link, peer, msg):
                     continue
-                handler = self.handlers.get(mtype)
-                if handler is not None:
-                    replies = handler(link, peer, msg)
-                    if replies:
-                        self._send_replies(link, replies)
-            except Exception:  # a handler bug must not take the vehicle down
+            except Exception:  # a bug in a check must not take the vehicle down
                 link.stats.handler_errors += 1
-                log.exception("error handling %s from %s", msg.get_type(), addr)
+                log.exception("error checking %s from %s", msg.get_type(), addr)
+                continue
+            self._deliver(link, peer, mtype, msg)
         self._next_due_s = self._earliest_due()  # a handler may have set a stream rate or queued parameters
 
     def _timesync(self, link: Link, peer: Peer, frame: TimesyncFrame) -> None:
         """A datagram of one TIMESYNC frame (:func:`sitl.mav.codec.read_timesync`, the lockstep's fast path):
-        counted as the parser and the routing below count it, then to the TIMESYNC handler."""
+        counted as the parser and the routing above count it, then delivered as they deliver it."""
         peer.parser.stats.datagrams += 1
         peer.parser.stats.messages += 1
         link.stats.messages_in += 1
         peer.sysid, peer.compid = frame.src_system, frame.src_component
+        self._deliver(link, peer, "TIMESYNC", frame.msg)
+
+    def _deliver(self, link: Link, peer: Peer, mtype: str, msg: Message) -> None:
+        """``msg`` (of type ``mtype``) to its handler, and the handler's replies out. Never raises: a handler's bug
+        is logged and counted (``handler_errors``), and the vehicle goes on."""
+        handler = self.handlers.get(mtype)
+        if handler is None:
+            return
         try:
-            replies = self.handlers["TIMESYNC"](link, peer, frame.msg)
+            replies = handler(link, peer, msg)
             if replies:
                 self._send_replies(link, replies)
         except Exception:  # a handler bug must not take the vehicle down
             link.stats.handler_errors += 1
-            log.exception("error handling TIMESYNC from %s", peer.addr)
+            log.exception("error handling %s from %s", mtype, peer.addr)
 
     def _for_us(self, msg: Message, mtype: str) -> bool:
         """``msg`` (of type ``mtype``) targets this vehicle, or everyone."""

@@ -272,3 +272,21 @@ def test_a_timesync_alone_in_its_datagram_is_answered_and_counted_as_any_message
     after = (link.stats.datagrams_in, link.stats.messages_in, peer.parser.stats.datagrams, peer.parser.stats.messages)
     assert after == tuple(n + 1 for n in before)
     assert (peer.sysid, peer.compid) == (255, 190)
+
+
+def test_a_handler_bug_is_counted_and_the_vehicle_goes_on_on_either_path():
+    """The parser's path and the lone-TIMESYNC path deliver alike: a raising handler is logged and counted."""
+    h = Harness()
+    h.send(h.client.heartbeat_encode(6, 8, 0, 0, 0))  # a known peer: its lone TIMESYNC takes the fast path
+
+    def broken(link, peer, msg):
+        raise RuntimeError("a handler bug")
+
+    h.server.handlers["TIMESYNC"] = broken
+    stats = h.server.links["gcs"].stats
+    ts = h.client.timesync_encode(0, 5)
+    assert h.send(ts) == [] and stats.handler_errors == 1  # alone in its datagram
+    h.sent.clear()
+    h.server.receive("gcs", CLIENT, h.client.heartbeat_encode(6, 8, 0, 0, 0).pack(h.client) + ts.pack(h.client))
+    assert stats.handler_errors == 2  # beside another frame: the parser's path
+    assert of(h.command(512, 148), "COMMAND_ACK")[0].result == 0  # and the vehicle still answers
