@@ -25,7 +25,9 @@ class LockstepPeer:
         self.tick_us = tick_us
         self.latest: dict[str, object] = {}
         self.texts: list[str] = []
-        self.sim_state: list[bytes] = []
+        #: (the latest tick's simulated time s, SIM_STATE payload) of every SIM_STATE after the first tick: the
+        #: telemetry a vehicle sends at start-up may or may not reach a client still binding its port
+        self.sim_state: list[tuple[float, bytes]] = []
         self.ticks = 0
         self.t_s = 0.0
         self.acks: dict[int, int] = {}
@@ -81,8 +83,8 @@ class LockstepPeer:
                 self.acks[msg.command] = msg.result
             elif mtype == "PARAM_VALUE":
                 self.params[msg.param_id] = msg.param_value
-            elif mtype == "SIM_STATE":
-                self.sim_state.append(bytes(msg.get_msgbuf()[10:-2]))  # payload only (no sequence number)
+            elif mtype == "SIM_STATE" and self.ticks:
+                self.sim_state.append((self.t_s, bytes(msg.get_msgbuf()[10:-2])))  # payload only (no sequence number)
             self.latest[mtype] = msg
         raise TimeoutError(f"lockstep run timed out at t = {self.t_s:.3f} s after {self.ticks} ticks")
 

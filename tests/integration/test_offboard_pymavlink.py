@@ -163,7 +163,7 @@ def test_bad_setpoints_are_rejected_and_the_vehicle_keeps_flying(vehicle_factory
         peer.close()
 
 
-def _scripted_run(vehicle_factory, seed: int = 7) -> tuple[list[bytes], float]:
+def _scripted_run(vehicle_factory, seed: int = 7) -> tuple[list[tuple[float, bytes]], float]:
     """One flight whose every decision is taken at a fixed simulated time, never on a message's arrival
     (heartbeats also go out on wall time, so "wait for the mode in the heartbeat" would not repeat)."""
     vp = vehicle_factory("--lockstep", "--seed", str(seed), "--noise-var", "0.009")
@@ -197,7 +197,8 @@ def test_lockstep_runs_with_one_seed_are_identical(vehicle_factory):
     a, za = _scripted_run(vehicle_factory)
     b, zb = _scripted_run(vehicle_factory)
     assert len(a) > 200
-    assert a == b
+    diverged = next(((x[0], y[0]) for x, y in zip(a, b, strict=False) if x != y), None)
+    assert a == b, f"{len(a)} and {len(b)} SIM_STATE; the first that differ at t = {diverged} s"
     assert za == zb  # the noisy telemetry too (same seed, same inputs)
     c, zc = _scripted_run(vehicle_factory, seed=8)
     assert zc != za  # another seed: other noise (the comparison above can fail)
