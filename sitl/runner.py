@@ -3,12 +3,6 @@ real time, faster, or in lockstep (the handshake is :mod:`sitl.mav.lockstep`'s),
 
 Everything the vehicle decides is in the core; this module only moves datagrams between sockets and the core,
 sleeps as the clocks say, and writes the .tlog and the truth CSV.
-
-One fast path: while a lockstep tick waits for its peer's reply, the runner reads the lockstep link's socket
-itself, :data:`LOCKSTEP_POLLS` tries between two passes of the event loop (:meth:`VehicleRunner._poll_link`),
-instead of one read per pass through the event loop's selector and transport; every datagram still goes to
-:meth:`VehicleRunner.on_datagram`, and each pass of the loop still serves every socket and timer. It buys
-``quad-bench``'s ``lockstep_peer_rtf`` (docs/performance.md, "The lockstep wait reads its socket").
 """
 
 from __future__ import annotations
@@ -17,7 +11,6 @@ import asyncio
 import contextlib
 import csv
 import logging
-import socket
 import struct
 import time
 from collections.abc import Callable
@@ -34,7 +27,6 @@ from sitl.vehicle import Vehicle
 log = logging.getLogger(__name__)
 
 LOCKSTEP_SPIN_S = 0.002  # poll this long for the peer's reply before sleeping (a lockstep run trades CPU for speed)
-LOCKSTEP_POLLS = 20  # reads of the lockstep link's socket between two passes of the event loop while polling
 LOCKSTEP_POLL_S = 0.005  # while holding at t = 0 for a peer to register
 BATCH_S = 0.004  # real-time mode: physics steps per wake-up (sim seconds)
 HEARTBEAT_CHECK_S = 0.5  # wall seconds between checks of the heartbeat floor (and flushes of the logs)
@@ -46,7 +38,10 @@ class _LinkProtocol(asyncio.DatagramProtocol):
         self.name = name
 
     def datagram_received(self, data: bytes, addr: tuple) -> None:
-        self.runner.receive(self.name, addr, data)
+        try:
+            self.runner.on_datagram(self.name, (addr[0], addr[1]), data)
+        except Exception:  # never let a datagram kill the loop
+            log.exception("receive on %s failed", self.name)
 
     def error_received(self, exc: Exception) -> None:
         # ICMP port unreachable on loopback when nobody listens yet: normal for a vehicle that streams first.
@@ -138,7 +133,6 @@ class VehicleRunner:
         self.server = self.core.server
         self.clock = RealTimeClock(1.0 if lockstep else speedup)
         self._transports: dict[str, asyncio.DatagramTransport] = {}
-        self._sockets: dict[str, socket.socket] = {}  # each link's socket, which its transport reads too
         self._stop = asyncio.Event()
         self._grant: asyncio.Future[None] | None = None
         self._tlog: TlogWriter | None = None
@@ -148,31 +142,6 @@ class VehicleRunner:
         self.wall_start = time.monotonic()
 
     # ------------------------------------------------------------------ I/O
-    def receive(self, link: str, addr: tuple, data: bytes) -> None:
-        """A datagram from a socket: :meth:`on_datagram`, its exception logged (never raised into the loop)."""
-        try:
-            self.on_datagram(link, (addr[0], addr[1]), data)
-        except Exception:  # never let a datagram kill the loop
-            log.exception("receive on %s failed", link)
-
-    def _poll_link(self, link: str) -> None:
-        """Read ``link``'s socket directly, up to :data:`LOCKSTEP_POLLS` times, until one datagram came (handled
-        by :meth:`receive`) or none did. The lockstep wait calls it between passes of the event loop (the module
-        docstring says why); a socket error ends the try, logged as the transport logs one."""
-        sock = self._sockets.get(link)
-        if sock is None:
-            return
-        for _ in range(LOCKSTEP_POLLS):
-            try:
-                data, addr = sock.recvfrom(65536)
-            except (BlockingIOError, InterruptedError):
-                continue
-            except OSError as exc:
-                log.debug("%s link: %s", link, exc)
-                return
-            self.receive(link, addr, data)
-            return
-
     def on_datagram(self, link: str, addr: Addr, data: bytes) -> None:
         """A datagram arrived: into the core, its answers out, and a waiting tick woken if the peer granted it."""
         grants = self.core.lockstep.grants
@@ -198,14 +167,12 @@ class VehicleRunner:
         for name, label, bind, remote in (("gcs", "GCS", a.gcs_bind, a.gcs_remote),
                                           ("offboard", "offboard", a.api_bind, a.api_remote)):
             try:
-                sock = _bound_socket(bind)
-                tr, _ = await loop.create_datagram_endpoint(lambda n=name: _LinkProtocol(self, n), sock=sock)
+                tr, _ = await loop.create_datagram_endpoint(lambda n=name: _LinkProtocol(self, n), local_addr=bind)
             except OSError as exc:
                 raise OSError(f"cannot bind the {label} link to {bind[0]}:{bind[1]}: {exc.strerror or exc} "
                               f"(is another vehicle running? use --instance N, or --gcs-bind/--api-bind "
                               f"HOST:0 for a free port)") from exc
             self._transports[name] = tr  # type: ignore[assignment]
-            self._sockets[name] = sock
             host, port = tr.get_extra_info("sockname")[:2]
             self.bound[name] = (host, port)
             # Tools and tests wait for these two lines (the offboard one last) and read the bound ports from them.
@@ -239,7 +206,6 @@ class VehicleRunner:
         for tr in self._transports.values():
             tr.close()
         self._transports.clear()
-        self._sockets.clear()
         if self._tlog:
             self._tlog.close()
         if self._truth:
@@ -328,9 +294,7 @@ class VehicleRunner:
             if ls.peer_active():
                 spin_until = time.monotonic() + LOCKSTEP_SPIN_S
                 while target_s > ls.granted_until_s + 1e-9 and time.monotonic() < spin_until:
-                    await asyncio.sleep(0)  # every socket and timer served, at least once a tick
-                    if target_s > ls.granted_until_s + 1e-9:
-                        self._poll_link(ls.link)  # the reply straight from the socket (module docstring)
+                    await asyncio.sleep(0)
                 if target_s <= ls.granted_until_s + 1e-9:
                     continue
             await self._wait_grant(w.until_wall_s - time.monotonic())
@@ -362,20 +326,3 @@ class VehicleRunner:
     async def _sleep_or_stop(self, s: float) -> None:
         with contextlib.suppress(TimeoutError):
             await asyncio.wait_for(self._stop.wait(), s)
-
-
-def _bound_socket(bind: Addr) -> socket.socket:
-    """A non-blocking UDP socket bound to ``bind`` (host, port), in the first address family that binds (as
-    asyncio's ``local_addr`` does); raises OSError when none does."""
-    error: OSError | None = None
-    for family, kind, proto, _, sockaddr in socket.getaddrinfo(bind[0], bind[1], type=socket.SOCK_DGRAM):
-        sock = socket.socket(family, kind, proto)
-        try:
-            sock.setblocking(False)
-            sock.bind(sockaddr)
-        except OSError as exc:
-            sock.close()
-            error = exc
-            continue
-        return sock
-    raise error if error is not None else OSError(f"no address to bind for {bind[0]}:{bind[1]}")
