@@ -100,8 +100,6 @@ def test_a_truncated_frame_never_swallows_the_next_datagram():
     assert (msg.tc1, msg.ts1) == (5, 4)
 
 
-
-
 def _everything(data: bytes) -> list:
     """Everything a fresh robust pymavlink parser makes of ``data``, bad data and unknown ids included."""
     parser = mavlink.MAVLink(None)

@@ -24,7 +24,6 @@ from sitl.vehicle_params import make_param_table
 
 TICK_US = 4000
 RUN_S = 0.5  # simulated: 125 ticks
-MAV_CMD_SET_MESSAGE_INTERVAL, MAV_CMD_REQUEST_MESSAGE, TIMESYNC_ID, AUTOPILOT_VERSION_ID = 511, 512, 111, 148
 BOOM = b"boom"  # a datagram :class:`FaultyRunner` fails on
 
 
@@ -61,7 +60,8 @@ class Peer(threading.Thread):
                 continue
             if vehicle is None:
                 vehicle = addr
-                self.sock.sendto(self.codec.command_long_encode(1, 1, MAV_CMD_SET_MESSAGE_INTERVAL, 0, TIMESYNC_ID,
+                self.sock.sendto(self.codec.command_long_encode(1, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                                                mavlink.MAVLINK_MSG_ID_TIMESYNC,
                                                                 TICK_US, 0, 0, 0, 0, 0).pack(self.codec), vehicle)
             for msg in self.parser.parse_buffer(data) or []:
                 if msg.get_type() == "TIMESYNC" and msg.tc1 == 0:
@@ -116,8 +116,9 @@ def test_the_other_link_is_served_while_lockstep_ticks_wait_for_their_replies(so
         deadline = time.monotonic() + 10.0
         while peer.ticks < 10 and time.monotonic() < deadline:
             time.sleep(0.001)
-        gcs_sock.sendto(codec.command_long_encode(1, 1, MAV_CMD_REQUEST_MESSAGE, 0, AUTOPILOT_VERSION_ID, 0, 0, 0, 0,
-                                                  0, 0).pack(codec), ("127.0.0.1", runner.bound["gcs"][1]))
+        request = codec.command_long_encode(1, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
+                                            mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0)
+        gcs_sock.sendto(request.pack(codec), ("127.0.0.1", runner.bound["gcs"][1]))
         while not peer.stop.is_set():
             try:
                 data, _ = gcs_sock.recvfrom(65536)
